@@ -1,0 +1,174 @@
+"""Build the four FMUs from ``fmu_src/`` with pythonfmu, validate them, write the system file.
+
+``build(out_dir)`` is what ``cosim build`` runs:
+
+1. hash every source (slave scripts, the bundled packages, this builder, pythonfmu's version);
+   if the FMUs and system file in ``out_dir`` were built from the same hash, stop there;
+2. build each slave with ``--no-external-tool`` (PITFALLS 3), bundling ``quadmodel`` and
+   ``quadfmu`` (identical copies in every FMU, PITFALLS 4); the slaves write units and a complete
+   ModelStructure themselves (:meth:`quadfmu.QuadSlave.to_xml`, PITFALLS 1);
+3. validate each FMU with fmpy's validator and fail on any problem;
+4. write ``quadcopter.ssd`` beside the FMUs.
+
+Builds go to a temporary folder and are moved into place, under a file lock, so that parallel
+callers (sweep workers) never see a half-written FMU.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import shutil
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import quadcopter
+
+FMU_SRC = Path(__file__).resolve().parent.parent / "fmu_src"
+SLAVES = {
+    "Trajectory": "trajectory_fmu.py",
+    "PostureController": "posture_fmu.py",
+    "AttitudeController": "attitude_fmu.py",
+    "QuadcopterPlant": "plant_fmu.py",
+}
+BUNDLED_PACKAGES = ("quadmodel", "quadfmu")
+SYSTEM_FILE = "quadcopter.ssd"
+STAMP_FILE = "build-stamp.json"
+
+
+class BuildError(RuntimeError):
+    """An FMU could not be built or did not validate."""
+
+
+@dataclass(frozen=True)
+class BuildResult:
+    """What :func:`build` produced."""
+
+    out_dir: Path
+    fmus: dict[str, Path]
+    system: Path
+    rebuilt: bool
+    source_hash: str
+
+
+def default_out_dir() -> Path:
+    """Where ``cosim run`` looks for FMUs: $COSIM_FMU_DIR, else ``build/fmus`` in the source tree."""
+    env = os.environ.get("COSIM_FMU_DIR")
+    return Path(env) if env else FMU_SRC.parent / "build" / "fmus"
+
+
+def _sources() -> list[Path]:
+    if not FMU_SRC.is_dir():
+        raise BuildError(f"FMU sources not found at {FMU_SRC}: install the project from its repository (pip install -e .)")
+    files = [FMU_SRC / s for s in SLAVES.values()]
+    for pkg in BUNDLED_PACKAGES:
+        files += sorted(p for p in (FMU_SRC / pkg).rglob("*.py"))
+    files += [Path(__file__), Path(quadcopter.__file__), Path(__file__).resolve().parent.parent / "cosim" / "system.py"]
+    return files
+
+
+def source_hash() -> str:
+    """SHA-256 over every file that goes into the FMUs and the system file, and pythonfmu's version."""
+    import pythonfmu
+
+    h = hashlib.sha256()
+    h.update(f"pythonfmu {pythonfmu.__version__}\n".encode())
+    for f in _sources():
+        h.update(f.relative_to(FMU_SRC.parent).as_posix().encode() + b"\0")
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def validate(fmu: Path) -> list[str]:
+    """fmpy's validation of one FMU (schema, variable names, ModelStructure, start values, units)."""
+    from fmpy.validation import validate_fmu
+
+    return list(validate_fmu(str(fmu)))
+
+
+def _build_one(model: str, script: str, dest: Path) -> Path:
+    from pythonfmu.builder import FmuBuilder
+
+    project = [FMU_SRC / p for p in BUNDLED_PACKAGES]
+    added = str(FMU_SRC) not in sys.path
+    if added:
+        sys.path.insert(0, str(FMU_SRC))
+    try:
+        path = FmuBuilder.build_FMU(FMU_SRC / script, dest=dest, project_files=project, needsExecutionTool=False)
+    except Exception as e:  # pythonfmu raises bare exceptions of many kinds
+        raise BuildError(f"pythonfmu could not build {model} from {script}: {e}") from e
+    finally:
+        if added:
+            sys.path.remove(str(FMU_SRC))
+    path = Path(path)
+    if path.name != f"{model}.fmu":
+        raise BuildError(f"{script} produced {path.name}, expected {model}.fmu")
+    return path
+
+
+def _is_current(out_dir: Path, digest: str) -> bool:
+    stamp = out_dir / STAMP_FILE
+    if not stamp.exists():
+        return False
+    try:
+        recorded = json.loads(stamp.read_text())
+    except (OSError, ValueError):
+        return False
+    files = [out_dir / f"{m}.fmu" for m in SLAVES] + [out_dir / SYSTEM_FILE]
+    return recorded.get("source_hash") == digest and all(f.exists() for f in files)
+
+
+def build(out_dir: str | Path | None = None, *, force: bool = False) -> BuildResult:
+    """Build, validate and place the four FMUs and ``quadcopter.ssd`` in ``out_dir``.
+
+    Parameters
+    ----------
+    out_dir : path, optional
+        Destination folder (default :func:`default_out_dir`).
+    force : bool
+        Rebuild even when the sources did not change.
+
+    Raises
+    ------
+    BuildError
+        If a build fails or an FMU does not validate (every problem is listed).
+    """
+    out_dir = Path(out_dir) if out_dir is not None else default_out_dir()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    digest = source_hash()
+    fmus = {m: out_dir / f"{m}.fmu" for m in SLAVES}
+    system_path = out_dir / SYSTEM_FILE
+    with open(out_dir / ".build.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not force and _is_current(out_dir, digest):
+            return BuildResult(out_dir, fmus, system_path, False, digest)
+        with tempfile.TemporaryDirectory(prefix="cosim-build-", dir=out_dir) as tmp:
+            tmp = Path(tmp)
+            problems = []
+            for model, script in SLAVES.items():
+                path = _build_one(model, script, tmp)
+                problems += [f"{model}.fmu: {p}" for p in validate(path)]
+            if problems:
+                raise BuildError("FMU validation failed:\n  " + "\n  ".join(problems))
+            for model in SLAVES:
+                os.replace(tmp / f"{model}.fmu", fmus[model])
+        from cosim.system import write_ssd
+
+        write_ssd(quadcopter.system(out_dir), system_path)
+        (out_dir / STAMP_FILE).write_text(json.dumps({"source_hash": digest, "fmus": sorted(SLAVES)}, indent=2))
+    return BuildResult(out_dir, fmus, system_path, True, digest)
+
+
+def clean(out_dir: str | Path) -> None:
+    """Remove what :func:`build` wrote in ``out_dir``."""
+    out_dir = Path(out_dir)
+    for m in SLAVES:
+        (out_dir / f"{m}.fmu").unlink(missing_ok=True)
+    for name in (SYSTEM_FILE, STAMP_FILE, ".build.lock"):
+        (out_dir / name).unlink(missing_ok=True)
+    if out_dir.exists() and not any(out_dir.iterdir()):
+        shutil.rmtree(out_dir)

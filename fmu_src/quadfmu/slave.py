@@ -1,0 +1,279 @@
+"""A pythonfmu slave base class with declared units and dependencies and lazily computed outputs.
+
+Life cycle, as the FMU binary calls it (FMI 2.0 co-simulation)::
+
+    __init__                 declare every variable (also run by the builder, so it must be cheap)
+    set parameters, inputs   marks the slave dirty
+    setup_experiment         sets the internal time
+    enter_initialization_mode
+    set / get                a get first validates the parameters (prepare) and evaluates outputs
+    exit_initialization_mode validates the parameters once more (fmi2Fatal with a message if not)
+    repeat:
+        set inputs           marks the slave dirty
+        get outputs          evaluate() if dirty: outputs follow the inputs of this instant
+        do_step(t, h)        evaluate() if dirty, then step() advances internal state to t + h
+    terminate
+
+Outputs are computed on demand: a controller's outputs at a communication point are a function of
+the inputs set at that point (direct feedthrough, declared in ModelStructure), so that a
+Gauss-Seidel master sees no artificial delay and a Jacobi master sees exactly one step.
+
+pythonfmu turns every Python exception into fmi2Fatal (its binary has no path to fmi2Error), and
+it drops the exception text; so a parameter problem is first written to the FMU log with status
+Error, naming the parameter, its value and the allowed range, and then raised.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+from xml.etree.ElementTree import Element, SubElement
+
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+
+class ParameterError(ValueError):
+    """A parameter (or a design input) is outside its domain."""
+
+
+@dataclass(frozen=True)
+class Declaration:
+    """One FMU variable: what :meth:`QuadSlave.declare` was told."""
+
+    name: str
+    type: type
+    causality: str
+    variability: str
+    unit: str
+    description: str
+    depends_on: tuple[str, ...] | None
+    initial_depends_on: tuple[str, ...] | None
+
+
+_TYPES = {float: Real, int: Integer, bool: Boolean, str: String}
+
+
+class QuadSlave(Fmi2Slave):
+    """Base class of the project's four slaves (see the module docstring for the life cycle).
+
+    Subclasses declare variables in ``__init__`` with :meth:`declare` and override:
+
+    - :meth:`prepare`: validate parameters and compute what depends on them only (gains);
+      return a list of problems (empty when valid);
+    - :meth:`evaluate`: compute the outputs from the current inputs and internal state;
+    - :meth:`step`: advance internal state from ``t`` to ``t + h``.
+
+    Class attribute ``time_dependent``: whether outputs change with time alone (re-evaluate
+    after every step even when no input was set).
+    """
+
+    time_dependent = False
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.decls: list[Declaration] = []
+        self._names: dict[type, dict[int, str]] = {t: {} for t in _TYPES.values()}
+        self._parameter_vrs: set[int] = set()
+        self._dirty = True
+        self._prepared = False
+        self.time = 0.0
+
+    # -- declaration -------------------------------------------------------------------------
+
+    def declare(
+        self,
+        name: str,
+        start,
+        causality: str,
+        *,
+        description: str,
+        unit: str = "",
+        variability: str | None = None,
+        depends_on: Sequence[str] | None = None,
+        initial_depends_on: Sequence[str] | None = None,
+    ) -> None:
+        """Declare one variable and set its start value as an attribute of the same name.
+
+        Parameters
+        ----------
+        name : str
+            Variable name (also the attribute name).
+        start : float, int, bool or str
+            Start value; its Python type gives the FMI type.
+        causality : {"parameter", "calculatedParameter", "input", "output"}
+        description : str
+            What the variable is, with its frame where it has one.
+        unit : str
+            Unit of a Real variable ("" for dimensionless).
+        variability : str, optional
+            FMI variability; default ``fixed`` for parameters, ``continuous`` for Real inputs and
+            outputs, ``discrete`` for other inputs and outputs.
+        depends_on : sequence of str, optional
+            Outputs only: the inputs this output depends on at the same communication point
+            (ModelStructure/Outputs). Default: none.
+        initial_depends_on : sequence of str, optional
+            Outputs and calculated parameters: the knowns they depend on during initialization
+            (ModelStructure/InitialUnknowns). Default: ``depends_on`` plus every parameter.
+        """
+        vtype = _TYPES[type(start)]
+        if variability is None:
+            if causality in ("parameter", "calculatedParameter"):
+                variability = "fixed"
+            else:
+                variability = "continuous" if vtype is Real else "discrete"
+        initial = None
+        if causality == "parameter":
+            initial = Fmi2Initial.exact
+        elif causality == "calculatedParameter":
+            initial = Fmi2Initial.calculated
+        setattr(self, name, start)
+        kwargs = dict(
+            causality=getattr(Fmi2Causality, causality),
+            variability=getattr(Fmi2Variability, variability),
+            description=description,
+        )
+        if initial is not None:
+            kwargs["initial"] = initial
+        var = vtype(name, **kwargs)
+        self.register_variable(var, nested=False)
+        self._names[vtype][var.value_reference] = name
+        if causality == "parameter":
+            self._parameter_vrs.add(var.value_reference)
+        self.decls.append(
+            Declaration(
+                name=name,
+                type=vtype,
+                causality=causality,
+                variability=variability,
+                unit=unit,
+                description=description,
+                depends_on=tuple(depends_on) if depends_on is not None else None,
+                initial_depends_on=tuple(initial_depends_on) if initial_depends_on is not None else None,
+            )
+        )
+
+    # -- hooks for subclasses ----------------------------------------------------------------
+
+    def prepare(self) -> list[str]:
+        """Validate parameters, compute parameter-only quantities; return problems."""
+        return []
+
+    def evaluate(self) -> None:
+        """Compute the outputs from the current inputs and state."""
+
+    def step(self, t: float, h: float) -> bool:
+        """Advance internal state from t to t + h; return False to reject the step (Discard)."""
+        return True
+
+    # -- machinery ---------------------------------------------------------------------------
+
+    def fail(self, problems: Sequence[str]) -> None:
+        """Log every problem with status Error, then raise :class:`ParameterError`."""
+        for p in problems:
+            self.log(f"{self.instance_name}: {p}", Fmi2Status.error)
+        raise ParameterError(f"{self.instance_name}: " + "; ".join(problems))
+
+    def _refresh(self) -> None:
+        if not self._prepared:
+            problems = self.prepare()
+            if problems:
+                self.fail(problems)
+            self._prepared = True
+        self.evaluate()
+        self._dirty = False
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self.time = float(start_time)
+        self._dirty = True
+
+    def exit_initialization_mode(self):
+        self._prepared = False
+        self._refresh()
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        if self._dirty:
+            self._refresh()
+        ok = self.step(current_time, step_size)
+        self.time = current_time + step_size
+        self._dirty = True if self.time_dependent else self._dirty
+        return ok
+
+    def _get(self, vtype, vrs, cast):
+        if self._dirty:
+            self._refresh()
+        d = self.__dict__
+        names = self._names[vtype]
+        return [cast(d[names[vr]]) for vr in vrs]
+
+    def _set(self, vtype, vrs, values, cast):
+        d = self.__dict__
+        names = self._names[vtype]
+        for vr, v in zip(vrs, values):
+            d[names[vr]] = cast(v)
+            if vr in self._parameter_vrs:
+                self._prepared = False
+        self._dirty = True
+
+    def get_real(self, vrs):
+        return self._get(Real, vrs, float)
+
+    def get_integer(self, vrs):
+        return self._get(Integer, vrs, int)
+
+    def get_boolean(self, vrs):
+        return self._get(Boolean, vrs, bool)
+
+    def get_string(self, vrs):
+        return self._get(String, vrs, str)
+
+    def set_real(self, vrs, values):
+        self._set(Real, vrs, values, float)
+
+    def set_integer(self, vrs, values):
+        self._set(Integer, vrs, values, int)
+
+    def set_boolean(self, vrs, values):
+        self._set(Boolean, vrs, values, bool)
+
+    def set_string(self, vrs, values):
+        self._set(String, vrs, values, str)
+
+    # -- model description (build time only) ------------------------------------------------
+
+    def to_xml(self, model_options: dict | None = None) -> Element:
+        """pythonfmu's description plus units and a complete ModelStructure (PITFALLS 1)."""
+        self._dirty = False  # start values are the declared ones; do not evaluate at build time
+        root = super().to_xml(model_options or {})
+        variables = root.find("ModelVariables")
+        units = set()
+        for decl, node in zip(self.decls, variables):
+            if decl.unit and decl.type is Real:
+                node.find("Real").set("unit", decl.unit)
+                units.add(decl.unit)
+        if units:
+            ud = Element("UnitDefinitions")
+            for u in sorted(units):
+                SubElement(ud, "Unit", name=u)
+            root.insert(list(root).index(root.find("CoSimulation")) + 1, ud)
+
+        root.remove(root.find("ModelStructure"))
+        structure = SubElement(root, "ModelStructure")
+        index = {d.name: str(i + 1) for i, d in enumerate(self.decls)}
+        parameters = [d.name for d in self.decls if d.causality == "parameter"]
+        outputs = [d for d in self.decls if d.causality == "output"]
+        if outputs:
+            node = SubElement(structure, "Outputs")
+            for d in outputs:
+                deps = " ".join(index[n] for n in (d.depends_on or ()))
+                SubElement(node, "Unknown", index=index[d.name], dependencies=deps)
+        initial = [d for d in self.decls if d.causality in ("output", "calculatedParameter")]
+        if initial:
+            node = SubElement(structure, "InitialUnknowns")
+            for d in initial:
+                names = d.initial_depends_on
+                if names is None:
+                    names = tuple(d.depends_on or ()) + tuple(parameters)
+                deps = " ".join(sorted({index[n] for n in names}, key=int))
+                SubElement(node, "Unknown", index=index[d.name], dependencies=deps)
+        return root

@@ -1,0 +1,182 @@
+"""The paper's quadcopter model: rotation (2), Euler-rate matrix (4), plant (5)-(6), mixer (10)-(11).
+
+Frames and conventions
+----------------------
+Position xi = (x, y, z) [m] in the earth frame, z up; Euler angles eta = (phi, theta, psi) [rad].
+The rotation matrix is (2) *as printed*, which is Rx(phi) Ry(theta) Rz(psi) although the text says
+Rz Ry Rx (PAPER_NOTES erratum 1): only the printed matrix makes psi vanish from (8).
+
+The attitude model (6), J W_n eta'' = tau - J dW_n/dt eta', is implemented as printed (erratum 2):
+it is a model in its own right, not an exact rigid body (no gyroscopic term).
+
+The mixer (10) is used with its third row corrected to [0, 0, -l, l] (erratum 3), so that
+tau_theta = l (f4 - f3) as the text says; with (11), tau_psi = b (-w1^2 - w2^2 + w3^2 + w4^2).
+
+Everything here is plain float arithmetic: the plant is evaluated four times per RK4 step at
+1 kHz, where numpy on 3-vectors would cost more than it saves.
+"""
+
+from __future__ import annotations
+
+from math import cos, sin, sqrt
+
+from .params import Airframe
+
+# State layout of the plant: position, velocity, Euler angles, Euler-angle rates.
+STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "phi_dot", "theta_dot", "psi_dot")
+STATE_UNITS = ("m", "m", "m", "m/s", "m/s", "m/s", "rad", "rad", "rad", "rad/s", "rad/s", "rad/s")
+
+
+def rotation(phi: float, theta: float, psi: float) -> tuple[tuple[float, ...], ...]:
+    """Body-to-earth rotation matrix R_b^e exactly as printed in (2) (row-major 3x3)."""
+    cf, sf = cos(phi), sin(phi)
+    ct, st = cos(theta), sin(theta)
+    cp, sp = cos(psi), sin(psi)
+    return (
+        (cp * ct, -ct * sp, st),
+        (cf * sp + cp * sf * st, cf * cp - sf * sp * st, -ct * sf),
+        (sf * sp - cf * cp * st, cp * sf + cf * sp * st, cf * ct),
+    )
+
+
+def euler_rate_matrix(phi: float, theta: float) -> tuple[tuple[float, ...], ...]:
+    """W_n of (4): Omega = W_n eta' (row-major 3x3)."""
+    cf, sf = cos(phi), sin(phi)
+    ct, st = cos(theta), sin(theta)
+    return ((1.0, 0.0, -st), (0.0, cf, ct * sf), (0.0, -sf, ct * cf))
+
+
+def euler_rate_matrix_dot(
+    phi: float, theta: float, phi_dot: float, theta_dot: float
+) -> tuple[tuple[float, ...], ...]:
+    """Time derivative of W_n along (phi', theta') (row-major 3x3)."""
+    cf, sf = cos(phi), sin(phi)
+    ct, st = cos(theta), sin(theta)
+    return (
+        (0.0, 0.0, -ct * theta_dot),
+        (0.0, -sf * phi_dot, -st * sf * theta_dot + ct * cf * phi_dot),
+        (0.0, -cf * phi_dot, -st * cf * theta_dot - ct * sf * phi_dot),
+    )
+
+
+def translational_acceleration(F: float, phi: float, theta: float, m: float, g: float) -> tuple[float, float, float]:
+    """xi'' from (5), which with (2) is (8): (F/m) (s_theta, -c_theta s_phi, c_theta c_phi) - g e_z.
+
+    psi does not enter: that is the point of the printed rotation order.
+    """
+    a = F / m
+    ct = cos(theta)
+    return a * sin(theta), -a * ct * sin(phi), a * ct * cos(phi) - g
+
+
+def angular_acceleration(
+    tau_phi: float,
+    tau_theta: float,
+    tau_psi: float,
+    phi: float,
+    theta: float,
+    phi_dot: float,
+    theta_dot: float,
+    psi_dot: float,
+    Jxx: float,
+    Jyy: float,
+    Jzz: float,
+) -> tuple[float, float, float]:
+    """eta'' from (6): J W_n eta'' = tau - J dW_n/dt eta', i.e. eta'' = W_n^-1 (J^-1 tau - W_n' eta').
+
+    Singular at theta = +-pi/2 (W_n has determinant cos theta).
+    """
+    cf, sf = cos(phi), sin(phi)
+    ct, st = cos(theta), sin(theta)
+    # u = J^-1 tau - W_n' eta'
+    u0 = tau_phi / Jxx + ct * theta_dot * psi_dot
+    u1 = tau_theta / Jyy + sf * phi_dot * theta_dot - (-st * sf * theta_dot + ct * cf * phi_dot) * psi_dot
+    u2 = tau_psi / Jzz + cf * phi_dot * theta_dot - (-st * cf * theta_dot - ct * sf * phi_dot) * psi_dot
+    # W_n^-1 = (1 / c_theta) [[c_theta, s_phi s_theta, c_phi s_theta], [0, c_phi c_theta, -s_phi c_theta], [0, s_phi, c_phi]]
+    inv_ct = 1.0 / ct
+    return (
+        u0 + (sf * st * u1 + cf * st * u2) * inv_ct,
+        cf * u1 - sf * u2,
+        (sf * u1 + cf * u2) * inv_ct,
+    )
+
+
+def mixer_matrix(l: float, k: float, b: float) -> tuple[tuple[float, ...], ...]:
+    """The mixer (10) with the corrected third row, mapping (f1..f4) to (F, tau_phi, tau_theta, tau_psi)."""
+    r = b / k
+    return ((1.0, 1.0, 1.0, 1.0), (-l, l, 0.0, 0.0), (0.0, 0.0, -l, l), (-r, -r, r, r))
+
+
+def mix(w1: float, w2: float, w3: float, w4: float, l: float, k: float, b: float) -> tuple[float, float, float, float]:
+    """(F [N], tau_phi, tau_theta, tau_psi [N m]) from rotor speeds [rad/s] by (10)-(11)."""
+    s1, s2, s3, s4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
+    return (
+        k * (s1 + s2 + s3 + s4),
+        l * k * (s2 - s1),
+        l * k * (s4 - s3),
+        b * (-s1 - s2 + s3 + s4),
+    )
+
+
+def unmix_squared(
+    F: float, tau_phi: float, tau_theta: float, tau_psi: float, l: float, k: float, b: float
+) -> tuple[float, float, float, float]:
+    """Squared rotor speeds [rad^2/s^2] from (32): w^2 = (1/k) M^-1 (F, tau).
+
+    The result can be negative when the demanded torques exceed what the thrust allows; the
+    caller decides how to saturate.
+    """
+    yaw = tau_psi * k / b
+    s12 = 0.5 * (F - yaw)  # f1 + f2
+    s34 = 0.5 * (F + yaw)  # f3 + f4
+    dphi = tau_phi / l  # f2 - f1
+    dtheta = tau_theta / l  # f4 - f3
+    inv = 0.5 / k
+    return (s12 - dphi) * inv, (s12 + dphi) * inv, (s34 - dtheta) * inv, (s34 + dtheta) * inv
+
+
+def plant_derivative(
+    s: list[float] | tuple[float, ...],
+    F: float,
+    tau_phi: float,
+    tau_theta: float,
+    tau_psi: float,
+    af: Airframe,
+) -> tuple[float, ...]:
+    """Time derivative of the 12-element plant state (STATE_NAMES) under (5)-(6)."""
+    phi, theta = s[6], s[7]
+    ax, ay, az = translational_acceleration(F, phi, theta, af.m, af.g)
+    pdd, tdd, ydd = angular_acceleration(
+        tau_phi, tau_theta, tau_psi, phi, theta, s[9], s[10], s[11], af.Jxx, af.Jyy, af.Jzz
+    )
+    return (s[3], s[4], s[5], ax, ay, az, s[9], s[10], s[11], pdd, tdd, ydd)
+
+
+def rk4_step(
+    s: list[float],
+    F: float,
+    tau_phi: float,
+    tau_theta: float,
+    tau_psi: float,
+    af: Airframe,
+    h: float,
+) -> list[float]:
+    """One classical Runge-Kutta step of length h [s] with the inputs held constant."""
+    f = plant_derivative
+    k1 = f(s, F, tau_phi, tau_theta, tau_psi, af)
+    h2 = 0.5 * h
+    k2 = f([a + h2 * b for a, b in zip(s, k1)], F, tau_phi, tau_theta, tau_psi, af)
+    k3 = f([a + h2 * b for a, b in zip(s, k2)], F, tau_phi, tau_theta, tau_psi, af)
+    k4 = f([a + h * b for a, b in zip(s, k3)], F, tau_phi, tau_theta, tau_psi, af)
+    h6 = h / 6.0
+    return [a + h6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
+
+
+def shaft_power(w1: float, w2: float, w3: float, w4: float, b: float) -> float:
+    """Total rotor shaft power [W]: sum of drag torque times speed, b w_i^3 (PAPER_NOTES 7)."""
+    return b * (abs(w1) ** 3 + abs(w2) ** 3 + abs(w3) ** 3 + abs(w4) ** 3)
+
+
+def hover_rotor_speed(af: Airframe) -> float:
+    """Rotor speed [rad/s] that holds the vehicle at rest: sqrt(m g / (4 k))."""
+    return sqrt(af.m * af.g / (4.0 * af.k))

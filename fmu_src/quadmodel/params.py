@@ -1,0 +1,188 @@
+"""Airframe parameter presets.
+
+The paper gives no physical parameters (PAPER_NOTES section 6). With an exact model the tracking
+errors do not depend on them (the controllers cancel them); rotor speeds, saturation and energy
+do. Each preset is a frozen, validated :class:`Airframe`; each value has its unit in
+:data:`UNITS`, and each set cites its source.
+
+Sources
+-------
+f450
+    T. Luukkonen, "Modelling and control of quadcopter", Independent research project in applied
+    mathematics, Aalto University, 2011 (table 1). States no motor limit: ``w_max`` assumes a
+    thrust-to-weight ratio of 2 (w_max = sqrt(2) w_hover = 877.7 rad/s).
+os4
+    S. Bouabdallah, R. Siegwart, "Backstepping and sliding-mode techniques applied to an indoor
+    micro quadrotor", ICRA 2005 (their ``b`` is the thrust factor, here ``k``; their ``d`` the drag
+    factor, here ``b``). ``w_max`` assumes a thrust-to-weight ratio of 2.
+crazyflie
+    RotorPy, ``rotorpy/vehicles/crazyflie_params.py`` (mass, inertia, arm length, k_eta, k_m,
+    rotor_speed_max = 2500 rad/s).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+
+#: Unit of every field of :class:`Airframe`.
+UNITS = {
+    "m": "kg",
+    "Jxx": "kg.m2",
+    "Jyy": "kg.m2",
+    "Jzz": "kg.m2",
+    "l": "m",
+    "k": "N.s2",
+    "b": "N.m.s2",
+    "g": "m/s2",
+    "w_max": "rad/s",
+}
+
+#: Plain-language meaning of every numeric field of :class:`Airframe`.
+DESCRIPTIONS = {
+    "m": "vehicle mass",
+    "Jxx": "moment of inertia about the body x axis",
+    "Jyy": "moment of inertia about the body y axis",
+    "Jzz": "moment of inertia about the body z axis",
+    "l": "arm length, centre of mass to rotor axis",
+    "k": "rotor thrust coefficient, f_i = k w_i^2 (11)",
+    "b": "rotor drag-torque coefficient, tau_psi = b sum(+-w_i^2)",
+    "g": "gravitational acceleration",
+    "w_max": "maximum rotor speed (used only when rotor limits are enabled)",
+}
+
+NUMERIC_FIELDS = tuple(UNITS)
+
+
+@dataclass(frozen=True)
+class Airframe:
+    """Physical parameters of one quadcopter.
+
+    Parameters
+    ----------
+    name : str
+        Preset name, or ``"custom"``.
+    source : str
+        Where the numbers come from.
+    m : float
+        Mass [kg].
+    Jxx, Jyy, Jzz : float
+        Principal moments of inertia [kg m^2]; the inertia matrix J is diagonal.
+    l : float
+        Arm length [m].
+    k : float
+        Thrust coefficient [N s^2]: f_i = k w_i^2.
+    b : float
+        Drag-torque coefficient [N m s^2]: tau_psi = b (-w1^2 - w2^2 + w3^2 + w4^2).
+    g : float
+        Gravitational acceleration [m/s^2].
+    w_max : float
+        Maximum rotor speed [rad/s].
+
+    Raises
+    ------
+    ValueError
+        If any value is non-finite or not strictly positive; the message lists every problem.
+    """
+
+    name: str
+    source: str
+    m: float
+    Jxx: float
+    Jyy: float
+    Jzz: float
+    l: float
+    k: float
+    b: float
+    g: float = 9.81
+    w_max: float = math.inf
+
+    def __post_init__(self) -> None:
+        problems = self.problems()
+        if problems:
+            raise ValueError(f"invalid airframe {self.name!r}: " + "; ".join(problems))
+
+    def problems(self) -> list[str]:
+        """Every out-of-domain value, as messages naming the field, value and allowed range."""
+        out = []
+        for f in fields(self):
+            if f.name not in UNITS:
+                continue
+            value = getattr(self, f.name)
+            if f.name == "w_max" and value == math.inf:
+                continue
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0.0:
+                out.append(f"{f.name} = {value!r} {UNITS[f.name]} must be finite and > 0")
+        return out
+
+    @property
+    def hover_speed(self) -> float:
+        """Rotor speed at hover [rad/s]: sqrt(m g / (4 k))."""
+        return math.sqrt(self.m * self.g / (4.0 * self.k))
+
+    def with_overrides(self, **values: float) -> "Airframe":
+        """A copy with some fields replaced (name becomes ``"<name>+custom"``)."""
+        if not values:
+            return self
+        return replace(self, name=f"{self.name}+custom", **values)
+
+
+def _limit(m: float, k: float, g: float = 9.81, thrust_to_weight: float = 2.0) -> float:
+    return math.sqrt(thrust_to_weight * m * g / (4.0 * k))
+
+
+PRESETS: dict[str, Airframe] = {
+    "f450": Airframe(
+        name="f450",
+        source='T. Luukkonen, "Modelling and control of quadcopter", Aalto University, 2011',
+        m=0.468,
+        Jxx=4.856e-3,
+        Jyy=4.856e-3,
+        Jzz=8.801e-3,
+        l=0.225,
+        k=2.98e-6,
+        b=1.14e-7,
+        w_max=_limit(0.468, 2.98e-6),
+    ),
+    "os4": Airframe(
+        name="os4",
+        source="S. Bouabdallah, R. Siegwart, ICRA 2005 (their b is thrust, d is drag)",
+        m=0.65,
+        Jxx=7.5e-3,
+        Jyy=7.5e-3,
+        Jzz=1.3e-2,
+        l=0.23,
+        k=3.13e-5,
+        b=7.5e-7,
+        w_max=_limit(0.65, 3.13e-5),
+    ),
+    "crazyflie": Airframe(
+        name="crazyflie",
+        source="RotorPy, vehicles/crazyflie_params.py",
+        m=0.030,
+        Jxx=1.43e-5,
+        Jyy=1.43e-5,
+        Jzz=2.89e-5,
+        l=0.043,
+        k=2.3e-8,
+        b=7.8e-10,
+        w_max=2500.0,
+    ),
+}
+
+DEFAULT_PRESET = "f450"
+
+
+def get_preset(name: str) -> Airframe:
+    """The preset called ``name``.
+
+    Raises
+    ------
+    ValueError
+        If there is no such preset; the message lists the valid names.
+    """
+    try:
+        return PRESETS[name]
+    except KeyError:
+        valid = ", ".join(sorted(PRESETS))
+        raise ValueError(f"preset = {name!r} is not a known airframe; choose one of {valid}") from None
