@@ -1,0 +1,184 @@
+"""The ``cosim`` command line (**contract**, ARCHITECTURE "Command line").
+
+::
+
+    cosim build [--out DIR] [--force]
+    cosim run SCENARIO [--out FILE.mcap] [--set NAME=VALUE ...] [--stop-time S] [--json] [--no-log]
+                       [--no-plot] [--fmu-dir DIR]
+    cosim plot FILE.mcap [--out DIR]
+
+Exit codes: 0 success; 1 the run failed (an FMU error, a non-finite value); 2 bad input (a
+scenario, parameter, system file or command-line mistake), with a message and no traceback.
+Library code never prints; this module does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+
+
+def _err(msg: str) -> None:
+    print(f"cosim: {msg}", file=sys.stderr)
+
+
+def _json_safe(obj):
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
+def cmd_build(args) -> int:
+    from build_fmu import BuildError, build
+
+    try:
+        result = build(args.out, force=args.force)
+    except BuildError as e:
+        _err(str(e))
+        return EXIT_FAILED
+    state = "built" if result.rebuilt else "up to date (sources unchanged)"
+    print(f"FMUs {state} in {result.out_dir}:")
+    for model, path in result.fmus.items():
+        print(f"  {path.name:<26} {path.stat().st_size / 1e3:8.0f} kB  validated by fmpy: no problems")
+    print(f"  {result.system.name:<26} system description (SSP, OSP step-size hints)")
+    return 0
+
+
+def _print_summary(s: dict) -> None:
+    print(f"scenario {s['scenario']}: {s['stop_time']:g} s simulated in {s['wall_s']:.2f} s "
+          f"(real-time factor {s['real_time_factor']:.1f}, coupling {s['coupling']})")
+    if s.get("log"):
+        print(f"log: {s['log']} ({s.get('log_messages', 0)} messages)")
+    if s.get("figures"):
+        print("figures: " + ", ".join(s["figures"]))
+    g = s.get("gains") or {}
+    if g:
+        print("gains:")
+        for keys in (("k1_x", "k2_x", "t_ss_x", "zeta_x"), ("k1_y", "k2_y", "t_ss_y", "zeta_y"),
+                     ("k1_z", "k2_z", "t_ss_z", "zeta_z"), ("k1_phi", "k2_phi"), ("k1_theta", "k2_theta"),
+                     ("k1_psi", "k2_psi")):
+            print("  " + "  ".join(f"{k} = {g[k]:.6g}" for k in keys if k in g))
+    m = s.get("metrics") or {}
+    if m:
+        print("metrics:")
+        for k, v in m.items():
+            print(f"  {k:<32} {v:.6g}" if isinstance(v, float) else f"  {k:<32} {v}")
+
+
+def cmd_run(args) -> int:
+    from build_fmu import BuildError
+
+    from .fmi import FmuError
+    from .master import ConfigurationError, NonFiniteError
+    from .recorder import RecorderError
+    from .run import default_log_path, run_scenario
+    from .scenario import ScenarioError, load_scenario, with_overrides
+    from .system import SystemFileError
+
+    try:
+        scenario = with_overrides(load_scenario(args.scenario), sets=args.set, stop_time=args.stop_time)
+    except ScenarioError as e:
+        for p in e.problems:
+            _err(f"{e.source}: {p}")
+        return EXIT_USAGE
+    log = None if args.no_log else Path(args.out) if args.out else default_log_path(scenario)
+    if log is not None and log.exists() and not args.force:
+        _err(f"{log} exists; use --force to overwrite it or --out to write elsewhere")
+        return EXIT_USAGE
+    try:
+        result = run_scenario(scenario, log=log, record=log is not None, fmu_dir=args.fmu_dir,
+                              progress=not args.json and sys.stderr.isatty())
+    except (ScenarioError, SystemFileError, ConfigurationError) as e:
+        problems = getattr(e, "problems", [str(e)])
+        for p in problems:
+            _err(p)
+        return EXIT_USAGE
+    except BuildError as e:
+        _err(str(e))
+        return EXIT_FAILED
+    except (FmuError, NonFiniteError, RecorderError) as e:
+        _err(f"run failed: {e}")
+        if log is not None and log.exists():
+            _err(f"the log {log} is finished and holds everything up to the failure")
+        return EXIT_FAILED
+    summary = result.summary
+    if log is not None and not args.no_plot:
+        from .plot import plot_log
+
+        out_dir = log.parent / f"{log.stem}_figures"
+        summary["figures"] = [str(p) for p in plot_log(log, out_dir)]
+    if args.json:
+        print(json.dumps(_json_safe(summary), indent=None))
+    else:
+        _print_summary(summary)
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from .plot import plot_log
+
+    path = Path(args.file)
+    if not path.exists():
+        _err(f"no such file {path}")
+        return EXIT_USAGE
+    out = Path(args.out) if args.out else path.parent / f"{path.stem}_figures"
+    try:
+        written = plot_log(path, out)
+    except ValueError as e:
+        _err(str(e))
+        return EXIT_USAGE
+    for p in written:
+        print(p)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cosim", description="Quadcopter FMI co-simulation: build, run, record, plot.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    b = sub.add_parser("build", help="build and validate all FMUs and the system file")
+    b.add_argument("--out", metavar="DIR", help="destination folder (default: build/fmus in the source tree)")
+    b.add_argument("--force", action="store_true", help="rebuild even if the sources did not change")
+    b.set_defaults(func=cmd_build)
+
+    r = sub.add_parser("run", help="co-simulate a scenario and record it to MCAP")
+    r.add_argument("scenario", metavar="SCENARIO", help="built-in name (paper), a .toml scenario, or an .ssd/.ssp system")
+    r.add_argument("--out", metavar="FILE.mcap", help="log file (default: logs/<scenario>.mcap)")
+    r.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
+                   help="override a parameter, e.g. --set posture.mu_x=5 (repeatable)")
+    r.add_argument("--stop-time", type=float, metavar="S", help="simulated seconds")
+    r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    r.add_argument("--force", action="store_true", help="overwrite an existing log")
+    r.add_argument("--no-log", action="store_true", help="do not write an MCAP log (nor figures)")
+    r.add_argument("--no-plot", action="store_true", help="do not draw the figures after the run")
+    r.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
+    r.set_defaults(func=cmd_run)
+
+    pl = sub.add_parser("plot", help="draw the paper's figures 3-6 from a log")
+    pl.add_argument("file", metavar="FILE.mcap")
+    pl.add_argument("--out", metavar="DIR", help="output folder (default: <log>_figures next to the log)")
+    pl.set_defaults(func=cmd_plot)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        _err("interrupted")
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,322 @@
+"""The FMU adapter: one FMI 2.0 co-simulation instance, over fmpy, with batched value transfer.
+
+Two layers, as in fmpy: the loaded library (:class:`FmuLibrary`, fmpy's FMU2Slave holding the raw
+ctypes functions) and the instance (:class:`FmuInstance`). Status codes become exceptions in
+exactly one place, :meth:`FmuInstance._check`, which raises :class:`FmuError` naming the
+instance, the call, the simulation time and the FMU's last log lines.
+
+Life cycle of an instance (the order FMI 2.0 requires)::
+
+    FmuInstance(library, name)            fmi2Instantiate
+    setup_experiment(start, stop)         fmi2SetupExperiment
+    set_values({...})                     start values of parameters and inputs
+    enter_initialization_mode()
+    [set / get]                           initial values
+    exit_initialization_mode()
+    {set / get / do_step}*                values move in batches (:class:`Batch`)
+    terminate(); free()                   fmi2Terminate, fmi2FreeInstance
+
+Libraries are loaded once per process and never unloaded: unloading a pythonfmu binary tears
+down its embedded interpreter state, after which no other pythonfmu FMU instantiates in that
+process (measured: the second ``fmpy.simulate_fmu`` of two pythonfmu FMUs in one process fails).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import threading
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+
+STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+LOG_LINES = 50
+
+_C_TYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean": ctypes.c_int}
+
+
+class FmuError(RuntimeError):
+    """An FMU call returned Discard, Error or Fatal (or an FMU could not be loaded).
+
+    Attributes
+    ----------
+    instance : str
+        Instance name.
+    call : str
+        The FMI function, e.g. ``fmi2DoStep``.
+    time : float or None
+        Simulation time of the call [s].
+    status : str
+        ``Discard``, ``Error`` or ``Fatal``.
+    log : list of str
+        The FMU's last log lines.
+    """
+
+    def __init__(self, instance: str, call: str, status: str, time: float | None, log: list[str], detail: str = ""):
+        self.instance, self.call, self.status, self.time, self.log = instance, call, status, time, log
+        at = f" at t = {time:.6g} s" if time is not None else ""
+        text = f"FMU instance {instance!r}: {call} returned {status}{at}"
+        if detail:
+            text += f" ({detail})"
+        if log:
+            text += "\n  FMU log:\n    " + "\n    ".join(log[-10:])
+        super().__init__(text)
+
+
+@dataclass(frozen=True)
+class Variable:
+    """What the master needs to know of one model variable."""
+
+    name: str
+    vr: int
+    type: str
+    causality: str
+    variability: str
+    start: object
+    unit: str | None
+    description: str | None
+
+
+class FmuLibrary:
+    """An FMU file extracted and its model description read, loaded once per process."""
+
+    _cache: dict[tuple[str, float], "FmuLibrary"] = {}
+    _lock = threading.Lock()
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.model_description = read_model_description(str(path))
+        md = self.model_description
+        if md.coSimulation is None:
+            raise FmuError(path.name, "load", "Error", None, [], "the FMU does not support co-simulation")
+        if md.fmiVersion != "2.0":
+            raise FmuError(path.name, "load", "Error", None, [], f"FMI {md.fmiVersion} is not supported, only 2.0")
+        self.unzip_dir = extract(str(path))
+        self.model_identifier = md.coSimulation.modelIdentifier
+        self.variables: dict[str, Variable] = {}
+        for v in md.modelVariables:
+            unit = v.unit if getattr(v, "unit", None) else (v.declaredType.unit if v.declaredType else None)
+            self.variables[v.name] = Variable(
+                v.name, v.valueReference, v.type, v.causality, v.variability, v.start, unit, v.description
+            )
+        self.default_step = md.defaultExperiment.stepSize if md.defaultExperiment else None
+        self.default_stop = md.defaultExperiment.stopTime if md.defaultExperiment else None
+        self._slaves: list[FMU2Slave] = []
+
+    @classmethod
+    def load(cls, path: str | Path) -> "FmuLibrary":
+        """The library for ``path``, loaded on first use (reloaded if the file changed)."""
+        path = Path(path).resolve()
+        if not path.exists():
+            raise FmuError(path.name, "load", "Error", None, [], f"no FMU file at {path}")
+        key = (str(path), path.stat().st_mtime)
+        with cls._lock:
+            lib = cls._cache.get(key)
+            if lib is None:
+                lib = cls._cache[key] = cls(path)
+            return lib
+
+    def new_slave(self, instance_name: str) -> FMU2Slave:
+        # One fmpy object per instance (fmpy stores the component on it); the shared object is
+        # loaded by the dynamic linker once per path and stays loaded (see the module docstring).
+        slave = FMU2Slave(
+            guid=self.model_description.guid,
+            unzipDirectory=self.unzip_dir,
+            modelIdentifier=self.model_identifier,
+            instanceName=instance_name,
+        )
+        self._slaves.append(slave)  # keep the ctypes library object alive
+        return slave
+
+    def outputs(self) -> list[Variable]:
+        return [v for v in self.variables.values() if v.causality == "output"]
+
+    def inputs(self) -> list[Variable]:
+        return [v for v in self.variables.values() if v.causality == "input"]
+
+
+class Batch:
+    """Preallocated value references and values of one type for one instance.
+
+    ``values`` is a ctypes array; :meth:`FmuInstance.get_batch` fills it with one FMI call and
+    :meth:`FmuInstance.set_batch` sends it with one call.
+    """
+
+    __slots__ = ("names", "type", "n", "vrs", "values")
+
+    def __init__(self, variables: list[Variable]):
+        types = {v.type for v in variables}
+        if len(types) > 1:
+            raise ValueError(f"a batch holds one type, got {sorted(types)}")
+        self.names = [v.name for v in variables]
+        self.type = types.pop() if types else "Real"
+        if self.type not in _C_TYPES:
+            raise ValueError(f"variables of type {self.type} cannot be transferred in batches")
+        self.n = len(variables)
+        self.vrs = (ctypes.c_uint * self.n)(*[v.vr for v in variables])
+        self.values = (_C_TYPES[self.type] * self.n)()
+
+
+class FmuInstance:
+    """One FMI 2.0 co-simulation instance (life cycle in the module docstring)."""
+
+    def __init__(self, library: FmuLibrary, name: str, *, logging_on: bool = False):
+        self.library = library
+        self.name = name
+        self.variables = library.variables
+        self.log: deque[str] = deque(maxlen=LOG_LINES)
+        self.time: float | None = None
+        self._terminated = False
+        self._freed = False
+        self._slave = library.new_slave(name)
+        f = self._slave._functions
+        self._do_step = f["fmi2DoStep"]
+        self._get = {"Real": f["fmi2GetReal"], "Integer": f["fmi2GetInteger"], "Boolean": f["fmi2GetBoolean"]}
+        self._set = {"Real": f["fmi2SetReal"], "Integer": f["fmi2SetInteger"], "Boolean": f["fmi2SetBoolean"]}
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._on_log)
+        from fmpy import calloc, free
+
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from fmpy.logging import addLoggerProxy
+
+            addLoggerProxy(ctypes.byref(self._callbacks))
+        except Exception:  # pragma: no cover - fmpy without its native logging helper
+            pass
+        self._slave.callbacks = self._callbacks
+        comp = self._slave.fmi2Instantiate(
+            name.encode(), 1, library.model_description.guid.encode(),
+            (Path(library.unzip_dir) / "resources").as_uri().encode(),
+            ctypes.byref(self._callbacks), 0, 1 if logging_on else 0,
+        )
+        if not comp:
+            raise FmuError(name, "fmi2Instantiate", "Error", None, list(self.log), f"FMU {library.path.name}")
+        self._slave.component = comp
+        self._component = comp
+        self.on_log = None  # optional callable(instance, status, category, message)
+
+    # -- logging ------------------------------------------------------------------------------
+
+    def _on_log(self, env, instance_name, status, category, message):
+        text = message.decode("utf-8", "replace") if message else ""
+        label = STATUS[status] if 0 <= status < len(STATUS) else str(status)
+        self.log.append(f"[{label}] {text}")
+        if self.on_log is not None:
+            self.on_log(self.name, label, (category or b"").decode("utf-8", "replace"), text)
+
+    def _check(self, status: int, call: str) -> None:
+        """The one place where an FMI status becomes an exception."""
+        if status > 1:
+            label = STATUS[status] if status < len(STATUS) else str(status)
+            raise FmuError(self.name, call, label, self.time, list(self.log))
+
+    def _call(self, call: str, *args) -> None:
+        try:
+            getattr(self._slave, call)(self._component, *args)
+        except FMICallException as e:
+            self._check(max(e.status, 2), call)
+
+    # -- life cycle ---------------------------------------------------------------------------
+
+    def setup_experiment(self, start: float, stop: float | None = None) -> None:
+        self.time = start
+        self._call("fmi2SetupExperiment", 0, 0.0, start, 1 if stop is not None else 0, stop or 0.0)
+
+    def enter_initialization_mode(self) -> None:
+        self._call("fmi2EnterInitializationMode")
+
+    def exit_initialization_mode(self) -> None:
+        self._call("fmi2ExitInitializationMode")
+
+    def do_step(self, t: float, h: float) -> None:
+        """fmi2DoStep from t over h [s]."""
+        self.time = t
+        status = self._do_step(self._component, t, h, 1)
+        if status:
+            self._check(status, "fmi2DoStep")
+        self.time = t + h
+
+    def terminate(self) -> None:
+        if not self._terminated and not self._freed:
+            self._terminated = True
+            self._call("fmi2Terminate")
+
+    def free(self) -> None:
+        """fmi2FreeInstance (the library stays loaded)."""
+        if not self._freed:
+            self._freed = True
+            self._slave.fmi2FreeInstance(self._component)
+
+    # -- values -------------------------------------------------------------------------------
+
+    def variable(self, name: str) -> Variable:
+        try:
+            return self.variables[name]
+        except KeyError:
+            raise KeyError(f"FMU {self.library.path.name} (instance {self.name!r}) has no variable {name!r}") from None
+
+    def batch(self, names: list[str]) -> Batch:
+        """A :class:`Batch` for these variables (all of one type)."""
+        return Batch([self.variable(n) for n in names])
+
+    def get_batch(self, b: Batch) -> None:
+        """Fill ``b.values`` with one FMI get call."""
+        if b.n:
+            status = self._get[b.type](self._component, b.vrs, b.n, b.values)
+            if status:
+                self._check(status, f"fmi2Get{b.type}")
+
+    def set_batch(self, b: Batch) -> None:
+        """Send ``b.values`` with one FMI set call."""
+        if b.n:
+            status = self._set[b.type](self._component, b.vrs, b.n, b.values)
+            if status:
+                self._check(status, f"fmi2Set{b.type}")
+
+    def set_values(self, values: dict[str, object]) -> None:
+        """Set start values by name, any type (strings included); not for hot paths."""
+        for name, value in values.items():
+            v = self.variable(name)
+            vr = [v.vr]
+            call = {"Real": "setReal", "Integer": "setInteger", "Boolean": "setBoolean", "String": "setString"}.get(
+                v.type
+            )
+            if call is None:
+                raise ValueError(f"{self.name}.{name}: cannot set a variable of type {v.type}")
+            if v.type == "String":
+                value = [str(value)]
+            elif v.type == "Boolean":
+                value = [bool(value)]
+            elif v.type == "Integer":
+                value = [int(value)]
+            else:
+                value = [float(value)]
+            try:
+                getattr(self._slave, call)(vr, value)
+            except FMICallException as e:
+                self._check(max(e.status, 2), f"fmi2{call[0].upper()}{call[1:]}")
+
+    def get_values(self, names: list[str]) -> dict[str, object]:
+        """Read values by name, any type; not for hot paths."""
+        out = {}
+        for name in names:
+            v = self.variable(name)
+            call = {"Real": "getReal", "Integer": "getInteger", "Boolean": "getBoolean", "String": "getString"}[v.type]
+            try:
+                value = getattr(self._slave, call)([v.vr])[0]
+            except FMICallException as e:
+                self._check(max(e.status, 2), f"fmi2{call[0].upper()}{call[1:]}")
+            out[name] = value.decode() if isinstance(value, bytes) else value
+        return out

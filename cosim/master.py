@@ -1,0 +1,631 @@
+"""The multi-rate master algorithm: integer-nanosecond time, decimation, two coupling modes.
+
+An :class:`Execution` runs one :class:`~cosim.system.System`. Its life cycle::
+
+    Execution(system, coupling=..., ...)   load FMUs, instantiate, resolve value references once
+    initialize()                           setup experiment, parameters, initial values
+    run()                                  ticks until the stop time; observers watch
+    close()                                terminate and free every instance (always; also on error)
+
+or simply ``with Execution(...) as ex: ex.run()``.
+
+Time
+----
+Time is an integer count of nanoseconds. The base step is the greatest common divisor of the
+component steps (or the system's FixedStepAlgorithm base step); component i steps when the tick
+count is a multiple of its decimation factor d_i, from t = t0 + n * base. Float time is never
+accumulated.
+
+Communication points and what is recorded
+-----------------------------------------
+At each of its communication points t, an instance is *sampled*: the observers see the inputs
+in effect for its step from t and its outputs at t. Over a run of N steps an instance is sampled
+N + 1 times (t0 up to and including the stop time; the last sample has no step after it).
+
+Coupling
+--------
+``gauss-seidel`` (default): at a tick, instances whose outputs depend directly on their inputs
+(declared in ModelStructure/Outputs) are evaluated in dependency order, each reading its inputs
+from the values of this instant; then the others read theirs; then all step. A sampled-data
+controller therefore acts on the measurement of the same instant, as in the paper's
+continuous-time loop: no artificial delay. This is the default because it is what the paper's
+design assumes and what the continuous-time reference solution is.
+
+``jacobi``: libcosim's fixed-step rule. All active instances step from the same time with the
+inputs they hold; each reads its outputs after its step; a connection transfers its value at a
+tick that is a multiple of the lcm of its source's and target's decimation factors. Every
+instance then sees its producers one step late, as a real distributed computer would.
+
+Values move in batches: per instance one get of all its connected and recorded outputs and one
+set of all its connected inputs, value references resolved once, buffers preallocated. Between a
+producer's steps its outputs are held (zero-order hold).
+
+Observers (:class:`Observer`) watch; manipulators (:class:`Manipulator`) act before a tick. The
+algorithm does neither.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import enum
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .fmi import Batch, FmuError, FmuInstance, FmuLibrary, Variable
+from .system import System
+
+NS = 1_000_000_000
+
+
+class Coupling(str, enum.Enum):
+    """How values move between instances within a tick (module docstring)."""
+
+    GAUSS_SEIDEL = "gauss-seidel"
+    JACOBI = "jacobi"
+
+
+class ConfigurationError(ValueError):
+    """The system cannot be run as described; ``problems`` lists every problem."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = problems
+        super().__init__("; ".join(problems))
+
+
+class NonFiniteError(RuntimeError):
+    """An output that feeds a connection or the log is NaN or infinite."""
+
+    def __init__(self, instance: str, signal: str, value: float, time: float):
+        self.instance, self.signal, self.value, self.time = instance, signal, value, time
+        super().__init__(
+            f"non-finite value {value!r} of {instance}.{signal} (produced by instance {instance!r}) at t = {time:.6g} s"
+        )
+
+
+def seconds_to_ns(value: float, what: str) -> int:
+    """Nanoseconds of a time in seconds (ValueError when not a whole number of nanoseconds)."""
+    if not math.isfinite(value):
+        raise ValueError(f"{what} = {value!r} s is not finite")
+    ns = round(value * NS)
+    if abs(ns - value * NS) > 1e-9 * abs(value * NS) + 1e-6:
+        raise ValueError(f"{what} = {value!r} s is not a whole number of nanoseconds")
+    return ns
+
+
+def coerce(value: object, fmi_type: str) -> object:
+    """``value`` (a TOML value or a command-line string) as a value of FMI type ``fmi_type``."""
+    if fmi_type == "String":
+        return str(value)
+    if fmi_type == "Boolean":
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0"):
+            return value.lower() in ("true", "1")
+        raise ValueError("expected a Boolean (true or false)")
+    if fmi_type in ("Integer", "Enumeration"):
+        if isinstance(value, bool):
+            raise ValueError("expected an Integer")
+        if isinstance(value, int):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        if isinstance(value, str):
+            try:
+                return int(value)
+            except ValueError:
+                pass
+        raise ValueError("expected an Integer")
+    if isinstance(value, bool):
+        raise ValueError("expected a Real number")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError("expected a Real number") from None
+
+
+class Observer:
+    """Watches an execution; override what you need. Called by the master, never the reverse.
+
+    Call order: ``start`` once after initialization; ``sample`` at every communication point of
+    every instance (only for observers that override it); ``advanced`` every ``progress_interval``
+    of simulated time; ``finish`` exactly once, also when the run fails (``error`` set).
+    """
+
+    def start(self, ex: "Execution") -> None:
+        """The execution is initialized; instances and their variables are known."""
+
+    def sample(self, ex: "Execution", slot: "Slot", t_ns: int) -> None:
+        """``slot.inputs`` / ``slot.outputs`` hold the values of the instance at ``t_ns``."""
+
+    def advanced(self, ex: "Execution", t_ns: int) -> None:
+        """Simulated time reached ``t_ns``."""
+
+    def finish(self, ex: "Execution", error: BaseException | None) -> None:
+        """The run ended (``error`` is None on success)."""
+
+
+class Manipulator:
+    """Changes an execution before a tick (scenario events, overrides)."""
+
+    def before_tick(self, ex: "Execution", n: int, t_ns: int) -> None:
+        """Called before tick ``n`` at time ``t_ns``; may call :meth:`Execution.set_input`."""
+
+
+@dataclass
+class Slot:
+    """One instance in the execution with its buffers (read-only for observers)."""
+
+    index: int
+    name: str
+    instance: FmuInstance
+    step_ns: int
+    decimation: int
+    feedthrough: bool
+    input_names: list[str]
+    output_names: list[str]
+    inputs: np.ndarray  # current input values (view on the input batch)
+    outputs: np.ndarray  # current output values (view on the execution's bus)
+    in_batch: Batch
+    out_batch: Batch
+    gather: np.ndarray  # bus index of each input's source (-1: unconnected)
+    groups: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)  # Jacobi: (lcm, dst, src)
+    steps: int = 0
+
+
+class Execution:
+    """One run of a system (life cycle and semantics in the module docstring).
+
+    Parameters
+    ----------
+    system : System
+        What to run.
+    stop_time : float, optional
+        [s]; default: the system's default experiment.
+    coupling : Coupling or str
+        ``gauss-seidel`` (default) or ``jacobi``.
+    step_sizes : dict, optional
+        Step size [s] per instance, overriding the system file.
+    parameters : dict, optional
+        ``{instance: {variable: value}}`` overriding the system file's parameter values.
+    observers, manipulators : list, optional
+    record_outputs : dict, optional
+        ``{instance: [names]}`` of outputs to keep in the bus beyond the connected ones;
+        default: every output of every instance.
+    progress_interval : float
+        Simulated seconds between ``Observer.advanced`` calls.
+    check_finite : bool
+        Stop with :class:`NonFiniteError` when an output becomes NaN or infinite.
+    """
+
+    def __init__(
+        self,
+        system: System,
+        *,
+        stop_time: float | None = None,
+        coupling: Coupling | str = Coupling.GAUSS_SEIDEL,
+        step_sizes: dict[str, float] | None = None,
+        parameters: dict[str, dict[str, object]] | None = None,
+        observers: list[Observer] | None = None,
+        manipulators: list[Manipulator] | None = None,
+        record_outputs: dict[str, list[str]] | None = None,
+        progress_interval: float = 0.1,
+        check_finite: bool = True,
+        fmu_logging: bool = False,
+    ):
+        self.system = system
+        self.coupling = Coupling(coupling)
+        self.observers = list(observers or [])
+        self.manipulators = list(manipulators or [])
+        self.check_finite = check_finite
+        self.slots: list[Slot] = []
+        self._initialized = False
+        self._closed = False
+        self.error: BaseException | None = None
+        self.time_ns = 0
+        problems: list[str] = []
+
+        stop = stop_time if stop_time is not None else system.stop_time
+        if stop is None:
+            problems.append("no stop time: give one (--stop-time) or put it in the system's DefaultExperiment")
+        elif not (isinstance(stop, (int, float)) and math.isfinite(stop) and stop > 0):
+            problems.append(f"stop time = {stop!r} s must be a finite number > 0")
+        step_sizes = dict(step_sizes or {})
+        parameters = {k: dict(v) for k, v in (parameters or {}).items()}
+        for name in list(step_sizes) + list(parameters):
+            if name not in system.names:
+                problems.append(f"unknown instance {name!r}; the system has {', '.join(system.names)}")
+        if problems:
+            raise ConfigurationError(problems)
+
+        # Load FMUs and instantiate (instances are freed by close() whatever happens next).
+        self.start_ns = seconds_to_ns(system.start_time, "start time")
+        self.stop_ns = self.start_ns + seconds_to_ns(float(stop), "stop time")
+        libraries = {}
+        for c in system.components:
+            try:
+                libraries[c.name] = FmuLibrary.load(c.source)
+            except FmuError as e:
+                problems.append(f"component {c.name!r}: {e}")
+            except Exception as e:  # fmpy raises plain exceptions for unreadable files
+                problems.append(f"component {c.name!r}: cannot read FMU {c.source}: {e}")
+        if problems:
+            raise ConfigurationError(problems)
+
+        steps_ns = {}
+        for c in system.components:
+            h = step_sizes.get(c.name, c.step_size)
+            if h is None:
+                h = libraries[c.name].default_step or system.base_step
+            if h is None:
+                problems.append(f"instance {c.name!r}: no step size (StepSizeHint, FMU default experiment or base step)")
+                continue
+            try:
+                if not (math.isfinite(h) and h > 0):
+                    raise ValueError(f"step size of {c.name!r} = {h!r} s must be > 0")
+                steps_ns[c.name] = seconds_to_ns(float(h), f"step size of {c.name!r}")
+            except (ValueError, TypeError) as e:
+                problems.append(str(e))
+        if problems:
+            raise ConfigurationError(problems)
+        if system.base_step is not None and not step_sizes:
+            base = seconds_to_ns(system.base_step, "base step")
+        else:
+            base = 0
+            for h in steps_ns.values():
+                base = math.gcd(base, h)
+        for name, h in steps_ns.items():
+            if h % base:
+                problems.append(f"step size of {name!r} ({h / NS!r} s) is not a multiple of the base step {base / NS!r} s")
+        total = self.stop_ns - self.start_ns
+        for name, h in steps_ns.items():
+            if total % h:
+                problems.append(f"stop time {total / NS!r} s is not a multiple of the step size of {name!r} ({h / NS!r} s)")
+        self.base_ns = base
+
+        # Connections: resolve variables, check types and causalities.
+        incoming: dict[str, list[tuple[str, Variable, Variable]]] = {c.name: [] for c in system.components}
+        sources_used: dict[str, list[str]] = {c.name: [] for c in system.components}
+        for k in system.connections:
+            try:
+                src = libraries[k.start_element].variables[k.start_connector]
+            except KeyError:
+                problems.append(f"connection {k}: {k.start_element!r} has no variable {k.start_connector!r}")
+                continue
+            try:
+                dst = libraries[k.end_element].variables[k.end_connector]
+            except KeyError:
+                problems.append(f"connection {k}: {k.end_element!r} has no variable {k.end_connector!r}")
+                continue
+            if src.causality != "output":
+                problems.append(f"connection {k}: the start {src.name!r} is a {src.causality}, not an output")
+            if dst.causality != "input":
+                problems.append(f"connection {k}: the end {dst.name!r} is a {dst.causality}, not an input")
+            if src.type != dst.type:
+                problems.append(f"connection {k}: types differ ({src.type} -> {dst.type})")
+            elif src.type != "Real":
+                problems.append(f"connection {k}: only Real connections are supported, not {src.type}")
+            if any(d.name == dst.name for _, _, d in incoming[k.end_element]):
+                problems.append(f"connection {k}: input {k.end_element}.{dst.name} is connected twice")
+            incoming[k.end_element].append((k.start_element, src, dst))
+            sources_used[k.start_element].append(src.name)
+        for name, values in parameters.items():
+            lib = libraries[name]
+            for var, value in values.items():
+                v = lib.variables.get(var)
+                if v is None:
+                    settable = sorted(n for n, x in lib.variables.items() if x.causality == "parameter")
+                    problems.append(f"unknown variable {name}.{var}; the parameters of {name!r} are {', '.join(settable)}")
+                elif v.causality not in ("parameter", "input"):
+                    problems.append(f"{name}.{var} is a {v.causality}, not a parameter or input")
+                else:
+                    try:
+                        values[var] = coerce(value, v.type)
+                    except ValueError as e:
+                        problems.append(f"{name}.{var} = {value!r}: {e}")
+        if problems:
+            raise ConfigurationError(problems)
+
+        # The bus: every instance's outputs of interest, contiguous float64.
+        order_out: dict[str, list[str]] = {}
+        for c in system.components:
+            lib = libraries[c.name]
+            reals = [v.name for v in lib.outputs() if v.type == "Real"]
+            if record_outputs is not None:
+                wanted = set(record_outputs.get(c.name, ())) | set(sources_used[c.name])
+                reals = [n for n in reals if n in wanted]
+            order_out[c.name] = reals
+        self.bus = np.zeros(sum(len(v) for v in order_out.values()))
+        offset = 0
+        offsets = {}
+        for c in system.components:
+            offsets[c.name] = offset
+            offset += len(order_out[c.name])
+
+        feedthrough = self._feedthrough(libraries, incoming)
+        self._component_params = {
+            c.name: {**c.parameters, **parameters.get(c.name, {})} for c in system.components
+        }
+        try:
+            for i, c in enumerate(system.components):
+                lib = libraries[c.name]
+                inst = FmuInstance(lib, c.name, logging_on=fmu_logging)
+                out_names = order_out[c.name]
+                out_batch = inst.batch(out_names)
+                n_out = len(out_names)
+                # point the output batch's values at the bus (no copy between get and observers)
+                out_batch.values = (ctypes.c_double * n_out).from_buffer(self.bus, offsets[c.name] * 8) if n_out else out_batch.values
+                in_names = [d.name for _, _, d in incoming[c.name]]
+                in_batch = inst.batch(in_names)
+                gather = np.array(
+                    [offsets[s] + order_out[s].index(src.name) for s, src, _ in incoming[c.name]], dtype=np.intp
+                )
+                h = steps_ns[c.name]
+                slot = Slot(
+                    index=i,
+                    name=c.name,
+                    instance=inst,
+                    step_ns=h,
+                    decimation=h // base,
+                    feedthrough=feedthrough[c.name],
+                    input_names=in_names,
+                    output_names=out_names,
+                    inputs=np.frombuffer(in_batch.values, dtype=np.float64) if in_names else np.zeros(0),
+                    outputs=self.bus[offsets[c.name] : offsets[c.name] + n_out],
+                    in_batch=in_batch,
+                    out_batch=out_batch,
+                    gather=gather,
+                )
+                self.slots.append(slot)
+        except BaseException:
+            self.close()
+            raise
+        by_name = {s.name: s for s in self.slots}
+        for s in self.slots:
+            groups: dict[int, tuple[list[int], list[int]]] = {}
+            for j, (src_name, _, _) in enumerate(incoming[s.name]):
+                src = by_name[src_name]
+                L = s.decimation * src.decimation // math.gcd(s.decimation, src.decimation)
+                dst_idx, src_idx = groups.setdefault(L, ([], []))
+                dst_idx.append(j)
+                src_idx.append(int(s.gather[j]))
+            s.groups = [(L, np.array(d, dtype=np.intp), np.array(b, dtype=np.intp)) for L, (d, b) in groups.items()]
+        self.order = self._evaluation_order(by_name, incoming)
+        self._by_name = by_name
+
+    # -- structure ------------------------------------------------------------------------------
+
+    @staticmethod
+    def _feedthrough(libraries, incoming) -> dict[str, bool]:
+        """Whether an instance's connected outputs depend directly on its connected inputs."""
+        out = {}
+        for name, lib in libraries.items():
+            md = lib.model_description
+            connected = {d.name for _, _, d in incoming[name]}
+            ft = False
+            for u in md.outputs:
+                deps = u.dependencies
+                if deps is None:  # not declared: depends on every input (FMI 2.0 default)
+                    ft = ft or bool(connected)
+                else:
+                    ft = ft or any(d.name in connected for d in deps)
+            out[name] = ft
+        return out
+
+    def _evaluation_order(self, by_name, incoming) -> list[Slot]:
+        """Feedthrough instances in dependency order (file order breaks ties)."""
+        ft = [s for s in self.slots if s.feedthrough]
+        ft_names = {s.name for s in ft}
+        deps = {s.name: {src for src, _, _ in incoming[s.name] if src in ft_names and src != s.name} for s in ft}
+        order, done = [], set()
+        while len(order) < len(ft):
+            ready = [s for s in ft if s.name not in done and deps[s.name] <= done]
+            if not ready:
+                loop = sorted(n for n in ft_names if n not in done)
+                raise ConfigurationError(
+                    [f"algebraic loop through the direct feedthrough of {', '.join(loop)}: "
+                     "declare output dependencies in the FMUs, or use coupling = 'jacobi'"]
+                )
+            order.append(ready[0])
+            done.add(ready[0].name)
+        return order
+
+    # -- life cycle -------------------------------------------------------------------------------
+
+    def __enter__(self) -> "Execution":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def slot(self, name: str) -> Slot:
+        return self._by_name[name]
+
+    def initialize(self) -> None:
+        """Setup experiment, set parameter values, enter and leave initialization with initial values.
+
+        In initialization mode the master propagates values along the connections in
+        dependency order (twice, so that values computed from other instances' initial outputs
+        settle); then every instance leaves initialization in the same order.
+        """
+        t0 = self.start_ns / NS
+        stop = self.stop_ns / NS
+        for s in self.slots:
+            s.instance.setup_experiment(t0, stop)
+            s.instance.set_values(self._component_params[s.name])
+        for s in self.slots:
+            s.instance.enter_initialization_mode()
+        order = [s for s in self.slots if not s.feedthrough] + self.order
+        for _ in range(2):
+            for s in order:
+                self._pull(s)
+                self._get(s)
+        for s in order:
+            self._pull(s)
+            s.instance.exit_initialization_mode()
+            self._get(s)
+        self.time_ns = self.start_ns
+        self._initialized = True
+
+    def _pull(self, s: Slot) -> None:
+        if s.gather.size:
+            np.take(self.bus, s.gather, out=s.inputs)
+            s.instance.set_batch(s.in_batch)
+
+    def _get(self, s: Slot) -> None:
+        s.instance.get_batch(s.out_batch)
+        if self.check_finite and s.outputs.size and not np.isfinite(s.outputs).all():
+            j = int(np.flatnonzero(~np.isfinite(s.outputs))[0])
+            raise NonFiniteError(s.name, s.output_names[j], float(s.outputs[j]), s.instance.time or 0.0)
+
+    def run(self) -> None:
+        """Initialize if needed, then step to the stop time; observers see every sample."""
+        if not self._initialized:
+            self.initialize()
+        samplers = [o for o in self.observers if type(o).sample is not Observer.sample]
+        progress = [o for o in self.observers if type(o).advanced is not Observer.advanced]
+        error = None
+        started = []
+        try:
+            for o in self.observers:
+                o.start(self)
+                started.append(o)
+            if self.coupling is Coupling.GAUSS_SEIDEL:
+                self._run_gauss_seidel(samplers, progress)
+            else:
+                self._run_jacobi(samplers, progress)
+        except BaseException as e:
+            error = e
+            self.error = e
+            raise
+        finally:
+            for o in started:
+                try:
+                    o.finish(self, error)
+                except Exception as e:  # an observer failing to finish must not hide the run's error
+                    if error is None:
+                        error = e
+                        raise
+
+    def _ticks(self, progress):
+        base, start = self.base_ns, self.start_ns
+        n_ticks = (self.stop_ns - start) // base
+        every = max(1, round(0.1 * NS / base))
+        manip = self.manipulators
+        for n in range(n_ticks):
+            t_ns = start + n * base
+            self.time_ns = t_ns
+            if manip:
+                for m in manip:
+                    m.before_tick(self, n, t_ns)
+            yield n, t_ns
+            if progress and n % every == 0:
+                for o in progress:
+                    o.advanced(self, t_ns)
+        self.time_ns = self.stop_ns
+
+    def _run_gauss_seidel(self, samplers, progress) -> None:
+        order = self.order
+        others = [s for s in self.slots if not s.feedthrough]
+        slots = self.slots
+        pull, get = self._pull, self._get
+        for n, t_ns in self._ticks(progress):
+            t = t_ns / NS
+            for s in order:
+                if n % s.decimation == 0:
+                    pull(s)
+                    get(s)
+            for s in others:
+                if n % s.decimation == 0:
+                    pull(s)
+            for s in slots:
+                if n % s.decimation == 0:
+                    for o in samplers:
+                        o.sample(self, s, t_ns)
+                    s.instance.do_step(t, s.step_ns / NS)
+                    s.steps += 1
+                    if not s.feedthrough:
+                        get(s)
+        # final communication point: outputs at the stop time, no step
+        for s in order:
+            pull(s)
+            get(s)
+        for s in others:
+            pull(s)
+        for s in slots:
+            for o in samplers:
+                o.sample(self, s, self.stop_ns)
+        for o in progress:
+            o.advanced(self, self.stop_ns)
+
+    def _transfer(self, n: int) -> None:
+        bus = self.bus
+        for s in self.slots:
+            changed = False
+            for L, dst, src in s.groups:
+                if n % L == 0:
+                    s.inputs[dst] = bus[src]
+                    changed = True
+            if changed:
+                s.instance.set_batch(s.in_batch)
+
+    def _run_jacobi(self, samplers, progress) -> None:
+        slots = self.slots
+        get = self._get
+        for n, t_ns in self._ticks(progress):
+            if n:
+                self._transfer(n)
+            t = t_ns / NS
+            active = [s for s in slots if n % s.decimation == 0]
+            for s in active:
+                for o in samplers:
+                    o.sample(self, s, t_ns)
+            for s in active:
+                s.instance.do_step(t, s.step_ns / NS)
+                s.steps += 1
+            for s in active:
+                get(s)
+        n_final = (self.stop_ns - self.start_ns) // self.base_ns
+        self._transfer(n_final)
+        for s in slots:
+            for o in samplers:
+                o.sample(self, s, self.stop_ns)
+        for o in progress:
+            o.advanced(self, self.stop_ns)
+
+    def set_input(self, instance: str, name: str, value: float) -> None:
+        """Override one Real input or tunable parameter now (for manipulators)."""
+        s = self._by_name[instance]
+        s.instance.set_values({name: value})
+
+    def close(self) -> None:
+        """Terminate and free every instance (idempotent; safe after any error)."""
+        if self._closed:
+            return
+        self._closed = True
+        for s in self.slots:
+            try:
+                if self._initialized:
+                    s.instance.terminate()
+            except FmuError:
+                pass
+            finally:
+                s.instance.free()
+
+    @property
+    def stop_time(self) -> float:
+        return (self.stop_ns - self.start_ns) / NS
+
+
+def run_system(path: str | Path, **kwargs) -> Execution:
+    """Load a system file and run it to its stop time (convenience for scripts and tests)."""
+    from .system import load_system
+
+    ex = Execution(load_system(path), **kwargs)
+    try:
+        ex.run()
+    finally:
+        ex.close()
+    return ex

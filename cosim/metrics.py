@@ -1,0 +1,105 @@
+"""Run metrics computed while the run goes (an observer): tracking error, tilt, energy, effort.
+
+The metrics are named as in the summary of ``cosim run --json`` (**contract**). They need a
+vehicle instance (outputs x, y, z, phi, theta, psi) and a reference instance (outputs x_d, y_d,
+z_d); the position error is taken at each communication point of the reference, where both are
+values of the same instant. Energy is the vehicle's ``energy`` output at the stop time.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .master import NS, Execution, Observer, Slot
+
+
+class TrackingMetrics(Observer):
+    """Accumulates the metrics of one run; :meth:`result` returns them as a dict."""
+
+    def __init__(self, *, vehicle: str = "plant", reference: str = "trajectory", commands: str = "attitude"):
+        self.vehicle_name, self.reference_name, self.commands_name = vehicle, reference, commands
+        self.active = False
+
+    def start(self, ex: Execution) -> None:
+        names = {s.name: s for s in ex.slots}
+        v, r = names.get(self.vehicle_name), names.get(self.reference_name)
+        need_v = ("x", "y", "z", "phi", "theta")
+        need_r = ("x_d", "y_d", "z_d")
+        self.active = bool(
+            v and r and all(n in v.output_names for n in need_v) and all(n in r.output_names for n in need_r)
+        )
+        if not self.active:
+            return
+        self._v, self._r = v, r
+        self._vi = [v.output_names.index(n) for n in ("x", "y", "z", "phi", "theta")]
+        self._ri = [r.output_names.index(n) for n in need_r]
+        self._energy = v.output_names.index("energy") if "energy" in v.output_names else None
+        c = names.get(self.commands_name)
+        self._c = c
+        self._wi = [c.output_names.index(n) for n in ("w1", "w2", "w3", "w4")] if c and "w1" in c.output_names else None
+        self._sat = c.output_names.index("saturated") if c and "saturated" in c.output_names else None
+        self._t0 = ex.start_ns
+        self.n = 0
+        self.sum_sq = 0.0
+        self.max_err = 0.0
+        self.final_err = math.nan
+        self.max_tilt = 0.0
+        self.max_phi = 0.0
+        self.max_theta = 0.0
+        self.max_w = 0.0
+        self.saturations = 0
+        self.err_at = {}
+        self.energy = math.nan
+
+    def sample(self, ex: Execution, slot: Slot, t_ns: int) -> None:
+        if not self.active:
+            return
+        if slot is self._r:
+            vo, ro = self._v.outputs, slot.outputs
+            x, y, z = (vo[i] for i in self._vi[:3])
+            xd, yd, zd = (ro[i] for i in self._ri)
+            e = math.sqrt((x - xd) ** 2 + (y - yd) ** 2 + (z - zd) ** 2)
+            self.n += 1
+            self.sum_sq += e * e
+            self.max_err = max(self.max_err, e)
+            self.final_err = e
+            rel = t_ns - self._t0
+            if rel % (10 * NS) == 0:
+                self.err_at[rel // NS] = e
+        elif slot is self._v:
+            vo = slot.outputs
+            phi, theta = vo[self._vi[3]], vo[self._vi[4]]
+            tilt = math.acos(max(-1.0, min(1.0, math.cos(phi) * math.cos(theta))))
+            self.max_tilt = max(self.max_tilt, tilt)
+            self.max_phi = max(self.max_phi, abs(phi))
+            self.max_theta = max(self.max_theta, abs(theta))
+            if self._energy is not None:
+                self.energy = float(vo[self._energy])
+        elif slot is self._c and self._wi is not None:
+            co = slot.outputs
+            self.max_w = max(self.max_w, max(co[i] for i in self._wi))
+            if self._sat is not None and co[self._sat] > 0:
+                self.saturations += 1
+
+    def result(self, stop_time: float) -> dict[str, float]:
+        """The metrics by their summary names (empty if the system has no vehicle and reference)."""
+        if not self.active:
+            return {}
+        out = {
+            "final_position_error_m": float(self.final_err),
+            "rms_position_error_m": math.sqrt(self.sum_sq / self.n) if self.n else math.nan,
+            "max_position_error_m": float(self.max_err),
+            "max_tilt_rad": float(self.max_tilt),
+            "max_abs_phi_rad": float(self.max_phi),
+            "max_abs_theta_rad": float(self.max_theta),
+        }
+        for sec, e in sorted(self.err_at.items()):
+            if sec:
+                out[f"position_error_at_{sec}s_m"] = float(e)
+        if self._energy is not None:
+            out["energy_J"] = float(self.energy)
+            out["mean_power_W"] = float(self.energy / stop_time) if stop_time > 0 else math.nan
+        if self._wi is not None:
+            out["max_rotor_speed_rad_s"] = float(self.max_w)
+            out["saturated_steps"] = int(self.saturations)
+        return out

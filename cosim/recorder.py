@@ -1,0 +1,263 @@
+"""The MCAP recorder: every signal of a run, the 3D scene and the log, for Foxglove-compatible viewers.
+
+Channels
+--------
+``/<instance>/outputs``, ``/<instance>/inputs`` (**contract**)
+    One JSON message per communication point of the instance (N + 1 for N steps), flat numeric
+    fields named like the FMU variables, with a JSON Schema (type object, every property typed).
+``/tf``
+    ``foxglove.FrameTransform`` world -> base_link from the vehicle's x, y, z, phi, theta, psi.
+``/scene``
+    ``foxglove.SceneUpdate``: the airframe with a thrust arrow per rotor, and the desired attitude.
+``/path/flown``, ``/path/desired``
+    ``foxglove.PosesInFrame``: the flown and the desired path so far (points every 0.1 s).
+``/log``
+    ``foxglove.Log``: FMU log messages and master events (start, finish, errors).
+
+Every message's ``log_time`` and ``publish_time`` are simulation time in integer nanoseconds
+from the start of the run, never the wall clock. Chunks are zstd-compressed; the file is indexed
+and has a summary once finished. A chunk is closed every ``flush_interval`` of simulated time, so
+that a killed run keeps all but the last moments; :meth:`McapRecorder.finish` runs on every exit
+path of the master. JSON never holds NaN or Infinity: a non-finite value is an error.
+
+Life cycle: ``McapRecorder(path)`` -> ``start(execution)`` (file opened, channels registered) ->
+``sample(...)`` per communication point -> ``finish(execution, error)`` (summary written, file
+closed). :meth:`log` may be called at any time between start and finish.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+from . import foxglove
+from .master import NS, Execution, Observer, Slot
+
+VEHICLE_POSE = ("x", "y", "z", "phi", "theta", "psi")
+REFERENCE_POSITION = ("x_d", "y_d", "z_d")
+DESIRED_ATTITUDE = ("phi_d", "theta_d", "psi_d")
+ROTORS = ("w1", "w2", "w3", "w4")
+
+LOG_LEVELS = {"OK": 2, "Warning": 3, "Discard": 3, "Error": 4, "Fatal": 5, "Pending": 2}
+
+
+class RecorderError(RuntimeError):
+    """A value cannot be written (non-finite) or the file cannot be written."""
+
+
+def _signal_schema(title: str, names: list[str]) -> bytes:
+    schema = {
+        "title": title,
+        "type": "object",
+        "properties": {n: {"type": "number"} for n in names},
+    }
+    return json.dumps(schema).encode()
+
+
+class _Channel:
+    """A per-instance JSON channel with a pre-built format string (encoding is the cost of MCAP)."""
+
+    __slots__ = ("id", "fmt", "names", "topic")
+
+    def __init__(self, writer: Writer, topic: str, names: list[str]):
+        self.topic = topic
+        self.names = names
+        sid = writer.register_schema(name=f"cosim{topic.replace('/', '.')}", encoding="jsonschema",
+                                     data=_signal_schema(topic, names))
+        self.id = writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        self.fmt = "{" + ",".join(f'"{n}":%r' for n in names) + "}"
+
+
+class McapRecorder(Observer):
+    """Observer that writes a run to an MCAP file (channels and life cycle in the module docstring).
+
+    Parameters
+    ----------
+    path : path
+        The .mcap file to write (its folder is created).
+    flush_interval : float
+        Simulated seconds between chunk flushes (bounds what a killed run loses).
+    scene_rate : float
+        Rate of ``/tf`` and ``/scene`` [Hz].
+    path_rate : float
+        Rate of the ``/path/*`` messages [Hz]; their points are taken every 0.1 s.
+    chunk_size : int
+        Chunk size [bytes] before a chunk is closed regardless of the flush interval.
+    metadata : dict, optional
+        Written as an MCAP metadata record named ``cosim`` (scenario, parameters).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        flush_interval: float = 1.0,
+        scene_rate: float = 50.0,
+        path_rate: float = 2.0,
+        chunk_size: int = 4 * 1024 * 1024,
+        metadata: dict[str, str] | None = None,
+    ):
+        self.path = Path(path)
+        self.flush_ns = round(flush_interval * NS)
+        self.scene_ns = round(NS / scene_rate)
+        self.path_ns = round(NS / path_rate)
+        self.point_ns = NS // 10
+        self.chunk_size = chunk_size
+        self.metadata = metadata or {}
+        self._file = None
+        self._writer: Writer | None = None
+        self.messages = 0
+        self.finished = False
+
+    # -- life cycle -----------------------------------------------------------------------------
+
+    def start(self, ex: Execution) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        w = self._writer = Writer(self._file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
+        w.start(profile="", library="quadcopter-cosim")
+        if self.metadata:
+            w.add_metadata("cosim", {k: str(v) for k, v in self.metadata.items()})
+        self._start_ns = ex.start_ns
+        self._next_flush = ex.start_ns + self.flush_ns
+        self._out: dict[int, _Channel] = {}
+        self._in: dict[int, _Channel] = {}
+        for s in ex.slots:
+            if s.output_names:
+                self._out[s.index] = _Channel(w, f"/{s.name}/outputs", s.output_names)
+            if s.input_names:
+                self._in[s.index] = _Channel(w, f"/{s.name}/inputs", s.input_names)
+        fx = {}
+        for name in ("foxglove.FrameTransform", "foxglove.SceneUpdate", "foxglove.PosesInFrame", "foxglove.Log"):
+            fx[name] = w.register_schema(name=name, encoding="jsonschema", data=json.dumps(foxglove.SCHEMAS[name]).encode())
+        self._log_ch = w.register_channel("/log", "json", fx["foxglove.Log"])
+        self._scene = self._find_scene_sources(ex)
+        if self._scene is not None:
+            self._tf_ch = w.register_channel("/tf", "json", fx["foxglove.FrameTransform"])
+            self._scene_ch = w.register_channel("/scene", "json", fx["foxglove.SceneUpdate"])
+            self._flown_ch = w.register_channel("/path/flown", "json", fx["foxglove.PosesInFrame"])
+            self._desired_ch = w.register_channel("/path/desired", "json", fx["foxglove.PosesInFrame"])
+            self._next_scene = self._next_path = self._next_point = ex.start_ns
+            self._flown: list[tuple[float, float, float]] = []
+            self._desired: list[tuple[float, float, float]] = []
+        for s in ex.slots:
+            s.instance.on_log = self._on_fmu_log
+        self._ex = ex
+        self.log(ex.start_ns, 2, "cosim", f"run started: {len(ex.slots)} instances, coupling {ex.coupling.value}, "
+                 f"stop time {ex.stop_time:g} s")
+
+    def _find_scene_sources(self, ex: Execution):
+        """The vehicle (an instance with x..psi outputs) and, if present, reference and rotors."""
+        vehicle = next((s for s in ex.slots if all(n in s.output_names for n in VEHICLE_POSE)), None)
+        if vehicle is None:
+            return None
+        pose = [vehicle.output_names.index(n) for n in VEHICLE_POSE]
+        ref = next((s for s in ex.slots if all(n in s.output_names for n in REFERENCE_POSITION)), None)
+        att = next((s for s in ex.slots if all(n in s.output_names for n in DESIRED_ATTITUDE)), None)
+        rotors = [vehicle.input_names.index(n) for n in ROTORS] if all(n in vehicle.input_names for n in ROTORS) else None
+        k = vehicle.output_names.index("airframe_k") if "airframe_k" in vehicle.output_names else None
+        l = vehicle.output_names.index("airframe_l") if "airframe_l" in vehicle.output_names else None
+        return {
+            "vehicle": vehicle.index,
+            "pose": pose,
+            "ref": (ref.index, [ref.output_names.index(n) for n in REFERENCE_POSITION]) if ref else None,
+            "att": (att.index, [att.output_names.index(n) for n in DESIRED_ATTITUDE]) if att else None,
+            "rotors": rotors,
+            "k": k,
+            "l": l,
+        }
+
+    def finish(self, ex: Execution, error: BaseException | None) -> None:
+        if self._writer is None or self.finished:
+            return
+        try:
+            t = ex.time_ns
+            if error is not None:
+                self.log(t, 5 if not isinstance(error, KeyboardInterrupt) else 3, "cosim",
+                         f"run stopped at t = {(t - ex.start_ns) / NS:g} s: {type(error).__name__}: {error}")
+            else:
+                self.log(t, 2, "cosim", f"run finished at t = {(t - ex.start_ns) / NS:g} s")
+            self._writer.finish()
+        finally:
+            self.finished = True
+            for s in ex.slots:
+                s.instance.on_log = None
+            self._file.close()
+
+    # -- messages -------------------------------------------------------------------------------
+
+    def _write(self, channel_id: int, t_ns: int, data: bytes) -> None:
+        rel = t_ns - self._start_ns
+        self._writer.add_message(channel_id, rel, data, rel)
+        self.messages += 1
+
+    def _encode(self, ch: _Channel, values, t_ns: int) -> bytes:
+        vals = values.tolist()
+        if not math.isfinite(sum(vals)):
+            bad = [n for n, v in zip(ch.names, vals) if not math.isfinite(v)]
+            if bad:
+                raise RecorderError(
+                    f"non-finite value of {ch.topic} field {bad[0]} at t = {(t_ns - self._start_ns) / NS:g} s"
+                )
+        return (ch.fmt % tuple(vals)).encode()
+
+    def sample(self, ex: Execution, slot: Slot, t_ns: int) -> None:
+        i = slot.index
+        ch = self._out.get(i)
+        if ch is not None:
+            self._write(ch.id, t_ns, self._encode(ch, slot.outputs, t_ns))
+        ch = self._in.get(i)
+        if ch is not None:
+            self._write(ch.id, t_ns, self._encode(ch, slot.inputs, t_ns))
+        sc = self._scene
+        if sc is not None and i == sc["vehicle"]:
+            self._scene_sample(ex, slot, t_ns)
+        if t_ns >= self._next_flush:
+            self._writer.flush()
+            while self._next_flush <= t_ns:
+                self._next_flush += self.flush_ns
+
+    def _scene_sample(self, ex: Execution, vehicle: Slot, t_ns: int) -> None:
+        sc = self._scene
+        out = vehicle.outputs
+        rel = t_ns - self._start_ns
+        if t_ns >= self._next_point:
+            self._next_point += self.point_ns
+            self._flown.append(tuple(float(out[j]) for j in sc["pose"][:3]))
+            if sc["ref"] is not None:
+                ref_slot, idx = sc["ref"]
+                r = ex.slots[ref_slot].outputs
+                self._desired.append(tuple(float(r[j]) for j in idx))
+        if t_ns >= self._next_scene:
+            self._next_scene += self.scene_ns
+            x, y, z, phi, theta, psi = (float(out[j]) for j in sc["pose"])
+            self._write(self._tf_ch, t_ns, foxglove.dumps(foxglove.frame_transform(rel, x, y, z, phi, theta, psi)))
+            thrusts = None
+            if sc["rotors"] is not None and sc["k"] is not None:
+                k = float(out[sc["k"]])
+                thrusts = [k * float(vehicle.inputs[j]) ** 2 for j in sc["rotors"]]
+            arm = float(out[sc["l"]]) if sc["l"] is not None else 0.225
+            desired = None
+            if sc["att"] is not None:
+                att_slot, idx = sc["att"]
+                a = ex.slots[att_slot].outputs
+                desired = tuple(float(a[j]) for j in idx)
+            scene = foxglove.airframe_scene(rel, arm, thrusts, desired=desired, actual=(phi, theta, psi))
+            self._write(self._scene_ch, t_ns, foxglove.dumps(scene))
+        if t_ns >= self._next_path or t_ns >= ex.stop_ns:
+            self._next_path += self.path_ns
+            self._write(self._flown_ch, t_ns, foxglove.dumps(foxglove.path_message(rel, self._flown)))
+            if self._desired:
+                self._write(self._desired_ch, t_ns, foxglove.dumps(foxglove.path_message(rel, self._desired)))
+
+    def _on_fmu_log(self, instance: str, status: str, category: str, message: str) -> None:
+        if self._writer is not None and not self.finished:
+            self.log(self._ex.time_ns, LOG_LEVELS.get(status, 2), instance, message)
+
+    def log(self, t_ns: int, level: int, name: str, message: str) -> None:
+        """Write one ``foxglove.Log`` message at simulation time ``t_ns`` (absolute ns)."""
+        rel = t_ns - self._start_ns
+        self._write(self._log_ch, t_ns, foxglove.dumps(foxglove.log_message(rel, level, name, message)))

@@ -1,0 +1,144 @@
+"""Run a scenario end to end: build the FMUs if stale, co-simulate, record, summarize.
+
+:func:`run_scenario` is what ``cosim run`` does; it returns the summary of ARCHITECTURE
+(**contract**: ``scenario``, ``stop_time``, ``log``, ``gains``, ``metrics``, ``wall_s``,
+``real_time_factor``; more keys are added).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .master import Execution, Observer
+from .metrics import TrackingMetrics
+from .scenario import Scenario
+from .system import System, load_system
+
+POSTURE_GAINS = ["k1_x", "k2_x", "k1_y", "k2_y", "k1_z", "k2_z", "t_ss_x", "zeta_x", "t_ss_y", "zeta_y",
+                 "t_ss_z", "zeta_z"]
+ATTITUDE_GAINS = ["k1_phi", "k2_phi", "k1_theta", "k2_theta", "k1_psi", "k2_psi"]
+
+
+@dataclass
+class RunResult:
+    """The summary (``summary``) and what produced it."""
+
+    summary: dict
+    execution: Execution | None = None
+    log: Path | None = None
+    observers: list[Observer] = field(default_factory=list)
+
+
+def default_log_path(scenario: Scenario, logs_dir: str | Path = "logs") -> Path:
+    return Path(logs_dir) / f"{scenario.name}.mcap"
+
+
+def resolve_system(scenario: Scenario, fmu_dir: str | Path | None = None) -> System:
+    """The scenario's system file, or the project's quadcopter system (built if missing or stale)."""
+    if scenario.system is not None:
+        return load_system(scenario.system)
+    from build_fmu import build
+
+    result = build(fmu_dir)
+    return load_system(result.system)
+
+
+def _read_gains(ex: Execution) -> dict[str, float]:
+    gains = {}
+    for inst, names in (("posture", POSTURE_GAINS), ("attitude", ATTITUDE_GAINS)):
+        try:
+            slot = ex.slot(inst)
+        except KeyError:
+            continue
+        present = [n for n in names if n in slot.instance.variables]
+        gains.update({k: float(v) for k, v in slot.instance.get_values(present).items()})
+    return gains
+
+
+def run_scenario(
+    scenario: Scenario,
+    *,
+    log: str | Path | None = None,
+    record: bool = True,
+    fmu_dir: str | Path | None = None,
+    progress: bool = False,
+    extra_observers: list[Observer] | None = None,
+) -> RunResult:
+    """Co-simulate ``scenario`` and return its summary.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    log : path, optional
+        MCAP file to write (default ``logs/<scenario>.mcap``); ignored when ``record`` is False.
+    record : bool
+        Write the MCAP log.
+    fmu_dir : path, optional
+        Where the project's FMUs are built (default: ``build_fmu.default_out_dir()``).
+    progress : bool
+        Show a progress bar on stderr for runs longer than two seconds.
+    extra_observers : list, optional
+        More observers (they see every sample).
+
+    Raises
+    ------
+    ConfigurationError, FmuError, NonFiniteError, ScenarioError, SystemFileError
+        On bad input or a failed run; the log, if any, is finished and readable first.
+    """
+    system = resolve_system(scenario, fmu_dir)
+    observers: list[Observer] = []
+    metrics = TrackingMetrics()
+    observers.append(metrics)
+    log_path = None
+    recorder = None
+    if record:
+        from .recorder import McapRecorder
+
+        log_path = Path(log) if log is not None else default_log_path(scenario)
+        recorder = McapRecorder(
+            log_path,
+            metadata={
+                "scenario": scenario.name,
+                "parameters": repr(scenario.flat_parameters()),
+                "coupling": scenario.coupling,
+            },
+        )
+        observers.append(recorder)
+    if progress:
+        from .progress import ProgressBar
+
+        observers.append(ProgressBar())
+    observers += list(extra_observers or [])
+    wall0 = time.perf_counter()
+    ex = Execution(
+        system,
+        stop_time=scenario.stop_time,
+        coupling=scenario.coupling,
+        step_sizes=scenario.step_sizes,
+        parameters=scenario.parameters,
+        observers=observers,
+    )
+    try:
+        ex.run()
+        gains = _read_gains(ex)
+    finally:
+        ex.close()
+    wall = time.perf_counter() - wall0
+    stop = ex.stop_time
+    summary = {
+        "scenario": scenario.name,
+        "stop_time": stop,
+        "log": str(log_path) if log_path is not None else None,
+        "coupling": ex.coupling.value,
+        "step_sizes": {s.name: s.step_ns / 1e9 for s in ex.slots},
+        "gains": gains,
+        "metrics": metrics.result(stop),
+        "wall_s": wall,
+        "real_time_factor": stop / wall if wall > 0 else math.inf,
+    }
+    if recorder is not None:
+        summary["log_messages"] = recorder.messages
+    return RunResult(summary=summary, execution=ex, log=log_path, observers=observers)

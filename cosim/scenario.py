@@ -1,0 +1,198 @@
+"""Scenarios: what to run (a system), for how long, at which rates, with which parameters.
+
+A scenario is a TOML file::
+
+    name = "paper"                       # used for the default log name logs/<name>.mcap
+    description = "..."
+    system = "my_system.ssd"             # optional: .ssd or .ssp, relative to this file;
+                                         # default: the project's quadcopter system
+    stop_time = 60.0                     # [s]
+    coupling = "gauss-seidel"            # or "jacobi"
+
+    [step_sizes]                         # [s] per instance, optional
+    plant = 0.001
+
+    [parameters]                         # "instance.variable" = value
+    "posture.mu_x" = 2.0
+
+Built-in scenarios live in ``cosim/scenarios/`` and are named without the extension
+(``paper``). ``--set instance.variable=value`` and ``--stop-time`` override a scenario; a value
+given on the command line is converted to the variable's FMI type when the FMUs are loaded.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+BUILTIN_DIR = Path(__file__).resolve().parent / "scenarios"
+KEYS = {"name", "description", "system", "stop_time", "coupling", "step_sizes", "parameters"}
+COUPLINGS = ("gauss-seidel", "jacobi")
+
+
+class ScenarioError(ValueError):
+    """A scenario or an override is invalid; ``problems`` lists every problem found."""
+
+    def __init__(self, source: str, problems: list[str]):
+        self.source = source
+        self.problems = problems
+        super().__init__(f"{source}: " + "; ".join(problems))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario (see the module docstring for the file format)."""
+
+    name: str
+    description: str = ""
+    system: Path | None = None
+    stop_time: float | None = None
+    coupling: str = "gauss-seidel"
+    step_sizes: dict[str, float] = field(default_factory=dict)
+    parameters: dict[str, dict[str, object]] = field(default_factory=dict)
+    source: Path | None = None
+
+    def flat_parameters(self) -> dict[str, object]:
+        """``{"instance.variable": value}``."""
+        return {f"{i}.{n}": v for i, values in self.parameters.items() for n, v in values.items()}
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in scenarios."""
+    return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
+
+
+def _split_name(key: str, where: str, problems: list[str]) -> tuple[str, str] | None:
+    instance, dot, var = key.partition(".")
+    if not dot or not instance or not var:
+        problems.append(f"{where}: {key!r} must be instance.variable, e.g. posture.mu_x")
+        return None
+    return instance, var
+
+
+def from_dict(data: dict, *, source: str, base: Path | None = None, default_name: str = "scenario") -> Scenario:
+    """Validate a parsed scenario table; every problem is reported at once (ScenarioError)."""
+    problems: list[str] = []
+    for key in data:
+        if key not in KEYS:
+            problems.append(f"unknown key {key!r}; allowed: {', '.join(sorted(KEYS))}")
+    name = data.get("name", default_name)
+    if not isinstance(name, str) or not name or "/" in name:
+        problems.append(f"name = {name!r} must be a non-empty string without '/'")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        problems.append("description must be a string")
+    system = data.get("system")
+    system_path = None
+    if system is not None:
+        if not isinstance(system, str):
+            problems.append("system must be a path (string) to an .ssd or .ssp file")
+        else:
+            system_path = (base / system) if base is not None and not Path(system).is_absolute() else Path(system)
+            if system_path.suffix.lower() not in (".ssd", ".ssp"):
+                problems.append(f"system = {system!r} must be an .ssd or .ssp file")
+            elif not system_path.exists():
+                problems.append(f"system file {system_path} does not exist")
+    stop = data.get("stop_time")
+    if stop is not None and (isinstance(stop, bool) or not isinstance(stop, (int, float)) or not math.isfinite(stop) or stop <= 0):
+        problems.append(f"stop_time = {stop!r} must be a number of seconds > 0")
+    coupling = data.get("coupling", "gauss-seidel")
+    if coupling not in COUPLINGS:
+        problems.append(f"coupling = {coupling!r} must be one of {', '.join(COUPLINGS)}")
+    steps = data.get("step_sizes", {})
+    step_sizes = {}
+    if not isinstance(steps, dict):
+        problems.append("[step_sizes] must be a table of instance = seconds")
+    else:
+        for inst, h in steps.items():
+            if isinstance(h, bool) or not isinstance(h, (int, float)) or not math.isfinite(h) or h <= 0:
+                problems.append(f"step_sizes.{inst} = {h!r} must be a number of seconds > 0")
+            else:
+                step_sizes[inst] = float(h)
+    params = data.get("parameters", {})
+    parameters: dict[str, dict[str, object]] = {}
+    if not isinstance(params, dict):
+        problems.append('[parameters] must be a table of "instance.variable" = value')
+    else:
+        for key, value in params.items():
+            if isinstance(value, dict):
+                # TOML dotted keys without quotes (posture.mu_x = 2) arrive as nested tables
+                for var, v in value.items():
+                    if isinstance(v, (dict, list)):
+                        problems.append(f"parameters.{key}.{var} must be a number, boolean or string")
+                    else:
+                        parameters.setdefault(key, {})[var] = v
+                continue
+            split = _split_name(key, "parameters", problems)
+            if split is None:
+                continue
+            if isinstance(value, list):
+                problems.append(f"parameters.{key} must be a number, boolean or string, not a list")
+                continue
+            parameters.setdefault(split[0], {})[split[1]] = value
+    if problems:
+        raise ScenarioError(source, problems)
+    return Scenario(
+        name=name,
+        description=description,
+        system=system_path,
+        stop_time=float(stop) if stop is not None else None,
+        coupling=coupling,
+        step_sizes=step_sizes,
+        parameters=parameters,
+        source=Path(source) if source and Path(source).exists() else None,
+    )
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A built-in scenario by name, a TOML scenario file, or an .ssd/.ssp system run as it is."""
+    text = str(name_or_path)
+    path = Path(text)
+    if path.suffix.lower() in (".ssd", ".ssp"):
+        if not path.exists():
+            raise ScenarioError(text, [f"no such system file {path}"])
+        return Scenario(name=path.stem, system=path, source=path)
+    if path.suffix.lower() != ".toml":
+        builtin = BUILTIN_DIR / f"{text}.toml"
+        if not builtin.exists():
+            raise ScenarioError(
+                text,
+                [f"not a built-in scenario ({', '.join(builtin_names())}) and not a .toml, .ssd or .ssp file"],
+            )
+        path = builtin
+    if not path.exists():
+        raise ScenarioError(text, [f"no such scenario file {path}"])
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(str(path), [f"not valid TOML: {e}"]) from None
+    return from_dict(data, source=str(path), base=path.parent, default_name=path.stem)
+
+
+def parse_set(items: list[str]) -> dict[str, dict[str, object]]:
+    """``["posture.mu_x=5", ...]`` -> ``{"posture": {"mu_x": "5"}}`` (values stay strings)."""
+    problems: list[str] = []
+    out: dict[str, dict[str, object]] = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        if not eq:
+            problems.append(f"--set {item!r} must be NAME=VALUE, e.g. posture.mu_x=5")
+            continue
+        split = _split_name(key.strip(), "--set", problems)
+        if split is not None:
+            out.setdefault(split[0], {})[split[1]] = value.strip()
+    if problems:
+        raise ScenarioError("command line", problems)
+    return out
+
+
+def with_overrides(scenario: Scenario, *, sets: list[str] | None = None, stop_time: float | None = None) -> Scenario:
+    """The scenario with ``--set`` values and a stop time applied."""
+    params = {k: dict(v) for k, v in scenario.parameters.items()}
+    for inst, values in parse_set(sets or []).items():
+        params.setdefault(inst, {}).update(values)
+    if stop_time is not None and (not math.isfinite(stop_time) or stop_time <= 0):
+        raise ScenarioError("command line", [f"--stop-time {stop_time!r} must be a number of seconds > 0"])
+    return replace(scenario, parameters=params, stop_time=stop_time if stop_time is not None else scenario.stop_time)

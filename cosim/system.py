@@ -1,0 +1,347 @@
+"""System descriptions: SSP's SystemStructure.ssd, read and written, and .ssp archives.
+
+A :class:`System` is what the master runs: components (an FMU and an instance name, a step size,
+parameter values), connections between their variables, and a default experiment. It is read from
+and written to the SSP 1.0 ``SystemStructure.ssd`` form, with each component's step size as an
+Open Simulation Platform ``StepSizeHint`` annotation and the OSP fixed-step algorithm on the
+default experiment, so that libcosim runs the same file (PITFALLS, libcosim).
+
+The master steps components in the order the file lists them (the Gauss-Seidel order).
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import unquote, urlparse
+from xml.etree import ElementTree as ET
+
+SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
+SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+OSP_ANNOTATION = "com.opensimulationplatform"
+FMU_MIME = "application/x-fmu-sharedlibrary"
+
+_NS = {"ssd": SSD_NS, "ssc": SSC_NS, "ssv": SSV_NS, "osp": OSP_NS}
+for _prefix, _uri in _NS.items():
+    ET.register_namespace(_prefix, _uri)
+
+#: Python type of a parameter value -> SSP type element name.
+_SSV_TYPES = {bool: "Boolean", int: "Integer", float: "Real", str: "String"}
+
+
+class SystemFileError(ValueError):
+    """A system description is malformed; ``problems`` lists every problem found."""
+
+    def __init__(self, path: str | Path, problems: list[str]):
+        self.path = str(path)
+        self.problems = problems
+        super().__init__(f"{path}: " + "; ".join(problems))
+
+
+@dataclass(frozen=True)
+class Connector:
+    """A variable of a component that the system file declares."""
+
+    name: str
+    kind: str  # input, output, parameter, calculatedParameter
+    type: str  # Real, Integer, Boolean, String
+
+
+@dataclass
+class Component:
+    """One FMU instance of a system.
+
+    Parameters
+    ----------
+    name : str
+        Instance name (unique in the system).
+    source : Path
+        The FMU file.
+    step_size : float or None
+        Communication step [s]; None: the FMU's default experiment, else the base step.
+    parameters : dict
+        Start values to set before initialization, by variable name.
+    connectors : list of Connector
+        Declared variables (informative; the FMU's modelDescription is authoritative).
+    """
+
+    name: str
+    source: Path
+    step_size: float | None = None
+    parameters: dict[str, float | int | bool | str] = field(default_factory=dict)
+    connectors: list[Connector] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Connection:
+    """A value flowing from an output to an input: (start element, connector) -> (end element, connector)."""
+
+    start_element: str
+    start_connector: str
+    end_element: str
+    end_connector: str
+
+    def __str__(self) -> str:
+        return f"{self.start_element}.{self.start_connector} -> {self.end_element}.{self.end_connector}"
+
+
+@dataclass
+class System:
+    """Components, connections and the default experiment of one co-simulation."""
+
+    name: str
+    components: list[Component]
+    connections: list[Connection]
+    start_time: float = 0.0
+    stop_time: float | None = None
+    base_step: float | None = None
+    path: Path | None = None
+
+    def component(self, name: str) -> Component:
+        """The component called ``name`` (KeyError with the known names otherwise)."""
+        for c in self.components:
+            if c.name == name:
+                return c
+        raise KeyError(f"no component {name!r} in system {self.name!r}; it has {', '.join(self.names)}")
+
+    @property
+    def names(self) -> list[str]:
+        return [c.name for c in self.components]
+
+
+def _q(prefix: str, tag: str) -> str:
+    return f"{{{_NS[prefix]}}}{tag}"
+
+
+def _format_float(v: float) -> str:
+    return repr(float(v))
+
+
+def write_ssd(system: System, path: str | Path, *, source_prefix: str = "") -> Path:
+    """Write ``system`` as SystemStructure.ssd; FMU sources are written as ``source_prefix + name``.
+
+    Returns the path written.
+    """
+    path = Path(path)
+    root = ET.Element(_q("ssd", "SystemStructureDescription"), {"version": "1.0", "name": system.name})
+    sysnode = ET.SubElement(root, _q("ssd", "System"), {"name": system.name})
+    elements = ET.SubElement(sysnode, _q("ssd", "Elements"))
+    for c in system.components:
+        comp = ET.SubElement(
+            elements,
+            _q("ssd", "Component"),
+            {"name": c.name, "source": source_prefix + Path(c.source).name, "type": FMU_MIME},
+        )
+        if c.connectors:
+            conns = ET.SubElement(comp, _q("ssd", "Connectors"))
+            for k in c.connectors:
+                node = ET.SubElement(conns, _q("ssd", "Connector"), {"name": k.name, "kind": k.kind})
+                ET.SubElement(node, _q("ssc", k.type))
+        if c.parameters:
+            bindings = ET.SubElement(comp, _q("ssd", "ParameterBindings"))
+            binding = ET.SubElement(bindings, _q("ssd", "ParameterBinding"))
+            values = ET.SubElement(binding, _q("ssd", "ParameterValues"))
+            pset = ET.SubElement(values, _q("ssv", "ParameterSet"), {"version": "1.0", "name": c.name})
+            params = ET.SubElement(pset, _q("ssv", "Parameters"))
+            for name, value in c.parameters.items():
+                p = ET.SubElement(params, _q("ssv", "Parameter"), {"name": name})
+                tname = _SSV_TYPES[type(value)]
+                text = str(value).lower() if isinstance(value, bool) else (
+                    _format_float(value) if isinstance(value, float) else str(value)
+                )
+                ET.SubElement(p, _q("ssv", tname), {"value": text})
+        if c.step_size is not None:
+            ann = ET.SubElement(comp, _q("ssd", "Annotations"))
+            a = ET.SubElement(ann, _q("ssc", "Annotation"), {"type": OSP_ANNOTATION})
+            ET.SubElement(a, _q("osp", "StepSizeHint"), {"value": _format_float(c.step_size)})
+    connections = ET.SubElement(sysnode, _q("ssd", "Connections"))
+    for k in system.connections:
+        ET.SubElement(
+            connections,
+            _q("ssd", "Connection"),
+            {
+                "startElement": k.start_element,
+                "startConnector": k.start_connector,
+                "endElement": k.end_element,
+                "endConnector": k.end_connector,
+            },
+        )
+    attrs = {"startTime": _format_float(system.start_time)}
+    if system.stop_time is not None:
+        attrs["stopTime"] = _format_float(system.stop_time)
+    exp = ET.SubElement(root, _q("ssd", "DefaultExperiment"), attrs)
+    if system.base_step is not None:
+        ann = ET.SubElement(exp, _q("ssd", "Annotations"))
+        a = ET.SubElement(ann, _q("ssc", "Annotation"), {"type": OSP_ANNOTATION})
+        alg = ET.SubElement(a, _q("osp", "Algorithm"))
+        ET.SubElement(alg, _q("osp", "FixedStepAlgorithm"), {"baseStepSize": _format_float(system.base_step)})
+    ET.indent(root)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ET.ElementTree(root).write(path, encoding="UTF-8", xml_declaration=True)
+    return path
+
+
+def _parse_value(node: ET.Element, where: str, problems: list[str]):
+    tag = node.tag.split("}")[-1]
+    raw = node.get("value")
+    if raw is None:
+        problems.append(f"{where}: ssv:{tag} has no value attribute")
+        return None
+    try:
+        if tag == "Real":
+            return float(raw)
+        if tag in ("Integer", "Enumeration"):
+            return int(raw)
+        if tag == "Boolean":
+            if raw not in ("true", "false", "1", "0"):
+                raise ValueError(raw)
+            return raw in ("true", "1")
+        if tag == "String":
+            return raw
+    except ValueError:
+        problems.append(f"{where}: {raw!r} is not a valid {tag}")
+        return None
+    problems.append(f"{where}: unsupported parameter type ssv:{tag}")
+    return None
+
+
+def _positive_float(raw: str | None, where: str, problems: list[str]) -> float | None:
+    if raw is None:
+        return None
+    try:
+        v = float(raw)
+    except ValueError:
+        problems.append(f"{where}: {raw!r} is not a number")
+        return None
+    if not (math.isfinite(v) and v > 0):
+        problems.append(f"{where}: {raw!r} must be a finite number > 0")
+        return None
+    return v
+
+
+def read_ssd(path: str | Path, *, resources: str | Path | None = None) -> System:
+    """Read a SystemStructure.ssd.
+
+    Parameters
+    ----------
+    path : path
+        The .ssd file.
+    resources : path, optional
+        Folder that FMU sources are relative to (default: the file's folder).
+
+    Raises
+    ------
+    SystemFileError
+        With every problem found (missing FMU files, bad values, unknown elements in connections).
+    """
+    path = Path(path)
+    base = Path(resources) if resources is not None else path.parent
+    try:
+        tree = ET.parse(path)
+    except (ET.ParseError, OSError) as e:
+        raise SystemFileError(path, [f"cannot read the system file: {e}"]) from None
+    root = tree.getroot()
+    problems: list[str] = []
+    if root.tag != _q("ssd", "SystemStructureDescription"):
+        raise SystemFileError(path, [f"root element is {root.tag}, not ssd:SystemStructureDescription"])
+    sysnode = root.find("ssd:System", _NS)
+    if sysnode is None:
+        raise SystemFileError(path, ["no ssd:System element"])
+    components: list[Component] = []
+    for node in sysnode.findall("ssd:Elements/ssd:Component", _NS):
+        name = node.get("name")
+        source = node.get("source")
+        if not name or not source:
+            problems.append(f"line {getattr(node, 'sourceline', '?')}: ssd:Component needs name and source")
+            continue
+        if source.startswith("file:"):
+            source = unquote(urlparse(source).path)
+        fmu = (base / source).resolve()
+        if not fmu.exists():
+            problems.append(f"component {name!r}: FMU file {fmu} does not exist")
+        step = None
+        for hint in node.iterfind("ssd:Annotations/ssc:Annotation/osp:StepSizeHint", _NS):
+            step = _positive_float(hint.get("value"), f"component {name!r} StepSizeHint", problems)
+        params: dict = {}
+        for p in node.iterfind(
+            "ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/ssv:ParameterSet/ssv:Parameters/ssv:Parameter",
+            _NS,
+        ):
+            pname = p.get("name")
+            typed = list(p)
+            if not pname or not typed:
+                problems.append(f"component {name!r}: a parameter without name or value")
+                continue
+            value = _parse_value(typed[0], f"parameter {name}.{pname}", problems)
+            if value is not None:
+                params[pname] = value
+        connectors = []
+        for k in node.iterfind("ssd:Connectors/ssd:Connector", _NS):
+            typed = list(k)
+            ctype = typed[0].tag.split("}")[-1] if typed else "Real"
+            connectors.append(Connector(k.get("name", ""), k.get("kind", ""), ctype))
+        components.append(Component(name=name, source=fmu, step_size=step, parameters=params, connectors=connectors))
+    names = {c.name for c in components}
+    if len(names) != len(components):
+        problems.append("component names are not unique")
+    connections = []
+    for node in sysnode.findall("ssd:Connections/ssd:Connection", _NS):
+        k = Connection(
+            node.get("startElement", ""), node.get("startConnector", ""),
+            node.get("endElement", ""), node.get("endConnector", ""),
+        )
+        for element in (k.start_element, k.end_element):
+            if element not in names:
+                problems.append(f"connection {k}: no component called {element!r}")
+        connections.append(k)
+    start, stop, base_step = 0.0, None, None
+    exp = root.find("ssd:DefaultExperiment", _NS)
+    if exp is not None:
+        try:
+            start = float(exp.get("startTime", "0"))
+        except ValueError:
+            problems.append(f"DefaultExperiment startTime {exp.get('startTime')!r} is not a number")
+        stop = _positive_float(exp.get("stopTime"), "DefaultExperiment stopTime", problems)
+        for alg in exp.iterfind("ssd:Annotations/ssc:Annotation/osp:Algorithm/osp:FixedStepAlgorithm", _NS):
+            base_step = _positive_float(alg.get("baseStepSize"), "FixedStepAlgorithm baseStepSize", problems)
+    if problems:
+        raise SystemFileError(path, problems)
+    return System(
+        name=sysnode.get("name") or root.get("name") or path.stem,
+        components=components,
+        connections=connections,
+        start_time=start,
+        stop_time=stop,
+        base_step=base_step,
+        path=path,
+    )
+
+
+def read_ssp(path: str | Path, *, extract_to: str | Path | None = None) -> System:
+    """Read an .ssp archive: extract it and read its SystemStructure.ssd (sources relative to the root)."""
+    path = Path(path)
+    target = Path(extract_to) if extract_to is not None else Path(tempfile.mkdtemp(prefix="cosim-ssp-"))
+    try:
+        with zipfile.ZipFile(path) as z:
+            z.extractall(target)
+    except (zipfile.BadZipFile, OSError) as e:
+        raise SystemFileError(path, [f"cannot open the SSP archive: {e}"]) from None
+    ssd = target / "SystemStructure.ssd"
+    if not ssd.exists():
+        raise SystemFileError(path, ["the archive has no SystemStructure.ssd at its root"])
+    system = read_ssd(ssd, resources=target)
+    system.path = path
+    return system
+
+
+def load_system(path: str | Path) -> System:
+    """Read a system from an .ssd or .ssp file."""
+    path = Path(path)
+    if path.suffix.lower() == ".ssp":
+        return read_ssp(path)
+    return read_ssd(path)
