@@ -16,6 +16,9 @@ Life cycle of an instance (the order FMI 2.0 requires)::
     {set / get / do_step}*                values move in batches (:class:`Batch`)
     terminate(); free()                   fmi2Terminate, fmi2FreeInstance
 
+Instances are created with loggingOn = true: pythonfmu's binary otherwise drops every log
+message, errors included, and the master needs them to say why an FMU failed.
+
 Libraries are loaded once per process and never unloaded: unloading a pythonfmu binary tears
 down its embedded interpreter state, after which no other pythonfmu FMU instantiates in that
 process (measured: the second ``fmpy.simulate_fmu`` of two pythonfmu FMUs in one process fails).
@@ -170,7 +173,7 @@ class Batch:
 class FmuInstance:
     """One FMI 2.0 co-simulation instance (life cycle in the module docstring)."""
 
-    def __init__(self, library: FmuLibrary, name: str, *, logging_on: bool = False):
+    def __init__(self, library: FmuLibrary, name: str, *, logging_on: bool = True):
         self.library = library
         self.name = name
         self.variables = library.variables

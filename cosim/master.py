@@ -213,7 +213,7 @@ class Execution:
         record_outputs: dict[str, list[str]] | None = None,
         progress_interval: float = 0.1,
         check_finite: bool = True,
-        fmu_logging: bool = False,
+        fmu_logging: bool = True,
     ):
         self.system = system
         self.coupling = Coupling(coupling)
