@@ -1,0 +1,475 @@
+"""Tests for cosim.foxglove: viewer-compatible schemas, message builders, geometry and the layout."""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim import foxglove as fx
+
+LAYOUT_PATH = Path(__file__).resolve().parents[1] / "cosim" / "layouts" / "quadcopter.json"
+
+#: Topics the recorder writes (the logging contract).
+LOG_TOPICS = {
+    "/trajectory/outputs",
+    "/posture/inputs",
+    "/posture/outputs",
+    "/attitude/inputs",
+    "/attitude/outputs",
+    "/plant/inputs",
+    "/plant/outputs",
+    "/tf",
+    "/scene",
+    "/path/flown",
+    "/path/desired",
+    "/log",
+}
+
+#: Topics the shipped layout is meant to reference.
+LAYOUT_EXPECTED = {
+    "/plant/outputs",
+    "/trajectory/outputs",
+    "/posture/outputs",
+    "/attitude/outputs",
+    "/scene",
+    "/path/flown",
+    "/path/desired",
+    "/log",
+}
+
+OUTPUT_FIELDS = {
+    "/plant/outputs": set(
+        "x y z vx vy vz phi theta psi phi_dot theta_dot psi_dot F tau_phi tau_theta tau_psi power energy".split()
+    ),
+    "/trajectory/outputs": {"x_d", "y_d", "z_d", "psi_d", "psi_d1", "psi_d2"}
+    | {f"{a}_d{i}" for a in "xyz" for i in range(1, 5)},
+    "/posture/outputs": set(
+        "F phi_d theta_d psi_d phi_d1 theta_d1 psi_d1 phi_d2 theta_d2 psi_d2 r_x r_y r_z guard t_ss_min "
+        "t_sample".split()
+    ),
+    "/attitude/outputs": set(
+        "w1 w2 w3 w4 tau_phi tau_theta tau_psi saturated k1_phi k2_phi k1_theta k2_theta k1_psi k2_psi".split()
+    ),
+}
+
+T_NS = 12_345_678_901
+
+
+# ------------------------------------------------------------------------------------------------
+# Schemas
+# ------------------------------------------------------------------------------------------------
+
+
+def _walk(schema, path="$"):
+    """Yield (path, subschema) for every subschema."""
+    yield path, schema
+    if isinstance(schema, dict):
+        for name, sub in schema.get("properties", {}).items():
+            yield from _walk(sub, f"{path}.{name}")
+        if "items" in schema:
+            yield from _walk(schema["items"], f"{path}[]")
+
+
+def _all_keys(obj):
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield k
+            yield from _all_keys(v)
+    elif isinstance(obj, list):
+        for v in obj:
+            yield from _all_keys(v)
+
+
+def test_schema_names():
+    assert set(fx.SCHEMAS) == {
+        "foxglove.FrameTransform",
+        "foxglove.SceneUpdate",
+        "foxglove.PosesInFrame",
+        "foxglove.Log",
+    }
+
+
+@pytest.mark.parametrize("name", sorted(fx.SCHEMAS))
+def test_schema_is_viewer_compatible(name):
+    schema = fx.SCHEMAS[name]
+    assert schema["type"] == "object"
+    assert schema.get("title") == name
+    keys = set(_all_keys(schema))
+    for forbidden in ("$ref", "oneOf", "anyOf", "allOf", "$defs", "definitions"):
+        assert forbidden not in keys, forbidden
+    assert "null" not in json.dumps(schema)
+    for path, sub in _walk(schema):
+        assert isinstance(sub, dict), path
+        assert "type" in sub, f"{path} has no type"
+        assert isinstance(sub["type"], str), f"{path}: union type {sub['type']!r}"
+        if sub["type"] == "object":
+            assert sub.get("properties"), f"{path}: object without properties"
+            assert set(sub.get("required", [])) <= set(sub["properties"]), path
+        if sub["type"] == "array":
+            assert "items" in sub, path
+    json.dumps(schema, allow_nan=False)
+
+
+def test_schema_timestamps_and_log_level():
+    for name in ("foxglove.FrameTransform", "foxglove.PosesInFrame", "foxglove.Log"):
+        ts = fx.SCHEMAS[name]["properties"]["timestamp"]
+        assert ts["type"] == "object"
+        assert ts["properties"]["sec"]["type"] == "integer"
+        assert ts["properties"]["nsec"]["type"] == "integer"
+    assert fx.SCHEMAS["foxglove.Log"]["properties"]["level"]["type"] == "integer"
+    entity = fx.SCHEMAS["foxglove.SceneUpdate"]["properties"]["entities"]["items"]
+    assert set(entity["required"]) == {
+        "timestamp",
+        "frame_id",
+        "id",
+        "lifetime",
+        "frame_locked",
+        "metadata",
+        "arrows",
+        "cubes",
+        "spheres",
+        "cylinders",
+        "lines",
+        "triangles",
+        "texts",
+        "models",
+    }
+
+
+# ------------------------------------------------------------------------------------------------
+# Builders validate
+# ------------------------------------------------------------------------------------------------
+
+
+def _messages():
+    return [
+        ("foxglove.FrameTransform", fx.frame_transform(T_NS, 1.0, -2.0, 3.0, 0.1, -0.2, 0.3)),
+        ("foxglove.SceneUpdate", fx.airframe_scene(T_NS, 0.225)),
+        ("foxglove.SceneUpdate", fx.airframe_scene(T_NS, 0.225, [1.0, 2.0, 3.0, 4.0])),
+        (
+            "foxglove.SceneUpdate",
+            fx.airframe_scene(
+                T_NS, 0.225, [1.0, 2.0, 3.0, -4.0], thrust_scale=0.1, desired=(0.1, 0.2, 0.3), actual=(0.0, 0.1, -0.2)
+            ),
+        ),
+        (
+            "foxglove.SceneUpdate",
+            fx.line_scene(
+                T_NS, "desired_path", [(0, 0, 0), (1, 2, 3), (2, 2, 2)], color=(1.0, 0.5, 0.0, 0.8), thickness=0.01
+            ),
+        ),
+        ("foxglove.SceneUpdate", fx.line_scene(0, "empty", [])),
+        ("foxglove.PosesInFrame", fx.path_message(T_NS, [(0.0, 0.0, 0.0), (1.0, 1.0, 1.0)])),
+        ("foxglove.PosesInFrame", fx.path_message(0, [])),
+        ("foxglove.Log", fx.log_message(T_NS, 3, "plant", "hello", file="plant.c", line=42)),
+        ("foxglove.Log", fx.log_message(0, fx.LOG_LEVELS["FATAL"], "master", "boom")),
+    ]
+
+
+@pytest.mark.parametrize("name,msg", _messages())
+def test_messages_validate(name, msg):
+    jsonschema = pytest.importorskip("jsonschema")
+    jsonschema.validate(msg, fx.SCHEMAS[name], cls=jsonschema.Draft7Validator)
+    # Every required field present everywhere (Draft 7 checks it), and the JSON round-trips.
+    assert json.loads(fx.dumps(msg)) == msg
+
+
+@pytest.mark.parametrize("name,msg", _messages())
+def test_messages_have_all_schema_fields(name, msg):
+    """Messages carry every property of the schema (no reliance on defaults)."""
+
+    def check(schema, value, path):
+        if schema["type"] == "object":
+            assert set(value) == set(schema["properties"]), path
+            for k, sub in schema["properties"].items():
+                check(sub, value[k], f"{path}.{k}")
+        elif schema["type"] == "array":
+            for i, item in enumerate(value):
+                check(schema["items"], item, f"{path}[{i}]")
+
+    check(fx.SCHEMAS[name], msg, "$")
+
+
+def test_scene_entities_complete():
+    scene = fx.airframe_scene(T_NS, 0.2, [1, 1, 1, 1], desired=(0, 0, 0), actual=(0, 0, 0))
+    assert scene["deletions"] == []
+    ids = [e["id"] for e in scene["entities"]]
+    assert ids == ["airframe", "desired_attitude"]
+    for e in scene["entities"]:
+        assert e["frame_id"] == "base_link"
+        assert e["frame_locked"] is True
+        assert e["metadata"] == []
+        assert e["lifetime"] == {"sec": 0, "nsec": 0}
+        assert e["timestamp"] == {"sec": 12, "nsec": 345_678_901}
+        for key in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models"):
+            assert isinstance(e[key], list)
+    air = scene["entities"][0]
+    assert len(air["cylinders"]) == 4
+    assert len(air["cubes"]) == 2
+    assert len(air["arrows"]) == 4
+    assert fx.airframe_scene(0, 0.2)["entities"][0]["arrows"] == []
+    assert len(fx.airframe_scene(0, 0.2)["entities"]) == 1
+
+
+def test_airframe_argument_errors():
+    with pytest.raises(ValueError):
+        fx.airframe_scene(0, 0.2, [1.0, 2.0, 3.0])
+    with pytest.raises(ValueError):
+        fx.airframe_scene(0, 0.2, desired=(0.1, 0.0, 0.0))
+
+
+def test_line_scene():
+    pts = [(0.0, 0.0, 0.0), (1.0, 2.0, 3.0)]
+    msg = fx.line_scene(T_NS, "p", pts, color=(0.1, 0.2, 0.3, 0.4), thickness=0.05, frame_id="world")
+    (entity,) = msg["entities"]
+    assert entity["id"] == "p" and entity["frame_id"] == "world"
+    (line,) = entity["lines"]
+    assert line["type"] == 0
+    assert line["thickness"] == 0.05
+    assert [(p["x"], p["y"], p["z"]) for p in line["points"]] == pts
+    assert line["color"] == {"r": 0.1, "g": 0.2, "b": 0.3, "a": 0.4}
+
+
+def test_path_message():
+    msg = fx.path_message(T_NS, [(1, 2, 3), (4, 5, 6)])
+    assert msg["frame_id"] == "world"
+    assert [p["position"] for p in msg["poses"]] == [{"x": 1.0, "y": 2.0, "z": 3.0}, {"x": 4.0, "y": 5.0, "z": 6.0}]
+    assert all(p["orientation"] == {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0} for p in msg["poses"])
+
+
+def test_log_message():
+    msg = fx.log_message(T_NS, 2, "posture", "text")
+    assert msg == {
+        "timestamp": {"sec": 12, "nsec": 345_678_901},
+        "level": 2,
+        "message": "text",
+        "name": "posture",
+        "file": "",
+        "line": 0,
+    }
+    with pytest.raises(ValueError):
+        fx.log_message(0, 6, "x", "y")
+
+
+def test_frame_transform():
+    msg = fx.frame_transform(T_NS, 1.0, 2.0, 3.0, 0.0, 0.0, 0.0)
+    assert msg["timestamp"] == {"sec": 12, "nsec": 345_678_901}
+    assert msg["parent_frame_id"] == "world" and msg["child_frame_id"] == "base_link"
+    assert msg["translation"] == {"x": 1.0, "y": 2.0, "z": 3.0}
+    assert msg["rotation"] == {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+    msg = fx.frame_transform(0, 0, 0, 0, 0.1, 0.2, 0.3, parent="map", child="body")
+    q = fx.quaternion_from_euler(0.1, 0.2, 0.3)
+    assert (msg["parent_frame_id"], msg["child_frame_id"]) == ("map", "body")
+    assert [msg["rotation"][k] for k in "xyzw"] == list(q)
+
+
+def test_timestamp():
+    assert fx.timestamp(0) == {"sec": 0, "nsec": 0}
+    assert fx.timestamp(999_999_999) == {"sec": 0, "nsec": 999_999_999}
+    assert fx.timestamp(1_000_000_000) == {"sec": 1, "nsec": 0}
+    assert fx.timestamp(np.int64(2_500_000_000)) == {"sec": 2, "nsec": 500_000_000}
+    assert type(fx.timestamp(np.int64(5))["sec"]) is int
+    with pytest.raises(ValueError):
+        fx.timestamp(-1)
+    with pytest.raises(TypeError):
+        fx.timestamp(1.5)
+
+
+def test_dumps():
+    assert fx.dumps({"a": 1, "b": [1.5, "x"]}) == b'{"a":1,"b":[1.5,"x"]}'
+    for bad in (math.nan, math.inf, -math.inf):
+        with pytest.raises(ValueError):
+            fx.dumps({"v": bad})
+    with pytest.raises(ValueError):
+        fx.dumps(fx.frame_transform(0, math.nan, 0, 0, 0, 0, 0))
+
+
+# ------------------------------------------------------------------------------------------------
+# Geometry
+# ------------------------------------------------------------------------------------------------
+
+
+def _rx(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _ry(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def _rz(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def _matrix(q):
+    x, y, z, w = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _qdict(d):
+    return (d["x"], d["y"], d["z"], d["w"])
+
+
+def test_quaternion_matches_paper_matrix():
+    rng = random.Random(1234)
+    for _ in range(500):
+        phi, theta, psi = (rng.uniform(-math.pi, math.pi) for _ in range(3))
+        q = fx.quaternion_from_euler(phi, theta, psi)
+        assert abs(sum(c * c for c in q) - 1.0) < 1e-12
+        expected = _rx(phi) @ _ry(theta) @ _rz(psi)
+        np.testing.assert_allclose(_matrix(q), expected, rtol=0, atol=1e-12)
+
+
+def test_quaternion_multiply_composes_rotations():
+    rng = random.Random(7)
+    for _ in range(100):
+        a = fx.quaternion_from_euler(*(rng.uniform(-3, 3) for _ in range(3)))
+        b = fx.quaternion_from_euler(*(rng.uniform(-3, 3) for _ in range(3)))
+        np.testing.assert_allclose(_matrix(fx.quaternion_multiply(a, b)), _matrix(a) @ _matrix(b), atol=1e-12)
+        np.testing.assert_allclose(_matrix(fx.quaternion_conjugate(a)), _matrix(a).T, atol=1e-12)
+
+
+def _arrow_direction(arrow):
+    return _matrix(_qdict(arrow["pose"]["orientation"])) @ np.array([1.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("scale", [0.05, 0.1])
+def test_thrust_arrows(scale):
+    arm = 0.225
+    thrusts = [1.0, 2.5, 4.0, 0.0]
+    scene = fx.airframe_scene(0, arm, thrusts, thrust_scale=scale)
+    arrows = scene["entities"][0]["arrows"]
+    rotors = fx.rotor_positions(arm)
+    assert len(arrows) == 4
+    for arrow, f, (rx, ry, _) in zip(arrows, thrusts, rotors, strict=True):
+        assert arrow["shaft_length"] + arrow["head_length"] == pytest.approx(scale * f, abs=1e-15)
+        assert arrow["shaft_length"] >= 0 and arrow["head_length"] >= 0
+        np.testing.assert_allclose(_arrow_direction(arrow), [0.0, 0.0, 1.0], atol=1e-12)
+        pos = arrow["pose"]["position"]
+        assert (pos["x"], pos["y"]) == pytest.approx((rx, ry))
+        assert pos["z"] >= 0.0
+
+
+def test_negative_thrust_arrow_points_down():
+    arrows = fx.airframe_scene(0, 0.2, [-2.0, 0.0, 0.0, 0.0], thrust_scale=0.05)["entities"][0]["arrows"]
+    assert arrows[0]["shaft_length"] + arrows[0]["head_length"] == pytest.approx(0.1)
+    np.testing.assert_allclose(_arrow_direction(arrows[0]), [0.0, 0.0, -1.0], atol=1e-12)
+
+
+def test_rotor_positions_give_paper_torques():
+    arm = 0.3
+    rng = random.Random(3)
+    discs = fx.airframe_scene(0, arm)["entities"][0]["cylinders"]
+    positions = [np.array([c["pose"]["position"][k] for k in "xyz"]) for c in discs]
+    for p, r in zip(positions, fx.rotor_positions(arm), strict=True):
+        assert (p[0], p[1]) == pytest.approx(r[:2])
+        assert math.hypot(p[0], p[1]) == pytest.approx(arm)
+    for _ in range(50):
+        f = [rng.uniform(0.0, 10.0) for _ in range(4)]
+        tau = sum(np.cross(p, [0.0, 0.0, fi]) for p, fi in zip(positions, f, strict=True))
+        assert tau[0] == pytest.approx(arm * (f[1] - f[0]), abs=1e-12)
+        assert tau[1] == pytest.approx(arm * (f[3] - f[2]), abs=1e-12)
+        assert tau[2] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_desired_attitude_orientation_in_world():
+    rng = random.Random(11)
+    for _ in range(50):
+        actual = tuple(rng.uniform(-1, 1) for _ in range(3))
+        desired = tuple(rng.uniform(-1, 1) for _ in range(3))
+        scene = fx.airframe_scene(0, 0.2, desired=desired, actual=actual)
+        entity = scene["entities"][1]
+        assert entity["id"] == "desired_attitude"
+        assert entity["frame_id"] == "base_link"
+        r_actual = _matrix(fx.quaternion_from_euler(*actual))
+        r_desired = _rx(desired[0]) @ _ry(desired[1]) @ _rz(desired[2])
+        triad = entity["arrows"]
+        assert len(triad) == 3
+        for arrow, axis in zip(triad, np.eye(3), strict=True):
+            # body-frame direction, mapped to the world by the actual attitude
+            np.testing.assert_allclose(r_actual @ _arrow_direction(arrow), r_desired @ axis, atol=1e-12)
+            assert arrow["color"]["a"] < 1.0
+
+
+# ------------------------------------------------------------------------------------------------
+# Layout
+# ------------------------------------------------------------------------------------------------
+
+
+def _layout():
+    return json.loads(LAYOUT_PATH.read_text())
+
+
+def test_layout_structure():
+    layout = _layout()
+    assert set(layout) == {"configById", "globalVariables", "userNodes", "playbackConfig", "layout"}
+    cfg = layout["configById"]
+    three_d = [k for k in cfg if k.startswith("3D!")]
+    assert three_d == ["3D!quadcopter"]
+    panel = cfg["3D!quadcopter"]
+    assert panel["followTf"] == "base_link"
+    for topic in ("/scene", "/path/flown", "/path/desired"):
+        assert panel["topics"][topic]["visible"] is True
+    assert any(k.startswith("RosOut!") and v["topicToRender"] == "/log" for k, v in cfg.items())
+    for key, value in cfg.items():
+        if key.startswith("Plot!"):
+            assert value["paths"]
+            for p in value["paths"]:
+                assert set(p) >= {"value", "enabled", "timestampMethod"}
+                assert p["enabled"] is True and p["timestampMethod"] == "receiveTime"
+
+    # every panel in the mosaic tree is configured and vice versa
+    def leaves(node):
+        if isinstance(node, str):
+            return [node]
+        return leaves(node["first"]) + leaves(node["second"])
+
+    assert sorted(leaves(layout["layout"])) == sorted(cfg)
+
+
+def test_layout_topics_of_shipped_layout():
+    topics = fx.layout_topics(_layout())
+    assert topics == LAYOUT_EXPECTED
+    assert topics <= LOG_TOPICS
+
+
+def test_layout_plot_fields_exist():
+    for config in _layout()["configById"].values():
+        for p in config.get("paths", []):
+            topic, _, field = p["value"].partition(".")
+            assert field in OUTPUT_FIELDS[topic], p["value"]
+
+
+def test_layout_topics_parsing():
+    layout = {
+        "configById": {
+            "Plot!a": {
+                "paths": [
+                    {"value": "/a.b.c"},
+                    {"value": '"/quoted.topic".x'},
+                    {"value": "/arr[0].v"},
+                    {"value": "/f{id==1}.v"},
+                    {"value": "1.5"},
+                    {"value": ""},
+                ]
+            },
+            "3D!b": {"topics": {"/t1": {"visible": True}}},
+            "RosOut!c": {"topicToRender": "/rosout"},
+            "RawMessages!d": {"topicPath": "/raw.field"},
+        }
+    }
+    assert fx.layout_topics(layout) == {"/a", "/quoted.topic", "/arr", "/f", "/t1", "/rosout", "/raw"}
