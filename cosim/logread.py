@@ -1,0 +1,407 @@
+"""Read the numeric time series of a co-simulation run back out of its MCAP log.
+
+The recorder writes one JSON message per communication point of every FMU instance on the
+channels ``/<instance>/outputs`` and ``/<instance>/inputs``; each message is a flat JSON object
+of numbers named like the FMU variables, and its ``log_time`` is the simulation time in integer
+nanoseconds from the start of the run. This module turns such channels into arrays:
+
+>>> logs = read_topics("logs/paper.mcap", ["/plant/outputs"])  # doctest: +SKIP
+>>> plant = logs["/plant/outputs"]  # doctest: +SKIP
+>>> plant.t[:3], plant["z"][:3]  # doctest: +SKIP
+
+Finished logs are read through their index (summary section). An unfinished log, left by a run
+that crashed or was killed, has no summary and has lost its last, open chunk; it is read by
+streaming through the file, which returns every complete chunk.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import re
+import struct
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from typing import IO, Any
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, McapRecord, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap.summary import Summary
+
+try:  # zstandard is what the recorder compresses with; a truncated chunk fails inside it
+    from zstandard import ZstdError as _ZstdError
+except ImportError:  # pragma: no cover - mcap itself then refuses zstd chunks
+    _ZstdError = McapError
+
+__all__ = ["Series", "read_topics", "summary_info"]
+
+#: The 8 bytes every MCAP file starts and (when finished) ends with.
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+#: Topics read when ``topics=None``: the per-instance numeric channels.
+IO_TOPIC = re.compile(r"^/[^/]+/(outputs|inputs)$")
+
+#: Messages decoded per ``json.loads`` call; bounds the memory taken by decoded dicts.
+_DECODE_BATCH = 20_000
+
+# What a damaged or truncated MCAP raises from inside the mcap package.
+_READ_ERRORS = (
+    McapError,
+    struct.error,
+    EOFError,
+    ValueError,
+    KeyError,
+    IndexError,
+    UnicodeDecodeError,
+    _ZstdError,
+)
+
+
+@dataclass(frozen=True, eq=False)
+class Series:
+    """The messages of one channel as arrays, one element per message.
+
+    Parameters
+    ----------
+    t : numpy.ndarray
+        Simulation time of each message in seconds (float64), from its ``log_time`` in
+        nanoseconds divided by 1e9, in ascending order.
+    fields : dict of str to numpy.ndarray
+        One float64 array per JSON field, each of the same length as `t`. A field missing from
+        some messages is NaN there.
+
+    Examples
+    --------
+    >>> s = Series(np.array([0.0, 0.01]), {"x": np.array([1.0, 2.0])})
+    >>> s["x"]
+    array([1., 2.])
+    >>> len(s), "x" in s
+    (2, True)
+    """
+
+    t: np.ndarray
+    fields: dict[str, np.ndarray]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        """Return the array of field `name`; raise KeyError naming the known fields if absent."""
+        try:
+            return self.fields[name]
+        except KeyError:
+            known = ", ".join(self.fields) or "none"
+            raise KeyError(f"no field {name!r} in this series (fields: {known})") from None
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.fields
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+def read_topics(path: str | os.PathLike[str], topics: Iterable[str] | str | None = None) -> dict[str, Series]:
+    """Read numeric JSON channels of an MCAP log into arrays.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The MCAP file, finished or not.
+    topics : iterable of str, str or None, optional
+        Topics to read. None (the default) reads every channel named ``/<instance>/outputs`` or
+        ``/<instance>/inputs`` and silently skips those that are not JSON objects of numbers.
+        Requested topics that are not in the file are left out of the result.
+
+    Returns
+    -------
+    dict of str to Series
+        One entry per topic read, in the order of `topics` (or of the file's channels). A topic
+        whose channel exists but has no message gives an empty series whose fields are the
+        numeric properties of its JSON schema.
+
+    Raises
+    ------
+    ValueError
+        If the file is not MCAP, or if an explicitly requested topic is not JSON
+        (``message_encoding`` other than ``"json"``) or its messages are not flat objects of
+        numbers; the message names the topic.
+    FileNotFoundError
+        If `path` does not exist.
+
+    Notes
+    -----
+    For each topic the raw message bytes are collected and decoded in one
+    ``json.loads(b"[" + b",".join(chunks) + b"]")`` call (in batches of 20 000 messages), which is
+    several times faster than decoding message by message. JSON ``true``/``false`` become 1.0 and
+    0.0. Messages are put in ``log_time`` order per topic (a stable sort, only if needed).
+    """
+    explicit: list[str] | None
+    if topics is None:
+        explicit = None
+    elif isinstance(topics, str):
+        explicit = [topics]
+    else:
+        explicit = list(dict.fromkeys(topics))
+
+    with open(path, "rb") as f:
+        _check_magic(f, path)
+        channels, raw = _collect(f, explicit)
+
+    order = explicit if explicit is not None else [t for t in channels if IO_TOPIC.match(t)]
+    result: dict[str, Series] = {}
+    for topic in order:
+        if topic not in channels:
+            continue
+        channel, schema = channels[topic]
+        times, chunks = raw.pop(topic, ([], []))  # free each topic's bytes once decoded
+        try:
+            if channel.message_encoding != "json":
+                raise ValueError(f"topic {topic!r} has message encoding {channel.message_encoding!r}, not 'json'")
+            result[topic] = _to_series(topic, times, chunks, schema)
+        except ValueError:
+            if explicit is not None:
+                raise
+        del times, chunks
+    return result
+
+
+def summary_info(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Describe an MCAP log: completeness, topics, message counts and time range.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The MCAP file, finished or not.
+
+    Returns
+    -------
+    dict
+        ``complete`` (bool): the file ends with a summary that the indexed reader reads.
+        ``topics`` (dict of str to int): message count per topic, every channel included.
+        ``start_ns``, ``end_ns`` (int or None): first and last ``log_time`` in nanoseconds, None
+        without messages. ``schemas`` (dict of str to str): schema name per topic, ``""`` for a
+        channel without schema. For an unfinished file the counts are those of the complete
+        chunks, found by streaming through the file.
+
+    Raises
+    ------
+    ValueError
+        If the file is not MCAP.
+    """
+    with open(path, "rb") as f:
+        _check_magic(f, path)
+        summary = _indexed_summary(f)
+        if summary is not None and summary.statistics is not None:
+            stats = summary.statistics
+            channels = {c.topic: (c, summary.schemas.get(c.schema_id)) for c in summary.channels.values()}
+            topics = dict.fromkeys(channels, 0)
+            for channel_id, count in stats.channel_message_counts.items():
+                topics[summary.channels[channel_id].topic] += count
+            start_ns = end_ns = None
+            if stats.message_count > 0:
+                start_ns, end_ns = stats.message_start_time, stats.message_end_time
+        else:
+            channels, topics, start_ns, end_ns = _count_streaming(f)
+    return {
+        "complete": summary is not None,
+        "topics": topics,
+        "start_ns": start_ns,
+        "end_ns": end_ns,
+        "schemas": {t: (s.name if s is not None else "") for t, (_, s) in channels.items()},
+    }
+
+
+def _check_magic(f: IO[bytes], path: str | os.PathLike[str]) -> None:
+    """Raise ValueError unless `f` starts with the MCAP magic; leave it at offset 0."""
+    head = f.read(len(MCAP_MAGIC))
+    f.seek(0)
+    if head != MCAP_MAGIC:
+        raise ValueError(f"{os.fspath(path)}: not an MCAP file (it does not start with the MCAP magic bytes)")
+
+
+def _indexed_summary(f: IO[bytes]) -> Summary | None:
+    """Return the file's summary, or None if it has none or it cannot be read.
+
+    An unfinished file has no footer; the seeking reader would then parse whatever bytes sit
+    where the footer should be, so the closing magic is checked first.
+    """
+    size = f.seek(0, io.SEEK_END)
+    summary = None
+    if size >= 2 * len(MCAP_MAGIC):
+        f.seek(size - len(MCAP_MAGIC))
+        if f.read(len(MCAP_MAGIC)) == MCAP_MAGIC:
+            f.seek(0)
+            try:
+                summary = make_reader(f).get_summary()
+            except _READ_ERRORS:
+                summary = None
+    f.seek(0)
+    return summary
+
+
+def _stream(f: IO[bytes]) -> Iterator[McapRecord]:
+    """Yield the records of `f` in file order, stopping quietly at a truncated tail.
+
+    The records inside a chunk are yielded only once the whole chunk has been read and
+    decompressed, so a chunk cut by a crash contributes nothing rather than garbage.
+    """
+    f.seek(0)
+    records = StreamReader(f).records
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            return
+        except _READ_ERRORS:
+            return
+        yield record
+
+
+def _count_streaming(
+    f: IO[bytes],
+) -> tuple[dict[str, tuple[Channel, Schema | None]], dict[str, int], int | None, int | None]:
+    """Channels, message count per topic and log_time range of `f`, by streaming through it."""
+    schemas: dict[int, Schema] = {}
+    by_id: dict[int, Channel] = {}
+    channels: dict[str, tuple[Channel, Schema | None]] = {}
+    counts: dict[int, int] = {}
+    start_ns: int | None = None
+    end_ns: int | None = None
+    for record in _stream(f):
+        if isinstance(record, Message):
+            counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
+            t = record.log_time
+            if start_ns is None or t < start_ns:
+                start_ns = t
+            if end_ns is None or t > end_ns:
+                end_ns = t
+        elif isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            by_id[record.id] = record
+            channels.setdefault(record.topic, (record, schemas.get(record.schema_id)))
+    topics = dict.fromkeys(channels, 0)
+    for channel_id, count in counts.items():
+        if channel_id in by_id:
+            topics[by_id[channel_id].topic] += count
+    return channels, topics, start_ns, end_ns
+
+
+_Raw = dict[str, tuple[list[int], list[bytes]]]
+
+
+def _collect(f: IO[bytes], explicit: list[str] | None) -> tuple[dict[str, tuple[Channel, Schema | None]], _Raw]:
+    """Gather channels and raw message bytes, through the index if possible, else by streaming."""
+    summary = _indexed_summary(f)
+    if summary is not None:
+        channels = {c.topic: (c, summary.schemas.get(c.schema_id)) for c in summary.channels.values()}
+        wanted = [t for t in channels if _is_wanted(channels[t][0], explicit)]
+        raw: _Raw = {t: ([], []) for t in wanted}
+        try:
+            if wanted:
+                reader = make_reader(f)
+                for _, channel, message in reader.iter_messages(topics=wanted, log_time_order=False):
+                    entry = raw[channel.topic]
+                    entry[0].append(message.log_time)
+                    entry[1].append(message.data)
+            return channels, raw
+        except _READ_ERRORS:
+            pass  # a damaged index or chunk: read what streaming can
+
+    schemas: dict[int, Schema] = {}
+    channels = {}
+    targets: dict[int, tuple[list[int], list[bytes]]] = {}
+    raw = {}
+    for record in _stream(f):
+        if isinstance(record, Message):
+            entry = targets.get(record.channel_id)
+            if entry is not None:
+                entry[0].append(record.log_time)
+                entry[1].append(record.data)
+        elif isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            channels.setdefault(record.topic, (record, schemas.get(record.schema_id)))
+            if _is_wanted(record, explicit):
+                targets[record.id] = raw.setdefault(record.topic, ([], []))
+    return channels, raw
+
+
+def _is_wanted(channel: Channel, explicit: list[str] | None) -> bool:
+    if explicit is not None:
+        return channel.topic in explicit
+    return bool(IO_TOPIC.match(channel.topic)) and channel.message_encoding == "json"
+
+
+def _to_series(topic: str, times: list[int], chunks: list[bytes], schema: Schema | None) -> Series:
+    """Decode one topic's raw JSON messages into a Series; ValueError naming `topic` if not flat."""
+    n = len(chunks)
+    if n == 0:
+        return _frozen(np.empty(0), {k: np.empty(0) for k in _schema_fields(schema)})
+
+    parts: dict[str, list[np.ndarray]] = {}
+    done = 0  # messages decoded so far
+    for start in range(0, n, _DECODE_BATCH):
+        try:
+            decoded = json.loads(b"[" + b",".join(chunks[start : start + _DECODE_BATCH]) + b"]")
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"topic {topic!r}: a message is not valid JSON ({exc})") from None
+        batch = dict(_batch_columns(topic, decoded))
+        for name in batch:
+            if name not in parts:  # first seen in this batch: NaN in the earlier ones
+                parts[name] = [np.full(done, np.nan)]
+        for name, column in parts.items():
+            column.append(batch[name] if name in batch else np.full(len(decoded), np.nan))
+        done += len(decoded)
+        del decoded, batch
+
+    fields = {name: np.concatenate(p) for name, p in parts.items()}
+    t_ns = np.asarray(times, dtype=np.int64)
+    if n > 1 and np.any(t_ns[1:] < t_ns[:-1]):
+        order = np.argsort(t_ns, kind="stable")
+        t_ns = t_ns[order]
+        fields = {k: v[order] for k, v in fields.items()}
+    return _frozen(t_ns / 1e9, fields)
+
+
+def _batch_columns(topic: str, decoded: list[Any]) -> Iterator[tuple[str, np.ndarray]]:
+    """Yield (field, float64 array) for one decoded batch; ValueError if not flat numbers."""
+    for m in decoded:
+        if type(m) is not dict:
+            raise ValueError(f"topic {topic!r}: a message is not a JSON object")
+    keys = decoded[0].keys()
+    if all(m.keys() == keys for m in decoded):
+        columns = ((name, [m[name] for m in decoded]) for name in list(keys))
+    else:
+        nan = float("nan")
+        names = dict.fromkeys(k for m in decoded for k in m)
+        columns = ((name, [m.get(name, nan) for m in decoded]) for name in names)
+    for name, values in columns:
+        arr = np.asarray(values)
+        # numpy infers the type: numbers give b/i/u/f; strings, null, lists, objects do not.
+        if arr.ndim != 1 or arr.dtype.kind not in "biuf":
+            raise ValueError(
+                f"topic {topic!r}: field {name!r} is not a number in every message "
+                "(expected a flat JSON object of numbers)"
+            )
+        yield name, arr.astype(np.float64, copy=False)
+
+
+def _schema_fields(schema: Schema | None) -> list[str]:
+    """Numeric property names of a JSON schema, [] when unknown."""
+    if schema is None or schema.encoding != "jsonschema":
+        return []
+    try:
+        props = json.loads(schema.data).get("properties", {})
+    except (ValueError, AttributeError):
+        return []
+    return [k for k, v in props.items() if isinstance(v, dict) and v.get("type") in ("number", "integer", "boolean")]
+
+
+def _frozen(t: np.ndarray, fields: dict[str, np.ndarray]) -> Series:
+    t = np.ascontiguousarray(t, dtype=np.float64)
+    t.flags.writeable = False
+    for arr in fields.values():
+        arr.flags.writeable = False
+    return Series(t=t, fields=fields)
