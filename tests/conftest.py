@@ -1,0 +1,30 @@
+"""Shared fixtures: the project's FMUs built once per test session into a temporary folder."""
+
+from __future__ import annotations
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def fmu_dir(tmp_path_factory):
+    """A folder with the four FMUs and quadcopter.ssd, freshly built from fmu_src/."""
+    from build_fmu import build
+
+    out = tmp_path_factory.mktemp("fmus")
+    result = build(out, force=True)
+    assert result.rebuilt
+    return out
+
+
+@pytest.fixture(scope="session")
+def paper_run(fmu_dir, tmp_path_factory):
+    """The paper scenario, 60 s at default rates, recorded: (summary, log path, samples)."""
+    from cosim.run import run_scenario
+    from cosim.scenario import load_scenario
+
+    from .helpers import SampleCollector
+
+    log = tmp_path_factory.mktemp("logs") / "paper.mcap"
+    collector = SampleCollector()
+    result = run_scenario(load_scenario("paper"), log=log, fmu_dir=fmu_dir, extra_observers=[collector])
+    return result.summary, log, collector

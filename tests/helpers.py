@@ -1,0 +1,46 @@
+"""Test helpers (not fixtures)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cosim.master import Observer
+
+
+class SampleCollector(Observer):
+    """Keeps every sample: ``data[instance] = (t_ns array, inputs 2-D, outputs 2-D)``."""
+
+    def __init__(self, instances=None):
+        self.instances = instances
+        self._raw = {}
+        self.names = {}
+
+    def start(self, ex):
+        for s in ex.slots:
+            if self.instances is None or s.name in self.instances:
+                self._raw[s.index] = (s.name, [], [], [])
+                self.names[s.name] = (list(s.input_names), list(s.output_names))
+
+    def sample(self, ex, slot, t_ns):
+        rec = self._raw.get(slot.index)
+        if rec is not None:
+            rec[1].append(t_ns)
+            rec[2].append(slot.inputs.copy())
+            rec[3].append(slot.outputs.copy())
+
+    def series(self, instance, name):
+        """(t [s], values) of one input or output of an instance."""
+        for rec in self._raw.values():
+            if rec[0] == instance:
+                ins, outs = self.names[instance]
+                t = np.array(rec[1]) / 1e9
+                if name in outs:
+                    return t, np.array(rec[3])[:, outs.index(name)]
+                return t, np.array(rec[2])[:, ins.index(name)]
+        raise KeyError(instance)
+
+    def count(self, instance):
+        for rec in self._raw.values():
+            if rec[0] == instance:
+                return len(rec[1])
+        raise KeyError(instance)
