@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -171,13 +172,33 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def run_cli(argv: list[str] | None = None) -> int:
+    """Run one command; return its exit code (for calling the CLI in-process)."""
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except KeyboardInterrupt:
         _err("interrupted")
         return 130
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``cosim`` script: run, then exit with the command's exit code.
+
+    A process that loaded a pythonfmu binary can abort at interpreter exit ("corrupted
+    double-linked list", exit 134 / -6: the binary's finalizer runs after Python's), which would
+    turn a success or a clean failure into a crash (PITFALLS, pythonfmu 9). Everything the
+    command writes is closed before it returns, so once an FMU was loaded the process leaves
+    with ``os._exit`` after flushing its streams, skipping the finalizers.
+    """
+    code = run_cli(argv)
+    from .fmi import FmuLibrary
+
+    if FmuLibrary.loaded():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -27,7 +27,9 @@ process (measured: the second ``fmpy.simulate_fmu`` of two pythonfmu FMUs in one
 from __future__ import annotations
 
 import ctypes
+import itertools
 import threading
+import weakref
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +48,23 @@ STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 LOG_LINES = 50
 
 _C_TYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean": ctypes.c_int}
+
+
+# fmpy's native logger proxy (which formats the variadic message) keeps one global target, the
+# last one registered: so every instance registers the same dispatcher, and messages are routed
+# to their instance by the componentEnvironment pointer, which is the instance's id here.
+_LOG_TARGETS: dict[int, "weakref.ref[FmuInstance]"] = {}
+_NEXT_ENV = itertools.count(1)
+
+
+def _dispatch_log(env, instance_name, status, category, message):
+    ref = _LOG_TARGETS.get(env or 0)
+    inst = ref() if ref is not None else None
+    if inst is not None:
+        inst._on_log(status, category, message)
+
+
+_DISPATCH = fmi2CallbackLoggerTYPE(_dispatch_log)
 
 
 class FmuError(RuntimeError):
@@ -129,6 +148,11 @@ class FmuLibrary:
                 lib = cls._cache[key] = cls(path)
             return lib
 
+    @classmethod
+    def loaded(cls) -> bool:
+        """Whether this process has loaded any FMU library."""
+        return bool(cls._cache)
+
     def new_slave(self, instance_name: str) -> FMU2Slave:
         # One fmpy object per instance (fmpy stores the component on it); the shared object is
         # loaded by the dynamic linker once per path and stays loaded (see the module docstring).
@@ -181,13 +205,17 @@ class FmuInstance:
         self.time: float | None = None
         self._terminated = False
         self._freed = False
+        self.fatal = False
         self._slave = library.new_slave(name)
         f = self._slave._functions
         self._do_step = f["fmi2DoStep"]
         self._get = {"Real": f["fmi2GetReal"], "Integer": f["fmi2GetInteger"], "Boolean": f["fmi2GetBoolean"]}
         self._set = {"Real": f["fmi2SetReal"], "Integer": f["fmi2SetInteger"], "Boolean": f["fmi2SetBoolean"]}
+        self._env = next(_NEXT_ENV)
+        _LOG_TARGETS[self._env] = weakref.ref(self)
         self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._on_log)
+        self._callbacks.logger = _DISPATCH
+        self._callbacks.componentEnvironment = self._env
         from fmpy import calloc, free
 
         self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
@@ -212,7 +240,7 @@ class FmuInstance:
 
     # -- logging ------------------------------------------------------------------------------
 
-    def _on_log(self, env, instance_name, status, category, message):
+    def _on_log(self, status, category, message):
         text = message.decode("utf-8", "replace") if message else ""
         label = STATUS[status] if 0 <= status < len(STATUS) else str(status)
         self.log.append(f"[{label}] {text}")
@@ -222,6 +250,8 @@ class FmuInstance:
     def _check(self, status: int, call: str) -> None:
         """The one place where an FMI status becomes an exception."""
         if status > 1:
+            if status == 4:
+                self.fatal = True  # FMI 2.0: no further call to this FMU, not even freeInstance
             label = STATUS[status] if status < len(STATUS) else str(status)
             raise FmuError(self.name, call, label, self.time, list(self.log))
 
@@ -252,7 +282,7 @@ class FmuInstance:
         self.time = t + h
 
     def terminate(self) -> None:
-        if not self._terminated and not self._freed:
+        if not self._terminated and not self._freed and not self.fatal:
             self._terminated = True
             self._call("fmi2Terminate")
 
@@ -260,7 +290,9 @@ class FmuInstance:
         """fmi2FreeInstance (the library stays loaded)."""
         if not self._freed:
             self._freed = True
-            self._slave.fmi2FreeInstance(self._component)
+            if not self.fatal:
+                self._slave.fmi2FreeInstance(self._component)
+            _LOG_TARGETS.pop(self._env, None)
 
     # -- values -------------------------------------------------------------------------------
 

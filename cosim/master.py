@@ -129,13 +129,14 @@ def coerce(value: object, fmi_type: str) -> object:
 class Observer:
     """Watches an execution; override what you need. Called by the master, never the reverse.
 
-    Call order: ``start`` once after initialization; ``sample`` at every communication point of
+    Call order: ``start`` once before initialization (instances and variables are known, values
+    are not yet); ``sample`` at every communication point of
     every instance (only for observers that override it); ``advanced`` every ``progress_interval``
     of simulated time; ``finish`` exactly once, also when the run fails (``error`` set).
     """
 
     def start(self, ex: "Execution") -> None:
-        """The execution is initialized; instances and their variables are known."""
+        """The run is about to initialize; instances and their variables are known."""
 
     def sample(self, ex: "Execution", slot: "Slot", t_ns: int) -> None:
         """``slot.inputs`` / ``slot.outputs`` hold the values of the instance at ``t_ns``."""
@@ -183,7 +184,7 @@ class Execution:
     system : System
         What to run.
     stop_time : float, optional
-        [s]; default: the system's default experiment.
+        Absolute stop time [s] (like FMI's stopTime); default: the system's default experiment.
     coupling : Coupling or str
         ``gauss-seidel`` (default) or ``jacobi``.
     step_sizes : dict, optional
@@ -242,7 +243,9 @@ class Execution:
 
         # Load FMUs and instantiate (instances are freed by close() whatever happens next).
         self.start_ns = seconds_to_ns(system.start_time, "start time")
-        self.stop_ns = self.start_ns + seconds_to_ns(float(stop), "stop time")
+        self.stop_ns = seconds_to_ns(float(stop), "stop time")  # absolute, as FMI's stopTime
+        if self.stop_ns <= self.start_ns:
+            raise ConfigurationError([f"stop time {stop!r} s must be after the start time {system.start_time!r} s"])
         libraries = {}
         for c in system.components:
             try:
@@ -482,8 +485,6 @@ class Execution:
 
     def run(self) -> None:
         """Initialize if needed, then step to the stop time; observers see every sample."""
-        if not self._initialized:
-            self.initialize()
         samplers = [o for o in self.observers if type(o).sample is not Observer.sample]
         progress = [o for o in self.observers if type(o).advanced is not Observer.advanced]
         error = None
@@ -492,6 +493,8 @@ class Execution:
             for o in self.observers:
                 o.start(self)
                 started.append(o)
+            if not self._initialized:
+                self.initialize()
             if self.coupling is Coupling.GAUSS_SEIDEL:
                 self._run_gauss_seidel(samplers, progress)
             else:
@@ -533,6 +536,11 @@ class Execution:
         pull, get = self._pull, self._get
         for n, t_ns in self._ticks(progress):
             t = t_ns / NS
+            # outputs of this instant: a state-like instance publishes what its last step
+            # reached only now, at its own communication point (zero-order hold in between)
+            for s in others:
+                if n % s.decimation == 0:
+                    get(s)
             for s in order:
                 if n % s.decimation == 0:
                     pull(s)
@@ -546,9 +554,9 @@ class Execution:
                         o.sample(self, s, t_ns)
                     s.instance.do_step(t, s.step_ns / NS)
                     s.steps += 1
-                    if not s.feedthrough:
-                        get(s)
         # final communication point: outputs at the stop time, no step
+        for s in others:
+            get(s)
         for s in order:
             pull(s)
             get(s)

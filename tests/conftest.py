@@ -28,3 +28,26 @@ def paper_run(fmu_dir, tmp_path_factory):
     collector = SampleCollector()
     result = run_scenario(load_scenario("paper"), log=log, fmu_dir=fmu_dir, extra_observers=[collector])
     return result.summary, log, collector
+
+
+# A process that loaded a pythonfmu binary can abort at interpreter exit (PITFALLS, pythonfmu 9):
+# the binary's finalizer runs after Python's own. The test session's verdict must not depend on
+# that, so once the summary is printed the session leaves with its real exit status.
+_exit_status = {}
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _exit_status["code"] = int(exitstatus)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    from cosim.fmi import FmuLibrary
+
+    if FmuLibrary.loaded() and "code" in _exit_status and not hasattr(config, "workerinput"):
+        import os
+        import sys
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_exit_status["code"])

@@ -1,0 +1,103 @@
+"""The ``cosim`` command line as a user runs it (subprocesses)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+COSIM = [sys.executable, "-c", "import sys; from cosim.cli import main; sys.exit(main())"]
+
+
+def cosim(*args, cwd=None, fmu_dir=None):
+    env = dict(os.environ)
+    if fmu_dir is not None:
+        env["COSIM_FMU_DIR"] = str(fmu_dir)
+    return subprocess.run([*COSIM, *map(str, args)], capture_output=True, text=True, cwd=cwd, env=env, timeout=600)
+
+
+def test_build_writes_four_validated_fmus_and_the_system(tmp_path):
+    out = tmp_path / "fmus"
+    r = cosim("build", "--out", out)
+    assert r.returncode == 0, r.stderr
+    names = sorted(p.name for p in out.glob("*.fmu"))
+    assert names == ["AttitudeController.fmu", "PostureController.fmu", "QuadcopterPlant.fmu", "Trajectory.fmu"]
+    assert (out / "quadcopter.ssd").exists()
+    assert r.stdout.count("no problems") == 4
+    again = cosim("build", "--out", out)
+    assert again.returncode == 0 and "up to date" in again.stdout
+
+
+def test_run_json_summary_has_the_contract_keys(tmp_path, fmu_dir):
+    log = tmp_path / "short.mcap"
+    r = cosim("run", "paper", "--stop-time", "2", "--json", "--out", log, fmu_dir=fmu_dir)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    for key in ("scenario", "stop_time", "log", "gains", "metrics", "wall_s", "real_time_factor"):
+        assert key in s
+    assert s["scenario"] == "paper" and s["stop_time"] == 2.0 and s["log"] == str(log)
+    for key in ("k1_x", "k2_x", "k1_y", "k2_y", "k1_z", "k2_z", "t_ss_x", "zeta_x", "k1_phi", "k2_phi",
+                "k1_theta", "k2_theta", "k1_psi", "k2_psi"):
+        assert key in s["gains"]
+    for key in ("final_position_error_m", "rms_position_error_m", "max_tilt_rad", "energy_J"):
+        assert key in s["metrics"]
+    assert log.exists()
+    figures = sorted(Path(p).name for p in s["figures"])
+    assert figures == ["fig3_path.png", "fig4_states.png", "fig5_errors.png", "fig6_inputs.png"]
+
+
+def test_set_overrides_reach_the_fmus(tmp_path, fmu_dir):
+    r = cosim("run", "paper", "--stop-time", "0.5", "--json", "--no-log", "--set", "posture.mu_x=8",
+              "--set", "attitude.rho=0.5", fmu_dir=fmu_dir)
+    assert r.returncode == 0, r.stderr
+    g = json.loads(r.stdout)["gains"]
+    assert g["k1_x"] == pytest.approx(1 / 8**0.5, abs=1e-9)
+    assert g["k1_y"] == pytest.approx(2**-0.5, abs=1e-9)  # mu_x alone means mu_x alone
+    t_ss = min(10 / g[f"k2_{a}"] for a in "xyz")
+    assert g["k2_phi"] == pytest.approx(10 / (0.5 * t_ss), rel=1e-12)
+
+
+def test_the_default_log_goes_to_logs(tmp_path, fmu_dir):
+    r = cosim("run", "paper", "--stop-time", "0.2", "--no-plot", cwd=tmp_path, fmu_dir=fmu_dir)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "logs" / "paper.mcap").exists()
+    assert "final_position_error_m" in r.stdout
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["run", "nosuch"], ["nosuch", "paper"]),
+        (["run", "paper", "--set", "posture.mu_q=3"], ["posture.mu_q", "mu_x"]),
+        (["run", "paper", "--set", "rotor.mu_x=3"], ["rotor", "posture"]),
+        (["run", "paper", "--set", "posture.mu_x=abc"], ["posture.mu_x", "Real"]),
+        (["run", "paper", "--set", "mu_x"], ["NAME=VALUE"]),
+        (["run", "paper", "--stop-time", "-1"], ["stop-time", "> 0"]),
+    ],
+)
+def test_bad_input_gets_a_message_and_exit_code_2(tmp_path, fmu_dir, args, words):
+    r = cosim(*args, "--no-log", cwd=tmp_path, fmu_dir=fmu_dir)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr
+    for w in words:
+        assert w in r.stderr, (w, r.stderr)
+
+
+def test_an_invalid_design_fails_with_the_fmus_message(tmp_path, fmu_dir):
+    log = tmp_path / "bad.mcap"
+    r = cosim("run", "paper", "--set", "posture.mu_z=-1", "--out", log, fmu_dir=fmu_dir)
+    assert r.returncode == 1
+    assert "mu_z = -1.0 must be finite and > 0" in r.stderr
+    assert "posture" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_plot_from_a_log(tmp_path, fmu_dir):
+    log = tmp_path / "p.mcap"
+    assert cosim("run", "paper", "--stop-time", "1", "--out", log, "--no-plot", fmu_dir=fmu_dir).returncode == 0
+    r = cosim("plot", log, "--out", tmp_path / "figs")
+    assert r.returncode == 0, r.stderr
+    assert len(list((tmp_path / "figs").glob("*.png"))) == 4
