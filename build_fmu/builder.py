@@ -8,7 +8,8 @@
    ``quadfmu`` (identical copies in every FMU, PITFALLS 4); the slaves write units and a complete
    ModelStructure themselves (:meth:`quadfmu.QuadSlave.to_xml`, PITFALLS 1);
 3. validate each FMU with fmpy's validator and fail on any problem;
-4. write ``quadcopter.ssd`` beside the FMUs.
+4. write ``quadcopter.ssd`` beside the FMUs, and ``quadcopter.ssp`` (the same system as an SSP
+   archive with the FMUs under ``resources/``).
 
 Builds go to a temporary folder and are moved into place, under a file lock, so that parallel
 callers (sweep workers) never see a half-written FMU.
@@ -37,6 +38,7 @@ SLAVES = {
 }
 BUNDLED_PACKAGES = ("quadmodel", "quadfmu")
 SYSTEM_FILE = "quadcopter.ssd"
+ARCHIVE_FILE = "quadcopter.ssp"
 STAMP_FILE = "build-stamp.json"
 
 
@@ -118,7 +120,7 @@ def _is_current(out_dir: Path, digest: str) -> bool:
         recorded = json.loads(stamp.read_text())
     except (OSError, ValueError):
         return False
-    files = [out_dir / f"{m}.fmu" for m in SLAVES] + [out_dir / SYSTEM_FILE]
+    files = [out_dir / f"{m}.fmu" for m in SLAVES] + [out_dir / SYSTEM_FILE, out_dir / ARCHIVE_FILE]
     return recorded.get("source_hash") == digest and all(f.exists() for f in files)
 
 
@@ -159,8 +161,25 @@ def build(out_dir: str | Path | None = None, *, force: bool = False) -> BuildRes
         from cosim.system import write_ssd
 
         write_ssd(quadcopter.system(out_dir), system_path)
+        _write_ssp(out_dir / ARCHIVE_FILE, fmus)
         (out_dir / STAMP_FILE).write_text(json.dumps({"source_hash": digest, "fmus": sorted(SLAVES)}, indent=2))
     return BuildResult(out_dir, fmus, system_path, True, digest)
+
+
+def _write_ssp(path: Path, fmus: dict[str, Path]) -> None:
+    """The system as an SSP archive: SystemStructure.ssd at the root, the FMUs under resources/."""
+    import zipfile
+
+    from cosim.system import write_ssd
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ssd = write_ssd(quadcopter.system(path.parent), Path(tmp) / "SystemStructure.ssd", source_prefix="resources/")
+        partial = path.with_suffix(".ssp.partial")
+        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
+            z.write(ssd, "SystemStructure.ssd")
+            for fmu in fmus.values():
+                z.write(fmu, f"resources/{fmu.name}")
+        os.replace(partial, path)
 
 
 def clean(out_dir: str | Path) -> None:
@@ -168,7 +187,7 @@ def clean(out_dir: str | Path) -> None:
     out_dir = Path(out_dir)
     for m in SLAVES:
         (out_dir / f"{m}.fmu").unlink(missing_ok=True)
-    for name in (SYSTEM_FILE, STAMP_FILE, ".build.lock"):
+    for name in (SYSTEM_FILE, ARCHIVE_FILE, STAMP_FILE, ".build.lock"):
         (out_dir / name).unlink(missing_ok=True)
     if out_dir.exists() and not any(out_dir.iterdir()):
         shutil.rmtree(out_dir)

@@ -52,6 +52,7 @@ def cmd_build(args) -> int:
     for model, path in result.fmus.items():
         print(f"  {path.name:<26} {path.stat().st_size / 1e3:8.0f} kB  validated by fmpy: no problems")
     print(f"  {result.system.name:<26} system description (SSP, OSP step-size hints)")
+    print(f"  {result.system.with_suffix('.ssp').name:<26} the same system as an SSP archive with the FMUs")
     return 0
 
 
@@ -93,8 +94,10 @@ def cmd_run(args) -> int:
             _err(f"{e.source}: {p}")
         return EXIT_USAGE
     log = None if args.no_log else Path(args.out) if args.out else default_log_path(scenario)
-    if log is not None and log.exists() and not args.force:
-        _err(f"{log} exists; use --force to overwrite it or --out to write elsewhere")
+    if args.out and log.exists() and not args.force:
+        # a file the user named is never overwritten silently; the default logs/<name>.mcap is
+        # the project's own output and is replaced by the next run of the same scenario
+        _err(f"{log} exists; use --force to overwrite it, or another --out")
         return EXIT_USAGE
     try:
         result = run_scenario(scenario, log=log, record=log is not None, fmu_dir=args.fmu_dir,
@@ -154,7 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="co-simulate a scenario and record it to MCAP")
     r.add_argument("scenario", metavar="SCENARIO", help="built-in name (paper), a .toml scenario, or an .ssd/.ssp system")
-    r.add_argument("--out", metavar="FILE.mcap", help="log file (default: logs/<scenario>.mcap)")
+    r.add_argument("--out", metavar="FILE.mcap",
+                   help="log file, never overwritten without --force (default: logs/<scenario>.mcap, replaced)")
     r.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
                    help="override a parameter, e.g. --set posture.mu_x=5 (repeatable)")
     r.add_argument("--stop-time", type=float, metavar="S", help="simulated seconds")

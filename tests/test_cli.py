@@ -101,3 +101,48 @@ def test_plot_from_a_log(tmp_path, fmu_dir):
     r = cosim("plot", log, "--out", tmp_path / "figs")
     assert r.returncode == 0, r.stderr
     assert len(list((tmp_path / "figs").glob("*.png"))) == 4
+
+
+def test_an_existing_log_named_by_the_user_is_not_overwritten(tmp_path, fmu_dir):
+    log = tmp_path / "mine.mcap"
+    log.write_bytes(b"precious")
+    r = cosim("run", "paper", "--stop-time", "0.1", "--out", log, "--no-plot", fmu_dir=fmu_dir)
+    assert r.returncode == 2 and "--force" in r.stderr
+    assert log.read_bytes() == b"precious"
+    r = cosim("run", "paper", "--stop-time", "0.1", "--out", log, "--no-plot", "--force", fmu_dir=fmu_dir)
+    assert r.returncode == 0 and log.read_bytes()[:8] == b"\x89MCAP0\r\n"
+
+
+def test_a_system_file_runs_as_a_scenario(tmp_path, fmu_dir):
+    """Any .ssd runs on the master: stop time from its DefaultExperiment, every output logged."""
+    import xml.etree.ElementTree as ET
+
+    ssd = fmu_dir / "quadcopter.ssd"
+    tree = ET.parse(ssd)
+    ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription"}
+    exp = tree.getroot().find("ssd:DefaultExperiment", ns)
+    exp.set("stopTime", "0.5")
+    for comp in tree.getroot().iter("{%s}Component" % ns["ssd"]):
+        comp.set("source", str(fmu_dir / comp.get("source")))
+    short = tmp_path / "short.ssd"
+    tree.write(short, xml_declaration=True, encoding="UTF-8")
+    log = tmp_path / "short.mcap"
+    r = cosim("run", short, "--json", "--out", log, "--no-plot")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["scenario"] == "short" and s["stop_time"] == 0.5
+    from cosim.logread import summary_info
+
+    counts = summary_info(log)["topics"]
+    assert counts["/plant/outputs"] == 501 and counts["/posture/outputs"] == 51
+
+
+def test_the_ssp_archive_runs_and_matches_the_ssd(tmp_path, fmu_dir):
+    ssp = fmu_dir / "quadcopter.ssp"
+    assert ssp.exists()
+    runs = {}
+    for src in (ssp, fmu_dir / "quadcopter.ssd"):
+        r = cosim("run", src, "--stop-time", "1", "--json", "--no-log")
+        assert r.returncode == 0, r.stderr
+        runs[src.suffix] = json.loads(r.stdout)["metrics"]
+    assert runs[".ssp"] == runs[".ssd"]
