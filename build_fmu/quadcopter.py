@@ -37,11 +37,16 @@ PAPER_PARAMETERS = {
 }
 
 
+def _measured(name: str) -> str:
+    """The controllers see the plant's measured outputs (x_m, ...: equal to the state without noise)."""
+    return name if name.startswith("airframe_") else f"{name}_m"
+
+
 def connections() -> list[Connection]:
     """Every connection of the closed loop."""
     out = [Connection("trajectory", n, "posture", n.replace("psi_d", "psi_ref")) for n in REFERENCE]
-    out += [Connection("plant", n, "posture", n) for n in PLANT_TO_POSTURE]
-    out += [Connection("plant", n, "attitude", n) for n in PLANT_TO_ATTITUDE]
+    out += [Connection("plant", _measured(n), "posture", n) for n in PLANT_TO_POSTURE]
+    out += [Connection("plant", _measured(n), "attitude", n) for n in PLANT_TO_ATTITUDE]
     out += [Connection("posture", n, "attitude", n) for n in POSTURE_TO_ATTITUDE]
     out.append(Connection("posture", "t_ss_min", "attitude", "t_ss_outer"))
     out += [Connection("attitude", n, "plant", n) for n in ROTORS]

@@ -3,7 +3,10 @@
 The metrics are named as in the summary of ``cosim run --json`` (**contract**). They need a
 vehicle instance (outputs x, y, z, phi, theta, psi) and a reference instance (outputs x_d, y_d,
 z_d); the position error is taken at each communication point of the reference, where both are
-values of the same instant. Energy is the vehicle's ``energy`` output at the stop time.
+values of the same instant. Energy is the vehicle's ``energy`` output (rotor shaft energy) at the
+stop time; the flight time divides the preset's usable battery energy by the mean electrical power
+(shaft power over the preset's motor and ESC efficiency); the figure of merit is the ideal induced
+energy over the shaft energy, a plausibility check (0.4-0.7 for real rotors).
 """
 
 from __future__ import annotations
@@ -33,7 +36,13 @@ class TrackingMetrics(Observer):
         self._v, self._r = v, r
         self._vi = [v.output_names.index(n) for n in ("x", "y", "z", "phi", "theta")]
         self._ri = [r.output_names.index(n) for n in need_r]
-        self._energy = v.output_names.index("energy") if "energy" in v.output_names else None
+        idx = lambda n: v.output_names.index(n) if n in v.output_names else None  # noqa: E731
+        self._energy = idx("energy")
+        self._energy_induced = idx("energy_induced")
+        self._usable = idx("airframe_usable_energy")
+        self._efficiency = idx("airframe_efficiency")
+        self._saturation = idx("saturation_count")
+        self._extra = {}
         c = names.get(self.commands_name)
         self._c = c
         self._wi = [c.output_names.index(n) for n in ("w1", "w2", "w3", "w4")] if c and "w1" in c.output_names else None
@@ -75,6 +84,10 @@ class TrackingMetrics(Observer):
             self.max_theta = max(self.max_theta, abs(theta))
             if self._energy is not None:
                 self.energy = float(vo[self._energy])
+            for key, j in (("energy_induced", self._energy_induced), ("usable", self._usable),
+                           ("efficiency", self._efficiency), ("rotor_saturations", self._saturation)):
+                if j is not None:
+                    self._extra[key] = float(vo[j])
         elif slot is self._c and self._wi is not None:
             co = slot.outputs
             self.max_w = max(self.max_w, max(co[i] for i in self._wi))
@@ -98,7 +111,18 @@ class TrackingMetrics(Observer):
                 out[f"position_error_at_{sec}s_m"] = float(e)
         if self._energy is not None:
             out["energy_J"] = float(self.energy)
-            out["mean_power_W"] = float(self.energy / stop_time) if stop_time > 0 else math.nan
+            mean = float(self.energy / stop_time) if stop_time > 0 else math.nan
+            out["mean_power_W"] = mean
+            x = self._extra
+            if "usable" in x and "efficiency" in x and mean > 0:
+                # electrical power = shaft power / (motor and ESC efficiency)
+                out["mean_electrical_power_W"] = mean / x["efficiency"]
+                out["flight_time_min"] = x["usable"] / (mean / x["efficiency"]) / 60.0
+            if "energy_induced" in x and self.energy > 0:
+                out["induced_energy_J"] = x["energy_induced"]
+                out["figure_of_merit"] = x["energy_induced"] / self.energy
+            if "rotor_saturations" in x:
+                out["rotor_saturations"] = int(x["rotor_saturations"])
         if self._wi is not None:
             out["max_rotor_speed_rad_s"] = float(self.max_w)
             out["saturated_steps"] = int(self.saturations)

@@ -3,9 +3,11 @@
 import math
 
 from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Status
 
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
-from quadmodel.dynamics import STATE_NAMES, STATE_UNITS, mix, rk4_step, shaft_power
+from quadmodel.dynamics import STATE_NAMES, STATE_UNITS, mix, rk4_step, rk4_step_extended, shaft_power
+from quadmodel.environment import SensorNoise, Wind, induced_power
 from quadmodel.params import DEFAULT_PRESET, DESCRIPTIONS, PRESETS, UNITS, get_preset
 
 _STATE_TEXT = {
@@ -15,7 +17,8 @@ _STATE_TEXT = {
     "phi_dot": "roll rate d(phi)/dt", "theta_dot": "pitch rate d(theta)/dt", "psi_dot": "yaw rate d(psi)/dt",
 }
 _INITIAL = {"x0": 0.0, "y0": 0.0, "z0": 0.0, "phi0": 0.0, "theta0": 0.0, "psi0": math.pi / 4}
-_OVERRIDES = ("m", "Jxx", "Jyy", "Jzz", "l", "k", "b")
+_OVERRIDES = ("m", "Jxx", "Jyy", "Jzz", "l", "k", "b", "w_max", "rotor_radius", "battery_capacity",
+              "battery_voltage", "battery_usable", "efficiency")
 _APPLIED = (
     ("F", "N", "total thrust applied over the last step (10)-(11)"),
     ("tau_phi", "N.m", "roll torque applied over the last step"),
@@ -23,7 +26,26 @@ _APPLIED = (
     ("tau_psi", "N.m", "yaw torque applied over the last step"),
     ("power", "W", "rotor shaft power over the last step, sum b w_i^3"),
 )
-AIRFRAME_OUTPUTS = ("m", "g", "Jxx", "Jyy", "Jzz", "l", "k", "b")
+AIRFRAME_OUTPUTS = ("m", "g", "Jxx", "Jyy", "Jzz", "l", "k", "b", "w_max", "rotor_radius", "usable_energy",
+                    "efficiency")
+BODY_MODELS = ("paper", "rigid")
+#: Options beyond the paper: name -> (start, unit, description); all off by default.
+FIDELITY = {
+    "motor_tau": (0.0, "s", "first-order motor time constant (0: rotor speeds follow the commands at once)"),
+    "rotor_limits": (False, "", "saturate rotor speed commands to [w_min, w_max of the preset]"),
+    "w_min": (0.0, "rad/s", "minimum rotor speed when rotor_limits is on"),
+    "drag": (0.0, "N.s/m", "linear aerodynamic drag coefficient on the airspeed"),
+    "wind_speed": (0.0, "m/s", "constant horizontal wind speed"),
+    "wind_direction": (0.0, "rad", "direction the wind blows towards, from the earth x axis"),
+    "gust_intensity": (0.0, "m/s", "standard deviation of the turbulent gusts per earth axis (Dryden-like)"),
+    "gust_length": (8.0, "m", "turbulence scale length L of the gusts (correlation time L / V)"),
+    "noise_position": (0.0, "m", "standard deviation of the position measurement noise"),
+    "noise_velocity": (0.0, "m/s", "standard deviation of the velocity measurement noise"),
+    "noise_angle": (0.0, "rad", "standard deviation of the Euler-angle measurement noise"),
+    "noise_rate": (0.0, "rad/s", "standard deviation of the Euler-rate measurement noise"),
+    "seed": (0, "", "seed of the random generator for gusts and noise (runs are reproducible)"),
+}
+MAX_SATURATION_MESSAGES = 20
 HOVER_F450 = PRESETS["f450"].hover_speed
 
 
@@ -52,6 +74,11 @@ class QuadcopterPlant(Fmi2Slave):
             unit = "m" if name[0] in "xyz" else "rad"
             self.declare(name, value, "parameter", unit=unit, description=f"initial {_STATE_TEXT[name[:-1]]}")
         self.declare("substeps", 1, "parameter", description="RK4 sub-steps per communication step, >= 1")
+        self.declare("body", "paper", "parameter",
+                     description="attitude dynamics: 'paper' (6) as printed, or 'rigid' (Euler's equations "
+                                 "with the gyroscopic term and Euler rates consistent with (2))")
+        for name, (start, unit, text) in FIDELITY.items():
+            self.declare(name, start, "parameter", unit=unit, description=text)
         for i in range(1, 5):
             self.declare(f"w{i}", HOVER_F450, "input", unit="rad/s",
                          description=f"rotor {i} speed, held over the step (start: hover of the f450 preset)")
@@ -61,11 +88,36 @@ class QuadcopterPlant(Fmi2Slave):
             self.declare(name, 0.0, "output", unit=unit, description=text, depends_on=[])
         self.declare("energy", 0.0, "output", unit="J", description="rotor shaft energy since the start",
                      depends_on=[])
+        for i in range(1, 5):
+            self.declare(f"f{i}", 0.0, "output", unit="N", description=f"rotor {i} thrust k w{i}^2", depends_on=[])
+        for i in range(1, 5):
+            self.declare(f"P{i}", 0.0, "output", unit="W", description=f"rotor {i} shaft power b w{i}^3", depends_on=[])
+        for i in range(1, 5):
+            self.declare(f"w{i}_act", 0.0, "output", unit="rad/s",
+                         description=f"rotor {i} actual speed (after limits and motor lag)", depends_on=[])
+        self.declare("induced_power", 0.0, "output", unit="W",
+                     description="ideal induced power of the four rotors (momentum theory)", depends_on=[])
+        self.declare("energy_induced", 0.0, "output", unit="J", description="ideal induced energy since the start",
+                     depends_on=[])
+        self.declare("saturation_count", 0.0, "output", variability="discrete",
+                     description="rotor speed commands clamped by the rotor limits so far", depends_on=[])
+        for axis in "xyz":
+            self.declare(f"wind_{axis}", 0.0, "output", unit="m/s", description=f"wind velocity, earth {axis}",
+                         depends_on=[])
+        for name, unit in zip(STATE_NAMES, STATE_UNITS):
+            self.declare(f"{name}_m", 0.0, "output", unit=unit,
+                         description=f"measured {_STATE_TEXT[name]} (with sensor noise; what controllers see)",
+                         depends_on=[])
+        units = {**UNITS, "usable_energy": "J"}
+        texts = {**DESCRIPTIONS, "usable_energy": "usable battery energy (capacity x voltage x usable fraction)"}
         for name in AIRFRAME_OUTPUTS:
-            self.declare(f"airframe_{name}", 0.0, "output", variability="discrete", unit=UNITS[name],
-                         description=f"{DESCRIPTIONS[name]} in use (for the controllers)", depends_on=[])
+            self.declare(f"airframe_{name}", 0.0, "output", variability="discrete", unit=units[name],
+                         description=f"{texts[name]} in use", depends_on=[])
         self._state = [0.0] * 12
         self._airframe = get_preset(DEFAULT_PRESET)
+        self._noise = SensorNoise(0.0, 0.0, 0.0, 0.0, None)
+        self._wind = None
+        self._ideal = True
 
     def prepare(self):
         problems = []
@@ -86,33 +138,111 @@ class QuadcopterPlant(Fmi2Slave):
                 problems.append(f"{name} = {getattr(self, name)!r} must be finite")
         if self.substeps < 1:
             problems.append(f"substeps = {self.substeps!r} must be an integer >= 1")
+        if self.body not in BODY_MODELS:
+            problems.append(f"body = {self.body!r} must be one of {', '.join(BODY_MODELS)}")
+        for name, (start, unit, _) in FIDELITY.items():
+            v = getattr(self, name)
+            if isinstance(start, bool) or name == "seed":
+                continue
+            lo_ok = v > 0.0 if name == "gust_length" else v >= 0.0
+            if name == "wind_direction":
+                lo_ok = True
+            if not (math.isfinite(v) and lo_ok):
+                problems.append(f"{name} = {v!r} {unit} must be finite and " + ("> 0" if name == "gust_length" else ">= 0"))
+        if self.seed < 0:
+            problems.append(f"seed = {self.seed!r} must be >= 0")
         if problems:
             return problems
-        self._airframe = base.with_overrides(**overrides)
+        try:
+            self._airframe = base.with_overrides(**overrides)
+        except ValueError as e:
+            return [str(e)]
+        if self.rotor_limits and not self.w_min < self._airframe.w_max:
+            return [f"w_min = {self.w_min!r} rad/s must be below w_max = {self._airframe.w_max!r} rad/s"]
+        import numpy as np
+
+        wind_rng, noise_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(2))
+        self._wind = None
+        if self.wind_speed > 0.0 or self.gust_intensity > 0.0:
+            self._wind = Wind(self.wind_speed, self.wind_direction, self.gust_intensity, self.gust_length, wind_rng)
+        self._noise = SensorNoise(self.noise_position, self.noise_velocity, self.noise_angle, self.noise_rate,
+                                  noise_rng)
+        self._ideal = self.body == "paper" and self.motor_tau == 0.0 and self.drag == 0.0 and self._wind is None
+        self._saturation_messages = 0
+        self.saturation_count = 0.0
         for name in AIRFRAME_OUTPUTS:
             setattr(self, f"airframe_{name}", getattr(self._airframe, name))
         self._state = [self.x0, self.y0, self.z0, 0.0, 0.0, 0.0, self.phi0, self.theta0, self.psi0, 0.0, 0.0, 0.0]
-        self.energy = 0.0
+        if self.motor_tau > 0.0:  # rotors start at the commanded (start) speeds
+            self._state += [self.w1, self.w2, self.w3, self.w4]
+        self.energy = self.energy_induced = 0.0
         self._publish()
         return []
 
     def _publish(self):
         d = self.__dict__
-        for name, value in zip(STATE_NAMES, self._state):
+        state = self._state
+        for name, value in zip(STATE_NAMES, state):
             d[name] = value
+        for name, value in zip(STATE_NAMES, self._noise.measure(state[:12])):
+            d[name + "_m"] = value
+
+    def _limit(self, w, t):
+        lo, hi = self.w_min, self._airframe.w_max
+        out = [min(max(v, lo), hi) for v in w]
+        clamped = sum(1 for a, b in zip(w, out) if a != b)
+        if clamped:
+            if self._saturation_messages < MAX_SATURATION_MESSAGES:
+                self._saturation_messages += 1
+                more = "" if self._saturation_messages < MAX_SATURATION_MESSAGES else " (further saturation not logged)"
+                cmd = ", ".join(f"{v:.1f}" for v in w)
+                self.log(f"rotor limits: commands [{cmd}] rad/s clamped to [{lo:g}, {hi:.1f}] at t = {t:.4f} s{more}",
+                         Fmi2Status.warning)
+            self.saturation_count += clamped
+        return out
+
+    def _rotors(self, w, af):
+        k, b = af.k, af.b
+        return [k * v * v for v in w], [b * abs(v) ** 3 for v in w]
 
     def step(self, t, h):
         af = self._airframe
-        w1, w2, w3, w4 = self.w1, self.w2, self.w3, self.w4
-        F, tp, tt, ty = mix(w1, w2, w3, w4, af.l, af.k, af.b)
+        w = [self.w1, self.w2, self.w3, self.w4]
+        if self.rotor_limits:
+            w = self._limit(w, t)
         n = self.substeps
         hs = h / n
         s = self._state
-        for _ in range(n):
-            s = rk4_step(s, F, tp, tt, ty, af, hs)
+        if self._ideal:
+            w1, w2, w3, w4 = w
+            F, tp, tt, ty = mix(w1, w2, w3, w4, af.l, af.k, af.b)
+            for _ in range(n):
+                s = rk4_step(s, F, tp, tt, ty, af, hs)
+            p = shaft_power(w1, w2, w3, w4, af.b)
+            self.energy += p * h
+            w_act = w
+            f, P = self._rotors(w_act, af)
+        else:
+            wind = self._wind.step(h) if self._wind is not None else (0.0, 0.0, 0.0)
+            self.wind_x, self.wind_y, self.wind_z = wind
+            lag = self.motor_tau > 0.0
+            p0 = shaft_power(*s[12:16], af.b) if lag else None
+            options = dict(rigid=self.body == "rigid", drag=self.drag, wind=wind, motor_tau=self.motor_tau)
+            for _ in range(n):
+                s = rk4_step_extended(s, w, af, hs, **options)
+            w_act = s[12:16] if lag else w
+            F, tp, tt, ty = mix(*w_act, af.l, af.k, af.b)
+            f, P = self._rotors(w_act, af)
+            p = sum(P)
+            self.energy += 0.5 * (p0 + p) * h if lag else p * h  # trapezoid while the speeds move
         self._state = s
         self._publish()
-        p = shaft_power(w1, w2, w3, w4, af.b)
         self.F, self.tau_phi, self.tau_theta, self.tau_psi, self.power = F, tp, tt, ty, p
-        self.energy += p * h
+        self.f1, self.f2, self.f3, self.f4 = f
+        self.P1, self.P2, self.P3, self.P4 = P
+        self.w1_act, self.w2_act, self.w3_act, self.w4_act = w_act
+        r = af.rotor_radius
+        pi_ = sum(induced_power(x, r) for x in f)
+        self.induced_power = pi_
+        self.energy_induced += pi_ * h
         return True

@@ -180,3 +180,90 @@ def shaft_power(w1: float, w2: float, w3: float, w4: float, b: float) -> float:
 def hover_rotor_speed(af: Airframe) -> float:
     """Rotor speed [rad/s] that holds the vehicle at rest: sqrt(m g / (4 k))."""
     return sqrt(af.m * af.g / (4.0 * af.k))
+
+
+# -- beyond the paper: a consistent rigid body, drag, motor lag ---------------------------------
+
+def body_rate_matrix(phi: float, theta: float, psi: float) -> tuple[tuple[float, ...], ...]:
+    """W with Omega = W eta' for the printed rotation R = Rx(phi) Ry(theta) Rz(psi) (body rates Omega).
+
+    From R^T R' = [Omega]x: Omega = Rz^T Ry^T e1 phi' + Rz^T e2 theta' + e3 psi'. This is the
+    Euler-rate kinematics consistent with (2); the paper's W_n (4) belongs to the Z-Y-X order
+    instead (PAPER_NOTES erratum 2).
+    """
+    ct, st = cos(theta), sin(theta)
+    cp, sp = cos(psi), sin(psi)
+    return ((cp * ct, sp, 0.0), (-sp * ct, cp, 0.0), (st, 0.0, 1.0))
+
+
+def rigid_angular_acceleration(
+    tau_phi: float, tau_theta: float, tau_psi: float,
+    phi: float, theta: float, psi: float,
+    phi_dot: float, theta_dot: float, psi_dot: float,
+    Jxx: float, Jyy: float, Jzz: float,
+) -> tuple[float, float, float]:
+    """eta'' of a rigid body: J Omega' = tau - Omega x (J Omega), Omega = W eta' (body_rate_matrix)."""
+    ct, st = cos(theta), sin(theta)
+    cp, sp = cos(psi), sin(psi)
+    # body rates
+    p = cp * ct * phi_dot + sp * theta_dot
+    q = -sp * ct * phi_dot + cp * theta_dot
+    r = st * phi_dot + psi_dot
+    # Euler's equations with the gyroscopic term
+    pd = (tau_phi - (Jzz - Jyy) * q * r) / Jxx
+    qd = (tau_theta - (Jxx - Jzz) * r * p) / Jyy
+    rd = (tau_psi - (Jyy - Jxx) * p * q) / Jzz
+    # subtract W' eta'
+    pd -= (-sp * psi_dot * ct - cp * st * theta_dot) * phi_dot + cp * psi_dot * theta_dot
+    qd -= (-cp * psi_dot * ct + sp * st * theta_dot) * phi_dot - sp * psi_dot * theta_dot
+    rd -= ct * theta_dot * phi_dot
+    # eta'' = W^-1 (Omega' - W' eta')
+    phi_dd = (cp * pd - sp * qd) / ct
+    theta_dd = sp * pd + cp * qd
+    psi_dd = rd - st * phi_dd
+    return phi_dd, theta_dd, psi_dd
+
+
+def extended_derivative(
+    s, w_cmd, af: Airframe, *, rigid: bool, drag: float, wind: tuple[float, float, float], motor_tau: float
+) -> list[float]:
+    """Derivative of the plant state with the options beyond the paper.
+
+    ``s`` holds the 12 states of STATE_NAMES, then, when ``motor_tau`` > 0, the four actual rotor
+    speeds (first-order lag w' = (w_cmd - w) / motor_tau); otherwise ``w_cmd`` drives the rotors
+    directly. ``drag`` [N s/m] acts on the airspeed v - wind.
+    """
+    if motor_tau > 0.0:
+        w1, w2, w3, w4 = s[12], s[13], s[14], s[15]
+    else:
+        w1, w2, w3, w4 = w_cmd
+    F, tp, tt, ty = mix(w1, w2, w3, w4, af.l, af.k, af.b)
+    phi, theta, psi = s[6], s[7], s[8]
+    ax, ay, az = translational_acceleration(F, phi, theta, af.m, af.g)
+    if drag > 0.0:
+        c = drag / af.m
+        ax -= c * (s[3] - wind[0])
+        ay -= c * (s[4] - wind[1])
+        az -= c * (s[5] - wind[2])
+    if rigid:
+        pdd, tdd, ydd = rigid_angular_acceleration(tp, tt, ty, phi, theta, psi, s[9], s[10], s[11],
+                                                   af.Jxx, af.Jyy, af.Jzz)
+    else:
+        pdd, tdd, ydd = angular_acceleration(tp, tt, ty, phi, theta, s[9], s[10], s[11], af.Jxx, af.Jyy, af.Jzz)
+    out = [s[3], s[4], s[5], ax, ay, az, s[9], s[10], s[11], pdd, tdd, ydd]
+    if motor_tau > 0.0:
+        inv = 1.0 / motor_tau
+        out += [(w_cmd[0] - w1) * inv, (w_cmd[1] - w2) * inv, (w_cmd[2] - w3) * inv, (w_cmd[3] - w4) * inv]
+    return out
+
+
+def rk4_step_extended(s, w_cmd, af: Airframe, h: float, **options) -> list[float]:
+    """One RK4 step of :func:`extended_derivative` with ``w_cmd`` and the wind held."""
+    f = extended_derivative
+    k1 = f(s, w_cmd, af, **options)
+    h2 = 0.5 * h
+    k2 = f([a + h2 * b for a, b in zip(s, k1)], w_cmd, af, **options)
+    k3 = f([a + h2 * b for a, b in zip(s, k2)], w_cmd, af, **options)
+    k4 = f([a + h * b for a, b in zip(s, k3)], w_cmd, af, **options)
+    h6 = h / 6.0
+    return [a + h6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]

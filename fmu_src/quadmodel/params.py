@@ -10,14 +10,20 @@ Sources
 f450
     T. Luukkonen, "Modelling and control of quadcopter", Independent research project in applied
     mathematics, Aalto University, 2011 (table 1). States no motor limit: ``w_max`` assumes a
-    thrust-to-weight ratio of 2 (w_max = sqrt(2) w_hover = 877.7 rad/s).
+    thrust-to-weight ratio of 2 (w_max = sqrt(2) w_hover = 877.7 rad/s). Propeller radius, battery
+    and efficiency are assumptions for this frame class (10-inch propellers, 3S 2200 mAh, 70 %).
+    Note: with this ``b`` the shaft power at hover (109 W) is large next to the ideal induced
+    power of 10-inch rotors (14 W): a figure of merit of 0.13, where real rotors reach 0.4-0.7;
+    so energy figures of this preset are pessimistic.
 os4
     S. Bouabdallah, R. Siegwart, "Backstepping and sliding-mode techniques applied to an indoor
     micro quadrotor", ICRA 2005 (their ``b`` is the thrust factor, here ``k``; their ``d`` the drag
     factor, here ``b``). ``w_max`` assumes a thrust-to-weight ratio of 2.
 crazyflie
     RotorPy, ``rotorpy/vehicles/crazyflie_params.py`` (mass, inertia, arm length, k_eta, k_m,
-    rotor_speed_max = 2500 rad/s).
+    rotor_speed_max = 2500 rad/s, rotor_radius); stock 250 mAh battery.
+
+Battery usable fraction 0.8 and motor/ESC efficiency 0.7 are stated assumptions for all presets.
 """
 
 from __future__ import annotations
@@ -36,6 +42,11 @@ UNITS = {
     "b": "N.m.s2",
     "g": "m/s2",
     "w_max": "rad/s",
+    "rotor_radius": "m",
+    "battery_capacity": "A.h",
+    "battery_voltage": "V",
+    "battery_usable": "1",
+    "efficiency": "1",
 }
 
 #: Plain-language meaning of every numeric field of :class:`Airframe`.
@@ -49,6 +60,11 @@ DESCRIPTIONS = {
     "b": "rotor drag-torque coefficient, tau_psi = b sum(+-w_i^2)",
     "g": "gravitational acceleration",
     "w_max": "maximum rotor speed (used only when rotor limits are enabled)",
+    "rotor_radius": "propeller radius, for the ideal induced power (momentum theory)",
+    "battery_capacity": "battery capacity",
+    "battery_voltage": "battery nominal voltage",
+    "battery_usable": "usable fraction of the battery energy, in (0, 1]",
+    "efficiency": "motor and ESC efficiency, shaft power / electrical power, in (0, 1]",
 }
 
 NUMERIC_FIELDS = tuple(UNITS)
@@ -78,6 +94,14 @@ class Airframe:
         Gravitational acceleration [m/s^2].
     w_max : float
         Maximum rotor speed [rad/s].
+    rotor_radius : float
+        Propeller radius [m], for the ideal induced power P = f^(3/2) / sqrt(2 rho_air pi r^2).
+    battery_capacity, battery_voltage : float
+        Battery [A h] and [V]: energy = capacity * voltage * 3600 J.
+    battery_usable : float
+        Usable fraction of that energy, in (0, 1].
+    efficiency : float
+        Motor and ESC efficiency (shaft power over electrical power), in (0, 1].
 
     Raises
     ------
@@ -96,6 +120,11 @@ class Airframe:
     b: float
     g: float = 9.81
     w_max: float = math.inf
+    rotor_radius: float = 0.1
+    battery_capacity: float = 2.2
+    battery_voltage: float = 11.1
+    battery_usable: float = 0.8
+    efficiency: float = 0.7
 
     def __post_init__(self) -> None:
         problems = self.problems()
@@ -113,7 +142,14 @@ class Airframe:
                 continue
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0.0:
                 out.append(f"{f.name} = {value!r} {UNITS[f.name]} must be finite and > 0")
+            elif f.name in ("battery_usable", "efficiency") and value > 1.0:
+                out.append(f"{f.name} = {value!r} must be in (0, 1]")
         return out
+
+    @property
+    def usable_energy(self) -> float:
+        """Usable battery energy [J]."""
+        return self.battery_capacity * self.battery_voltage * 3600.0 * self.battery_usable
 
     @property
     def hover_speed(self) -> float:
@@ -143,6 +179,11 @@ PRESETS: dict[str, Airframe] = {
         k=2.98e-6,
         b=1.14e-7,
         w_max=_limit(0.468, 2.98e-6),
+        rotor_radius=0.127,  # 10-inch propellers (assumed; the source gives none)
+        battery_capacity=2.2,  # 3S 2200 mAh LiPo, typical for the F450 frame (assumed)
+        battery_voltage=11.1,
+        battery_usable=0.8,
+        efficiency=0.7,
     ),
     "os4": Airframe(
         name="os4",
@@ -155,6 +196,11 @@ PRESETS: dict[str, Airframe] = {
         k=3.13e-5,
         b=7.5e-7,
         w_max=_limit(0.65, 3.13e-5),
+        rotor_radius=0.15,  # OS4 propeller radius (Bouabdallah's thesis, EPFL 2007)
+        battery_capacity=2.3,  # 3S LiPo (assumed)
+        battery_voltage=11.1,
+        battery_usable=0.8,
+        efficiency=0.7,
     ),
     "crazyflie": Airframe(
         name="crazyflie",
@@ -167,6 +213,11 @@ PRESETS: dict[str, Airframe] = {
         k=2.3e-8,
         b=7.8e-10,
         w_max=2500.0,
+        rotor_radius=0.023,  # RotorPy crazyflie_params rotor_radius
+        battery_capacity=0.25,  # stock 1S 250 mAh LiPo of the Crazyflie 2.x
+        battery_voltage=3.7,
+        battery_usable=0.8,
+        efficiency=0.7,
     ),
 }
 
