@@ -25,12 +25,17 @@ Error, naming the parameter, its value and the allowed range, and then raised.
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from typing import Sequence
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+
+#: References to slave modules' globals that pythonfmu's binary releases (QuadSlave.__init_subclass__).
+_MODULE_GLOBALS_REFS: list[dict] = []
 
 
 class ParameterError(ValueError):
@@ -69,6 +74,23 @@ class QuadSlave(Fmi2Slave):
     """
 
     time_dependent = False
+
+    def __init_subclass__(cls, **kwargs):
+        """Keep one reference to the defining module's globals per class definition.
+
+        pythonfmu 0.7's binary, at every fmi2Instantiate, imports the module named in
+        slavemodule.txt, executes its code once more to find the slave class, and then releases a
+        reference it does not own on that module's globals (``Py_DECREF`` on the borrowed
+        ``PyModule_GetDict``). Left alone, the module's dict is freed after one to a few
+        instantiations in a process: "module has no attribute ...", segmentation faults, heap
+        corruption at exit. The re-executed code defines the slave class again, so this hook
+        adds exactly the reference that the binary takes away, before it takes it (and one spare
+        at the first import).
+        """
+        super().__init_subclass__(**kwargs)
+        module = sys.modules.get(cls.__module__)
+        if module is not None:
+            _MODULE_GLOBALS_REFS.append(module.__dict__)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
