@@ -5,6 +5,7 @@
     cosim build [--out DIR] [--force]
     cosim run SCENARIO [--out FILE.mcap] [--set NAME=VALUE ...] [--stop-time S] [--json] [--no-log]
                        [--no-plot] [--fmu-dir DIR]
+    cosim check [SCENARIO] [--set NAME=VALUE ...] [--json]
     cosim plot FILE.mcap [--out DIR]
 
 Exit codes: 0 success; 1 the run failed (an FMU error, a non-finite value); 2 bad input (a
@@ -99,6 +100,7 @@ def cmd_run(args) -> int:
         # the project's own output and is replaced by the next run of the same scenario
         _err(f"{log} exists; use --force to overwrite it, or another --out")
         return EXIT_USAGE
+    stability = _stability_warnings(scenario, args.fmu_dir)
     try:
         result = run_scenario(scenario, log=log, record=log is not None, fmu_dir=args.fmu_dir,
                               progress=not args.json and sys.stderr.isatty())
@@ -116,6 +118,8 @@ def cmd_run(args) -> int:
             _err(f"the log {log} is finished and holds everything up to the failure")
         return EXIT_FAILED
     summary = result.summary
+    if stability is not None:
+        summary["stability"] = stability
     if log is not None and not args.no_plot:
         from .plot import plot_log
 
@@ -125,6 +129,48 @@ def cmd_run(args) -> int:
         print(json.dumps(_json_safe(summary), indent=None))
     else:
         _print_summary(summary)
+    return 0
+
+
+def _stability_warnings(scenario, fmu_dir) -> dict | None:
+    """Check the design before flying it; print a warning when a loop is unstable."""
+    from .analysis import NotApplicable, check_scenario
+
+    try:
+        st = check_scenario(scenario, fmu_dir)
+    except NotApplicable:
+        return None
+    except (ValueError, KeyError) as e:  # invalid designs are reported by the run itself
+        return {"error": str(e)}
+    for w in st.warnings():
+        _err(f"warning: {w} (see 'cosim check')")
+    d = st.as_dict()
+    return {k: d[k] for k in ("stable", "sampled_stable", "spectral_radius", "slowest_inner", "slowest_outer",
+                              "inner_outer_ratio", "warnings")}
+
+
+def cmd_check(args) -> int:
+    from .analysis import NotApplicable, check_scenario, format_report
+    from .scenario import ScenarioError, load_scenario, with_overrides
+    from .system import SystemFileError
+
+    try:
+        scenario = with_overrides(load_scenario(args.scenario), sets=args.set)
+        st = check_scenario(scenario, args.fmu_dir)
+    except ScenarioError as e:
+        for p in e.problems:
+            _err(f"{e.source}: {p}")
+        return EXIT_USAGE
+    except (NotApplicable, SystemFileError) as e:
+        _err(str(e))
+        return EXIT_USAGE
+    except (ValueError, KeyError) as e:
+        _err(f"invalid design: {e}")
+        return EXIT_USAGE
+    if args.json:
+        print(json.dumps(_json_safe(st.as_dict())))
+    else:
+        print(format_report(st))
     return 0
 
 
@@ -168,6 +214,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-plot", action="store_true", help="do not draw the figures after the run")
     r.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
     r.set_defaults(func=cmd_run)
+
+    c = sub.add_parser("check", help="stability of a design: the closed loop linearized about hover")
+    c.add_argument("scenario", metavar="SCENARIO", nargs="?", default="paper",
+                   help="built-in name, .toml scenario or .ssd/.ssp system (default: paper)")
+    c.add_argument("--set", metavar="NAME=VALUE", action="append", default=[], help="override a parameter")
+    c.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    c.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
+    c.set_defaults(func=cmd_check)
 
     pl = sub.add_parser("plot", help="draw the paper's figures 3-6 from a log")
     pl.add_argument("file", metavar="FILE.mcap")

@@ -16,7 +16,8 @@ _STATE_TEXT = {
     "phi": "roll angle (2)", "theta": "pitch angle (2)", "psi": "yaw angle (2)",
     "phi_dot": "roll rate d(phi)/dt", "theta_dot": "pitch rate d(theta)/dt", "psi_dot": "yaw rate d(psi)/dt",
 }
-_INITIAL = {"x0": 0.0, "y0": 0.0, "z0": 0.0, "phi0": 0.0, "theta0": 0.0, "psi0": math.pi / 4}
+_INITIAL = {"x0": 0.0, "y0": 0.0, "z0": 0.0, "vx0": 0.0, "vy0": 0.0, "vz0": 0.0, "phi0": 0.0, "theta0": 0.0,
+            "psi0": math.pi / 4, "phi_dot0": 0.0, "theta_dot0": 0.0, "psi_dot0": 0.0}
 _OVERRIDES = ("m", "Jxx", "Jyy", "Jzz", "l", "k", "b", "w_max", "rotor_radius", "battery_capacity",
               "battery_voltage", "battery_usable", "efficiency")
 _APPLIED = (
@@ -71,8 +72,9 @@ class QuadcopterPlant(Fmi2Slave):
                          description=f"{DESCRIPTIONS[name]}; 0 takes the preset's value, otherwise > 0")
         self.declare("g", 9.81, "parameter", unit="m/s2", description="gravitational acceleration, > 0")
         for name, value in _INITIAL.items():
-            unit = "m" if name[0] in "xyz" else "rad"
-            self.declare(name, value, "parameter", unit=unit, description=f"initial {_STATE_TEXT[name[:-1]]}")
+            state = name[:-1]
+            unit = STATE_UNITS[STATE_NAMES.index(state)]
+            self.declare(name, value, "parameter", unit=unit, description=f"initial {_STATE_TEXT[state]}")
         self.declare("substeps", 1, "parameter", description="RK4 sub-steps per communication step, >= 1")
         self.declare("body", "paper", "parameter",
                      description="attitude dynamics: 'paper' (6) as printed, or 'rigid' (Euler's equations "
@@ -172,7 +174,7 @@ class QuadcopterPlant(Fmi2Slave):
         self.saturation_count = 0.0
         for name in AIRFRAME_OUTPUTS:
             setattr(self, f"airframe_{name}", getattr(self._airframe, name))
-        self._state = [self.x0, self.y0, self.z0, 0.0, 0.0, 0.0, self.phi0, self.theta0, self.psi0, 0.0, 0.0, 0.0]
+        self._state = [getattr(self, f"{n}0") for n in STATE_NAMES]
         if self.motor_tau > 0.0:  # rotors start at the commanded (start) speeds
             self._state += [self.w1, self.w2, self.w3, self.w4]
         self.energy = self.energy_induced = 0.0
