@@ -6,7 +6,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
-from quadmodel.dynamics import STATE_NAMES, STATE_UNITS, mix, rk4_step, rk4_step_extended, shaft_power
+from quadmodel.dynamics import STATE_NAMES, STATE_UNITS, mix, rk4_step, rk4_step_extended
 from quadmodel.environment import SensorNoise, Wind, induced_power
 from quadmodel.params import DEFAULT_PRESET, DESCRIPTIONS, PRESETS, UNITS, get_preset
 
@@ -179,6 +179,7 @@ class QuadcopterPlant(Fmi2Slave):
             self._state += [self.w1, self.w2, self.w3, self.w4]
         self.energy = self.energy_induced = 0.0
         self._publish()
+        self._publish_rotors(self._state[12:16] if self.motor_tau > 0.0 else [self.w1, self.w2, self.w3, self.w4])
         return []
 
     def _publish(self):
@@ -203,9 +204,20 @@ class QuadcopterPlant(Fmi2Slave):
             self.saturation_count += clamped
         return out
 
-    def _rotors(self, w, af):
+    def _publish_rotors(self, w_act):
+        """Rotor outputs for actual speeds w_act; returns the total shaft power [W]."""
+        af = self._airframe
         k, b = af.k, af.b
-        return [k * v * v for v in w], [b * abs(v) ** 3 for v in w]
+        f = [k * v * v for v in w_act]
+        P = [b * abs(v) ** 3 for v in w_act]
+        self.F, self.tau_phi, self.tau_theta, self.tau_psi = mix(*w_act, af.l, k, b)
+        self.f1, self.f2, self.f3, self.f4 = f
+        self.P1, self.P2, self.P3, self.P4 = P
+        self.w1_act, self.w2_act, self.w3_act, self.w4_act = w_act
+        self.power = p = P[0] + P[1] + P[2] + P[3]
+        r = af.rotor_radius
+        self.induced_power = sum(induced_power(x, r) for x in f)
+        return p
 
     def step(self, t, h):
         af = self._airframe
@@ -220,31 +232,20 @@ class QuadcopterPlant(Fmi2Slave):
             F, tp, tt, ty = mix(w1, w2, w3, w4, af.l, af.k, af.b)
             for _ in range(n):
                 s = rk4_step(s, F, tp, tt, ty, af, hs)
-            p = shaft_power(w1, w2, w3, w4, af.b)
-            self.energy += p * h
-            w_act = w
-            f, P = self._rotors(w_act, af)
+            self._state = s
+            self._publish()
+            self.energy += self._publish_rotors(w) * h
         else:
             wind = self._wind.step(h) if self._wind is not None else (0.0, 0.0, 0.0)
             self.wind_x, self.wind_y, self.wind_z = wind
             lag = self.motor_tau > 0.0
-            p0 = shaft_power(*s[12:16], af.b) if lag else None
+            p0 = self.power
             options = dict(rigid=self.body == "rigid", drag=self.drag, wind=wind, motor_tau=self.motor_tau)
             for _ in range(n):
                 s = rk4_step_extended(s, w, af, hs, **options)
-            w_act = s[12:16] if lag else w
-            F, tp, tt, ty = mix(*w_act, af.l, af.k, af.b)
-            f, P = self._rotors(w_act, af)
-            p = sum(P)
+            self._state = s
+            self._publish()
+            p = self._publish_rotors(s[12:16] if lag else w)
             self.energy += 0.5 * (p0 + p) * h if lag else p * h  # trapezoid while the speeds move
-        self._state = s
-        self._publish()
-        self.F, self.tau_phi, self.tau_theta, self.tau_psi, self.power = F, tp, tt, ty, p
-        self.f1, self.f2, self.f3, self.f4 = f
-        self.P1, self.P2, self.P3, self.P4 = P
-        self.w1_act, self.w2_act, self.w3_act, self.w4_act = w_act
-        r = af.rotor_radius
-        pi_ = sum(induced_power(x, r) for x in f)
-        self.induced_power = pi_
-        self.energy_induced += pi_ * h
+        self.energy_induced += self.induced_power * h
         return True
