@@ -57,6 +57,56 @@ def _signal_schema(title: str, names: list[str]) -> bytes:
     return json.dumps(schema).encode()
 
 
+class _Tee:
+    """The mcap Writer's interface, fanned out to the file's writer and to other sinks.
+
+    A sink is any object with mcap's ``Writer`` methods ``start``, ``add_metadata``,
+    ``register_schema``, ``register_channel``, ``add_message``, ``flush`` and ``finish`` (the live
+    WebSocket server implements them). Ids handed out are the tee's own; each sink keeps its own.
+    """
+
+    def __init__(self, writers: list):
+        self.writers = writers
+        self._schemas: list[list[int]] = []
+        self._channels: list[list[int]] = []
+
+    def start(self, profile: str = "", library: str = "") -> None:
+        for w in self.writers:
+            w.start(profile=profile, library=library)
+
+    def add_metadata(self, name: str, data: dict) -> None:
+        for w in self.writers:
+            w.add_metadata(name, data)
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        self._schemas.append([w.register_schema(name=name, encoding=encoding, data=data) for w in self.writers])
+        return len(self._schemas)
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
+        ids = self._schemas[schema_id - 1]
+        self._channels.append([w.register_channel(topic=topic, message_encoding=message_encoding, schema_id=i)
+                               for w, i in zip(self.writers, ids)])
+        return len(self._channels)
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int) -> None:
+        for w, i in zip(self.writers, self._channels[channel_id - 1]):
+            w.add_message(i, log_time, data, publish_time)
+
+    def flush(self) -> None:
+        for w in self.writers:
+            w.flush()
+
+    def finish(self) -> None:
+        errors = []
+        for w in self.writers:
+            try:
+                w.finish()
+            except Exception as e:  # finish every sink, then report
+                errors.append(e)
+        if errors:
+            raise errors[0]
+
+
 class _Channel:
     """A per-instance JSON channel with a pre-built format string (encoding is the cost of MCAP)."""
 
@@ -76,8 +126,8 @@ class McapRecorder(Observer):
 
     Parameters
     ----------
-    path : path
-        The .mcap file to write (its folder is created).
+    path : path or None
+        The .mcap file to write (its folder is created); None: only the sinks.
     flush_interval : float
         Simulated seconds between chunk flushes (bounds what a killed run loses).
     scene_rate : float
@@ -88,19 +138,23 @@ class McapRecorder(Observer):
         Chunk size [bytes] before a chunk is closed regardless of the flush interval.
     metadata : dict, optional
         Written as an MCAP metadata record named ``cosim`` (scenario, parameters).
+    sinks : list, optional
+        More writers with mcap's ``Writer`` interface that get every message too (live view).
     """
 
     def __init__(
         self,
-        path: str | Path,
+        path: str | Path | None,
         *,
         flush_interval: float = 1.0,
         scene_rate: float = 50.0,
         path_rate: float = 2.0,
         chunk_size: int = 4 * 1024 * 1024,
         metadata: dict[str, str] | None = None,
+        sinks: list | None = None,
     ):
-        self.path = Path(path)
+        self.path = Path(path) if path is not None else None
+        self.sinks = list(sinks or [])
         self.flush_ns = round(flush_interval * NS)
         self.scene_ns = round(NS / scene_rate)
         self.path_ns = round(NS / path_rate)
@@ -115,9 +169,12 @@ class McapRecorder(Observer):
     # -- life cycle -----------------------------------------------------------------------------
 
     def start(self, ex: Execution) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")
-        w = self._writer = Writer(self._file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
+        writers = list(self.sinks)
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.path, "wb")
+            writers.insert(0, Writer(self._file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD))
+        w = self._writer = writers[0] if len(writers) == 1 else _Tee(writers)
         w.start(profile="", library="quadcopter-cosim")
         if self.metadata:
             w.add_metadata("cosim", {k: str(v) for k, v in self.metadata.items()})
@@ -185,7 +242,8 @@ class McapRecorder(Observer):
             self.finished = True
             for s in ex.slots:
                 s.instance.on_log = None
-            self._file.close()
+            if self._file is not None:
+                self._file.close()
 
     # -- messages -------------------------------------------------------------------------------
 

@@ -66,6 +66,7 @@ def run_scenario(
     fmu_dir: str | Path | None = None,
     progress: bool = False,
     extra_observers: list[Observer] | None = None,
+    sinks: list | None = None,
 ) -> RunResult:
     """Co-simulate ``scenario`` and return its summary.
 
@@ -82,6 +83,9 @@ def run_scenario(
         Show a progress bar on stderr for runs longer than two seconds.
     extra_observers : list, optional
         More observers (they see every sample).
+    sinks : list, optional
+        Writers with mcap's ``Writer`` interface that receive every message the log gets (the
+        live view); they work with or without ``record``.
 
     Raises
     ------
@@ -94,12 +98,14 @@ def run_scenario(
     observers.append(metrics)
     log_path = None
     recorder = None
-    if record:
+    if record or sinks:
         from .recorder import McapRecorder
 
-        log_path = Path(log) if log is not None else default_log_path(scenario)
+        if record:
+            log_path = Path(log) if log is not None else default_log_path(scenario)
         recorder = McapRecorder(
             log_path,
+            sinks=sinks,
             metadata={
                 "scenario": scenario.name,
                 "parameters": repr(scenario.flat_parameters()),
