@@ -7,6 +7,8 @@
                        [--no-plot] [--fmu-dir DIR]
     cosim check [SCENARIO] [--set NAME=VALUE ...] [--json]
     cosim plot FILE.mcap [--out DIR]
+    cosim info FILE.mcap [--json]
+    cosim recover FILE.mcap [--out FILE.mcap]
 
 Exit codes: 0 success; 1 the run failed (an FMU error, a non-finite value); 2 bad input (a
 scenario, parameter, system file or command-line mistake), with a message and no traceback.
@@ -28,6 +30,15 @@ EXIT_USAGE = 2
 
 def _err(msg: str) -> None:
     print(f"cosim: {msg}", file=sys.stderr)
+
+
+def _scenario_problems(e) -> None:
+    """Print a ScenarioError's problems as ``file:line: message`` (compiler style)."""
+    import re
+
+    for p in e.problems:
+        m = re.match(r"line (\d+): (.*)", p, re.S)
+        _err(f"{e.source}:{m.group(1)}: {m.group(2)}" if m else f"{e.source}: {p}")
 
 
 def _json_safe(obj):
@@ -91,8 +102,7 @@ def cmd_run(args) -> int:
     try:
         scenario = with_overrides(load_scenario(args.scenario), sets=args.set, stop_time=args.stop_time)
     except ScenarioError as e:
-        for p in e.problems:
-            _err(f"{e.source}: {p}")
+        _scenario_problems(e)
         return EXIT_USAGE
     log = None if args.no_log else Path(args.out) if args.out else default_log_path(scenario)
     if args.out and log.exists() and not args.force:
@@ -158,8 +168,7 @@ def cmd_check(args) -> int:
         scenario = with_overrides(load_scenario(args.scenario), sets=args.set)
         st = check_scenario(scenario, args.fmu_dir)
     except ScenarioError as e:
-        for p in e.problems:
-            _err(f"{e.source}: {p}")
+        _scenario_problems(e)
         return EXIT_USAGE
     except (NotApplicable, SystemFileError) as e:
         _err(str(e))
@@ -189,6 +198,54 @@ def cmd_plot(args) -> int:
         return EXIT_USAGE
     for p in written:
         print(p)
+    return 0
+
+
+def cmd_info(args) -> int:
+    from .logread import summary_info
+
+    path = Path(args.file)
+    if not path.exists():
+        _err(f"no such file {path}")
+        return EXIT_USAGE
+    try:
+        info = summary_info(path)
+    except ValueError as e:
+        _err(str(e))
+        return EXIT_USAGE
+    if args.json:
+        print(json.dumps(info))
+        return 0
+    state = "complete (summary and index present)" if info["complete"] else (
+        "NOT finished (no summary: the run was killed or crashed); 'cosim recover' writes an indexed copy")
+    print(f"{path}: {state}")
+    if info["start_ns"] is not None:
+        print(f"time range: {info['start_ns'] / 1e9:.6g} s to {info['end_ns'] / 1e9:.6g} s (simulation time)")
+    print(f"{sum(info['topics'].values())} messages on {len(info['topics'])} topics:")
+    for topic, n in info["topics"].items():
+        print(f"  {topic:<24} {n:>8}  {info['schemas'].get(topic, '')}")
+    return 0
+
+
+def cmd_recover(args) -> int:
+    from .logread import recover
+
+    src = Path(args.file)
+    if not src.exists():
+        _err(f"no such file {src}")
+        return EXIT_USAGE
+    dst = Path(args.out) if args.out else src.with_name(f"{src.stem}.recovered.mcap")
+    if dst.exists() and not args.force:
+        _err(f"{dst} exists; use --force to overwrite it, or another --out")
+        return EXIT_USAGE
+    try:
+        info = recover(src, dst)
+    except ValueError as e:
+        _err(str(e))
+        return EXIT_USAGE
+    n = sum(info["topics"].values())
+    end = info["end_ns"] / 1e9 if info["end_ns"] is not None else 0.0
+    print(f"{dst}: {n} messages up to t = {end:.6g} s, indexed and finished")
     return 0
 
 
@@ -223,6 +280,17 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
     c.set_defaults(func=cmd_check)
 
+    i = sub.add_parser("info", help="topics, message counts, time range and completeness of a log")
+    i.add_argument("file", metavar="FILE.mcap")
+    i.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    i.set_defaults(func=cmd_info)
+
+    rc = sub.add_parser("recover", help="write an indexed, finished copy of an unfinished log")
+    rc.add_argument("file", metavar="FILE.mcap")
+    rc.add_argument("--out", metavar="FILE.mcap", help="destination (default: FILE.recovered.mcap)")
+    rc.add_argument("--force", action="store_true", help="overwrite the destination")
+    rc.set_defaults(func=cmd_recover)
+
     pl = sub.add_parser("plot", help="draw the paper's figures 3-6 from a log")
     pl.add_argument("file", metavar="FILE.mcap")
     pl.add_argument("--out", metavar="DIR", help="output folder (default: <log>_figures next to the log)")
@@ -230,14 +298,46 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+_SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143}
+
+
+def _on_signal(signum, frame):
+    import signal
+
+    from .master import _stop_request, request_stop
+
+    name = signal.Signals(signum).name
+    if _stop_request:  # a second signal: stop now, wherever we are
+        raise KeyboardInterrupt(name)
+    request_stop(name)
+
+
 def run_cli(argv: list[str] | None = None) -> int:
-    """Run one command; return its exit code (for calling the CLI in-process)."""
+    """Run one command; return its exit code (for calling the CLI in-process).
+
+    SIGINT and SIGTERM ask the run to stop at its next tick (not inside an FMU, where pythonfmu
+    would turn the interruption into fmi2Fatal); the master unwinds, its observers finish the
+    MCAP file (summary and index written), and the exit code is 130 (SIGINT) or 143 (SIGTERM).
+    A second signal stops at once.
+    """
+    import signal
+
+    from .master import RunInterrupted, clear_stop_request
+
     args = build_parser().parse_args(argv)
+    clear_stop_request()
+    previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         return args.func(args)
+    except RunInterrupted as e:
+        _err(f"{e}; the log, if any, is finished and readable")
+        return _SIGNAL_EXIT.get(e.reason, 130)
     except KeyboardInterrupt:
-        _err("interrupted")
+        _err("interrupted; the log, if any, is finished and readable")
         return 130
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -249,12 +349,20 @@ def main(argv: list[str] | None = None) -> int:
     command writes is closed before it returns, so once an FMU was loaded the process leaves
     with ``os._exit`` after flushing its streams, skipping the finalizers.
     """
-    code = run_cli(argv)
+    try:
+        code = run_cli(argv)
+    except BrokenPipeError:  # output piped into head and the like
+        code = 0
+        sys.stdout = None
     from .fmi import FmuLibrary
 
     if FmuLibrary.loaded():
-        sys.stdout.flush()
-        sys.stderr.flush()
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                if stream is not None:
+                    stream.flush()
+            except (BrokenPipeError, ValueError):
+                pass
         os._exit(code)
     return code
 

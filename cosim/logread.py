@@ -405,3 +405,41 @@ def _frozen(t: np.ndarray, fields: dict[str, np.ndarray]) -> Series:
     for arr in fields.values():
         arr.flags.writeable = False
     return Series(t=t, fields=fields)
+
+
+def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> dict[str, Any]:
+    """Write an indexed, finished copy of a (possibly unfinished) MCAP file.
+
+    Every complete chunk of ``src`` is read in file order (a chunk cut by a crash is lost whole)
+    and its schemas, channels and messages are written to ``dst`` with zstd chunks, indexes and
+    a summary. Returns ``summary_info(dst)``.
+
+    Raises
+    ------
+    ValueError
+        If ``src`` is not an MCAP file, or ``dst`` is ``src``.
+    """
+    from mcap.writer import CompressionType, Writer
+
+    if os.path.abspath(src) == os.path.abspath(dst):
+        raise ValueError(f"{os.fspath(dst)}: the recovered copy must not overwrite the original")
+    with open(src, "rb") as f, open(dst, "wb") as out:
+        _check_magic(f, src)
+        w = Writer(out, compression=CompressionType.ZSTD)
+        w.start(profile="", library="quadcopter-cosim recover")
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+        for record in _stream(f):
+            if isinstance(record, Schema):
+                if record.id not in schema_ids:
+                    schema_ids[record.id] = w.register_schema(record.name, record.encoding, record.data)
+            elif isinstance(record, Channel):
+                if record.id not in channel_ids:
+                    channel_ids[record.id] = w.register_channel(
+                        record.topic, record.message_encoding, schema_ids.get(record.schema_id, 0), record.metadata
+                    )
+            elif isinstance(record, Message) and record.channel_id in channel_ids:
+                w.add_message(channel_ids[record.channel_id], record.log_time, record.data, record.publish_time,
+                              record.sequence)
+        w.finish()
+    return summary_info(dst)

@@ -126,6 +126,30 @@ def coerce(value: object, fmi_type: str) -> object:
         raise ValueError("expected a Real number") from None
 
 
+class RunInterrupted(Exception):
+    """The run was asked to stop (SIGINT, SIGTERM) and stopped between two ticks."""
+
+    def __init__(self, reason: str, time: float):
+        self.reason, self.time = reason, time
+        super().__init__(f"stopped by {reason} at t = {time:.6g} s")
+
+
+_stop_request: list[str] = []
+
+
+def request_stop(reason: str) -> None:
+    """Ask every running execution to stop at its next tick (safe to call from a signal handler).
+
+    Stopping between ticks, not inside an FMU call, matters for pythonfmu FMUs: a Python
+    exception raised inside the FMU's own code would come back as fmi2Fatal instead.
+    """
+    _stop_request.append(reason)
+
+
+def clear_stop_request() -> None:
+    _stop_request.clear()
+
+
 class Observer:
     """Watches an execution; override what you need. Called by the master, never the reverse.
 
@@ -517,9 +541,12 @@ class Execution:
         n_ticks = (self.stop_ns - start) // base
         every = max(1, round(0.1 * NS / base))
         manip = self.manipulators
+        stop = _stop_request
         for n in range(n_ticks):
             t_ns = start + n * base
             self.time_ns = t_ns
+            if stop:
+                raise RunInterrupted(stop[-1], (t_ns - start) / NS)
             if manip:
                 for m in manip:
                     m.before_tick(self, n, t_ns)

@@ -47,6 +47,13 @@ class TrackingMetrics(Observer):
         self._c = c
         self._wi = [c.output_names.index(n) for n in ("w1", "w2", "w3", "w4")] if c and "w1" in c.output_names else None
         self._sat = c.output_names.index("saturated") if c and "saturated" in c.output_names else None
+        # counters kept by the FMUs, read at the end: {summary name: (slot, output index)}
+        self._counters = {}
+        for key, inst, out in (("singularity_guards", "posture", "guard_count"),
+                               ("rotor_command_saturations", self.commands_name, "saturation_count")):
+            slot = names.get(inst)
+            if slot is not None and out in slot.output_names:
+                self._counters[key] = (slot, slot.output_names.index(out))
         self._t0 = ex.start_ns
         self.n = 0
         self.sum_sq = 0.0
@@ -126,4 +133,6 @@ class TrackingMetrics(Observer):
         if self._wi is not None:
             out["max_rotor_speed_rad_s"] = float(self.max_w)
             out["saturated_steps"] = int(self.saturations)
+        for key, (slot, j) in self._counters.items():
+            out[key] = int(slot.outputs[j])
         return out

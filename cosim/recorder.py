@@ -34,7 +34,7 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 
 from . import foxglove
-from .master import NS, Execution, Observer, Slot
+from .master import NS, Execution, Observer, RunInterrupted, Slot
 
 VEHICLE_POSE = ("x", "y", "z", "phi", "theta", "psi")
 REFERENCE_POSITION = ("x_d", "y_d", "z_d")
@@ -233,7 +233,8 @@ class McapRecorder(Observer):
         try:
             t = ex.time_ns
             if error is not None:
-                self.log(t, 5 if not isinstance(error, KeyboardInterrupt) else 3, "cosim",
+                interrupted = isinstance(error, (KeyboardInterrupt, RunInterrupted))
+                self.log(t, 3 if interrupted else 5, "cosim",
                          f"run stopped at t = {(t - ex.start_ns) / NS:g} s: {type(error).__name__}: {error}")
             else:
                 self.log(t, 2, "cosim", f"run finished at t = {(t - ex.start_ns) / NS:g} s")

@@ -23,6 +23,7 @@ given on the command line is converted to the variable's FMI type when the FMUs 
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -72,66 +73,91 @@ def _split_name(key: str, where: str, problems: list[str]) -> tuple[str, str] | 
     return instance, var
 
 
-def from_dict(data: dict, *, source: str, base: Path | None = None, default_name: str = "scenario") -> Scenario:
-    """Validate a parsed scenario table; every problem is reported at once (ScenarioError)."""
+def _line_of(text: str | None, key: str) -> int | None:
+    """1-based line of ``key`` (bare, quoted, or as a [table]) in a TOML text, if found."""
+    if not text:
+        return None
+    parts = key.split(".", 1)
+    candidates = [key, parts[-1]] if len(parts) > 1 else [key]
+    for cand in candidates:
+        pattern = re.compile(r'^\s*(\[\s*)?["\']?' + re.escape(cand) + r'["\']?\s*(=|\])', re.M)
+        m = pattern.search(text)
+        if m:
+            return text.count("\n", 0, m.start()) + 1
+    return None
+
+
+def from_dict(data: dict, *, source: str, base: Path | None = None, default_name: str = "scenario",
+              text: str | None = None) -> Scenario:
+    """Validate a parsed scenario table; every problem is reported at once (ScenarioError).
+
+    With the file's ``text``, each problem names its line.
+    """
     problems: list[str] = []
+
+    def bad(key: str, message: str) -> None:
+        line = _line_of(text, key)
+        problems.append(f"line {line}: {message}" if line else message)
+
     for key in data:
         if key not in KEYS:
-            problems.append(f"unknown key {key!r}; allowed: {', '.join(sorted(KEYS))}")
+            bad(key, f"unknown key {key!r}; allowed: {', '.join(sorted(KEYS))}")
     name = data.get("name", default_name)
     if not isinstance(name, str) or not name or "/" in name:
-        problems.append(f"name = {name!r} must be a non-empty string without '/'")
+        bad("name", f"name = {name!r} must be a non-empty string without '/'")
     description = data.get("description", "")
     if not isinstance(description, str):
-        problems.append("description must be a string")
+        bad("description", "description must be a string")
     system = data.get("system")
     system_path = None
     if system is not None:
         if not isinstance(system, str):
-            problems.append("system must be a path (string) to an .ssd or .ssp file")
+            bad("system", "system must be a path (string) to an .ssd or .ssp file")
         else:
             system_path = (base / system) if base is not None and not Path(system).is_absolute() else Path(system)
             if system_path.suffix.lower() not in (".ssd", ".ssp"):
-                problems.append(f"system = {system!r} must be an .ssd or .ssp file")
+                bad("system", f"system = {system!r} must be an .ssd or .ssp file")
             elif not system_path.exists():
-                problems.append(f"system file {system_path} does not exist")
+                bad("system", f"system file {system_path} does not exist")
     stop = data.get("stop_time")
-    if stop is not None and (isinstance(stop, bool) or not isinstance(stop, (int, float)) or not math.isfinite(stop) or stop <= 0):
-        problems.append(f"stop_time = {stop!r} must be a number of seconds > 0")
+    if stop is not None and (isinstance(stop, bool) or not isinstance(stop, (int, float)) or not math.isfinite(stop)
+                             or stop <= 0):
+        bad("stop_time", f"stop_time = {stop!r} must be a number of seconds > 0")
     coupling = data.get("coupling", "gauss-seidel")
     if coupling not in COUPLINGS:
-        problems.append(f"coupling = {coupling!r} must be one of {', '.join(COUPLINGS)}")
+        bad("coupling", f"coupling = {coupling!r} must be one of {', '.join(COUPLINGS)}")
     steps = data.get("step_sizes", {})
     step_sizes = {}
     if not isinstance(steps, dict):
-        problems.append("[step_sizes] must be a table of instance = seconds")
+        bad("step_sizes", "[step_sizes] must be a table of instance = seconds")
     else:
         for inst, h in steps.items():
             if isinstance(h, bool) or not isinstance(h, (int, float)) or not math.isfinite(h) or h <= 0:
-                problems.append(f"step_sizes.{inst} = {h!r} must be a number of seconds > 0")
+                bad(inst, f"step_sizes.{inst} = {h!r} must be a number of seconds > 0")
             else:
                 step_sizes[inst] = float(h)
     params = data.get("parameters", {})
     parameters: dict[str, dict[str, object]] = {}
     if not isinstance(params, dict):
-        problems.append('[parameters] must be a table of "instance.variable" = value')
+        bad("parameters", '[parameters] must be a table of "instance.variable" = value')
     else:
         for key, value in params.items():
             if isinstance(value, dict):
                 # TOML dotted keys without quotes (posture.mu_x = 2) arrive as nested tables
                 for var, v in value.items():
                     if isinstance(v, (dict, list)):
-                        problems.append(f"parameters.{key}.{var} must be a number, boolean or string")
+                        bad(f"{key}.{var}", f"parameters.{key}.{var} must be a number, boolean or string")
                     else:
                         parameters.setdefault(key, {})[var] = v
                 continue
-            split = _split_name(key, "parameters", problems)
-            if split is None:
+            instance, dot, var = key.partition(".")
+            if not dot or not instance or not var:
+                bad(key, f"parameters: {key!r} must be instance.variable, e.g. posture.mu_x")
                 continue
             if isinstance(value, list):
-                problems.append(f"parameters.{key} must be a number, boolean or string, not a list")
+                bad(key, f"parameters.{key} must be a number, boolean or string, not a list")
                 continue
-            parameters.setdefault(split[0], {})[split[1]] = value
+            parameters.setdefault(instance, {})[var] = value
     if problems:
         raise ScenarioError(source, problems)
     return Scenario(
@@ -165,10 +191,14 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if not path.exists():
         raise ScenarioError(text, [f"no such scenario file {path}"])
     try:
-        data = tomllib.loads(path.read_text())
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ScenarioError(str(path), [f"cannot read the scenario: {e}"]) from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(str(path), [f"not valid TOML: {e}"]) from None
-    return from_dict(data, source=str(path), base=path.parent, default_name=path.stem)
+    return from_dict(data, source=str(path), base=path.parent, default_name=path.stem, text=text)
 
 
 def parse_set(items: list[str]) -> dict[str, dict[str, object]]:

@@ -122,12 +122,21 @@ def _format_float(v: float) -> str:
     return repr(float(v))
 
 
-def write_ssd(system: System, path: str | Path, *, source_prefix: str = "") -> Path:
-    """Write ``system`` as SystemStructure.ssd; FMU sources are written as ``source_prefix + name``.
+def write_ssd(system: System, path: str | Path, *, source_prefix: str | None = None) -> Path:
+    """Write ``system`` as SystemStructure.ssd and return the path written.
 
-    Returns the path written.
+    FMU sources are written relative to the file's folder, or as ``source_prefix + file name``
+    when a prefix is given (``"resources/"`` inside an .ssp archive).
     """
+    import os
+
     path = Path(path)
+
+    def source(c: Component) -> str:
+        if source_prefix is not None:
+            return source_prefix + Path(c.source).name
+        return Path(os.path.relpath(Path(c.source).resolve(), path.resolve().parent)).as_posix()
+
     root = ET.Element(_q("ssd", "SystemStructureDescription"), {"version": "1.0", "name": system.name})
     sysnode = ET.SubElement(root, _q("ssd", "System"), {"name": system.name})
     elements = ET.SubElement(sysnode, _q("ssd", "Elements"))
@@ -135,7 +144,7 @@ def write_ssd(system: System, path: str | Path, *, source_prefix: str = "") -> P
         comp = ET.SubElement(
             elements,
             _q("ssd", "Component"),
-            {"name": c.name, "source": source_prefix + Path(c.source).name, "type": FMU_MIME},
+            {"name": c.name, "source": source(c), "type": FMU_MIME},
         )
         if c.connectors:
             conns = ET.SubElement(comp, _q("ssd", "Connectors"))

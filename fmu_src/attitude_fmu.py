@@ -1,6 +1,7 @@
 """FMU ``AttitudeController``: the inner loop of Section 3.2 and the rotor speeds (32)."""
 
 from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Status
 
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
 from quadmodel.attitude import attitude_law
@@ -44,6 +45,7 @@ COMMANDS = (
     ("tau_psi", "N.m", "yaw torque demand (7)"),
     ("saturated", "", "number of rotors whose w^2 from (32) was negative and clamped to 0"),
 )
+MAX_SATURATION_MESSAGES = 20
 #: Paper value of min(t_ss): the start value of the input t_ss_outer.
 T_SS_PAPER = 7.227778012138198
 
@@ -87,6 +89,10 @@ class AttitudeController(Fmi2Slave):
                 self.declare(f"k{i}_{a}", 0.0, "output", variability="discrete", unit=unit,
                              description=f"inner gain k{i} of {a} (30)-(31)", depends_on=["t_ss_outer"],
                              initial_depends_on=["t_ss_outer"] + params)
+        self.declare("saturation_count", 0.0, "output", variability="discrete",
+                     description="rotor commands with w^2 < 0 from (32) set to 0, so far", depends_on=[],
+                     initial_depends_on=[])
+        self._saturation_messages = 0
         self._gain_key = None
         self._k1 = self._k2 = 0.0
 
@@ -126,6 +132,13 @@ class AttitudeController(Fmi2Slave):
         )
         for (name, _, _), value in zip(COMMANDS, out):
             d[name] = value
+        if out[-1]:
+            self.saturation_count += out[-1]
+            self._saturation_messages += 1
+            if self._saturation_messages <= MAX_SATURATION_MESSAGES:
+                more = " (further saturation not logged)" if self._saturation_messages == MAX_SATURATION_MESSAGES else ""
+                self.log(f"rotor command saturated at t = {self.time:.4f} s: {int(out[-1])} rotor(s) with w^2 < 0 "
+                         f"from (32) set to 0{more}", Fmi2Status.warning)
 
     @property
     def time_dependent(self):

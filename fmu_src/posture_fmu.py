@@ -1,13 +1,16 @@
 """FMU ``PostureController``: the outer loop of Section 3.1 with LQR gains."""
 
 from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Status
 
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
 from quadmodel.gains import AXES, posture_gain_problems, posture_gains
-from quadmodel.posture import FEEDFORWARD_MODES, THRUST_ANGLE_MODES, posture_law
+from quadmodel.posture import FEEDFORWARD_MODES, THRUST_ANGLE_MODES, W_MIN, posture_law
 from quadmodel.trajectory import REFERENCE_NAMES, REFERENCE_UNITS
 
 #: Posture input names of the trajectory's outputs (yaw renamed: the outputs psi_d... are the commands).
+MAX_GUARD_MESSAGES = 20
+
 REFERENCE_INPUTS = tuple(n.replace("psi_d", "psi_ref") for n in REFERENCE_NAMES)
 
 STATE_INPUTS = (
@@ -89,6 +92,9 @@ class PostureController(Fmi2Slave):
         self.declare("t_ss_min", 0.0, "output", variability="discrete", unit="s",
                      description="min(t_ss_x, t_ss_y, t_ss_z), for the attitude rule (30)",
                      depends_on=[], initial_depends_on=params)
+        self.declare("guard_count", 0.0, "output", variability="discrete",
+                     description="evaluations in which a singularity guard acted, so far", depends_on=[],
+                     initial_depends_on=[])
         self.declare("t_sample", 0.0, "output", variability="discrete", unit="s",
                      description="time at which the commands were computed (for setpoint extrapolation)",
                      depends_on=[], initial_depends_on=[])
@@ -123,3 +129,9 @@ class PostureController(Fmi2Slave):
         for (name, _, _), value in zip(COMMANDS, out):
             d[name] = value
         d["t_sample"] = self.time
+        if out[-1]:
+            self.guard_count += 1
+            if self.guard_count <= MAX_GUARD_MESSAGES:
+                more = " (further guards not logged)" if self.guard_count == MAX_GUARD_MESSAGES else ""
+                self.log(f"singularity guard at t = {self.time:.4f} s: r_z + g = {out[12] + g:.4g} m/s2 "
+                         f"(>= {W_MIN}), thrust bounded to a tilt of at most 84 degrees{more}", Fmi2Status.warning)

@@ -26,8 +26,10 @@ With the paper's inner gains only ``state`` is stable; see :mod:`quadmodel.gains
 Singularities
 -------------
 (16) and (19) need r_z + g > 0 (the vehicle cannot pull itself down faster than g): the value is
-saturated at ``W_MIN`` and the output ``guard`` says so. (13) needs cos theta cos phi > 0: with
-measured angles the product is saturated at ``COS_MIN``.
+saturated at ``W_MIN`` and the output ``guard`` says so. (13) needs cos theta cos phi > 0 (tilt
+below 90 degrees): the product, at the desired or the measured angles, is saturated at
+``COS_MIN`` (a tilt of about 84 degrees), which bounds the thrust command. Both are counted by
+the FMU, logged, and reported in the run's summary; neither ever turns into NaN.
 """
 
 from __future__ import annotations
@@ -133,6 +135,9 @@ def posture_law(
         F = m * w / c
     else:
         c = cthetad * cphid
+        if c < COS_MIN:
+            c = COS_MIN
+            guard = 1.0
         F = m * w / c  # (13)
 
     if feedforward == "none":
