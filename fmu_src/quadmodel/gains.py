@@ -87,11 +87,19 @@ def _check_positive(name: str, value: float, problems: list[str]) -> None:
         problems.append(f"{name} = {value!r} must be finite and > 0")
 
 
+#: Domain of the LQR weights: the Riccati solver is accurate to 1e-12 over it and fails
+#: (ill-conditioned Hamiltonian) far outside it, e.g. at mu = 5.6e14 (found by hypothesis).
+MU_MIN, MU_MAX = 1e-6, 1e6
+
+
 def posture_gain_problems(mu_x: float, mu_y: float, mu_z: float) -> list[str]:
-    """Messages for every mu outside (0, inf), each naming the parameter, value and range."""
+    """Messages for every mu outside [MU_MIN, MU_MAX], each naming the parameter, value and range."""
     problems: list[str] = []
     for name, value in (("mu_x", mu_x), ("mu_y", mu_y), ("mu_z", mu_z)):
+        n = len(problems)
         _check_positive(name, value, problems)
+        if len(problems) == n and not MU_MIN <= value <= MU_MAX:
+            problems.append(f"{name} = {value!r} must be in [{MU_MIN:g}, {MU_MAX:g}]")
     return problems
 
 
@@ -101,7 +109,8 @@ def posture_gains(mu_x: float, mu_y: float, mu_z: float) -> PostureGains:
     Parameters
     ----------
     mu_x, mu_y, mu_z : float
-        Input weights, > 0. Larger values: slower convergence, smaller rotor effort.
+        Input weights in [MU_MIN, MU_MAX] = [1e-6, 1e6]. Larger values: slower convergence,
+        smaller rotor effort.
 
     Returns
     -------
