@@ -7,9 +7,14 @@
 2. build each slave with ``--no-external-tool`` (PITFALLS 3), bundling ``quadmodel`` and
    ``quadfmu`` (identical copies in every FMU, PITFALLS 4); the slaves write units and a complete
    ModelStructure themselves (:meth:`quadfmu.QuadSlave.to_xml`, PITFALLS 1);
-3. validate each FMU with fmpy's validator and fail on any problem;
-4. write ``quadcopter.ssd`` beside the FMUs, and ``quadcopter.ssp`` (the same system as an SSP
-   archive with the FMUs under ``resources/``).
+3. make each FMU's Linux binary load in hosts that are not Python processes (a DT_NEEDED entry
+   on the build's libpython and two resource modules, :mod:`build_fmu.native`); skipped, with a
+   logged warning, where the build's Python has no shared libpython;
+4. validate each FMU with fmpy's validator and fail on any problem;
+5. write ``quadcopter.ssd`` beside the FMUs, and ``quadcopter.ssp`` (the same system as an SSP
+   archive with the FMUs under ``resources/``);
+6. with ``container=True``, also ``QuadcopterSystem.fmu``: the four FMUs and their connections
+   in one FMU (:mod:`build_fmu.container`), validated like the others.
 
 Builds go to a temporary folder and are moved into place, under a file lock, so that parallel
 callers (sweep workers) never see a half-written FMU.
@@ -20,14 +25,14 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import json
+import logging
 import os
-import shutil
 import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import quadcopter
+from . import native, quadcopter
 
 FMU_SRC = Path(__file__).resolve().parent.parent / "fmu_src"
 SLAVES = {
@@ -40,6 +45,8 @@ BUNDLED_PACKAGES = ("quadmodel", "quadfmu")
 SYSTEM_FILE = "quadcopter.ssd"
 ARCHIVE_FILE = "quadcopter.ssp"
 STAMP_FILE = "build-stamp.json"
+
+log = logging.getLogger(__name__)
 
 
 class BuildError(RuntimeError):
@@ -69,7 +76,9 @@ def _sources() -> list[Path]:
     files = [FMU_SRC / s for s in SLAVES.values()]
     for pkg in BUNDLED_PACKAGES:
         files += sorted(p for p in (FMU_SRC / pkg).rglob("*.py"))
-    files += [Path(__file__), Path(quadcopter.__file__), Path(__file__).resolve().parent.parent / "cosim" / "system.py"]
+    here = Path(__file__).resolve().parent
+    files += [Path(__file__), Path(quadcopter.__file__), here / "native.py", here / "container.py",
+              here.parent / "cosim" / "system.py"]
     return files
 
 
@@ -124,7 +133,7 @@ def _is_current(out_dir: Path, digest: str) -> bool:
     return recorded.get("source_hash") == digest and all(f.exists() for f in files)
 
 
-def build(out_dir: str | Path | None = None, *, force: bool = False) -> BuildResult:
+def build(out_dir: str | Path | None = None, *, force: bool = False, container: bool = False) -> BuildResult:
     """Build, validate and place the four FMUs and ``quadcopter.ssd`` in ``out_dir``.
 
     Parameters
@@ -133,6 +142,9 @@ def build(out_dir: str | Path | None = None, *, force: bool = False) -> BuildRes
         Destination folder (default :func:`default_out_dir`).
     force : bool
         Rebuild even when the sources did not change.
+    container : bool
+        Also build ``QuadcopterSystem.fmu``, the closed loop as one FMU (:mod:`build_fmu.container`),
+        if it is missing or older than the FMUs.
 
     Raises
     ------
@@ -147,12 +159,22 @@ def build(out_dir: str | Path | None = None, *, force: bool = False) -> BuildRes
     with open(out_dir / ".build.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not force and _is_current(out_dir, digest):
+            if container:
+                from .container import ensure_container  # raises ContainerError, a BuildError
+
+                ensure_container(out_dir)
             return BuildResult(out_dir, fmus, system_path, False, digest)
         with tempfile.TemporaryDirectory(prefix="cosim-build-", dir=out_dir) as tmp:
             tmp = Path(tmp)
             problems = []
             for model, script in SLAVES.items():
                 path = _build_one(model, script, tmp)
+                try:
+                    patched = native.patch_fmu(path)
+                except native.NativePatchError as e:
+                    raise BuildError(f"{model}.fmu: {e}") from e
+                if patched.skipped_reason:
+                    log.warning("%s.fmu loads only in Python hosts: %s", model, patched.skipped_reason)
                 problems += [f"{model}.fmu: {p}" for p in validate(path)]
             if problems:
                 raise BuildError("FMU validation failed:\n  " + "\n  ".join(problems))
@@ -163,6 +185,10 @@ def build(out_dir: str | Path | None = None, *, force: bool = False) -> BuildRes
         write_ssd(quadcopter.system(out_dir), system_path)
         _write_ssp(out_dir / ARCHIVE_FILE, fmus)
         (out_dir / STAMP_FILE).write_text(json.dumps({"source_hash": digest, "fmus": sorted(SLAVES)}, indent=2))
+        if container:
+            from .container import ensure_container
+
+            ensure_container(out_dir, force=True)
     return BuildResult(out_dir, fmus, system_path, True, digest)
 
 
@@ -180,14 +206,3 @@ def _write_ssp(path: Path, fmus: dict[str, Path]) -> None:
             for fmu in fmus.values():
                 z.write(fmu, f"resources/{fmu.name}")
         os.replace(partial, path)
-
-
-def clean(out_dir: str | Path) -> None:
-    """Remove what :func:`build` wrote in ``out_dir``."""
-    out_dir = Path(out_dir)
-    for m in SLAVES:
-        (out_dir / f"{m}.fmu").unlink(missing_ok=True)
-    for name in (SYSTEM_FILE, ARCHIVE_FILE, STAMP_FILE, ".build.lock"):
-        (out_dir / name).unlink(missing_ok=True)
-    if out_dir.exists() and not any(out_dir.iterdir()):
-        shutil.rmtree(out_dir)

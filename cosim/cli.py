@@ -2,12 +2,13 @@
 
 ::
 
-    cosim build [--out DIR] [--force]
+    cosim build [--out DIR] [--force] [--container]
     cosim run SCENARIO [--out FILE.mcap] [--set NAME=VALUE ...] [--stop-time S] [--json] [--no-log]
                        [--no-plot] [--fmu-dir DIR]
     cosim check [SCENARIO] [--set NAME=VALUE ...] [--json]
     cosim plot FILE.mcap [--out DIR]
     cosim info FILE.mcap [--json]
+    cosim bench [--json] [--stop-time S] [--repeat N]
     cosim recover FILE.mcap [--out FILE.mcap]
 
 Exit codes: 0 success; 1 the run failed (an FMU error, a non-finite value); 2 bad input (a
@@ -55,7 +56,7 @@ def cmd_build(args) -> int:
     from build_fmu import BuildError, build
 
     try:
-        result = build(args.out, force=args.force)
+        result = build(args.out, force=args.force, container=args.container)
     except BuildError as e:
         _err(str(e))
         return EXIT_FAILED
@@ -65,6 +66,12 @@ def cmd_build(args) -> int:
         print(f"  {path.name:<26} {path.stat().st_size / 1e3:8.0f} kB  validated by fmpy: no problems")
     print(f"  {result.system.name:<26} system description (SSP, OSP step-size hints)")
     print(f"  {result.system.with_suffix('.ssp').name:<26} the same system as an SSP archive with the FMUs")
+    if args.container:
+        from build_fmu.container import CONTAINER_FILE
+
+        path = result.out_dir / CONTAINER_FILE
+        print(f"  {path.name:<26} {path.stat().st_size / 1e3:8.0f} kB  the closed loop as one FMU "
+              "(every FMU at 1 ms), validated by fmpy: no problems")
     return 0
 
 
@@ -249,6 +256,17 @@ def cmd_recover(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from .bench import format_bench, run_bench
+
+    if not (args.stop_time > 0 and math.isfinite(args.stop_time)):
+        _err(f"--stop-time {args.stop_time!r} must be a number of seconds > 0")
+        return EXIT_USAGE
+    result = run_bench(args.stop_time, repeat=args.repeat, fmu_dir=args.fmu_dir)
+    print(json.dumps(result) if args.json else format_bench(result))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cosim", description="Quadcopter FMI co-simulation: build, run, record, plot.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -256,6 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("build", help="build and validate all FMUs and the system file")
     b.add_argument("--out", metavar="DIR", help="destination folder (default: build/fmus in the source tree)")
     b.add_argument("--force", action="store_true", help="rebuild even if the sources did not change")
+    b.add_argument("--container", action="store_true",
+                   help="also build QuadcopterSystem.fmu, the closed loop as one FMU (needs fmu-manipulation-toolbox)")
     b.set_defaults(func=cmd_build)
 
     r = sub.add_parser("run", help="co-simulate a scenario and record it to MCAP")
@@ -279,6 +299,13 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--json", action="store_true", help="print the result as one JSON object")
     c.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
     c.set_defaults(func=cmd_check)
+
+    be = sub.add_parser("bench", help="speed: co-simulation with and without logging, direct calls, floor")
+    be.add_argument("--stop-time", type=float, default=10.0, metavar="S", help="simulated seconds per run (10)")
+    be.add_argument("--repeat", type=int, default=2, help="repetitions, the best counts (2)")
+    be.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    be.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
+    be.set_defaults(func=cmd_bench)
 
     i = sub.add_parser("info", help="topics, message counts, time range and completeness of a log")
     i.add_argument("file", metavar="FILE.mcap")
