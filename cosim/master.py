@@ -503,9 +503,21 @@ class Execution:
 
     def _get(self, s: Slot) -> None:
         s.instance.get_batch(s.out_batch)
-        if self.check_finite and s.outputs.size and not np.isfinite(s.outputs).all():
-            j = int(np.flatnonzero(~np.isfinite(s.outputs))[0])
-            raise NonFiniteError(s.name, s.output_names[j], float(s.outputs[j]), s.instance.time or 0.0)
+
+    def _check_bus(self, t_ns: int) -> None:
+        """Stop with NonFiniteError if any output is NaN or infinite (one sum per tick)."""
+        bus = self.bus
+        if math.isfinite(bus.sum()):
+            return
+        bad = np.flatnonzero(~np.isfinite(bus))
+        if bad.size == 0:  # a finite sum that overflowed
+            return
+        j = int(bad[0])
+        for s in self.slots:
+            start = s.outputs.__array_interface__["data"][0] - bus.__array_interface__["data"][0]
+            k = j - start // 8
+            if 0 <= k < s.outputs.size:
+                raise NonFiniteError(s.name, s.output_names[k], float(bus[j]), (t_ns - self.start_ns) / NS)
 
     def run(self) -> None:
         """Initialize if needed, then step to the stop time; observers see every sample."""
@@ -561,6 +573,7 @@ class Execution:
         others = [s for s in self.slots if not s.feedthrough]
         slots = self.slots
         pull, get = self._pull, self._get
+        check = self.check_finite
         for n, t_ns in self._ticks(progress):
             t = t_ns / NS
             # outputs of this instant: a state-like instance publishes what its last step
@@ -575,6 +588,8 @@ class Execution:
             for s in others:
                 if n % s.decimation == 0:
                     pull(s)
+            if check:
+                self._check_bus(t_ns)
             for s in slots:
                 if n % s.decimation == 0:
                     for o in samplers:
@@ -589,6 +604,8 @@ class Execution:
             get(s)
         for s in others:
             pull(s)
+        if check:
+            self._check_bus(self.stop_ns)
         for s in slots:
             for o in samplers:
                 o.sample(self, s, self.stop_ns)
@@ -614,6 +631,8 @@ class Execution:
                 self._transfer(n)
             t = t_ns / NS
             active = [s for s in slots if n % s.decimation == 0]
+            if self.check_finite:
+                self._check_bus(t_ns)
             for s in active:
                 for o in samplers:
                     o.sample(self, s, t_ns)
@@ -624,6 +643,8 @@ class Execution:
                 get(s)
         n_final = (self.stop_ns - self.start_ns) // self.base_ns
         self._transfer(n_final)
+        if self.check_finite:
+            self._check_bus(self.stop_ns)
         for s in slots:
             for o in samplers:
                 o.sample(self, s, self.stop_ns)

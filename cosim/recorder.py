@@ -31,6 +31,7 @@ import json
 import math
 from pathlib import Path
 
+import orjson
 from mcap.writer import CompressionType, Writer
 
 from . import foxglove
@@ -108,9 +109,9 @@ class _Tee:
 
 
 class _Channel:
-    """A per-instance JSON channel with a pre-built format string (encoding is the cost of MCAP)."""
+    """A per-instance JSON channel (encoding, not writing, is the cost of MCAP: PITFALLS 6)."""
 
-    __slots__ = ("id", "fmt", "names", "topic")
+    __slots__ = ("id", "names", "topic")
 
     def __init__(self, writer: Writer, topic: str, names: list[str]):
         self.topic = topic
@@ -118,7 +119,6 @@ class _Channel:
         sid = writer.register_schema(name=f"cosim{topic.replace('/', '.')}", encoding="jsonschema",
                                      data=_signal_schema(topic, names))
         self.id = writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
-        self.fmt = "{" + ",".join(f'"{n}":%r' for n in names) + "}"
 
 
 class McapRecorder(Observer):
@@ -255,13 +255,15 @@ class McapRecorder(Observer):
 
     def _encode(self, ch: _Channel, values, t_ns: int) -> bytes:
         vals = values.tolist()
-        if not math.isfinite(sum(vals)):
+        if not math.isfinite(sum(vals)):  # orjson would write null for NaN: refuse instead
             bad = [n for n, v in zip(ch.names, vals) if not math.isfinite(v)]
             if bad:
                 raise RecorderError(
                     f"non-finite value of {ch.topic} field {bad[0]} at t = {(t_ns - self._start_ns) / NS:g} s"
                 )
-        return (ch.fmt % tuple(vals)).encode()
+        # orjson writes the shortest representation that round-trips every double exactly,
+        # six times faster than float.__repr__ on 60 fields
+        return orjson.dumps(dict(zip(ch.names, vals)))
 
     def sample(self, ex: Execution, slot: Slot, t_ns: int) -> None:
         i = slot.index

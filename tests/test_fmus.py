@@ -235,4 +235,5 @@ def test_bad_parameter_is_rejected_at_initialization(fmu_dir, model, values, wor
     errors = " | ".join(msg for status, msg in log if status == 3)
     for w in words:
         assert w in errors, (w, log)
-    f.s.fmi2FreeInstance(f.s.component)
+    # no fmi2FreeInstance after fmi2Fatal (FMI 2.0): pythonfmu has already released the instance's
+    # Python objects, and freeing it would release them twice (heap corruption, later segfaults)

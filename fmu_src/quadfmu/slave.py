@@ -25,6 +25,7 @@ Error, naming the parameter, its value and the allowed range, and then raised.
 
 from __future__ import annotations
 
+import operator
 import sys
 from dataclasses import dataclass
 from typing import Sequence
@@ -97,6 +98,7 @@ class QuadSlave(Fmi2Slave):
         self.decls: list[Declaration] = []
         self._names: dict[type, dict[int, str]] = {t: {} for t in _TYPES.values()}
         self._parameter_vrs: set[int] = set()
+        self._getters: dict = {}
         self._dirty = True
         self._prepared = False
         self.time = 0.0
@@ -224,9 +226,19 @@ class QuadSlave(Fmi2Slave):
     def _get(self, vtype, vrs, cast):
         if self._dirty:
             self._refresh()
+        if not vrs:
+            return []
         d = self.__dict__
-        names = self._names[vtype]
-        return [cast(d[names[vr]]) for vr in vrs]
+        key = (vtype, tuple(vrs))
+        getter = self._getters.get(key)
+        if getter is None:  # a master asks for the same batch every step: build its getter once
+            names = self._names[vtype]
+            getter = self._getters[key] = (operator.itemgetter(*[names[vr] for vr in vrs]), cast, len(vrs))
+        items, cast_, n = getter
+        values = items(d)
+        if n == 1:
+            values = (values,)
+        return [cast_(v) for v in values] if vtype is not Real else list(values)
 
     def _set(self, vtype, vrs, values, cast):
         d = self.__dict__

@@ -7,6 +7,11 @@ Derives from pythonfmu's own Fmi2Slave and declares no output dependencies (pyth
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
+# pythonfmu 0.7's binary takes one reference from this module's globals at every instantiation
+# (see quadfmu.QuadSlave.__init_subclass__, which does this properly for the project's slaves);
+# a plain pythonfmu slave needs spare references to survive the tests' instantiations.
+_SPARE_REFERENCES = [globals()] * 1000
+
 
 class PlainGain(Fmi2Slave):
     author = "cosim tests"

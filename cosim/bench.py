@@ -1,0 +1,179 @@
+"""``cosim bench``: what a co-simulation costs, measured side by side in one process.
+
+Four runs of the paper scenario at the default rates (plant 1 kHz, attitude 500 Hz, posture and
+trajectory 100 Hz), in this order, each repeated ``repeat`` times (the best wall time counts,
+which is the least disturbed by other load on a shared machine):
+
+1. the co-simulation with full MCAP logging (every channel of ``cosim run``);
+2. the same without logging;
+3. the same model package stepped in this process at the same rates by direct calls (no FMI,
+   no master): the cost of the model itself;
+4. the floor: the same master and the same FMI call pattern with FMUs that have the same
+   variables but whose steps and evaluations do nothing: the cost of the machinery alone.
+
+Ratios: FMI overhead 2 / 3, logging overhead 1 / 2, floor 2 / 4. Peak memory is the process's
+peak resident set size; MCAP bytes per simulated second come from run 1's file. Wall times are
+reported, never asserted: these machines are shared.
+"""
+
+from __future__ import annotations
+
+import math
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from .run import run_scenario
+from .scenario import load_scenario, with_overrides
+
+NULL_SUFFIX = "_null"
+
+
+def direct_loop(stop_time: float) -> dict:
+    """Run 3: the paper's closed loop from the model package, in process, at the default rates.
+
+    Same laws, same rates, same hold and ordering as the Gauss-Seidel co-simulation, so the
+    final position error matches the co-simulation's (checked by the tests).
+    """
+    from quadmodel import attitude, dynamics, gains, posture, trajectory
+    from quadmodel.params import get_preset
+
+    af = get_preset("f450")
+    pg = gains.posture_gains(2.0, 2.0, 2.0)
+    gt = (pg.k1_x, pg.k2_x, pg.k1_y, pg.k2_y, pg.k1_z, pg.k2_z)
+    ag = gains.attitude_gains(pg.t_ss_min, 0.2, "paper")
+    tr = trajectory.PaperTrajectory()
+    s = [0.0] * 12
+    s[8] = math.pi / 4
+    h = 0.001
+    n_ticks = round(stop_time / h)
+    out = w = None
+    energy = 0.0
+    t0 = time.perf_counter()
+    for n in range(n_ticks):
+        t = n * h
+        if n % 10 == 0:
+            out = posture.posture_law(*s[0:6], s[6], s[7], s[9], s[10], tr.evaluate(t), gt, af.m, af.g)
+        if n % 2 == 0:
+            w = attitude.attitude_law(*s[6:12], *out[1:10], out[0], ag.k1, ag.k2, af.Jxx, af.Jyy, af.Jzz,
+                                      af.l, af.k, af.b)
+        F, tp, tt, ty = dynamics.mix(w[0], w[1], w[2], w[3], af.l, af.k, af.b)
+        s = dynamics.rk4_step(s, F, tp, tt, ty, af, h)
+        energy += dynamics.shaft_power(w[0], w[1], w[2], w[3], af.b) * h
+    wall = time.perf_counter() - t0
+    ref = tr.evaluate(n_ticks * h)
+    err = math.sqrt((s[0] - ref[0]) ** 2 + (s[1] - ref[5]) ** 2 + (s[2] - ref[10]) ** 2)
+    return {"wall_s": wall, "final_position_error_m": err, "energy_J": energy}
+
+
+_NULL_SCRIPT = '''"""Bench floor: {model} with the same variables, doing nothing in its steps (cosim bench)."""
+
+from {module} import {model} as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
+
+
+class {model}(Fmi2Slave):
+    def evaluate(self):
+        pass
+
+    def step(self, t, h):
+        return True
+'''
+
+
+def build_null_fmus(out_dir: Path, fmu_dir: Path | None = None) -> Path:
+    """The floor's FMUs (same model identifiers and variables, no work) and their system file."""
+    from pythonfmu.builder import FmuBuilder
+
+    from build_fmu import builder, quadcopter
+    from cosim.system import write_ssd
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    src = out_dir / "src"
+    src.mkdir(exist_ok=True)
+    project = [builder.FMU_SRC / p for p in builder.BUNDLED_PACKAGES]
+    project += [builder.FMU_SRC / script for script in builder.SLAVES.values()]
+    added = str(src) not in sys.path
+    for model, script in builder.SLAVES.items():
+        module = Path(script).stem
+        path = src / f"{module}{NULL_SUFFIX}.py"
+        path.write_text(_NULL_SCRIPT.format(model=model, module=module))
+        if added:
+            sys.path.insert(0, str(builder.FMU_SRC))
+        try:
+            FmuBuilder.build_FMU(path, dest=out_dir, project_files=project, needsExecutionTool=False)
+        finally:
+            if added:
+                sys.path.remove(str(builder.FMU_SRC))
+    return write_ssd(quadcopter.system(out_dir), out_dir / "quadcopter_null.ssd")
+
+
+def _cosim(stop_time: float, *, log: Path | None, fmu_dir, system: Path | None = None) -> dict:
+    scenario = with_overrides(load_scenario("paper"), stop_time=stop_time)
+    if system is not None:
+        from dataclasses import replace
+
+        scenario = replace(scenario, system=system)
+    s = run_scenario(scenario, log=log, record=log is not None, fmu_dir=fmu_dir).summary
+    return {"wall_s": s["wall_s"], "final_position_error_m": s["metrics"].get("final_position_error_m"),
+            "log_messages": s.get("log_messages")}
+
+
+def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path | None = None) -> dict:
+    """The four runs (module docstring) and their ratios, as a dict of the ``--json`` keys."""
+    from build_fmu import build
+
+    fmu_dir = build(fmu_dir).out_dir
+    with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
+        tmp = Path(tmp)
+        null_system = build_null_fmus(tmp / "null")
+        log = tmp / "bench.mcap"
+        best: dict[str, dict] = {}
+
+        def keep(name, result):
+            if name not in best or result["wall_s"] < best[name]["wall_s"]:
+                best[name] = result
+
+        for _ in range(max(1, repeat)):  # interleaved, so that a burst of load hits all four alike
+            keep("logged", _cosim(stop_time, log=log, fmu_dir=fmu_dir))
+            keep("no_log", _cosim(stop_time, log=None, fmu_dir=fmu_dir))
+            keep("direct", direct_loop(stop_time))
+            keep("floor", _cosim(stop_time, log=None, fmu_dir=fmu_dir, system=null_system))
+        mcap_bytes = log.stat().st_size
+    rtf = {k: stop_time / v["wall_s"] for k, v in best.items()}
+    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return {
+        "stop_time": stop_time,
+        "repeat": repeat,
+        "wall_s": {k: v["wall_s"] for k, v in best.items()},
+        "real_time_factor": rtf["logged"],
+        "real_time_factor_no_log": rtf["no_log"],
+        "real_time_factor_direct": rtf["direct"],
+        "real_time_factor_floor": rtf["floor"],
+        "fmi_overhead_ratio": best["no_log"]["wall_s"] / best["direct"]["wall_s"],
+        "logging_overhead_ratio": best["logged"]["wall_s"] / best["no_log"]["wall_s"],
+        "floor_ratio": best["no_log"]["wall_s"] / best["floor"]["wall_s"],
+        "peak_rss_mb": peak_kb / 1024.0,
+        "mcap_bytes_per_sim_s": mcap_bytes / stop_time,
+        "log_messages_per_sim_s": best["logged"]["log_messages"] / stop_time,
+        "final_position_error_m": {k: v["final_position_error_m"] for k, v in best.items() if k != "floor"},
+    }
+
+
+def format_bench(r: dict) -> str:
+    w = r["wall_s"]
+    lines = [
+        f"paper scenario, {r['stop_time']:g} s simulated, best of {r['repeat']} (wall time, real-time factor):",
+        f"  1. co-simulation, full MCAP log   {w['logged']:8.3f} s   {r['real_time_factor']:7.1f} x",
+        f"  2. co-simulation, no log          {w['no_log']:8.3f} s   {r['real_time_factor_no_log']:7.1f} x",
+        f"  3. model package, direct calls    {w['direct']:8.3f} s   {r['real_time_factor_direct']:7.1f} x",
+        f"  4. floor (FMUs that do nothing)   {w['floor']:8.3f} s   {r['real_time_factor_floor']:7.1f} x",
+        f"FMI overhead ratio (2/3)      {r['fmi_overhead_ratio']:.2f}",
+        f"logging overhead ratio (1/2)  {r['logging_overhead_ratio']:.2f}",
+        f"floor ratio (2/4)             {r['floor_ratio']:.2f}",
+        f"peak memory                   {r['peak_rss_mb']:.0f} MB",
+        f"MCAP                          {r['mcap_bytes_per_sim_s'] / 1e3:.0f} kB per simulated second, "
+        f"{r['log_messages_per_sim_s']:.0f} messages per simulated second",
+    ]
+    return "\n".join(lines)
