@@ -80,7 +80,7 @@ class TrackingMetrics(Observer):
             self.max_err = max(self.max_err, e)
             self.final_err = e
             rel = t_ns - self._t0
-            if rel % (10 * NS) == 0:
+            if rel % (10 * NS) == 0 and rel <= 60 * NS:
                 self.err_at[rel // NS] = e
         elif slot is self._v:
             vo = slot.outputs

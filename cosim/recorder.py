@@ -10,7 +10,8 @@ Channels
 ``/scene``
     ``foxglove.SceneUpdate``: the airframe with a thrust arrow per rotor, and the desired attitude.
 ``/path/flown``, ``/path/desired``
-    ``foxglove.PosesInFrame``: the flown and the desired path so far (points every 0.1 s).
+    ``foxglove.PosesInFrame``: the flown and the desired path, a point every 0.1 s, the last
+    200 s of it.
 ``/log``
     ``foxglove.Log``: FMU log messages and master events (start, finish, errors).
 
@@ -29,6 +30,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import deque
 from pathlib import Path
 
 import orjson
@@ -42,6 +44,7 @@ REFERENCE_POSITION = ("x_d", "y_d", "z_d")
 DESIRED_ATTITUDE = ("phi_d", "theta_d", "psi_d")
 ROTORS = ("w1", "w2", "w3", "w4")
 
+PATH_POINTS = 2000
 LOG_LEVELS = {"OK": 2, "Warning": 3, "Discard": 3, "Error": 4, "Fatal": 5, "Pending": 2}
 
 
@@ -198,8 +201,10 @@ class McapRecorder(Observer):
             self._flown_ch = w.register_channel("/path/flown", "json", fx["foxglove.PosesInFrame"])
             self._desired_ch = w.register_channel("/path/desired", "json", fx["foxglove.PosesInFrame"])
             self._next_scene = self._next_path = self._next_point = ex.start_ns
-            self._flown: list[tuple[float, float, float]] = []
-            self._desired: list[tuple[float, float, float]] = []
+            # the paths keep their last PATH_POINTS points (every 0.1 s): memory and message
+            # size stay flat on long runs, and 200 s of path is more than a viewer shows
+            self._flown: deque[tuple[float, float, float]] = deque(maxlen=PATH_POINTS)
+            self._desired: deque[tuple[float, float, float]] = deque(maxlen=PATH_POINTS)
         for s in ex.slots:
             s.instance.on_log = self._on_fmu_log
         self._ex = ex
