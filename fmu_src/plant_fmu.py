@@ -161,9 +161,12 @@ class QuadcopterPlant(Fmi2Slave):
             return [str(e)]
         if self.rotor_limits and not self.w_min < self._airframe.w_max:
             return [f"w_min = {self.w_min!r} rad/s must be below w_max = {self._airframe.w_max!r} rad/s"]
-        import numpy as np
+        noisy = any(v > 0.0 for v in (self.noise_position, self.noise_velocity, self.noise_angle, self.noise_rate))
+        wind_rng = noise_rng = None
+        if self.gust_intensity > 0.0 or noisy:  # numpy only when randomness is asked for
+            import numpy as np
 
-        wind_rng, noise_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(2))
+            wind_rng, noise_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(2))
         self._wind = None
         if self.wind_speed > 0.0 or self.gust_intensity > 0.0:
             self._wind = Wind(self.wind_speed, self.wind_direction, self.gust_intensity, self.gust_length, wind_rng)
