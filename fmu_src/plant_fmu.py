@@ -1,6 +1,7 @@
 """FMU ``QuadcopterPlant``: the paper's model (5)-(6) driven by rotor speeds, integrated with RK4."""
 
 import math
+from math import sqrt
 
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
@@ -47,6 +48,7 @@ FIDELITY = {
     "seed": (0, "", "seed of the random generator for gusts and noise (runs are reproducible)"),
 }
 MAX_SATURATION_MESSAGES = 20
+_MEASURED_NAMES = tuple(f"{n}_m" for n in STATE_NAMES)
 HOVER_F450 = PRESETS["f450"].hover_speed
 
 
@@ -120,6 +122,7 @@ class QuadcopterPlant(Fmi2Slave):
         self._noise = SensorNoise(0.0, 0.0, 0.0, 0.0, None)
         self._wind = None
         self._ideal = True
+        self._induced_factor = 0.0
 
     def prepare(self):
         problems = []
@@ -159,6 +162,7 @@ class QuadcopterPlant(Fmi2Slave):
             self._airframe = base.with_overrides(**overrides)
         except ValueError as e:
             return [str(e)]
+        self._induced_factor = induced_power(1.0, self._airframe.rotor_radius)
         if self.rotor_limits and not self.w_min < self._airframe.w_max:
             return [f"w_min = {self.w_min!r} rad/s must be below w_max = {self._airframe.w_max!r} rad/s"]
         noisy = any(v > 0.0 for v in (self.noise_position, self.noise_velocity, self.noise_angle, self.noise_rate))
@@ -190,8 +194,9 @@ class QuadcopterPlant(Fmi2Slave):
         state = self._state
         for name, value in zip(STATE_NAMES, state):
             d[name] = value
-        for name, value in zip(STATE_NAMES, self._noise.measure(state[:12])):
-            d[name + "_m"] = value
+        measured = self._noise.measure(state[:12]) if self._noise.active else state
+        for name, value in zip(_MEASURED_NAMES, measured):
+            d[name] = value
 
     def _limit(self, w, t):
         lo, hi = self.w_min, self._airframe.w_max
@@ -210,16 +215,20 @@ class QuadcopterPlant(Fmi2Slave):
     def _publish_rotors(self, w_act):
         """Rotor outputs for actual speeds w_act; returns the total shaft power [W]."""
         af = self._airframe
-        k, b = af.k, af.b
-        f = [k * v * v for v in w_act]
-        P = [b * abs(v) ** 3 for v in w_act]
-        self.F, self.tau_phi, self.tau_theta, self.tau_psi = mix(*w_act, af.l, k, b)
-        self.f1, self.f2, self.f3, self.f4 = f
-        self.P1, self.P2, self.P3, self.P4 = P
-        self.w1_act, self.w2_act, self.w3_act, self.w4_act = w_act
-        self.power = p = P[0] + P[1] + P[2] + P[3]
-        r = af.rotor_radius
-        self.induced_power = sum(induced_power(x, r) for x in f)
+        k, b, l = af.k, af.b, af.l
+        w1, w2, w3, w4 = w_act
+        s1, s2, s3, s4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
+        f1, f2, f3, f4 = k * s1, k * s2, k * s3, k * s4
+        P1, P2, P3, P4 = b * s1 * abs(w1), b * s2 * abs(w2), b * s3 * abs(w3), b * s4 * abs(w4)
+        d = self.__dict__
+        d["F"], d["tau_phi"], d["tau_theta"], d["tau_psi"] = f1 + f2 + f3 + f4, l * (f2 - f1), l * (f4 - f3), b * (
+            s3 + s4 - s1 - s2)
+        d["f1"], d["f2"], d["f3"], d["f4"] = f1, f2, f3, f4
+        d["P1"], d["P2"], d["P3"], d["P4"] = P1, P2, P3, P4
+        d["w1_act"], d["w2_act"], d["w3_act"], d["w4_act"] = w1, w2, w3, w4
+        d["power"] = p = P1 + P2 + P3 + P4
+        c = self._induced_factor  # P_induced = f^(3/2) / sqrt(2 rho_air pi r^2)
+        d["induced_power"] = c * (f1 * sqrt(f1) + f2 * sqrt(f2) + f3 * sqrt(f3) + f4 * sqrt(f4))
         return p
 
     def step(self, t, h):
