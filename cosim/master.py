@@ -606,7 +606,11 @@ class Execution:
             pull(s)
         if check:
             self._check_bus(self.stop_ns)
-        for s in slots:
+        self._final_samples(samplers, progress)
+
+    def _final_samples(self, samplers, progress) -> None:
+        """The last communication point: every instance sampled at the stop time, no step."""
+        for s in self.slots:
             for o in samplers:
                 o.sample(self, s, self.stop_ns)
         for o in progress:
@@ -645,11 +649,7 @@ class Execution:
         self._transfer(n_final)
         if self.check_finite:
             self._check_bus(self.stop_ns)
-        for s in slots:
-            for o in samplers:
-                o.sample(self, s, self.stop_ns)
-        for o in progress:
-            o.advanced(self, self.stop_ns)
+        self._final_samples(samplers, progress)
 
     def set_input(self, instance: str, name: str, value: float) -> None:
         """Override one Real input or tunable parameter now (for manipulators)."""
