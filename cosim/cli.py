@@ -4,9 +4,10 @@
 
     cosim build [--out DIR] [--force] [--container]
     cosim run SCENARIO [--out FILE.mcap] [--set NAME=VALUE ...] [--stop-time S] [--json] [--no-log]
-                       [--no-plot] [--fmu-dir DIR]
+                       [--no-plot] [--fmu-dir DIR] [--live [--realtime] [--host H] [--port P]]
     cosim check [SCENARIO] [--set NAME=VALUE ...] [--json]
     cosim plot FILE.mcap [--out DIR]
+    cosim replay FILE.mcap [--speed X] [--loop] [--host H] [--port P]
     cosim info FILE.mcap [--json]
     cosim bench [--json] [--stop-time S] [--repeat N]
     cosim recover FILE.mcap [--out FILE.mcap]
@@ -118,9 +119,18 @@ def cmd_run(args) -> int:
         _err(f"{log} exists; use --force to overwrite it, or another --out")
         return EXIT_USAGE
     stability = _stability_warnings(scenario, args.fmu_dir)
+    from .live import LiveError, live_sinks_and_observers
+
+    try:
+        sinks, live_observers, close_live = live_sinks_and_observers(args)
+    except LiveError as e:
+        _err(str(e))
+        return EXIT_USAGE
+    live = None
     try:
         result = run_scenario(scenario, log=log, record=log is not None, fmu_dir=args.fmu_dir,
-                              progress=not args.json and sys.stderr.isatty())
+                              progress=not args.json and sys.stderr.isatty(), sinks=sinks,
+                              extra_observers=live_observers)
     except (ScenarioError, SystemFileError, ConfigurationError) as e:
         problems = getattr(e, "problems", [str(e)])
         for p in problems:
@@ -134,7 +144,11 @@ def cmd_run(args) -> int:
         if log is not None and log.exists():
             _err(f"the log {log} is finished and holds everything up to the failure")
         return EXIT_FAILED
+    finally:
+        live = close_live()
     summary = result.summary
+    if live:
+        summary["live"] = live
     if stability is not None:
         summary["stability"] = stability
     if log is not None and not args.no_plot:
@@ -291,6 +305,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-plot", action="store_true", help="do not draw the figures after the run")
     r.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
     r.set_defaults(func=cmd_run)
+    from .live import add_cli, add_run_options
+
+    add_run_options(r)
 
     c = sub.add_parser("check", help="stability of a design: the closed loop linearized about hover")
     c.add_argument("scenario", metavar="SCENARIO", nargs="?", default="paper",
@@ -322,6 +339,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("file", metavar="FILE.mcap")
     pl.add_argument("--out", metavar="DIR", help="output folder (default: <log>_figures next to the log)")
     pl.set_defaults(func=cmd_plot)
+    add_cli(sub)
     return p
 
 

@@ -219,6 +219,8 @@ class McapRecorder(Observer):
         pose = [vehicle.output_names.index(n) for n in VEHICLE_POSE]
         ref = next((s for s in ex.slots if all(n in s.output_names for n in REFERENCE_POSITION)), None)
         att = next((s for s in ex.slots if all(n in s.output_names for n in DESIRED_ATTITUDE)), None)
+        thrusts = [vehicle.output_names.index(f"f{i}") for i in range(1, 5)] if all(
+            f"f{i}" in vehicle.output_names for i in range(1, 5)) else None
         rotors = [vehicle.input_names.index(n) for n in ROTORS] if all(n in vehicle.input_names for n in ROTORS) else None
         k = vehicle.output_names.index("airframe_k") if "airframe_k" in vehicle.output_names else None
         l = vehicle.output_names.index("airframe_l") if "airframe_l" in vehicle.output_names else None
@@ -228,6 +230,7 @@ class McapRecorder(Observer):
             "ref": (ref.index, [ref.output_names.index(n) for n in REFERENCE_POSITION]) if ref else None,
             "att": (att.index, [att.output_names.index(n) for n in DESIRED_ATTITUDE]) if att else None,
             "rotors": rotors,
+            "thrusts": thrusts,
             "k": k,
             "l": l,
         }
@@ -302,7 +305,9 @@ class McapRecorder(Observer):
             x, y, z, phi, theta, psi = (float(out[j]) for j in sc["pose"])
             self._write(self._tf_ch, t_ns, foxglove.dumps(foxglove.frame_transform(rel, x, y, z, phi, theta, psi)))
             thrusts = None
-            if sc["rotors"] is not None and sc["k"] is not None:
+            if sc["thrusts"] is not None:  # the thrust the plant applies (after limits and lag)
+                thrusts = [float(out[j]) for j in sc["thrusts"]]
+            elif sc["rotors"] is not None and sc["k"] is not None:
                 k = float(out[sc["k"]])
                 thrusts = [k * float(vehicle.inputs[j]) ** 2 for j in sc["rotors"]]
             arm = float(out[sc["l"]]) if sc["l"] is not None else 0.225

@@ -1,0 +1,520 @@
+"""Watching a flight: the live view and replay over WebSocket, real-time pacing, the layout, the scene.
+
+A real client (``websockets``) connects on loopback to ``cosim run paper --live`` and to
+``cosim replay``, subscribes to ``/plant/outputs`` as a viewer does (advertise -> subscribe) and
+decodes the binary frames of the protocol: MessageData (opcode 1: u32 subscription id, u64
+log time, payload) and Time (opcode 2: u64 time), all little-endian. Until ``cosim.cli`` has the
+live options, the commands run through ``python -m cosim.live`` (same options).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import math
+import queue
+import re
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("foxglove", reason="the live view needs foxglove-sdk")
+ws_client = pytest.importorskip("websockets.sync.client", reason="the tests' WebSocket client needs websockets")
+
+from websockets.exceptions import ConnectionClosed, InvalidHandshake  # noqa: E402
+
+from cosim import foxglove as fx  # noqa: E402
+from cosim.live import LiveSink, RealtimePacer, add_cli, replay  # noqa: E402
+from cosim.logread import read_topics, summary_info  # noqa: E402
+
+LAYOUT_PATH = Path(__file__).resolve().parents[1] / "cosim" / "layouts" / "quadcopter.json"
+MS = 1_000_000
+SUBPROTOCOL = "foxglove.sdk.v1"
+CLI = [sys.executable, "-c", "import sys; from cosim.cli import main; sys.exit(main())"]
+RUNNER = [sys.executable, "-m", "cosim.live"]
+
+
+def _cli_knows(argv: list[str]) -> bool:
+    """True if cosim.cli's parser accepts ``argv`` (i.e. the live options are wired)."""
+    from cosim.cli import build_parser
+
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):
+            build_parser().parse_args(argv)
+    except SystemExit:
+        return False
+    return True
+
+
+def _command(argv: list[str]) -> list[str]:
+    return (CLI if _cli_knows(argv) else RUNNER) + argv
+
+
+@pytest.fixture(scope="module")
+def short_log(fmu_dir, tmp_path_factory):
+    """A 2 s paper log written in-process by run_scenario: its path."""
+    from cosim.run import run_scenario
+    from cosim.scenario import load_scenario, with_overrides
+
+    log = tmp_path_factory.mktemp("live") / "paper2.mcap"
+    run_scenario(with_overrides(load_scenario("paper"), sets=[], stop_time=2.0), log=log, fmu_dir=fmu_dir)
+    return log
+
+
+# ------------------------------------------------------------------------------------------------
+# A subprocess serving on a port it prints, and a viewer-like client
+# ------------------------------------------------------------------------------------------------
+
+
+class _Served:
+    """A command running in a subprocess; its stderr is read by a thread (port, messages)."""
+
+    def __init__(self, argv: list[str], cwd: Path):
+        self.proc = subprocess.Popen(argv, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.stderr: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stderr:
+            self.stderr.append(line)
+            self.lines.put(line)
+
+    def port(self, timeout: float) -> int:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                line = self.lines.get(timeout=0.1)
+            except queue.Empty:
+                if self.proc.poll() is not None:
+                    break
+                continue
+            m = re.search(r"ws://127\.0\.0\.1:(\d+)", line)
+            if m:
+                return int(m.group(1))
+        self.kill()
+        raise AssertionError("no server address on stderr:\n" + "".join(self.stderr))
+
+    def wait(self, timeout: float) -> tuple[int, str]:
+        try:
+            out, _ = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise AssertionError("the command did not end:\n" + "".join(self.stderr)) from None
+        return self.proc.returncode, out
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=10)
+
+
+def _watch(port: int, topic: str, timeout: float, until_ns: int | None = None) -> dict:
+    """Connect like a viewer, subscribe to ``topic``; collect until the server closes or ``timeout``.
+
+    With ``until_ns`` the client leaves (which ends the server's linger) once it has a message
+    and a time broadcast at or after ``until_ns``.
+    """
+    url = f"ws://127.0.0.1:{port}"
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            ws = ws_client.connect(url, subprotocols=[SUBPROTOCOL], open_timeout=5, max_size=None)
+            break
+        except (OSError, InvalidHandshake, TimeoutError):
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+    seen: dict = {"subprotocol": ws.subprotocol, "info": None, "channel": None, "messages": [], "times": []}
+    sub_id = 7
+    with ws:
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            try:
+                frame = ws.recv(timeout=left)
+            except (TimeoutError, ConnectionClosed):
+                break
+            if isinstance(frame, str):
+                msg = json.loads(frame)
+                if msg["op"] == "serverInfo":
+                    seen["info"] = msg
+                elif msg["op"] == "advertise" and seen["channel"] is None:
+                    for ch in msg["channels"]:
+                        if ch["topic"] == topic:
+                            seen["channel"] = ch
+                            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub_id, "channelId": ch["id"]}]}))
+            elif frame[0] == 1:
+                sid, log_time = struct.unpack_from("<IQ", frame, 1)
+                assert sid == sub_id
+                seen["messages"].append((log_time, bytes(frame[13:])))
+            elif frame[0] == 2:
+                seen["times"].append(struct.unpack_from("<Q", frame, 1)[0])
+            if (until_ns is not None and seen["messages"] and seen["times"]
+                    and seen["messages"][-1][0] >= until_ns and seen["times"][-1] >= until_ns):
+                break
+    return seen
+
+
+def _check_sim_time(seen: dict, stop_ns: int) -> list[int]:
+    """Message timestamps are simulation time: from about 0, 1 ms apart, up to the stop time."""
+    assert seen["subprotocol"] == SUBPROTOCOL
+    assert "time" in seen["info"]["capabilities"]
+    ch = seen["channel"]
+    assert ch is not None, "/plant/outputs was not advertised"
+    assert ch["encoding"] == "json" and ch["schemaEncoding"] == "jsonschema"
+    assert ch["schemaName"] == "cosim.plant.outputs"
+    assert {"x", "y", "z", "phi", "theta", "psi", "f1"} <= set(json.loads(ch["schema"])["properties"])
+    times = [t for t, _ in seen["messages"]]
+    assert len(times) > stop_ns // MS // 2, f"only {len(times)} messages"
+    assert times[0] <= 10 * MS, times[:3]  # near 0, not the wall clock (~1.7e18 ns)
+    assert times[-1] <= stop_ns
+    steps = {b - a for a, b in zip(times, times[1:], strict=False)}
+    assert all(s > 0 and s % MS == 0 for s in steps), sorted(steps)[:5]
+    assert MS in steps
+    # time broadcasts: simulation time too, never backwards, reaching the end of the messages
+    assert seen["times"], "no Time message although the server advertises the time capability"
+    assert all(0 <= t <= stop_ns for t in seen["times"])
+    assert seen["times"] == sorted(seen["times"])
+    assert max(seen["times"]) >= times[-1] - 20 * MS
+    return times
+
+
+# ------------------------------------------------------------------------------------------------
+# cosim run paper --live
+# ------------------------------------------------------------------------------------------------
+
+
+def test_run_live_streams_simulation_time(fmu_dir, tmp_path):
+    log = tmp_path / "live.mcap"
+    argv = ["run", "paper", "--live", "--port", "0", "--live-wait", "30", "--live-linger", "30", "--stop-time", "2",
+            "--out", str(log), "--fmu-dir", str(fmu_dir), "--no-plot", "--json"]
+    served = _Served(_command(argv), tmp_path)
+    try:
+        port = served.port(timeout=30)
+        seen = _watch(port, "/plant/outputs", timeout=40, until_ns=2000 * MS)
+        code, out = served.wait(timeout=30)
+    finally:
+        served.kill()
+    assert code == 0, "".join(served.stderr)
+    assert seen["messages"], (seen["channel"], seen["times"][:5], "".join(served.stderr), out[:300])
+    times = _check_sim_time(seen, 2000 * MS)
+    # what the viewer got is what the file got, message for message
+    recorded = read_topics(log, ["/plant/outputs"])["/plant/outputs"]
+    by_time = {t: json.loads(d) for t, d in seen["messages"]}
+    assert len(times) == len(recorded), "the client missed messages"
+    for i in (0, len(recorded) // 2, len(recorded) - 1):
+        t = round(recorded.t[i] * 1e9)
+        assert by_time[t]["z"] == pytest.approx(recorded["z"][i], rel=0, abs=1e-12)
+    summary = json.loads(out)
+    if "live" in summary:
+        assert summary["live"]["messages"] == summary["log_messages"]
+
+
+# ------------------------------------------------------------------------------------------------
+# cosim replay
+# ------------------------------------------------------------------------------------------------
+
+
+def test_replay_serves_a_log_in_simulation_time(short_log, tmp_path):
+    argv = ["replay", str(short_log), "--port", "0", "--wait", "30", "--linger", "30", "--speed", "4"]
+    served = _Served(_command(argv), tmp_path)
+    try:
+        port = served.port(timeout=20)
+        t0 = time.monotonic()
+        seen = _watch(port, "/plant/outputs", timeout=30, until_ns=2000 * MS)
+        wall = time.monotonic() - t0
+        code, out = served.wait(timeout=20)
+    finally:
+        served.kill()
+    assert code == 0, "".join(served.stderr)
+    times = _check_sim_time(seen, 2000 * MS)
+    assert len(times) == summary_info(short_log)["topics"]["/plant/outputs"]
+    assert wall >= 0.4  # paced: 2 s of log at speed 4
+    assert re.match(r"replayed \d+ messages", out)
+
+
+def _replay_parser():
+    p = argparse.ArgumentParser()
+    add_cli(p.add_subparsers(dest="command", required=True))
+    return p
+
+
+def test_replay_refuses_missing_or_invalid_files(tmp_path, capsys):
+    p = _replay_parser()
+    args = p.parse_args(["replay", str(tmp_path / "nothing.mcap"), "--port", "0", "--wait", "0"])
+    assert args.func(args) == 2
+    assert "no such file" in capsys.readouterr().err
+    bad = tmp_path / "bad.mcap"
+    bad.write_text("not a log")
+    args = p.parse_args(["replay", str(bad), "--port", "0", "--wait", "0"])
+    assert args.func(args) == 2
+    assert "not an MCAP file" in capsys.readouterr().err
+    with pytest.raises(SystemExit), contextlib.redirect_stderr(io.StringIO()):
+        p.parse_args(["replay", str(bad), "--speed", "0"])
+
+
+class _FakeSink:
+    """The sink interface replay() uses, recording what it gets."""
+
+    def __init__(self):
+        self.channels: list[str] = []
+        self.messages: list[tuple[str, int]] = []
+        self.rewinds = 0
+        self.finished = False
+
+    def start(self, profile="", library=""):
+        pass
+
+    def register_schema(self, name, encoding, data):
+        return 1
+
+    def register_channel(self, topic, message_encoding, schema_id):
+        self.channels.append(topic)
+        return len(self.channels)
+
+    def add_message(self, channel_id, log_time, data, publish_time):
+        self.messages.append((self.channels[channel_id - 1], log_time))
+
+    def wait_for_client(self, timeout=None):
+        return True
+
+    def flush(self):
+        pass
+
+    def rewind(self):
+        self.rewinds += 1
+
+    def finish(self):
+        self.finished = True
+
+
+def test_replay_finished_and_unfinished_logs(short_log, tmp_path):
+    info = summary_info(short_log)
+    sink = _FakeSink()
+    result = replay(short_log, sink, speed=1e6)
+    assert result.complete and result.passes == 1 and sink.finished
+    assert result.messages == sum(info["topics"].values()) == len(sink.messages)
+    assert set(sink.channels) == set(info["topics"])
+    times = [t for _, t in sink.messages]
+    assert times == sorted(times) and times[0] == 0 and result.log_s == pytest.approx(2.0)
+
+    # a run killed mid-way: no summary, the last chunk cut; what streaming reads is replayed
+    cut = tmp_path / "cut.mcap"
+    data = short_log.read_bytes()
+    cut.write_bytes(data[: int(len(data) * 0.7)])
+    sink = _FakeSink()
+    result = replay(cut, sink, speed=1e6)
+    assert not result.complete
+    assert 0 < result.messages < sum(info["topics"].values())
+    assert "/plant/outputs" in sink.channels
+
+    # --loop plays again after telling the viewers to reset
+    stop = threading.Event()
+    sink = _FakeSink()
+    original = sink.rewind
+    sink.rewind = lambda: (original(), stop.set() if sink.rewinds >= 2 else None)
+    result = replay(short_log, sink, speed=1e6, loop=True, stop=stop)
+    assert result.passes >= 2 and sink.rewinds >= 2
+
+
+def test_replay_stops_on_a_stop_request(short_log):
+    from cosim import master
+
+    if not hasattr(master, "request_stop"):
+        pytest.skip("the master has no stop requests")
+    master.request_stop("SIGINT")
+    try:
+        sink = _FakeSink()
+        result = replay(short_log, sink, speed=1.0, loop=True)  # would loop forever
+    finally:
+        master.clear_stop_request()
+    assert result.passes == 1 and result.messages == 0 and sink.finished
+
+
+# ------------------------------------------------------------------------------------------------
+# The sink and the pacer in-process
+# ------------------------------------------------------------------------------------------------
+
+
+def test_live_sink_in_process():
+    with LiveSink("127.0.0.1", 0, wait=0) as sink:
+        assert sink.port > 0 and sink.url == f"ws://127.0.0.1:{sink.port}"
+        sink.start(profile="", library="test")
+        sid = sink.register_schema("cosim.plant.outputs", "jsonschema",
+                                   b'{"type":"object","properties":{"z":{"type":"number"}}}')
+        cid = sink.register_channel("/plant/outputs", "json", sid)
+        raw = sink.register_channel("/raw", "protobuf", 0)  # no schema: cannot be advertised
+        results: dict = {}
+        watcher = threading.Thread(
+            target=lambda: results.update(_watch(sink.port, "/plant/outputs", timeout=20, until_ns=199 * MS)))
+        watcher.start()
+        assert sink.wait_for_client(timeout=5)
+        for i in range(200):
+            sink.add_message(cid, i * MS, b'{"z":%d}' % i, i * MS)
+            sink.add_message(raw, i * MS, b"\x00", i * MS)
+        sink.finish()
+        sink.close(linger=20)  # until the client has everything and leaves
+        watcher.join(timeout=20)
+    assert sink.skipped_topics == ["/raw"] and sink.messages == 200 and sink.clients == 1
+    assert [t for t, _ in results["messages"]] == [i * MS for i in range(200)]
+    assert results["times"][-1] == 199 * MS
+    with pytest.raises(ValueError):
+        LiveSink("127.0.0.1", 0, wait=-1)
+
+
+class _Clock:
+    def __init__(self):
+        self.now = 100.0
+        self.slept = 0.0
+
+    def __call__(self):
+        return self.now
+
+    def sleep(self, dt):
+        self.slept += dt
+        self.now += dt
+
+
+class _Ex:
+    start_ns = 0
+
+
+def test_realtime_pacer_sleeps_ahead_and_reports_falling_behind():
+    clock = _Clock()
+    pacer = RealtimePacer(clock=clock, sleep=clock.sleep, interval=0.02, tolerance=0.1)
+    pacer.start(_Ex())
+    for n in range(0, 1001):  # 1 s simulated in 1 ms samples, computed instantly: it must sleep
+        pacer.sample(_Ex(), None, n * MS)
+    pacer.finish(_Ex(), None)
+    r = pacer.report()
+    assert r["kept_up"] and r["behind_s"] == 0 and pacer.warning() is None
+    assert clock.slept == pytest.approx(1.0, abs=0.021)
+    assert r["wall_s"] == pytest.approx(r["sim_s"], abs=0.021)
+
+    # a run at half real time: every 0.1 s of simulation takes 0.2 s
+    clock = _Clock()
+    pacer = RealtimePacer(clock=clock, sleep=clock.sleep, interval=0.1, tolerance=0.1)
+    pacer.start(_Ex())
+    for n in range(0, 21):
+        pacer.advanced(_Ex(), n * 100 * MS)
+        clock.now += 0.2
+    pacer.finish(_Ex(), None)
+    r = pacer.report()
+    assert not r["kept_up"] and r["late"] > 0 and r["behind_s"] > 0.5
+    assert clock.slept == 0
+    assert "could not keep up" in pacer.warning()
+    with pytest.raises(ValueError):
+        RealtimePacer(speed=0)
+
+
+def test_realtime_run_takes_wall_time(fmu_dir):
+    from cosim.run import run_scenario
+    from cosim.scenario import load_scenario, with_overrides
+
+    pacer = RealtimePacer(speed=2.0)
+    scenario = with_overrides(load_scenario("paper"), sets=[], stop_time=1.0)
+    result = run_scenario(scenario, record=False, fmu_dir=fmu_dir, extra_observers=[pacer])
+    r = pacer.report()
+    assert r["sim_s"] == pytest.approx(1.0, abs=0.01)
+    assert r["wall_s"] >= 0.45 and result.summary["wall_s"] >= 0.45  # 1 s at twice real time
+    if r["kept_up"]:
+        assert r["wall_s"] < 0.5 + 0.2
+
+
+# ------------------------------------------------------------------------------------------------
+# The layout and the 3D scene, checked against a real log
+# ------------------------------------------------------------------------------------------------
+
+
+def _plot_fields(layout: dict) -> dict[str, set[str]]:
+    fields: dict[str, set[str]] = {}
+    for key, cfg in layout["configById"].items():
+        if key.startswith("Plot!"):
+            for p in cfg["paths"]:
+                topic, _, field = p["value"].partition(".")
+                fields.setdefault(topic, set()).add(field)
+    return fields
+
+
+def test_layout_names_only_topics_and_fields_of_a_real_log(short_log):
+    layout = json.loads(LAYOUT_PATH.read_text())
+    info = summary_info(short_log)
+    topics = fx.layout_topics(layout)
+    assert topics <= set(info["topics"]), topics - set(info["topics"])
+    assert all(info["topics"][t] > 0 for t in topics)
+    series = read_topics(short_log)
+    for topic, fields in _plot_fields(layout).items():
+        assert fields <= set(series[topic].fields), (topic, fields - set(series[topic].fields))
+
+    three_d = [cfg for key, cfg in layout["configById"].items() if key.startswith("3D!")]
+    assert len(three_d) == 1
+    panel = three_d[0]
+    assert panel["followTf"] == "base_link" and panel["followMode"] in ("follow-pose", "follow-position")
+    for topic in ("/scene", "/path/flown", "/path/desired"):
+        assert panel["topics"][topic]["visible"] is True
+    assert info["schemas"]["/scene"] == "foxglove.SceneUpdate"
+    assert info["schemas"]["/path/flown"] == info["schemas"]["/path/desired"] == "foxglove.PosesInFrame"
+    assert info["schemas"]["/tf"] == "foxglove.FrameTransform"
+
+    plotted = _plot_fields(layout)
+    assert {"x", "y", "z", "phi", "theta", "psi"} <= plotted["/plant/outputs"]  # position, attitude
+    assert {"x_d", "y_d", "z_d"} <= plotted["/trajectory/outputs"]  # reference
+    assert {"phi_d", "theta_d", "psi_d", "r_x", "r_y", "r_z"} <= plotted["/posture/outputs"]  # errors r = -K e
+    assert {"w1", "w2", "w3", "w4"} <= plotted["/attitude/outputs"]  # rotor speeds
+
+
+def test_scene_has_thrust_arrows_and_desired_attitude(short_log):
+    from mcap.reader import make_reader
+
+    plant = read_topics(short_log, ["/plant/outputs"])["/plant/outputs"]
+    assert {"f1", "f2", "f3", "f4"} <= set(plant.fields)
+    thrust = {round(t * 1e9): [plant[f"f{i}"][k] for i in range(1, 5)] for k, t in enumerate(plant.t)}
+    n = 0
+    with open(short_log, "rb") as f:
+        for _, _, m in make_reader(f).iter_messages(topics=["/scene"]):
+            scene = json.loads(m.data)
+            entities = {e["id"]: e for e in scene["entities"]}
+            assert set(entities) == {"airframe", "desired_attitude"}
+            arrows = entities["airframe"]["arrows"]
+            assert len(arrows) == 4
+            lengths = [a["shaft_length"] + a["head_length"] for a in arrows]
+            # 0.05 m per newton (airframe_scene's thrust_scale); the recorder draws k w^2 of the
+            # commanded speeds (/plant/inputs), which the plant's f1..f4 follow one step later
+            for length, f in zip(lengths, thrust[m.log_time], strict=True):
+                assert length == pytest.approx(0.05 * f, rel=0.01)
+            assert len(entities["desired_attitude"]["arrows"]) == 3
+            assert entities["airframe"]["timestamp"] == fx.timestamp(m.log_time)
+            n += 1
+    assert n > 50
+    assert all(math.isfinite(v) for v in thrust[0])
+
+
+def test_live_options_parse():
+    from cosim.live import add_run_options, live_sinks_and_observers
+
+    p = argparse.ArgumentParser()
+    add_run_options(p)
+    args = p.parse_args([])
+    assert (args.live, args.realtime, args.host, args.port, args.live_wait, args.live_linger) == (
+        False, False, "127.0.0.1", 8765, 0.0, 1.0)
+    sinks, observers, close = live_sinks_and_observers(args)
+    assert sinks == [] and observers == [] and close() is None
+    with pytest.raises(SystemExit), contextlib.redirect_stderr(io.StringIO()):
+        p.parse_args(["--port", "70000"])
+    args = p.parse_args(["--live", "--realtime", "--port", "0"])
+    with contextlib.redirect_stderr(io.StringIO()) as err:
+        sinks, observers, close = live_sinks_and_observers(args)
+        report = close()
+    assert isinstance(sinks[0], LiveSink) and isinstance(observers[0], RealtimePacer)
+    assert re.search(r"live view on ws://127\.0\.0\.1:\d+", err.getvalue())
+    assert report["url"] == sinks[0].url and report["realtime"]["kept_up"] is True
+    assert close() is report
