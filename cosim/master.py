@@ -568,38 +568,43 @@ class Execution:
                     o.advanced(self, t_ns)
         self.time_ns = self.stop_ns
 
+    def _phases(self, *groups: list[Slot]) -> list[tuple[list[Slot], ...]]:
+        """For each tick phase n mod lcm(decimations), the active members of each group.
+
+        Precomputed so that the loop neither tests every instance's decimation nor builds lists.
+        """
+        period = math.lcm(*(s.decimation for s in self.slots))
+        return [tuple([s for s in g if n % s.decimation == 0] for g in groups) for n in range(period)]
+
     def _run_gauss_seidel(self, samplers, progress) -> None:
-        order = self.order
         others = [s for s in self.slots if not s.feedthrough]
-        slots = self.slots
+        phases = self._phases(others, self.order, self.slots)
+        period = len(phases)
         pull, get = self._pull, self._get
         check = self.check_finite
         for n, t_ns in self._ticks(progress):
             t = t_ns / NS
+            state_like, feedthrough, active = phases[n % period]
             # outputs of this instant: a state-like instance publishes what its last step
             # reached only now, at its own communication point (zero-order hold in between)
-            for s in others:
-                if n % s.decimation == 0:
-                    get(s)
-            for s in order:
-                if n % s.decimation == 0:
-                    pull(s)
-                    get(s)
-            for s in others:
-                if n % s.decimation == 0:
-                    pull(s)
+            for s in state_like:
+                get(s)
+            for s in feedthrough:
+                pull(s)
+                get(s)
+            for s in state_like:
+                pull(s)
             if check:
                 self._check_bus(t_ns)
-            for s in slots:
-                if n % s.decimation == 0:
-                    for o in samplers:
-                        o.sample(self, s, t_ns)
-                    s.instance.do_step(t, s.step_ns / NS)
-                    s.steps += 1
+            for s in active:
+                for o in samplers:
+                    o.sample(self, s, t_ns)
+                s.instance.do_step(t, s.step_ns / NS)
+                s.steps += 1
         # final communication point: outputs at the stop time, no step
         for s in others:
             get(s)
-        for s in order:
+        for s in self.order:
             pull(s)
             get(s)
         for s in others:
@@ -628,13 +633,14 @@ class Execution:
                 s.instance.set_batch(s.in_batch)
 
     def _run_jacobi(self, samplers, progress) -> None:
-        slots = self.slots
         get = self._get
+        phases = self._phases(self.slots)
+        period = len(phases)
         for n, t_ns in self._ticks(progress):
             if n:
                 self._transfer(n)
             t = t_ns / NS
-            active = [s for s in slots if n % s.decimation == 0]
+            (active,) = phases[n % period]
             if self.check_finite:
                 self._check_bus(t_ns)
             for s in active:
