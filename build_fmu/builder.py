@@ -32,6 +32,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from pythonfmu.builder import FmuBuilder  # import early: loaded FMUs put their own copy first on sys.path
+
 from . import native, quadcopter
 
 FMU_SRC = Path(__file__).resolve().parent.parent / "fmu_src"
@@ -102,8 +104,6 @@ def validate(fmu: Path) -> list[str]:
 
 
 def _build_one(model: str, script: str, dest: Path) -> Path:
-    from pythonfmu.builder import FmuBuilder
-
     project = [FMU_SRC / p for p in BUNDLED_PACKAGES]
     added = str(FMU_SRC) not in sys.path
     if added:
@@ -118,7 +118,21 @@ def _build_one(model: str, script: str, dest: Path) -> Path:
     path = Path(path)
     if path.name != f"{model}.fmu":
         raise BuildError(f"{script} produced {path.name}, expected {model}.fmu")
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        if not any(n.startswith("binaries/") and n.endswith((".so", ".dll", ".dylib")) for n in z.namelist()):
+            # happens when the process already ran a pythonfmu FMU: the FMU's resources/ (with
+            # its own pythonfmu copy, without binaries) came first on sys.path
+            raise BuildError(f"{model}.fmu has no binaries: pythonfmu was imported from {_pythonfmu_origin()}; "
+                             "build in a process that has not loaded FMUs yet")
     return path
+
+
+def _pythonfmu_origin() -> str:
+    import pythonfmu
+
+    return str(Path(pythonfmu.__file__).parent)
 
 
 def _is_current(out_dir: Path, digest: str) -> bool:

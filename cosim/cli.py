@@ -9,6 +9,8 @@
     cosim plot FILE.mcap [--out DIR]
     cosim replay FILE.mcap [--speed X] [--loop] [--host H] [--port P]
     cosim info FILE.mcap [--json]
+    cosim sweep SPEC.toml [--out DIR] [--workers N] [--scheduler ADDRESS] [--logs] [--resume]
+    cosim sweep-plot DIR
     cosim bench [--json] [--stop-time S] [--repeat N]
     cosim recover FILE.mcap [--out FILE.mcap]
 
@@ -340,6 +342,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", metavar="DIR", help="output folder (default: <log>_figures next to the log)")
     pl.set_defaults(func=cmd_plot)
     add_cli(sub)
+    from .sweep import add_cli as add_sweep_cli
+
+    add_sweep_cli(sub)
     return p
 
 

@@ -205,7 +205,9 @@ class FmuInstance:
         self.time: float | None = None
         self._terminated = False
         self._freed = False
+        self._initialized = False
         self.fatal = False
+        self.on_log = None  # optional callable(instance, status, category, message)
         self._slave = library.new_slave(name)
         f = self._slave._functions
         self._do_step = f["fmi2DoStep"]
@@ -236,7 +238,6 @@ class FmuInstance:
             raise FmuError(name, "fmi2Instantiate", "Error", None, list(self.log), f"FMU {library.path.name}")
         self._slave.component = comp
         self._component = comp
-        self.on_log = None  # optional callable(instance, status, category, message)
 
     # -- logging ------------------------------------------------------------------------------
 
@@ -265,6 +266,7 @@ class FmuInstance:
 
     def setup_experiment(self, start: float, stop: float | None = None) -> None:
         self.time = start
+        self._initialized = True
         self._call("fmi2SetupExperiment", 0, 0.0, start, 1 if stop is not None else 0, stop or 0.0)
 
     def enter_initialization_mode(self) -> None:
@@ -290,7 +292,9 @@ class FmuInstance:
         """fmi2FreeInstance (the library stays loaded)."""
         if not self._freed:
             self._freed = True
-            if not self.fatal:
+            # not after fmi2Fatal (FMI 2.0), and not before setup: freeing a pythonfmu instance
+            # that was never set up crashes its binary at the next garbage collection (measured)
+            if not self.fatal and self._initialized:
                 self._slave.fmi2FreeInstance(self._component)
             _LOG_TARGETS.pop(self._env, None)
 
