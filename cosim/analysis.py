@@ -27,7 +27,6 @@ import math
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
-
 from quadmodel import attitude, dynamics, gains, posture
 from quadmodel.params import get_preset
 

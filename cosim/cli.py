@@ -65,7 +65,7 @@ def cmd_build(args) -> int:
         return EXIT_FAILED
     state = "built" if result.rebuilt else "up to date (sources unchanged)"
     print(f"FMUs {state} in {result.out_dir}:")
-    for model, path in result.fmus.items():
+    for path in result.fmus.values():
         print(f"  {path.name:<26} {path.stat().st_size / 1e3:8.0f} kB  validated by fmpy: no problems")
     print(f"  {result.system.name:<26} system description (SSP, OSP step-size hints)")
     print(f"  {result.system.with_suffix('.ssp').name:<26} the same system as an SSP archive with the FMUs")

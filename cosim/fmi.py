@@ -53,7 +53,7 @@ _C_TYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean": ctypes.
 # fmpy's native logger proxy (which formats the variadic message) keeps one global target, the
 # last one registered: so every instance registers the same dispatcher, and messages are routed
 # to their instance by the componentEnvironment pointer, which is the instance's id here.
-_LOG_TARGETS: dict[int, "weakref.ref[FmuInstance]"] = {}
+_LOG_TARGETS: dict[int, weakref.ref[FmuInstance]] = {}
 _NEXT_ENV = itertools.count(1)
 
 
@@ -112,7 +112,7 @@ class Variable:
 class FmuLibrary:
     """An FMU file extracted and its model description read, loaded once per process."""
 
-    _cache: dict[tuple[str, float], "FmuLibrary"] = {}
+    _cache: dict[tuple[str, float], FmuLibrary] = {}
     _lock = threading.Lock()
 
     def __init__(self, path: Path):
@@ -136,7 +136,7 @@ class FmuLibrary:
         self._slaves: list[FMU2Slave] = []
 
     @classmethod
-    def load(cls, path: str | Path) -> "FmuLibrary":
+    def load(cls, path: str | Path) -> FmuLibrary:
         """The library for ``path``, loaded on first use (reloaded if the file changed)."""
         path = Path(path).resolve()
         if not path.exists():

@@ -159,23 +159,23 @@ class Observer:
     of simulated time; ``finish`` exactly once, also when the run fails (``error`` set).
     """
 
-    def start(self, ex: "Execution") -> None:
+    def start(self, ex: Execution) -> None:
         """The run is about to initialize; instances and their variables are known."""
 
-    def sample(self, ex: "Execution", slot: "Slot", t_ns: int) -> None:
+    def sample(self, ex: Execution, slot: Slot, t_ns: int) -> None:
         """``slot.inputs`` / ``slot.outputs`` hold the values of the instance at ``t_ns``."""
 
-    def advanced(self, ex: "Execution", t_ns: int) -> None:
+    def advanced(self, ex: Execution, t_ns: int) -> None:
         """Simulated time reached ``t_ns``."""
 
-    def finish(self, ex: "Execution", error: BaseException | None) -> None:
+    def finish(self, ex: Execution, error: BaseException | None) -> None:
         """The run ended (``error`` is None on success)."""
 
 
 class Manipulator:
     """Changes an execution before a tick (scenario events, overrides)."""
 
-    def before_tick(self, ex: "Execution", n: int, t_ns: int) -> None:
+    def before_tick(self, ex: Execution, n: int, t_ns: int) -> None:
         """Called before tick ``n`` at time ``t_ns``; may call :meth:`Execution.set_input`."""
 
 
@@ -461,7 +461,7 @@ class Execution:
 
     # -- life cycle -------------------------------------------------------------------------------
 
-    def __enter__(self) -> "Execution":
+    def __enter__(self) -> Execution:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -2,7 +2,6 @@
 
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
-
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
 from quadmodel.attitude import attitude_law
 from quadmodel.gains import ANGLES, GAIN_RULES, attitude_gain_problems, attitude_gains

@@ -5,7 +5,6 @@ from math import sqrt
 
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
-
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
 from quadmodel.dynamics import STATE_NAMES, STATE_UNITS, mix, rk4_step, rk4_step_extended
 from quadmodel.environment import SensorNoise, Wind, induced_power

@@ -2,7 +2,6 @@
 
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
-
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
 from quadmodel.gains import AXES, posture_gain_problems, posture_gains
 from quadmodel.posture import FEEDFORWARD_MODES, THRUST_ANGLE_MODES, W_MIN, posture_law

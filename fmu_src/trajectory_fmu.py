@@ -3,7 +3,6 @@
 import math
 
 from pythonfmu.default_experiment import DefaultExperiment
-
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
 from quadmodel.trajectory import (
     REFERENCE_NAMES,

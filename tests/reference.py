@@ -11,10 +11,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.integrate import solve_ivp
-
 from quadmodel import attitude, dynamics, gains, posture, trajectory
 from quadmodel.params import get_preset
+from scipy.integrate import solve_ivp
 
 
 def closed_loop_solution(

@@ -122,7 +122,7 @@ def test_a_system_file_runs_as_a_scenario(tmp_path, fmu_dir):
     ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription"}
     exp = tree.getroot().find("ssd:DefaultExperiment", ns)
     exp.set("stopTime", "0.5")
-    for comp in tree.getroot().iter("{%s}Component" % ns["ssd"]):
+    for comp in tree.getroot().iter(f"{{{ns['ssd']}}}Component"):
         comp.set("source", str(fmu_dir / comp.get("source")))
     short = tmp_path / "short.ssd"
     tree.write(short, xml_declaration=True, encoding="UTF-8")

@@ -6,12 +6,12 @@ import math
 
 import numpy as np
 import pytest
-
-from cosim.run import run_scenario
-from cosim.scenario import load_scenario, with_overrides
 from quadmodel import trajectory
 from quadmodel.environment import induced_power
 from quadmodel.params import get_preset
+
+from cosim.run import run_scenario
+from cosim.scenario import load_scenario, with_overrides
 
 from .helpers import SampleCollector
 

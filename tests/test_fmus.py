@@ -37,8 +37,13 @@ class Fmu:
         self.md, unzip = _extracted[key]
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.log = log if log is not None else []
-        from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
         from fmpy import calloc, free
+        from fmpy.fmi2 import (
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
 
         def logger(env, inst, status, cat, msg):
             self.log.append((status, msg.decode()))

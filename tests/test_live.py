@@ -3,8 +3,7 @@
 A real client (``websockets``) connects on loopback to ``cosim run paper --live`` and to
 ``cosim replay``, subscribes to ``/plant/outputs`` as a viewer does (advertise -> subscribe) and
 decodes the binary frames of the protocol: MessageData (opcode 1: u32 subscription id, u64
-log time, payload) and Time (opcode 2: u64 time), all little-endian. Until ``cosim.cli`` has the
-live options, the commands run through ``python -m cosim.live`` (same options).
+log time, payload) and Time (opcode 2: u64 time), all little-endian.
 """
 
 from __future__ import annotations
@@ -38,23 +37,10 @@ LAYOUT_PATH = Path(__file__).resolve().parents[1] / "cosim" / "layouts" / "quadc
 MS = 1_000_000
 SUBPROTOCOL = "foxglove.sdk.v1"
 CLI = [sys.executable, "-c", "import sys; from cosim.cli import main; sys.exit(main())"]
-RUNNER = [sys.executable, "-m", "cosim.live"]
-
-
-def _cli_knows(argv: list[str]) -> bool:
-    """True if cosim.cli's parser accepts ``argv`` (i.e. the live options are wired)."""
-    from cosim.cli import build_parser
-
-    try:
-        with contextlib.redirect_stderr(io.StringIO()):
-            build_parser().parse_args(argv)
-    except SystemExit:
-        return False
-    return True
 
 
 def _command(argv: list[str]) -> list[str]:
-    return (CLI if _cli_knows(argv) else RUNNER) + argv
+    return CLI + argv
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-
 from quadmodel import attitude, dynamics, gains, posture, trajectory
 from quadmodel.params import PRESETS, Airframe, get_preset
 
@@ -223,7 +222,7 @@ def test_state_feedforward_derivatives_are_the_time_derivatives_of_the_setpoint(
     h, t = 1e-4, 5.0
     s = np.array([0.1, -0.2, 0.05, 0.3, 0.1, 0.0])
     hist = []
-    for i in range(5):
+    for _ in range(5):
         hist.append((t, law(t, s)))
         k1 = deriv(t, s)
         k2 = deriv(t + h / 2, s + h / 2 * k1)

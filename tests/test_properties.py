@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from cosim.scenario import ScenarioError, from_dict, load_scenario, parse_set
 from quadmodel import attitude, dynamics, gains, posture
 from quadmodel.params import PRESETS
+
+from cosim.scenario import ScenarioError, from_dict, load_scenario, parse_set
 
 angles = st.floats(-1.4, 1.4)
 rates = st.floats(-5.0, 5.0)

@@ -53,7 +53,7 @@ def test_deviation_shrinks_as_the_rates_rise(fmu_dir, reference):
     devs = []
     for factor in (1, 2):
         sets = [
-            f"plant.substeps=1",
+            "plant.substeps=1",
         ]
         scenario = with_overrides(load_scenario("paper"), sets=sets, stop_time=20.0)
         steps = {k: v / factor for k, v in scenario.step_sizes.items()}

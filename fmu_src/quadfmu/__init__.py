@@ -4,6 +4,6 @@ This package is bundled into every FMU next to :mod:`quadmodel`; it is the only 
 pythonfmu. See :class:`QuadSlave` for the life cycle.
 """
 
-from .slave import QuadSlave, ParameterError
+from .slave import ParameterError, QuadSlave
 
 __all__ = ["QuadSlave", "ParameterError"]

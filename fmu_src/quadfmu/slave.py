@@ -27,13 +27,12 @@ from __future__ import annotations
 
 import operator
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
-
 
 #: References to slave modules' globals that pythonfmu's binary releases (QuadSlave.__init_subclass__).
 _MODULE_GLOBALS_REFS: list[dict] = []

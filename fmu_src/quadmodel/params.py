@@ -156,7 +156,7 @@ class Airframe:
         """Rotor speed at hover [rad/s]: sqrt(m g / (4 k))."""
         return math.sqrt(self.m * self.g / (4.0 * self.k))
 
-    def with_overrides(self, **values: float) -> "Airframe":
+    def with_overrides(self, **values: float) -> Airframe:
         """A copy with some fields replaced (name becomes ``"<name>+custom"``)."""
         if not values:
             return self
