@@ -74,13 +74,20 @@ def default_out_dir() -> Path:
 
 def _sources() -> list[Path]:
     if not FMU_SRC.is_dir():
-        raise BuildError(f"FMU sources not found at {FMU_SRC}: install the project from its repository (pip install -e .)")
+        raise BuildError(
+            f"FMU sources not found at {FMU_SRC}: install the project from its repository (pip install -e .)"
+        )
     files = [FMU_SRC / s for s in SLAVES.values()]
     for pkg in BUNDLED_PACKAGES:
         files += sorted(p for p in (FMU_SRC / pkg).rglob("*.py"))
     here = Path(__file__).resolve().parent
-    files += [Path(__file__), Path(quadcopter.__file__), here / "native.py", here / "container.py",
-              here.parent / "cosim" / "system.py"]
+    files += [
+        Path(__file__),
+        Path(quadcopter.__file__),
+        here / "native.py",
+        here / "container.py",
+        here.parent / "cosim" / "system.py",
+    ]
     return files
 
 
@@ -124,8 +131,10 @@ def _build_one(model: str, script: str, dest: Path) -> Path:
         if not any(n.startswith("binaries/") and n.endswith((".so", ".dll", ".dylib")) for n in z.namelist()):
             # happens when the process already ran a pythonfmu FMU: the FMU's resources/ (with
             # its own pythonfmu copy, without binaries) came first on sys.path
-            raise BuildError(f"{model}.fmu has no binaries: pythonfmu was imported from {_pythonfmu_origin()}; "
-                             "build in a process that has not loaded FMUs yet")
+            raise BuildError(
+                f"{model}.fmu has no binaries: pythonfmu was imported from {_pythonfmu_origin()}; "
+                "build in a process that has not loaded FMUs yet"
+            )
     return path
 
 

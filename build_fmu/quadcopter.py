@@ -75,6 +75,10 @@ def system(fmu_dir: str | Path) -> System:
             )
         )
     return System(
-        name="quadcopter", components=components, connections=links, start_time=0.0, stop_time=STOP_TIME,
+        name="quadcopter",
+        components=components,
+        connections=links,
+        start_time=0.0,
+        stop_time=STOP_TIME,
         base_step=BASE_STEP,
     )

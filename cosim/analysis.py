@@ -98,11 +98,25 @@ def design_from_system(system: System, parameters: dict[str, dict], step_sizes: 
     p, a, q = values["posture"], values["attitude"], values["plant"]
     overrides = {k: q[k] for k in ("m", "Jxx", "Jyy", "Jzz", "l", "k", "b") if q.get(k, 0.0) > 0.0}
     return Design(
-        mu_x=p["mu_x"], mu_y=p["mu_y"], mu_z=p["mu_z"], feedforward=p["feedforward"],
-        thrust_angles=p["thrust_angles"], rho=a["rho"], gain_rule=a["gain_rule"], zeta=a["zeta"],
-        extrapolate=bool(a["extrapolate"]), preset=q["preset"], overrides=overrides, body=q.get("body", "paper"),
-        motor_tau=q.get("motor_tau", 0.0), drag=q.get("drag", 0.0), g=q.get("g", 9.81),
-        outer_step=p["__step"], inner_step=a["__step"], plant_step=q["__step"], substeps=q.get("substeps", 1),
+        mu_x=p["mu_x"],
+        mu_y=p["mu_y"],
+        mu_z=p["mu_z"],
+        feedforward=p["feedforward"],
+        thrust_angles=p["thrust_angles"],
+        rho=a["rho"],
+        gain_rule=a["gain_rule"],
+        zeta=a["zeta"],
+        extrapolate=bool(a["extrapolate"]),
+        preset=q["preset"],
+        overrides=overrides,
+        body=q.get("body", "paper"),
+        motor_tau=q.get("motor_tau", 0.0),
+        drag=q.get("drag", 0.0),
+        g=q.get("g", 9.81),
+        outer_step=p["__step"],
+        inner_step=a["__step"],
+        plant_step=q["__step"],
+        substeps=q.get("substeps", 1),
     )
 
 
@@ -132,8 +146,9 @@ class _Loop:
 
     def posture(self, s):
         af = self.af
-        return posture.posture_law(*s[0:6], s[6], s[7], s[9], s[10], self.ref, self.gt, af.m, af.g,
-                                   self.d.feedforward, self.d.thrust_angles)
+        return posture.posture_law(
+            *s[0:6], s[6], s[7], s[9], s[10], self.ref, self.gt, af.m, af.g, self.d.feedforward, self.d.thrust_angles
+        )
 
     def attitude(self, s, out, dt=0.0):
         af = self.af
@@ -142,8 +157,9 @@ class _Loop:
             for i in range(3):
                 sp[i] += (sp[i + 3] + 0.5 * sp[i + 6] * dt) * dt
                 sp[i + 3] += sp[i + 6] * dt
-        return attitude.attitude_law(*s[6:12], *sp, out[0], self.ag.k1, self.ag.k2,
-                                     af.Jxx, af.Jyy, af.Jzz, af.l, af.k, af.b)[:4]
+        return attitude.attitude_law(
+            *s[6:12], *sp, out[0], self.ag.k1, self.ag.k2, af.Jxx, af.Jyy, af.Jzz, af.l, af.k, af.b
+        )[:4]
 
     def rhs(self, s):
         w = self.attitude(s, self.posture(s))
@@ -228,17 +244,23 @@ class Stability:
         out = []
         if not self.stable:
             worst = max(self.eigenvalues, key=lambda e: e.real)
-            out.append(f"the continuous closed loop is UNSTABLE: eigenvalue {_fmt(worst)} rad/s has a positive real part")
+            out.append(
+                f"the continuous closed loop is UNSTABLE: eigenvalue {_fmt(worst)} rad/s has a positive real part"
+            )
         if not self.sampled_stable:
-            out.append(f"the sampled loop at the chosen rates is UNSTABLE: spectral radius {self.spectral_radius:.6g} "
-                       f"over {self.period * 1e3:g} ms (> 1)")
+            out.append(
+                f"the sampled loop at the chosen rates is UNSTABLE: spectral radius {self.spectral_radius:.6g} "
+                f"over {self.period * 1e3:g} ms (> 1)"
+            )
         return out
 
     def notes(self) -> list[str]:
         out = []
         if self.stable and self.ratio < 1:
-            out.append(f"the slowest inner mode ({_fmt(self.slowest('inner'))} rad/s) is slower than the slowest outer "
-                       f"mode ({_fmt(self.slowest('outer'))} rad/s): no time-scale separation (ratio {self.ratio:.3g})")
+            out.append(
+                f"the slowest inner mode ({_fmt(self.slowest('inner'))} rad/s) is slower than the slowest outer "
+                f"mode ({_fmt(self.slowest('outer'))} rad/s): no time-scale separation (ratio {self.ratio:.3g})"
+            )
         return out
 
     def as_dict(self) -> dict:
@@ -248,7 +270,9 @@ class Stability:
         return {
             "stable": bool(self.stable),
             "eigenvalues": pairs(self.eigenvalues),
-            "modes": [{"eigenvalue": [float(e.real), float(e.imag)], "kind": k} for e, k in zip(self.eigenvalues, self.kinds)],
+            "modes": [
+                {"eigenvalue": [float(e.real), float(e.imag)], "kind": k} for e, k in zip(self.eigenvalues, self.kinds)
+            ],
             "slowest_inner": [float(si.real), float(si.imag)] if si is not None else None,
             "slowest_outer": [float(so.real), float(so.imag)] if so is not None else None,
             "inner_outer_ratio": self.ratio,
@@ -320,8 +344,10 @@ def format_report(st: Stability) -> str:
     d = st.design
     lines = [
         f"design: mu = ({d.mu_x:g}, {d.mu_y:g}, {d.mu_z:g}), feedforward {d.feedforward}, rho = {d.rho:g}, "
-        f"gain rule {d.gain_rule}" + (f" (zeta = {d.zeta:g})" if d.gain_rule == "zeta" else "")
-        + f", preset {d.preset}, body {d.body}" + (f", motor lag {d.motor_tau:g} s" if d.motor_tau else ""),
+        f"gain rule {d.gain_rule}"
+        + (f" (zeta = {d.zeta:g})" if d.gain_rule == "zeta" else "")
+        + f", preset {d.preset}, body {d.body}"
+        + (f", motor lag {d.motor_tau:g} s" if d.motor_tau else ""),
         f"rates: outer {d.outer_step * 1e3:g} ms, inner {d.inner_step * 1e3:g} ms, plant {d.plant_step * 1e3:g} ms",
         "",
         f"continuous closed loop about hover: {'stable' if st.stable else 'UNSTABLE'}",

@@ -57,8 +57,9 @@ def direct_loop(stop_time: float) -> dict:
         if n % 10 == 0:
             out = posture.posture_law(*s[0:6], s[6], s[7], s[9], s[10], tr.evaluate(t), gt, af.m, af.g)
         if n % 2 == 0:
-            w = attitude.attitude_law(*s[6:12], *out[1:10], out[0], ag.k1, ag.k2, af.Jxx, af.Jyy, af.Jzz,
-                                      af.l, af.k, af.b)
+            w = attitude.attitude_law(
+                *s[6:12], *out[1:10], out[0], ag.k1, ag.k2, af.Jxx, af.Jyy, af.Jzz, af.l, af.k, af.b
+            )
         F, tp, tt, ty = dynamics.mix(w[0], w[1], w[2], w[3], af.l, af.k, af.b)
         s = dynamics.rk4_step(s, F, tp, tt, ty, af, h)
         energy += dynamics.shaft_power(w[0], w[1], w[2], w[3], af.b) * h
@@ -116,8 +117,11 @@ def _cosim(stop_time: float, *, log: Path | None, fmu_dir, system: Path | None =
 
         scenario = replace(scenario, system=system)
     s = run_scenario(scenario, log=log, record=log is not None, fmu_dir=fmu_dir).summary
-    return {"wall_s": s["wall_s"], "final_position_error_m": s["metrics"].get("final_position_error_m"),
-            "log_messages": s.get("log_messages")}
+    return {
+        "wall_s": s["wall_s"],
+        "final_position_error_m": s["metrics"].get("final_position_error_m"),
+        "log_messages": s.get("log_messages"),
+    }
 
 
 def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path | None = None) -> dict:

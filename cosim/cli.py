@@ -73,14 +73,18 @@ def cmd_build(args) -> int:
         from build_fmu.container import CONTAINER_FILE
 
         path = result.out_dir / CONTAINER_FILE
-        print(f"  {path.name:<26} {path.stat().st_size / 1e3:8.0f} kB  the closed loop as one FMU "
-              "(every FMU at 1 ms), validated by fmpy: no problems")
+        print(
+            f"  {path.name:<26} {path.stat().st_size / 1e3:8.0f} kB  the closed loop as one FMU "
+            "(every FMU at 1 ms), validated by fmpy: no problems"
+        )
     return 0
 
 
 def _print_summary(s: dict) -> None:
-    print(f"scenario {s['scenario']}: {s['stop_time']:g} s simulated in {s['wall_s']:.2f} s "
-          f"(real-time factor {s['real_time_factor']:.1f}, coupling {s['coupling']})")
+    print(
+        f"scenario {s['scenario']}: {s['stop_time']:g} s simulated in {s['wall_s']:.2f} s "
+        f"(real-time factor {s['real_time_factor']:.1f}, coupling {s['coupling']})"
+    )
     if s.get("log"):
         print(f"log: {s['log']} ({s.get('log_messages', 0)} messages)")
     if s.get("figures"):
@@ -88,9 +92,14 @@ def _print_summary(s: dict) -> None:
     g = s.get("gains") or {}
     if g:
         print("gains:")
-        for keys in (("k1_x", "k2_x", "t_ss_x", "zeta_x"), ("k1_y", "k2_y", "t_ss_y", "zeta_y"),
-                     ("k1_z", "k2_z", "t_ss_z", "zeta_z"), ("k1_phi", "k2_phi"), ("k1_theta", "k2_theta"),
-                     ("k1_psi", "k2_psi")):
+        for keys in (
+            ("k1_x", "k2_x", "t_ss_x", "zeta_x"),
+            ("k1_y", "k2_y", "t_ss_y", "zeta_y"),
+            ("k1_z", "k2_z", "t_ss_z", "zeta_z"),
+            ("k1_phi", "k2_phi"),
+            ("k1_theta", "k2_theta"),
+            ("k1_psi", "k2_psi"),
+        ):
             print("  " + "  ".join(f"{k} = {g[k]:.6g}" for k in keys if k in g))
     m = s.get("metrics") or {}
     if m:
@@ -130,9 +139,15 @@ def cmd_run(args) -> int:
         return EXIT_USAGE
     live = None
     try:
-        result = run_scenario(scenario, log=log, record=log is not None, fmu_dir=args.fmu_dir,
-                              progress=not args.json and sys.stderr.isatty(), sinks=sinks,
-                              extra_observers=live_observers)
+        result = run_scenario(
+            scenario,
+            log=log,
+            record=log is not None,
+            fmu_dir=args.fmu_dir,
+            progress=not args.json and sys.stderr.isatty(),
+            sinks=sinks,
+            extra_observers=live_observers,
+        )
     except (ScenarioError, SystemFileError, ConfigurationError) as e:
         problems = getattr(e, "problems", [str(e)])
         for p in problems:
@@ -178,8 +193,18 @@ def _stability_warnings(scenario, fmu_dir) -> dict | None:
     for w in st.warnings():
         _err(f"warning: {w} (see 'cosim check')")
     d = st.as_dict()
-    return {k: d[k] for k in ("stable", "sampled_stable", "spectral_radius", "slowest_inner", "slowest_outer",
-                              "inner_outer_ratio", "warnings")}
+    return {
+        k: d[k]
+        for k in (
+            "stable",
+            "sampled_stable",
+            "spectral_radius",
+            "slowest_inner",
+            "slowest_outer",
+            "inner_outer_ratio",
+            "warnings",
+        )
+    }
 
 
 def cmd_check(args) -> int:
@@ -239,8 +264,11 @@ def cmd_info(args) -> int:
     if args.json:
         print(json.dumps(info))
         return 0
-    state = "complete (summary and index present)" if info["complete"] else (
-        "NOT finished (no summary: the run was killed or crashed); 'cosim recover' writes an indexed copy")
+    state = (
+        "complete (summary and index present)"
+        if info["complete"]
+        else ("NOT finished (no summary: the run was killed or crashed); 'cosim recover' writes an indexed copy")
+    )
     print(f"{path}: {state}")
     if info["start_ns"] is not None:
         print(f"time range: {info['start_ns'] / 1e9:.6g} s to {info['end_ns'] / 1e9:.6g} s (simulation time)")
@@ -290,16 +318,29 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("build", help="build and validate all FMUs and the system file")
     b.add_argument("--out", metavar="DIR", help="destination folder (default: build/fmus in the source tree)")
     b.add_argument("--force", action="store_true", help="rebuild even if the sources did not change")
-    b.add_argument("--container", action="store_true",
-                   help="also build QuadcopterSystem.fmu, the closed loop as one FMU (needs fmu-manipulation-toolbox)")
+    b.add_argument(
+        "--container",
+        action="store_true",
+        help="also build QuadcopterSystem.fmu, the closed loop as one FMU (needs fmu-manipulation-toolbox)",
+    )
     b.set_defaults(func=cmd_build)
 
     r = sub.add_parser("run", help="co-simulate a scenario and record it to MCAP")
-    r.add_argument("scenario", metavar="SCENARIO", help="built-in name (paper), a .toml scenario, or an .ssd/.ssp system")
-    r.add_argument("--out", metavar="FILE.mcap",
-                   help="log file, never overwritten without --force (default: logs/<scenario>.mcap, replaced)")
-    r.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
-                   help="override a parameter, e.g. --set posture.mu_x=5 (repeatable)")
+    r.add_argument(
+        "scenario", metavar="SCENARIO", help="built-in name (paper), a .toml scenario, or an .ssd/.ssp system"
+    )
+    r.add_argument(
+        "--out",
+        metavar="FILE.mcap",
+        help="log file, never overwritten without --force (default: logs/<scenario>.mcap, replaced)",
+    )
+    r.add_argument(
+        "--set",
+        metavar="NAME=VALUE",
+        action="append",
+        default=[],
+        help="override a parameter, e.g. --set posture.mu_x=5 (repeatable)",
+    )
     r.add_argument("--stop-time", type=float, metavar="S", help="simulated seconds")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     r.add_argument("--force", action="store_true", help="overwrite an existing log")
@@ -312,8 +353,13 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_options(r)
 
     c = sub.add_parser("check", help="stability of a design: the closed loop linearized about hover")
-    c.add_argument("scenario", metavar="SCENARIO", nargs="?", default="paper",
-                   help="built-in name, .toml scenario or .ssd/.ssp system (default: paper)")
+    c.add_argument(
+        "scenario",
+        metavar="SCENARIO",
+        nargs="?",
+        default="paper",
+        help="built-in name, .toml scenario or .ssd/.ssp system (default: paper)",
+    )
     c.add_argument("--set", metavar="NAME=VALUE", action="append", default=[], help="override a parameter")
     c.add_argument("--json", action="store_true", help="print the result as one JSON object")
     c.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")

@@ -230,9 +230,13 @@ class FmuInstance:
             pass
         self._slave.callbacks = self._callbacks
         comp = self._slave.fmi2Instantiate(
-            name.encode(), 1, library.model_description.guid.encode(),
+            name.encode(),
+            1,
+            library.model_description.guid.encode(),
             (Path(library.unzip_dir) / "resources").as_uri().encode(),
-            ctypes.byref(self._callbacks), 0, 1 if logging_on else 0,
+            ctypes.byref(self._callbacks),
+            0,
+            1 if logging_on else 0,
         )
         if not comp:
             raise FmuError(name, "fmi2Instantiate", "Error", None, list(self.log), f"FMU {library.path.name}")

@@ -93,8 +93,7 @@ def _sdk():
         from foxglove.websocket import Capability, ServerListener
     except ImportError as e:  # pragma: no cover - depends on the environment
         raise LiveError(
-            f"the live view needs the foxglove-sdk package ({e}); install it with "
-            "pip install 'foxglove-sdk>=0.30'"
+            f"the live view needs the foxglove-sdk package ({e}); install it with pip install 'foxglove-sdk>=0.30'"
         ) from None
     return foxglove, Capability, ServerListener
 
@@ -230,8 +229,9 @@ class LiveSink:
                 message_backlog_size=backlog,
             )
         except (RuntimeError, OSError, OverflowError, ValueError, TypeError) as e:
-            raise LiveError(f"cannot serve the live view on {host}:{port}: {e}; "
-                            "choose another port (0: any free one)") from None
+            raise LiveError(
+                f"cannot serve the live view on {host}:{port}: {e}; choose another port (0: any free one)"
+            ) from None
         self.port = self._server.port
         self._closed = False
         self._schemas: list = []
@@ -743,10 +743,19 @@ def _speed(text: str) -> float:
 
 
 def _add_server_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--host", default=DEFAULT_HOST, metavar="HOST",
-                   help=f"address the WebSocket server listens on (default {DEFAULT_HOST}, this machine only)")
-    p.add_argument("--port", type=_port, default=DEFAULT_PORT, metavar="PORT",
-                   help=f"its TCP port (default {DEFAULT_PORT}; 0: any free port, printed on stderr)")
+    p.add_argument(
+        "--host",
+        default=DEFAULT_HOST,
+        metavar="HOST",
+        help=f"address the WebSocket server listens on (default {DEFAULT_HOST}, this machine only)",
+    )
+    p.add_argument(
+        "--port",
+        type=_port,
+        default=DEFAULT_PORT,
+        metavar="PORT",
+        help=f"its TCP port (default {DEFAULT_PORT}; 0: any free port, printed on stderr)",
+    )
 
 
 def add_run_options(run_parser: argparse.ArgumentParser) -> None:
@@ -758,17 +767,29 @@ def add_run_options(run_parser: argparse.ArgumentParser) -> None:
         The ``run`` sub-parser; :func:`live_sinks_and_observers` reads what these options set.
     """
     g = run_parser.add_argument_group("live view (Foxglove WebSocket, foxglove-sdk)")
-    g.add_argument("--live", action="store_true",
-                   help="also stream every channel to Foxglove / Lichtblick over WebSocket (simulation time)")
-    g.add_argument("--realtime", action="store_true",
-                   help="pace the run to wall time; reports when it cannot keep up")
+    g.add_argument(
+        "--live",
+        action="store_true",
+        help="also stream every channel to Foxglove / Lichtblick over WebSocket (simulation time)",
+    )
+    g.add_argument("--realtime", action="store_true", help="pace the run to wall time; reports when it cannot keep up")
     _add_server_options(g)
-    g.add_argument("--live-wait", type=_seconds, default=0.0, metavar="S",
-                   help="with --live: wait up to S seconds for a viewer to subscribe before the run's "
-                        "first message (default 0: do not wait)")
-    g.add_argument("--live-linger", type=_seconds, default=1.0, metavar="S",
-                   help="with --live: keep serving up to S seconds after the run while a viewer is "
-                        "subscribed, so that it receives everything (default 1)")
+    g.add_argument(
+        "--live-wait",
+        type=_seconds,
+        default=0.0,
+        metavar="S",
+        help="with --live: wait up to S seconds for a viewer to subscribe before the run's "
+        "first message (default 0: do not wait)",
+    )
+    g.add_argument(
+        "--live-linger",
+        type=_seconds,
+        default=1.0,
+        metavar="S",
+        help="with --live: keep serving up to S seconds after the run while a viewer is "
+        "subscribed, so that it receives everything (default 1)",
+    )
 
 
 def live_sinks_and_observers(args: argparse.Namespace) -> tuple[list, list[Observer], Callable[[], dict | None]]:
@@ -804,8 +825,11 @@ def live_sinks_and_observers(args: argparse.Namespace) -> tuple[list, list[Obser
     sink = None
     pacer = None
     if getattr(args, "live", False):
-        sink = LiveSink(getattr(args, "host", DEFAULT_HOST), getattr(args, "port", DEFAULT_PORT),
-                        wait=getattr(args, "live_wait", 0.0))
+        sink = LiveSink(
+            getattr(args, "host", DEFAULT_HOST),
+            getattr(args, "port", DEFAULT_PORT),
+            wait=getattr(args, "live_wait", 0.0),
+        )
         waiting = f", waiting up to {args.live_wait:g} s for a viewer" if getattr(args, "live_wait", 0) else ""
         _err(f"live view on {sink.url}{waiting} (Foxglove / Lichtblick: Open connection > Foxglove WebSocket)")
         sinks.append(sink)
@@ -857,8 +881,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
     try:
         wait = args.wait
         until = "until a viewer subscribes" if wait is None else f"up to {wait:g} s for a viewer" if wait else ""
-        _err(f"replaying {path} on {sink.url} at speed {args.speed:g}" + (f", waiting {until}" if until else "")
-             + " (Foxglove / Lichtblick: Open connection > Foxglove WebSocket)")
+        _err(
+            f"replaying {path} on {sink.url} at speed {args.speed:g}"
+            + (f", waiting {until}" if until else "")
+            + " (Foxglove / Lichtblick: Open connection > Foxglove WebSocket)"
+        )
         result = replay(path, sink, speed=args.speed, loop=args.loop, wait=wait)
     except ValueError as e:
         _err(str(e))
@@ -870,8 +897,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
         _err(f"replay stopped by {reason} after {result.messages} messages")
         return 143 if reason == "SIGTERM" else 130
     state = "" if result.complete else " (unfinished log: its complete chunks)"
-    print(f"replayed {result.messages} messages{state}, {result.log_s:.3f} s of log in {result.wall_s:.2f} s "
-          f"({result.passes} pass{'es' if result.passes != 1 else ''}, {sink.clients} client(s))")
+    print(
+        f"replayed {result.messages} messages{state}, {result.log_s:.3f} s of log in {result.wall_s:.2f} s "
+        f"({result.passes} pass{'es' if result.passes != 1 else ''}, {sink.clients} client(s))"
+    )
     return 0
 
 
@@ -888,11 +917,21 @@ def add_cli(subparsers) -> None:
     p.add_argument("--speed", type=_speed, default=1.0, metavar="X", help="log seconds per wall second (default 1)")
     _add_server_options(p)
     p.add_argument("--loop", action="store_true", help="start over at the end (until Ctrl-C)")
-    p.add_argument("--wait", type=_seconds, default=None, metavar="S",
-                   help="wait up to S seconds for a viewer to subscribe before publishing "
-                        "(default: until one does; 0: start at once)")
-    p.add_argument("--linger", type=_seconds, default=1.0, metavar="S",
-                   help="keep serving up to S seconds after the end while a viewer is subscribed (default 1)")
+    p.add_argument(
+        "--wait",
+        type=_seconds,
+        default=None,
+        metavar="S",
+        help="wait up to S seconds for a viewer to subscribe before publishing "
+        "(default: until one does; 0: start at once)",
+    )
+    p.add_argument(
+        "--linger",
+        type=_seconds,
+        default=1.0,
+        metavar="S",
+        help="keep serving up to S seconds after the end while a viewer is subscribed (default 1)",
+    )
     p.set_defaults(func=cmd_replay)
 
 

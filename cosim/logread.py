@@ -439,7 +439,8 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> dict[st
                         record.topic, record.message_encoding, schema_ids.get(record.schema_id, 0), record.metadata
                     )
             elif isinstance(record, Message) and record.channel_id in channel_ids:
-                w.add_message(channel_ids[record.channel_id], record.log_time, record.data, record.publish_time,
-                              record.sequence)
+                w.add_message(
+                    channel_ids[record.channel_id], record.log_time, record.data, record.publish_time, record.sequence
+                )
         w.finish()
     return summary_info(dst)

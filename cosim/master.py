@@ -287,7 +287,9 @@ class Execution:
             if h is None:
                 h = libraries[c.name].default_step or system.base_step
             if h is None:
-                problems.append(f"instance {c.name!r}: no step size (StepSizeHint, FMU default experiment or base step)")
+                problems.append(
+                    f"instance {c.name!r}: no step size (StepSizeHint, FMU default experiment or base step)"
+                )
                 continue
             try:
                 if not (math.isfinite(h) and h > 0):
@@ -305,11 +307,15 @@ class Execution:
                 base = math.gcd(base, h)
         for name, h in steps_ns.items():
             if h % base:
-                problems.append(f"step size of {name!r} ({h / NS!r} s) is not a multiple of the base step {base / NS!r} s")
+                problems.append(
+                    f"step size of {name!r} ({h / NS!r} s) is not a multiple of the base step {base / NS!r} s"
+                )
         total = self.stop_ns - self.start_ns
         for name, h in steps_ns.items():
             if total % h:
-                problems.append(f"stop time {total / NS!r} s is not a multiple of the step size of {name!r} ({h / NS!r} s)")
+                problems.append(
+                    f"stop time {total / NS!r} s is not a multiple of the step size of {name!r} ({h / NS!r} s)"
+                )
         self.base_ns = base
 
         # Connections: resolve variables, check types and causalities.
@@ -344,7 +350,9 @@ class Execution:
                 v = lib.variables.get(var)
                 if v is None:
                     settable = sorted(n for n, x in lib.variables.items() if x.causality == "parameter")
-                    problems.append(f"unknown variable {name}.{var}; the parameters of {name!r} are {', '.join(settable)}")
+                    problems.append(
+                        f"unknown variable {name}.{var}; the parameters of {name!r} are {', '.join(settable)}"
+                    )
                 elif v.causality not in ("parameter", "input"):
                     problems.append(f"{name}.{var} is a {v.causality}, not a parameter or input")
                 else:
@@ -372,9 +380,7 @@ class Execution:
             offset += len(order_out[c.name])
 
         feedthrough = self._feedthrough(libraries, incoming)
-        self._component_params = {
-            c.name: {**c.parameters, **parameters.get(c.name, {})} for c in system.components
-        }
+        self._component_params = {c.name: {**c.parameters, **parameters.get(c.name, {})} for c in system.components}
         try:
             for i, c in enumerate(system.components):
                 lib = libraries[c.name]
@@ -383,7 +389,9 @@ class Execution:
                 out_batch = inst.batch(out_names)
                 n_out = len(out_names)
                 # point the output batch's values at the bus (no copy between get and observers)
-                out_batch.values = (ctypes.c_double * n_out).from_buffer(self.bus, offsets[c.name] * 8) if n_out else out_batch.values
+                out_batch.values = (
+                    (ctypes.c_double * n_out).from_buffer(self.bus, offsets[c.name] * 8) if n_out else out_batch.values
+                )
                 in_names = [d.name for _, _, d in incoming[c.name]]
                 in_batch = inst.batch(in_names)
                 gather = np.array(
@@ -452,8 +460,10 @@ class Execution:
             if not ready:
                 loop = sorted(n for n in ft_names if n not in done)
                 raise ConfigurationError(
-                    [f"algebraic loop through the direct feedthrough of {', '.join(loop)}: "
-                     "declare output dependencies in the FMUs, or use coupling = 'jacobi'"]
+                    [
+                        f"algebraic loop through the direct feedthrough of {', '.join(loop)}: "
+                        "declare output dependencies in the FMUs, or use coupling = 'jacobi'"
+                    ]
                 )
             order.append(ready[0])
             done.add(ready[0].name)

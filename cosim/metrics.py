@@ -49,8 +49,10 @@ class TrackingMetrics(Observer):
         self._sat = c.output_names.index("saturated") if c and "saturated" in c.output_names else None
         # counters kept by the FMUs, read at the end: {summary name: (slot, output index)}
         self._counters = {}
-        for key, inst, out in (("singularity_guards", "posture", "guard_count"),
-                               ("rotor_command_saturations", self.commands_name, "saturation_count")):
+        for key, inst, out in (
+            ("singularity_guards", "posture", "guard_count"),
+            ("rotor_command_saturations", self.commands_name, "saturation_count"),
+        ):
             slot = names.get(inst)
             if slot is not None and out in slot.output_names:
                 self._counters[key] = (slot, slot.output_names.index(out))
@@ -91,8 +93,12 @@ class TrackingMetrics(Observer):
             self.max_theta = max(self.max_theta, abs(theta))
             if self._energy is not None:
                 self.energy = float(vo[self._energy])
-            for key, j in (("energy_induced", self._energy_induced), ("usable", self._usable),
-                           ("efficiency", self._efficiency), ("rotor_saturations", self._saturation)):
+            for key, j in (
+                ("energy_induced", self._energy_induced),
+                ("usable", self._usable),
+                ("efficiency", self._efficiency),
+                ("rotor_saturations", self._saturation),
+            ):
                 if j is not None:
                     self._extra[key] = float(vo[j])
         elif slot is self._c and self._wi is not None:

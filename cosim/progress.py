@@ -18,8 +18,14 @@ class ProgressBar(Observer):
 
         self._t0 = ex.start_ns
         self._bar = tqdm(
-            total=round(ex.stop_time, 6), unit="s", unit_scale=False, delay=self.delay, desc=self.desc,
-            leave=False, dynamic_ncols=True, bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s sim [{elapsed}<{remaining}]",
+            total=round(ex.stop_time, 6),
+            unit="s",
+            unit_scale=False,
+            delay=self.delay,
+            desc=self.desc,
+            leave=False,
+            dynamic_ncols=True,
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s sim [{elapsed}<{remaining}]",
         )
 
     def advanced(self, ex: Execution, t_ns: int) -> None:

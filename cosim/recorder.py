@@ -88,8 +88,12 @@ class _Tee:
 
     def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
         ids = self._schemas[schema_id - 1]
-        self._channels.append([w.register_channel(topic=topic, message_encoding=message_encoding, schema_id=i)
-                               for w, i in zip(self.writers, ids)])
+        self._channels.append(
+            [
+                w.register_channel(topic=topic, message_encoding=message_encoding, schema_id=i)
+                for w, i in zip(self.writers, ids)
+            ]
+        )
         return len(self._channels)
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int) -> None:
@@ -119,8 +123,9 @@ class _Channel:
     def __init__(self, writer: Writer, topic: str, names: list[str]):
         self.topic = topic
         self.names = names
-        sid = writer.register_schema(name=f"cosim{topic.replace('/', '.')}", encoding="jsonschema",
-                                     data=_signal_schema(topic, names))
+        sid = writer.register_schema(
+            name=f"cosim{topic.replace('/', '.')}", encoding="jsonschema", data=_signal_schema(topic, names)
+        )
         self.id = writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
 
 
@@ -192,7 +197,9 @@ class McapRecorder(Observer):
                 self._in[s.index] = _Channel(w, f"/{s.name}/inputs", s.input_names)
         fx = {}
         for name in ("foxglove.FrameTransform", "foxglove.SceneUpdate", "foxglove.PosesInFrame", "foxglove.Log"):
-            fx[name] = w.register_schema(name=name, encoding="jsonschema", data=json.dumps(foxglove.SCHEMAS[name]).encode())
+            fx[name] = w.register_schema(
+                name=name, encoding="jsonschema", data=json.dumps(foxglove.SCHEMAS[name]).encode()
+            )
         self._log_ch = w.register_channel("/log", "json", fx["foxglove.Log"])
         self._scene = self._find_scene_sources(ex)
         if self._scene is not None:
@@ -208,8 +215,12 @@ class McapRecorder(Observer):
         for s in ex.slots:
             s.instance.on_log = self._on_fmu_log
         self._ex = ex
-        self.log(ex.start_ns, 2, "cosim", f"run started: {len(ex.slots)} instances, coupling {ex.coupling.value}, "
-                 f"stop time {ex.stop_time:g} s")
+        self.log(
+            ex.start_ns,
+            2,
+            "cosim",
+            f"run started: {len(ex.slots)} instances, coupling {ex.coupling.value}, stop time {ex.stop_time:g} s",
+        )
 
     def _find_scene_sources(self, ex: Execution):
         """The vehicle (an instance with x..psi outputs) and, if present, reference and rotors."""
@@ -219,9 +230,14 @@ class McapRecorder(Observer):
         pose = [vehicle.output_names.index(n) for n in VEHICLE_POSE]
         ref = next((s for s in ex.slots if all(n in s.output_names for n in REFERENCE_POSITION)), None)
         att = next((s for s in ex.slots if all(n in s.output_names for n in DESIRED_ATTITUDE)), None)
-        thrusts = [vehicle.output_names.index(f"f{i}") for i in range(1, 5)] if all(
-            f"f{i}" in vehicle.output_names for i in range(1, 5)) else None
-        rotors = [vehicle.input_names.index(n) for n in ROTORS] if all(n in vehicle.input_names for n in ROTORS) else None
+        thrusts = (
+            [vehicle.output_names.index(f"f{i}") for i in range(1, 5)]
+            if all(f"f{i}" in vehicle.output_names for i in range(1, 5))
+            else None
+        )
+        rotors = (
+            [vehicle.input_names.index(n) for n in ROTORS] if all(n in vehicle.input_names for n in ROTORS) else None
+        )
         k = vehicle.output_names.index("airframe_k") if "airframe_k" in vehicle.output_names else None
         l = vehicle.output_names.index("airframe_l") if "airframe_l" in vehicle.output_names else None
         return {
@@ -242,8 +258,12 @@ class McapRecorder(Observer):
             t = ex.time_ns
             if error is not None:
                 interrupted = isinstance(error, (KeyboardInterrupt, RunInterrupted))
-                self.log(t, 3 if interrupted else 5, "cosim",
-                         f"run stopped at t = {(t - ex.start_ns) / NS:g} s: {type(error).__name__}: {error}")
+                self.log(
+                    t,
+                    3 if interrupted else 5,
+                    "cosim",
+                    f"run stopped at t = {(t - ex.start_ns) / NS:g} s: {type(error).__name__}: {error}",
+                )
             else:
                 self.log(t, 2, "cosim", f"run finished at t = {(t - ex.start_ns) / NS:g} s")
             self._writer.finish()

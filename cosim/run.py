@@ -17,8 +17,20 @@ from .metrics import TrackingMetrics
 from .scenario import Scenario
 from .system import System, load_system
 
-POSTURE_GAINS = ["k1_x", "k2_x", "k1_y", "k2_y", "k1_z", "k2_z", "t_ss_x", "zeta_x", "t_ss_y", "zeta_y",
-                 "t_ss_z", "zeta_z"]
+POSTURE_GAINS = [
+    "k1_x",
+    "k2_x",
+    "k1_y",
+    "k2_y",
+    "k1_z",
+    "k2_z",
+    "t_ss_x",
+    "zeta_x",
+    "t_ss_y",
+    "zeta_y",
+    "t_ss_z",
+    "zeta_z",
+]
 ATTITUDE_GAINS = ["k1_phi", "k2_phi", "k1_theta", "k2_theta", "k1_psi", "k2_psi"]
 
 

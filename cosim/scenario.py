@@ -87,8 +87,9 @@ def _line_of(text: str | None, key: str) -> int | None:
     return None
 
 
-def from_dict(data: dict, *, source: str, base: Path | None = None, default_name: str = "scenario",
-              text: str | None = None) -> Scenario:
+def from_dict(
+    data: dict, *, source: str, base: Path | None = None, default_name: str = "scenario", text: str | None = None
+) -> Scenario:
     """Validate a parsed scenario table; every problem is reported at once (ScenarioError).
 
     With the file's ``text``, each problem names its line.
@@ -120,8 +121,9 @@ def from_dict(data: dict, *, source: str, base: Path | None = None, default_name
             elif not system_path.exists():
                 bad("system", f"system file {system_path} does not exist")
     stop = data.get("stop_time")
-    if stop is not None and (isinstance(stop, bool) or not isinstance(stop, (int, float)) or not math.isfinite(stop)
-                             or stop <= 0):
+    if stop is not None and (
+        isinstance(stop, bool) or not isinstance(stop, (int, float)) or not math.isfinite(stop) or stop <= 0
+    ):
         bad("stop_time", f"stop_time = {stop!r} must be a number of seconds > 0")
     coupling = data.get("coupling", "gauss-seidel")
     if coupling not in COUPLINGS:

@@ -233,7 +233,7 @@ def _flatten(table: dict, where: str, problems: list[str], *, skip: tuple[str, .
         if isinstance(value, dict):
             for var, v in value.items():
                 if isinstance(v, dict):
-                    problems.append(f"{where}: {key}.{var} is nested too deeply; write \"instance.variable\"")
+                    problems.append(f'{where}: {key}.{var} is nested too deeply; write "instance.variable"')
                 else:
                     out.append((f"{key}.{var}", v))
         else:
@@ -255,7 +255,9 @@ def _split_key(key: str, where: str, problems: list[str]) -> tuple[str, ...] | N
     return None if bad else names
 
 
-def spec_from_dict(data: dict, *, source: str = "sweep", base: Path | None = None, default_name: str = "sweep") -> SweepSpec:
+def spec_from_dict(
+    data: dict, *, source: str = "sweep", base: Path | None = None, default_name: str = "sweep"
+) -> SweepSpec:
     """Validate the structure of a parsed sweep table (module docstring); every problem at once.
 
     Parameters
@@ -584,7 +586,9 @@ def prepare(spec: SweepSpec, *, fmu_dir: str | Path | None = None) -> SweepPlan:
     def lookup(name: str, where: str):
         instance, _, var = name.partition(".")
         if instance not in variables:
-            problems.append(f"{where}: unknown instance {instance!r} in {name}; the system has {', '.join(system.names)}")
+            problems.append(
+                f"{where}: unknown instance {instance!r} in {name}; the system has {', '.join(system.names)}"
+            )
             return None
         v = variables[instance].get(var)
         if v is None or v.causality not in ("parameter", "input"):
@@ -1038,8 +1042,15 @@ def _check_workers(client) -> dict[str, dict]:
 
 def _warm_up_workers(client, addresses, bundle_ref, scenario: Scenario, token: str) -> list[str]:
     futures = [
-        client.submit(warm_up, bundle_ref, scenario, workers=[a], allow_other_workers=False, pure=False,
-                      key=f"cosim-warm-up-{i}-{token}")
+        client.submit(
+            warm_up,
+            bundle_ref,
+            scenario,
+            workers=[a],
+            allow_other_workers=False,
+            pure=False,
+            key=f"cosim-warm-up-{i}-{token}",
+        )
         for i, a in enumerate(addresses)
     ]
     warnings = []
@@ -1067,8 +1078,10 @@ def _resume_rows(results: Path, manifest: Path, plan: SweepPlan) -> list[dict[st
     if list(params) != plan.spec.columns:
         raise SweepError(
             str(results),
-            [f"written by a sweep over {', '.join(params) or 'nothing'}, not {', '.join(plan.spec.columns)}; "
-             "resume with the same spec, or choose another --out"],
+            [
+                f"written by a sweep over {', '.join(params) or 'nothing'}, not {', '.join(plan.spec.columns)}; "
+                "resume with the same spec, or choose another --out"
+            ],
         )
     keys = {r.key for r in plan.runs}
     # keep every ok row; a failed row of a run in this plan is replaced by its new attempt
@@ -1138,7 +1151,9 @@ def run_sweep(
         if resume:
             kept = _resume_rows(results, manifest, plan)
         elif not force:
-            raise SweepError(str(results), ["exists; use --resume to continue that sweep, --force to replace it, or another --out"])
+            raise SweepError(
+                str(results), ["exists; use --resume to continue that sweep, --force to replace it, or another --out"]
+            )
     done = {r["run_id"].partition("-")[2] for r in kept if r.get("status") == STATUS_OK}
     todo = [r for r in plan.runs if r.key not in done]
     spec = plan.spec
@@ -1152,19 +1167,22 @@ def run_sweep(
         out_dir.mkdir(parents=True, exist_ok=True)
         if logs:
             (out_dir / LOGS_DIR).mkdir(exist_ok=True)
-        _write_json(manifest, {
-            "name": spec.name,
-            "description": spec.description,
-            "spec": spec.source,
-            "scenario": spec.scenario,
-            "stop_time": plan.scenario.stop_time,
-            "parameters": spec.columns,
-            "fixed": spec.parameters,
-            "random": {"n": spec.n_random, "seed": spec.seed} if spec.random else None,
-            "runs": {r.run_id: list(r.sets) for r in plan.runs},
-            "fmu_digest": plan.bundle.digest,
-            "cosim_version": _project_version(),
-        })
+        _write_json(
+            manifest,
+            {
+                "name": spec.name,
+                "description": spec.description,
+                "spec": spec.source,
+                "scenario": spec.scenario,
+                "stop_time": plan.scenario.stop_time,
+                "parameters": spec.columns,
+                "fixed": spec.parameters,
+                "random": {"n": spec.n_random, "seed": spec.seed} if spec.random else None,
+                "runs": {r.run_id: list(r.sets) for r in plan.runs},
+                "fmu_digest": plan.bundle.digest,
+                "cosim_version": _project_version(),
+            },
+        )
         return ResultsTable(results, spec.columns, kept)
 
     try:
@@ -1198,7 +1216,9 @@ def run_sweep(
         table = open_table()
         summary.setup_s = time.perf_counter() - wall0
         if on_start is not None:
-            on_start(SweepStart(len(plan.runs), summary.n_skipped, len(todo), n_workers, where, dashboard, tuple(warnings)))
+            on_start(
+                SweepStart(len(plan.runs), summary.n_skipped, len(todo), n_workers, where, dashboard, tuple(warnings))
+            )
         from distributed import as_completed
 
         direct_logs = logs and cluster is not None  # same filesystem: workers write the logs
@@ -1207,8 +1227,14 @@ def run_sweep(
         for run in todo:
             log_path = str((out_dir / LOGS_DIR / f"{run.run_id}.mcap").resolve()) if direct_logs else None
             fut = client.submit(
-                execute_run, bundle_ref, run.scenario, logs=logs, log_path=log_path,
-                key=f"cosim-run-{run.run_id}-{token}", pure=False, retries=0,
+                execute_run,
+                bundle_ref,
+                run.scenario,
+                logs=logs,
+                log_path=log_path,
+                key=f"cosim-run-{run.run_id}-{token}",
+                pure=False,
+                retries=0,
             )
             futures.append(fut)
             by_key[fut.key] = run
@@ -1217,10 +1243,18 @@ def run_sweep(
             try:
                 out = fut.result()
             except Exception as e:  # the worker died (KilledWorker), or the task could not start
-                out = {"status": STATUS_FAILED, "error": f"the task failed on the cluster: {describe_error(e)}", "metrics": {}}
+                out = {
+                    "status": STATUS_FAILED,
+                    "error": f"the task failed on the cluster: {describe_error(e)}",
+                    "metrics": {},
+                }
             fut.release()
-            row = {"run_id": run.run_id, **{k: cell(v) for k, v in run.values.items()},
-                   "status": out["status"], "error": out.get("error", "")}
+            row = {
+                "run_id": run.run_id,
+                **{k: cell(v) for k, v in run.values.items()},
+                "status": out["status"],
+                "error": out.get("error", ""),
+            }
             row.update({k: cell(v) for k, v in out.get("metrics", {}).items()})
             row["wall_s"] = cell(out.get("wall_s"))
             row["worker"] = out.get("worker", "")
@@ -1302,10 +1336,17 @@ def cmd_sweep(args) -> int:
             _err(f"Dask dashboard: {s.dashboard}")
         from tqdm import tqdm
 
-        bar = tqdm(total=s.n_todo, desc="sweep", unit="run", file=sys.stderr, dynamic_ncols=True, disable=None,
-                   postfix="0 failed",
-                   bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} runs{postfix} "
-                              "[{elapsed} elapsed, {remaining} left]")
+        bar = tqdm(
+            total=s.n_todo,
+            desc="sweep",
+            unit="run",
+            file=sys.stderr,
+            dynamic_ncols=True,
+            disable=None,
+            postfix="0 failed",
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} runs{postfix} "
+            "[{elapsed} elapsed, {remaining} left]",
+        )
 
     def on_result(row: dict, r: SweepResult) -> None:
         if bar is not None:
@@ -1313,8 +1354,17 @@ def cmd_sweep(args) -> int:
             bar.update(1)
 
     try:
-        result = run_sweep(plan, out, workers=args.workers, scheduler=args.scheduler, logs=args.logs,
-                           resume=args.resume, force=args.force, on_start=on_start, on_result=on_result)
+        result = run_sweep(
+            plan,
+            out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            logs=args.logs,
+            resume=args.resume,
+            force=args.force,
+            on_start=on_start,
+            on_result=on_result,
+        )
     except SweepError as e:
         for p in e.problems:
             _err(f"{e.source}: {p}")
@@ -1332,8 +1382,10 @@ def cmd_sweep(args) -> int:
             bar.close()
     ran = result.n_ok + result.n_failed
     skipped = f", {result.n_skipped} skipped (already ok)" if result.n_skipped else ""
-    print(f"sweep {spec.name}: {ran} runs, {result.n_ok} ok, {result.n_failed} failed{skipped} "
-          f"in {result.wall_s:.1f} s; results: {result.results}")
+    print(
+        f"sweep {spec.name}: {ran} runs, {result.n_ok} ok, {result.n_failed} failed{skipped} "
+        f"in {result.wall_s:.1f} s; results: {result.results}"
+    )
     if result.n_failed:
         runs = "run" if result.n_failed == 1 else "runs"
         _err(f"{result.n_failed} {runs} failed; the error column of {result.results} says why")
@@ -1370,11 +1422,14 @@ def cmd_sweep_plot(args) -> int:
 def add_cli(subparsers) -> None:
     """Register ``cosim sweep`` and ``cosim sweep-plot`` on an argparse subparsers object."""
     s = subparsers.add_parser(
-        "sweep", help="run many co-simulations of a scenario on Dask, results to a CSV table",
+        "sweep",
+        help="run many co-simulations of a scenario on Dask, results to a CSV table",
         description="Expand SPEC (grid and seeded random draws over FMU parameters) into runs, co-simulate them on "
-                    "a local Dask cluster (or an existing one) and write DIR/results.csv as they finish.",
+        "a local Dask cluster (or an existing one) and write DIR/results.csv as they finish.",
     )
-    s.add_argument("spec", metavar="SPEC.toml", help=f"a sweep file, or a built-in sweep ({', '.join(builtin_sweeps())})")
+    s.add_argument(
+        "spec", metavar="SPEC.toml", help=f"a sweep file, or a built-in sweep ({', '.join(builtin_sweeps())})"
+    )
     s.add_argument("--out", metavar="DIR", help="output folder (default: logs/<name>-sweep)")
     s.add_argument("--workers", type=int, metavar="N", help="worker processes of the local cluster (default: cores)")
     s.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask cluster, e.g. tcp://10.0.0.5:8786")
@@ -1385,7 +1440,9 @@ def add_cli(subparsers) -> None:
     s.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
     s.set_defaults(func=cmd_sweep)
 
-    p = subparsers.add_parser("sweep-plot", help="plot energy against RMS tracking error of a sweep, Pareto front marked")
+    p = subparsers.add_parser(
+        "sweep-plot", help="plot energy against RMS tracking error of a sweep, Pareto front marked"
+    )
     p.add_argument("dir", metavar="DIR", help="the output folder of cosim sweep")
     p.add_argument("--out", metavar="FILE.png", help="image to write (default: DIR/tradeoff.png)")
     p.add_argument("--color", metavar="PARAM", help="colour by this varied parameter only (default: one panel each)")
@@ -1420,8 +1477,11 @@ def _bare_processes(scenarios: list[Scenario], n: int, tmp: Path) -> float:
     for k in range(n):
         part = tmp / f"bare-{k}.pkl"
         part.write_bytes(pickle.dumps(scenarios[k::n]))
-        procs.append(subprocess.Popen([sys.executable, "-c", _BARE_CHILD, str(part)], stdin=subprocess.PIPE,
-                                      stdout=subprocess.PIPE, text=True))
+        procs.append(
+            subprocess.Popen(
+                [sys.executable, "-c", _BARE_CHILD, str(part)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+            )
+        )
     try:
         for p in procs:
             if p.stdout.readline().strip() != "ready":
@@ -1490,8 +1550,15 @@ def benchmark_sweep(
             for n in worker_counts:
                 r = run_sweep(plan, Path(tmp) / f"r{k}-w{n}", workers=n)
                 task = sum(float(row["wall_s"]) for row in read_results(r.results)[1]) / n_runs
-                rnd[n] = {"setup_s": r.setup_s, "run_s": r.run_s, "wall_s": r.wall_s, "ok": r.n_ok, "failed": r.n_failed,
-                          "task_s": task, "scheduling_per_run_s": r.run_s * n / n_runs - task}
+                rnd[n] = {
+                    "setup_s": r.setup_s,
+                    "run_s": r.run_s,
+                    "wall_s": r.wall_s,
+                    "ok": r.n_ok,
+                    "failed": r.n_failed,
+                    "task_s": task,
+                    "scheduling_per_run_s": r.run_s * n / n_runs - task,
+                }
             rnd["bare_parallel_s"] = _bare_processes(scenarios, hi, Path(tmp))
             if not warm:
                 run_scenario(scenarios[0], record=False)
@@ -1525,8 +1592,13 @@ def _benchmark_main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=1)
     p.add_argument("--fmu-dir")
     args = p.parse_args(argv)
-    result = benchmark_sweep(n_runs=args.runs, stop_time=args.stop_time, worker_counts=tuple(args.workers),
-                             repeats=args.repeats, fmu_dir=args.fmu_dir)
+    result = benchmark_sweep(
+        n_runs=args.runs,
+        stop_time=args.stop_time,
+        worker_counts=tuple(args.workers),
+        repeats=args.repeats,
+        fmu_dir=args.fmu_dir,
+    )
     print(json.dumps(result, indent=2))
     return 0
 

@@ -160,8 +160,10 @@ def write_ssd(system: System, path: str | Path, *, source_prefix: str | None = N
             for name, value in c.parameters.items():
                 p = ET.SubElement(params, _q("ssv", "Parameter"), {"name": name})
                 tname = _SSV_TYPES[type(value)]
-                text = str(value).lower() if isinstance(value, bool) else (
-                    _format_float(value) if isinstance(value, float) else str(value)
+                text = (
+                    str(value).lower()
+                    if isinstance(value, bool)
+                    else (_format_float(value) if isinstance(value, float) else str(value))
                 )
                 ET.SubElement(p, _q("ssv", tname), {"value": text})
         if c.step_size is not None:
@@ -301,8 +303,10 @@ def read_ssd(path: str | Path, *, resources: str | Path | None = None) -> System
     connections = []
     for node in sysnode.findall("ssd:Connections/ssd:Connection", _NS):
         k = Connection(
-            node.get("startElement", ""), node.get("startConnector", ""),
-            node.get("endElement", ""), node.get("endConnector", ""),
+            node.get("startElement", ""),
+            node.get("startConnector", ""),
+            node.get("endElement", ""),
+            node.get("endConnector", ""),
         )
         for element in (k.start_element, k.end_element):
             if element not in names:

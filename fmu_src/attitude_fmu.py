@@ -66,31 +66,64 @@ class AttitudeController(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.declare("rho", 0.2, "parameter", description="time-scale ratio of (30), in (0, 1)")
-        self.declare("gain_rule", "paper", "parameter",
-                     description="k1 from (31) ('paper') or from a damping ratio ('zeta'): " + ", ".join(GAIN_RULES))
+        self.declare(
+            "gain_rule",
+            "paper",
+            "parameter",
+            description="k1 from (31) ('paper') or from a damping ratio ('zeta'): " + ", ".join(GAIN_RULES),
+        )
         self.declare("zeta", 1.0, "parameter", description="damping ratio of the inner error for gain_rule 'zeta', > 0")
-        self.declare("extrapolate", False, "parameter",
-                     description="extrapolate the setpoint between outer-loop updates from its derivatives")
+        self.declare(
+            "extrapolate",
+            False,
+            "parameter",
+            description="extrapolate the setpoint between outer-loop updates from its derivatives",
+        )
         inputs = [n for n, _, _ in MEASURED + SETPOINT] + [n for n, _, _, _ in AIRFRAME] + ["t_ss_outer", "t_sample"]
         for name, unit, text in MEASURED + SETPOINT:
             self.declare(name, 0.0, "input", unit=unit, description=text)
         for name, start, unit, text in AIRFRAME:
             self.declare(name, start, "input", unit=unit, description=text)
-        self.declare("t_ss_outer", T_SS_PAPER, "input", variability="discrete", unit="s",
-                     description="min outer settling time for rule (30) (connect to posture.t_ss_min)")
-        self.declare("t_sample", 0.0, "input", variability="discrete", unit="s",
-                     description="time the setpoint was computed (connect to posture.t_sample)")
+        self.declare(
+            "t_ss_outer",
+            T_SS_PAPER,
+            "input",
+            variability="discrete",
+            unit="s",
+            description="min outer settling time for rule (30) (connect to posture.t_ss_min)",
+        )
+        self.declare(
+            "t_sample",
+            0.0,
+            "input",
+            variability="discrete",
+            unit="s",
+            description="time the setpoint was computed (connect to posture.t_sample)",
+        )
         params = ["rho", "gain_rule", "zeta"]
         for name, unit, text in COMMANDS:
             self.declare(name, 0.0, "output", unit=unit, description=text, depends_on=inputs)
         for a in ANGLES:
             for i, unit in ((1, "1/s2"), (2, "1/s")):
-                self.declare(f"k{i}_{a}", 0.0, "output", variability="discrete", unit=unit,
-                             description=f"inner gain k{i} of {a} (30)-(31)", depends_on=["t_ss_outer"],
-                             initial_depends_on=["t_ss_outer"] + params)
-        self.declare("saturation_count", 0.0, "output", variability="discrete",
-                     description="rotor commands with w^2 < 0 from (32) set to 0, so far", depends_on=[],
-                     initial_depends_on=[])
+                self.declare(
+                    f"k{i}_{a}",
+                    0.0,
+                    "output",
+                    variability="discrete",
+                    unit=unit,
+                    description=f"inner gain k{i} of {a} (30)-(31)",
+                    depends_on=["t_ss_outer"],
+                    initial_depends_on=["t_ss_outer"] + params,
+                )
+        self.declare(
+            "saturation_count",
+            0.0,
+            "output",
+            variability="discrete",
+            description="rotor commands with w^2 < 0 from (32) set to 0, so far",
+            depends_on=[],
+            initial_depends_on=[],
+        )
         self._saturation_messages = 0
         self._gain_key = None
         self._k1 = self._k2 = 0.0
@@ -124,10 +157,21 @@ class AttitudeController(Fmi2Slave):
                     sp[i] += (sp[i + 3] + 0.5 * a2 * dt) * dt
                     sp[i + 3] += a2 * dt
         out = attitude_law(
-            d["phi"], d["theta"], d["psi"], d["phi_dot"], d["theta_dot"], d["psi_dot"],
-            *sp, self._k1, self._k2,
-            d["airframe_Jxx"], d["airframe_Jyy"], d["airframe_Jzz"],
-            d["airframe_l"], d["airframe_k"], d["airframe_b"],
+            d["phi"],
+            d["theta"],
+            d["psi"],
+            d["phi_dot"],
+            d["theta_dot"],
+            d["psi_dot"],
+            *sp,
+            self._k1,
+            self._k2,
+            d["airframe_Jxx"],
+            d["airframe_Jyy"],
+            d["airframe_Jzz"],
+            d["airframe_l"],
+            d["airframe_k"],
+            d["airframe_b"],
         )
         for (name, _, _), value in zip(COMMANDS, out):
             d[name] = value
@@ -135,9 +179,14 @@ class AttitudeController(Fmi2Slave):
             self.saturation_count += out[-1]
             self._saturation_messages += 1
             if self._saturation_messages <= MAX_SATURATION_MESSAGES:
-                more = " (further saturation not logged)" if self._saturation_messages == MAX_SATURATION_MESSAGES else ""
-                self.log(f"rotor command saturated at t = {self.time:.4f} s: {int(out[-1])} rotor(s) with w^2 < 0 "
-                         f"from (32) set to 0{more}", Fmi2Status.warning)
+                more = (
+                    " (further saturation not logged)" if self._saturation_messages == MAX_SATURATION_MESSAGES else ""
+                )
+                self.log(
+                    f"rotor command saturated at t = {self.time:.4f} s: {int(out[-1])} rotor(s) with w^2 < 0 "
+                    f"from (32) set to 0{more}",
+                    Fmi2Status.warning,
+                )
 
     @property
     def time_dependent(self):

@@ -11,15 +11,48 @@ from quadmodel.environment import SensorNoise, Wind, induced_power
 from quadmodel.params import DEFAULT_PRESET, DESCRIPTIONS, PRESETS, UNITS, get_preset
 
 _STATE_TEXT = {
-    "x": "position, earth x", "y": "position, earth y", "z": "position, earth z (up)",
-    "vx": "velocity, earth x", "vy": "velocity, earth y", "vz": "velocity, earth z",
-    "phi": "roll angle (2)", "theta": "pitch angle (2)", "psi": "yaw angle (2)",
-    "phi_dot": "roll rate d(phi)/dt", "theta_dot": "pitch rate d(theta)/dt", "psi_dot": "yaw rate d(psi)/dt",
+    "x": "position, earth x",
+    "y": "position, earth y",
+    "z": "position, earth z (up)",
+    "vx": "velocity, earth x",
+    "vy": "velocity, earth y",
+    "vz": "velocity, earth z",
+    "phi": "roll angle (2)",
+    "theta": "pitch angle (2)",
+    "psi": "yaw angle (2)",
+    "phi_dot": "roll rate d(phi)/dt",
+    "theta_dot": "pitch rate d(theta)/dt",
+    "psi_dot": "yaw rate d(psi)/dt",
 }
-_INITIAL = {"x0": 0.0, "y0": 0.0, "z0": 0.0, "vx0": 0.0, "vy0": 0.0, "vz0": 0.0, "phi0": 0.0, "theta0": 0.0,
-            "psi0": math.pi / 4, "phi_dot0": 0.0, "theta_dot0": 0.0, "psi_dot0": 0.0}
-_OVERRIDES = ("m", "Jxx", "Jyy", "Jzz", "l", "k", "b", "w_max", "rotor_radius", "battery_capacity",
-              "battery_voltage", "battery_usable", "efficiency")
+_INITIAL = {
+    "x0": 0.0,
+    "y0": 0.0,
+    "z0": 0.0,
+    "vx0": 0.0,
+    "vy0": 0.0,
+    "vz0": 0.0,
+    "phi0": 0.0,
+    "theta0": 0.0,
+    "psi0": math.pi / 4,
+    "phi_dot0": 0.0,
+    "theta_dot0": 0.0,
+    "psi_dot0": 0.0,
+}
+_OVERRIDES = (
+    "m",
+    "Jxx",
+    "Jyy",
+    "Jzz",
+    "l",
+    "k",
+    "b",
+    "w_max",
+    "rotor_radius",
+    "battery_capacity",
+    "battery_voltage",
+    "battery_usable",
+    "efficiency",
+)
 _APPLIED = (
     ("F", "N", "total thrust applied over the last step (10)-(11)"),
     ("tau_phi", "N.m", "roll torque applied over the last step"),
@@ -27,8 +60,20 @@ _APPLIED = (
     ("tau_psi", "N.m", "yaw torque applied over the last step"),
     ("power", "W", "rotor shaft power over the last step, sum b w_i^3"),
 )
-AIRFRAME_OUTPUTS = ("m", "g", "Jxx", "Jyy", "Jzz", "l", "k", "b", "w_max", "rotor_radius", "usable_energy",
-                    "efficiency")
+AIRFRAME_OUTPUTS = (
+    "m",
+    "g",
+    "Jxx",
+    "Jyy",
+    "Jzz",
+    "l",
+    "k",
+    "b",
+    "w_max",
+    "rotor_radius",
+    "usable_energy",
+    "efficiency",
+)
 BODY_MODELS = ("paper", "rigid")
 #: Options beyond the paper: name -> (start, unit, description); all off by default.
 FIDELITY = {
@@ -66,56 +111,105 @@ class QuadcopterPlant(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.declare("preset", DEFAULT_PRESET, "parameter",
-                     description="airframe: " + ", ".join(PRESETS) + " (quadmodel.params cites each source)")
+        self.declare(
+            "preset",
+            DEFAULT_PRESET,
+            "parameter",
+            description="airframe: " + ", ".join(PRESETS) + " (quadmodel.params cites each source)",
+        )
         for name in _OVERRIDES:
-            self.declare(name, 0.0, "parameter", unit=UNITS[name],
-                         description=f"{DESCRIPTIONS[name]}; 0 takes the preset's value, otherwise > 0")
+            self.declare(
+                name,
+                0.0,
+                "parameter",
+                unit=UNITS[name],
+                description=f"{DESCRIPTIONS[name]}; 0 takes the preset's value, otherwise > 0",
+            )
         self.declare("g", 9.81, "parameter", unit="m/s2", description="gravitational acceleration, > 0")
         for name, value in _INITIAL.items():
             state = name[:-1]
             unit = STATE_UNITS[STATE_NAMES.index(state)]
             self.declare(name, value, "parameter", unit=unit, description=f"initial {_STATE_TEXT[state]}")
         self.declare("substeps", 1, "parameter", description="RK4 sub-steps per communication step, >= 1")
-        self.declare("body", "paper", "parameter",
-                     description="attitude dynamics: 'paper' (6) as printed, or 'rigid' (Euler's equations "
-                                 "with the gyroscopic term and Euler rates consistent with (2))")
+        self.declare(
+            "body",
+            "paper",
+            "parameter",
+            description="attitude dynamics: 'paper' (6) as printed, or 'rigid' (Euler's equations "
+            "with the gyroscopic term and Euler rates consistent with (2))",
+        )
         for name, (start, unit, text) in FIDELITY.items():
             self.declare(name, start, "parameter", unit=unit, description=text)
         for i in range(1, 5):
-            self.declare(f"w{i}", HOVER_F450, "input", unit="rad/s",
-                         description=f"rotor {i} speed, held over the step (start: hover of the f450 preset)")
+            self.declare(
+                f"w{i}",
+                HOVER_F450,
+                "input",
+                unit="rad/s",
+                description=f"rotor {i} speed, held over the step (start: hover of the f450 preset)",
+            )
         for name, unit in zip(STATE_NAMES, STATE_UNITS):
             self.declare(name, 0.0, "output", unit=unit, description=_STATE_TEXT[name], depends_on=[])
         for name, unit, text in _APPLIED:
             self.declare(name, 0.0, "output", unit=unit, description=text, depends_on=[])
-        self.declare("energy", 0.0, "output", unit="J", description="rotor shaft energy since the start",
-                     depends_on=[])
+        self.declare("energy", 0.0, "output", unit="J", description="rotor shaft energy since the start", depends_on=[])
         for i in range(1, 5):
             self.declare(f"f{i}", 0.0, "output", unit="N", description=f"rotor {i} thrust k w{i}^2", depends_on=[])
         for i in range(1, 5):
             self.declare(f"P{i}", 0.0, "output", unit="W", description=f"rotor {i} shaft power b w{i}^3", depends_on=[])
         for i in range(1, 5):
-            self.declare(f"w{i}_act", 0.0, "output", unit="rad/s",
-                         description=f"rotor {i} actual speed (after limits and motor lag)", depends_on=[])
-        self.declare("induced_power", 0.0, "output", unit="W",
-                     description="ideal induced power of the four rotors (momentum theory)", depends_on=[])
-        self.declare("energy_induced", 0.0, "output", unit="J", description="ideal induced energy since the start",
-                     depends_on=[])
-        self.declare("saturation_count", 0.0, "output", variability="discrete",
-                     description="rotor speed commands clamped by the rotor limits so far", depends_on=[])
+            self.declare(
+                f"w{i}_act",
+                0.0,
+                "output",
+                unit="rad/s",
+                description=f"rotor {i} actual speed (after limits and motor lag)",
+                depends_on=[],
+            )
+        self.declare(
+            "induced_power",
+            0.0,
+            "output",
+            unit="W",
+            description="ideal induced power of the four rotors (momentum theory)",
+            depends_on=[],
+        )
+        self.declare(
+            "energy_induced", 0.0, "output", unit="J", description="ideal induced energy since the start", depends_on=[]
+        )
+        self.declare(
+            "saturation_count",
+            0.0,
+            "output",
+            variability="discrete",
+            description="rotor speed commands clamped by the rotor limits so far",
+            depends_on=[],
+        )
         for axis in "xyz":
-            self.declare(f"wind_{axis}", 0.0, "output", unit="m/s", description=f"wind velocity, earth {axis}",
-                         depends_on=[])
+            self.declare(
+                f"wind_{axis}", 0.0, "output", unit="m/s", description=f"wind velocity, earth {axis}", depends_on=[]
+            )
         for name, unit in zip(STATE_NAMES, STATE_UNITS):
-            self.declare(f"{name}_m", 0.0, "output", unit=unit,
-                         description=f"measured {_STATE_TEXT[name]} (with sensor noise; what controllers see)",
-                         depends_on=[])
+            self.declare(
+                f"{name}_m",
+                0.0,
+                "output",
+                unit=unit,
+                description=f"measured {_STATE_TEXT[name]} (with sensor noise; what controllers see)",
+                depends_on=[],
+            )
         units = {**UNITS, "usable_energy": "J"}
         texts = {**DESCRIPTIONS, "usable_energy": "usable battery energy (capacity x voltage x usable fraction)"}
         for name in AIRFRAME_OUTPUTS:
-            self.declare(f"airframe_{name}", 0.0, "output", variability="discrete", unit=units[name],
-                         description=f"{texts[name]} in use", depends_on=[])
+            self.declare(
+                f"airframe_{name}",
+                0.0,
+                "output",
+                variability="discrete",
+                unit=units[name],
+                description=f"{texts[name]} in use",
+                depends_on=[],
+            )
         self._state = [0.0] * 12
         self._airframe = get_preset(DEFAULT_PRESET)
         self._noise = SensorNoise(0.0, 0.0, 0.0, 0.0, None)
@@ -133,8 +227,10 @@ class QuadcopterPlant(Fmi2Slave):
         for name in _OVERRIDES + ("g",):
             v = getattr(self, name)
             if not math.isfinite(v) or v < 0.0 or (name == "g" and v == 0.0):
-                problems.append(f"{name} = {v!r} {UNITS[name]} must be finite and > 0"
-                                + ("" if name == "g" else " (or 0 for the preset's value)"))
+                problems.append(
+                    f"{name} = {v!r} {UNITS[name]} must be finite and > 0"
+                    + ("" if name == "g" else " (or 0 for the preset's value)")
+                )
             elif v > 0.0:
                 overrides[name] = v
         for name in _INITIAL:
@@ -152,7 +248,9 @@ class QuadcopterPlant(Fmi2Slave):
             if name == "wind_direction":
                 lo_ok = True
             if not (math.isfinite(v) and lo_ok):
-                problems.append(f"{name} = {v!r} {unit} must be finite and " + ("> 0" if name == "gust_length" else ">= 0"))
+                problems.append(
+                    f"{name} = {v!r} {unit} must be finite and " + ("> 0" if name == "gust_length" else ">= 0")
+                )
         if self.seed < 0:
             problems.append(f"seed = {self.seed!r} must be >= 0")
         if problems:
@@ -173,8 +271,9 @@ class QuadcopterPlant(Fmi2Slave):
         self._wind = None
         if self.wind_speed > 0.0 or self.gust_intensity > 0.0:
             self._wind = Wind(self.wind_speed, self.wind_direction, self.gust_intensity, self.gust_length, wind_rng)
-        self._noise = SensorNoise(self.noise_position, self.noise_velocity, self.noise_angle, self.noise_rate,
-                                  noise_rng)
+        self._noise = SensorNoise(
+            self.noise_position, self.noise_velocity, self.noise_angle, self.noise_rate, noise_rng
+        )
         self._ideal = self.body == "paper" and self.motor_tau == 0.0 and self.drag == 0.0 and self._wind is None
         self._saturation_messages = 0
         self.saturation_count = 0.0
@@ -206,8 +305,10 @@ class QuadcopterPlant(Fmi2Slave):
                 self._saturation_messages += 1
                 more = "" if self._saturation_messages < MAX_SATURATION_MESSAGES else " (further saturation not logged)"
                 cmd = ", ".join(f"{v:.1f}" for v in w)
-                self.log(f"rotor limits: commands [{cmd}] rad/s clamped to [{lo:g}, {hi:.1f}] at t = {t:.4f} s{more}",
-                         Fmi2Status.warning)
+                self.log(
+                    f"rotor limits: commands [{cmd}] rad/s clamped to [{lo:g}, {hi:.1f}] at t = {t:.4f} s{more}",
+                    Fmi2Status.warning,
+                )
             self.saturation_count += clamped
         return out
 
@@ -220,8 +321,12 @@ class QuadcopterPlant(Fmi2Slave):
         f1, f2, f3, f4 = k * s1, k * s2, k * s3, k * s4
         P1, P2, P3, P4 = b * s1 * abs(w1), b * s2 * abs(w2), b * s3 * abs(w3), b * s4 * abs(w4)
         d = self.__dict__
-        d["F"], d["tau_phi"], d["tau_theta"], d["tau_psi"] = f1 + f2 + f3 + f4, l * (f2 - f1), l * (f4 - f3), b * (
-            s3 + s4 - s1 - s2)
+        d["F"], d["tau_phi"], d["tau_theta"], d["tau_psi"] = (
+            f1 + f2 + f3 + f4,
+            l * (f2 - f1),
+            l * (f4 - f3),
+            b * (s3 + s4 - s1 - s2),
+        )
         d["f1"], d["f2"], d["f3"], d["f4"] = f1, f2, f3, f4
         d["P1"], d["P2"], d["P3"], d["P4"] = P1, P2, P3, P4
         d["w1_act"], d["w2_act"], d["w3_act"], d["w4_act"] = w1, w2, w3, w4

@@ -60,25 +60,51 @@ class PostureController(Fmi2Slave):
         for a in AXES:
             self.declare(f"mu_{a}", 2.0, "parameter", description=f"LQR input weight of axis {a} in R (24), > 0")
         self.declare(
-            "feedforward", "state", "parameter",
+            "feedforward",
+            "state",
+            "parameter",
             description="how phi_d', phi_d'' ... are computed: " + ", ".join(FEEDFORWARD_MODES),
         )
         self.declare(
-            "thrust_angles", "desired", "parameter",
+            "thrust_angles",
+            "desired",
+            "parameter",
             description="angles at which (13) is evaluated: " + ", ".join(THRUST_ANGLE_MODES),
         )
         params = [f"mu_{a}" for a in AXES]
         for a in AXES:
-            self.declare(f"k1_{a}", 0.0, "calculatedParameter", unit="1/s2",
-                         description=f"LQR position gain of axis {a} (25)", initial_depends_on=[f"mu_{a}"])
-            self.declare(f"k2_{a}", 0.0, "calculatedParameter", unit="1/s",
-                         description=f"LQR velocity gain of axis {a} (25)", initial_depends_on=[f"mu_{a}"])
+            self.declare(
+                f"k1_{a}",
+                0.0,
+                "calculatedParameter",
+                unit="1/s2",
+                description=f"LQR position gain of axis {a} (25)",
+                initial_depends_on=[f"mu_{a}"],
+            )
+            self.declare(
+                f"k2_{a}",
+                0.0,
+                "calculatedParameter",
+                unit="1/s",
+                description=f"LQR velocity gain of axis {a} (25)",
+                initial_depends_on=[f"mu_{a}"],
+            )
         for a in AXES:
-            self.declare(f"t_ss_{a}", 0.0, "calculatedParameter", unit="s",
-                         description=f"settling time of axis {a}, 10 / k2 (27)", initial_depends_on=[f"mu_{a}"])
-            self.declare(f"zeta_{a}", 0.0, "calculatedParameter",
-                         description=f"damping coefficient of axis {a}, k2 / (2 sqrt(k1)) (28)",
-                         initial_depends_on=[f"mu_{a}"])
+            self.declare(
+                f"t_ss_{a}",
+                0.0,
+                "calculatedParameter",
+                unit="s",
+                description=f"settling time of axis {a}, 10 / k2 (27)",
+                initial_depends_on=[f"mu_{a}"],
+            )
+            self.declare(
+                f"zeta_{a}",
+                0.0,
+                "calculatedParameter",
+                description=f"damping coefficient of axis {a}, k2 / (2 sqrt(k1)) (28)",
+                initial_depends_on=[f"mu_{a}"],
+            )
         self._inputs = [n for n, _, _ in STATE_INPUTS] + list(REFERENCE_INPUTS) + ["airframe_m", "airframe_g"]
         for name, unit, text in STATE_INPUTS:
             self.declare(name, 0.0, "input", unit=unit, description=text)
@@ -88,15 +114,35 @@ class PostureController(Fmi2Slave):
         self.declare("airframe_g", 9.81, "input", unit="m/s2", description="gravity the law cancels (from the plant)")
         for name, unit, text in COMMANDS:
             self.declare(name, 0.0, "output", unit=unit, description=text, depends_on=self._inputs)
-        self.declare("t_ss_min", 0.0, "output", variability="discrete", unit="s",
-                     description="min(t_ss_x, t_ss_y, t_ss_z), for the attitude rule (30)",
-                     depends_on=[], initial_depends_on=params)
-        self.declare("guard_count", 0.0, "output", variability="discrete",
-                     description="evaluations in which a singularity guard acted, so far", depends_on=[],
-                     initial_depends_on=[])
-        self.declare("t_sample", 0.0, "output", variability="discrete", unit="s",
-                     description="time at which the commands were computed (for setpoint extrapolation)",
-                     depends_on=[], initial_depends_on=[])
+        self.declare(
+            "t_ss_min",
+            0.0,
+            "output",
+            variability="discrete",
+            unit="s",
+            description="min(t_ss_x, t_ss_y, t_ss_z), for the attitude rule (30)",
+            depends_on=[],
+            initial_depends_on=params,
+        )
+        self.declare(
+            "guard_count",
+            0.0,
+            "output",
+            variability="discrete",
+            description="evaluations in which a singularity guard acted, so far",
+            depends_on=[],
+            initial_depends_on=[],
+        )
+        self.declare(
+            "t_sample",
+            0.0,
+            "output",
+            variability="discrete",
+            unit="s",
+            description="time at which the commands were computed (for setpoint extrapolation)",
+            depends_on=[],
+            initial_depends_on=[],
+        )
         self._gains = (0.0,) * 6
 
     def prepare(self):
@@ -120,10 +166,22 @@ class PostureController(Fmi2Slave):
         if not (m > 0.0 and g > 0.0):
             self.fail([f"input airframe_m = {m!r} kg and airframe_g = {g!r} m/s2 must be > 0"])
         out = posture_law(
-            d["x"], d["y"], d["z"], d["vx"], d["vy"], d["vz"],
-            d["phi"], d["theta"], d["phi_dot"], d["theta_dot"],
+            d["x"],
+            d["y"],
+            d["z"],
+            d["vx"],
+            d["vy"],
+            d["vz"],
+            d["phi"],
+            d["theta"],
+            d["phi_dot"],
+            d["theta_dot"],
             [d[n] for n in REFERENCE_INPUTS],
-            self._gains, m, g, d["feedforward"], d["thrust_angles"],
+            self._gains,
+            m,
+            g,
+            d["feedforward"],
+            d["thrust_angles"],
         )
         for (name, _, _), value in zip(COMMANDS, out):
             d[name] = value
@@ -132,5 +190,8 @@ class PostureController(Fmi2Slave):
             self.guard_count += 1
             if self.guard_count <= MAX_GUARD_MESSAGES:
                 more = " (further guards not logged)" if self.guard_count == MAX_GUARD_MESSAGES else ""
-                self.log(f"singularity guard at t = {self.time:.4f} s: r_z + g = {out[12] + g:.4g} m/s2 "
-                         f"(>= {W_MIN}), thrust bounded to a tilt of at most 84 degrees{more}", Fmi2Status.warning)
+                self.log(
+                    f"singularity guard at t = {self.time:.4f} s: r_z + g = {out[12] + g:.4g} m/s2 "
+                    f"(>= {W_MIN}), thrust bounded to a tilt of at most 84 degrees{more}",
+                    Fmi2Status.warning,
+                )

@@ -51,10 +51,18 @@ class Trajectory(Fmi2Slave):
         self.declare("kind", "paper", "parameter", description=f"trajectory family: {', '.join(KINDS)}")
         for name, (start, unit, text) in _PARAMETERS.items():
             self.declare(name, start, "parameter", unit=unit, description=text)
-        self.declare("waypoints", _DEFAULT_WAYPOINTS, "parameter",
-                     description="waypoints 'x,y,z; x,y,z; ...' [m] for kind 'waypoints' (first = start)")
-        self.declare("heading", "fixed", "parameter",
-                     description="psi_d: 'fixed' (the yaw parameter) or 'path' (along the horizontal velocity)")
+        self.declare(
+            "waypoints",
+            _DEFAULT_WAYPOINTS,
+            "parameter",
+            description="waypoints 'x,y,z; x,y,z; ...' [m] for kind 'waypoints' (first = start)",
+        )
+        self.declare(
+            "heading",
+            "fixed",
+            "parameter",
+            description="psi_d: 'fixed' (the yaw parameter) or 'path' (along the horizontal velocity)",
+        )
         for name, unit in zip(REFERENCE_NAMES, REFERENCE_UNITS):
             base, order = (name[:-1], int(name[-1])) if name[-1].isdigit() else (name, 0)
             axis = base[:-2]
@@ -76,8 +84,9 @@ class Trajectory(Fmi2Slave):
             return problems
         x0 = self.center_x + self.radius
         if self.kind == "paper":
-            tr = PaperTrajectory(self.radius, self.period, self.center_x, self.center_y, self.climb_height,
-                                 self.climb_time)
+            tr = PaperTrajectory(
+                self.radius, self.period, self.center_x, self.center_y, self.climb_height, self.climb_time
+            )
         elif self.kind == "hover":
             tr = Hover(x0, self.center_y, self.climb_height, self.climb_time)
         elif self.kind == "helix":

@@ -38,8 +38,7 @@ def closed_loop_solution(
 
     def rhs(t, s):
         out = posture.posture_law(*s[0:6], s[6], s[7], s[9], s[10], tr.evaluate(t), gt, af.m, af.g, feedforward)
-        w = attitude.attitude_law(*s[6:12], *out[1:10], out[0], ag.k1, ag.k2,
-                                  af.Jxx, af.Jyy, af.Jzz, af.l, af.k, af.b)
+        w = attitude.attitude_law(*s[6:12], *out[1:10], out[0], ag.k1, ag.k2, af.Jxx, af.Jyy, af.Jzz, af.l, af.k, af.b)
         F, tp, tt, ty = dynamics.mix(*w[:4], af.l, af.k, af.b)
         return dynamics.plant_derivative(s, F, tp, tt, ty, af)
 

@@ -117,8 +117,14 @@ def test_sampled_instability_boundary_is_where_the_cosimulation_diverges(fmu_dir
     kw = dict(gain_rule="zeta", zeta=1.0, inner_step=0.01)
     rho_c = _critical_rho(**kw)
     assert check(Design(rho=0.97 * rho_c, **kw)).stable  # the continuous loop does not see it
-    sets = ["trajectory.kind=hover", "trajectory.climb_height=0", "plant.psi0=0", "plant.phi_dot0=0.001",
-            "attitude.gain_rule=zeta", "attitude.zeta=1.0"]
+    sets = [
+        "trajectory.kind=hover",
+        "trajectory.climb_height=0",
+        "plant.psi0=0",
+        "plant.phi_dot0=0.001",
+        "attitude.gain_rule=zeta",
+        "attitude.zeta=1.0",
+    ]
 
     def fly(rho):
         scenario = with_overrides(load_scenario("paper"), sets=[*sets, f"attitude.rho={rho!r}"], stop_time=3.0)
@@ -145,8 +151,17 @@ def test_check_cli_json_contract(fmu_dir):
 
 
 def test_run_warns_before_flying_an_unstable_design(tmp_path, fmu_dir):
-    r = cosim("run", "paper", "--set", "posture.feedforward=reduced", "--stop-time", "1", "--no-log", "--json",
-              fmu_dir=fmu_dir)
+    r = cosim(
+        "run",
+        "paper",
+        "--set",
+        "posture.feedforward=reduced",
+        "--stop-time",
+        "1",
+        "--no-log",
+        "--json",
+        fmu_dir=fmu_dir,
+    )
     assert r.returncode == 0, r.stderr
     assert "warning: the continuous closed loop is UNSTABLE" in r.stderr
     assert json.loads(r.stdout)["stability"]["stable"] is False

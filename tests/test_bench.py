@@ -8,8 +8,15 @@ import pytest
 
 from .test_cli import cosim
 
-KEYS = ("real_time_factor", "real_time_factor_no_log", "fmi_overhead_ratio", "logging_overhead_ratio",
-        "floor_ratio", "peak_rss_mb", "mcap_bytes_per_sim_s")
+KEYS = (
+    "real_time_factor",
+    "real_time_factor_no_log",
+    "fmi_overhead_ratio",
+    "logging_overhead_ratio",
+    "floor_ratio",
+    "peak_rss_mb",
+    "mcap_bytes_per_sim_s",
+)
 
 
 def test_bench_json_has_every_key(fmu_dir):

@@ -40,8 +40,22 @@ def test_run_json_summary_has_the_contract_keys(tmp_path, fmu_dir):
     for key in ("scenario", "stop_time", "log", "gains", "metrics", "wall_s", "real_time_factor"):
         assert key in s
     assert s["scenario"] == "paper" and s["stop_time"] == 2.0 and s["log"] == str(log)
-    for key in ("k1_x", "k2_x", "k1_y", "k2_y", "k1_z", "k2_z", "t_ss_x", "zeta_x", "k1_phi", "k2_phi",
-                "k1_theta", "k2_theta", "k1_psi", "k2_psi"):
+    for key in (
+        "k1_x",
+        "k2_x",
+        "k1_y",
+        "k2_y",
+        "k1_z",
+        "k2_z",
+        "t_ss_x",
+        "zeta_x",
+        "k1_phi",
+        "k2_phi",
+        "k1_theta",
+        "k2_theta",
+        "k1_psi",
+        "k2_psi",
+    ):
         assert key in s["gains"]
     for key in ("final_position_error_m", "rms_position_error_m", "max_tilt_rad", "energy_J"):
         assert key in s["metrics"]
@@ -51,8 +65,19 @@ def test_run_json_summary_has_the_contract_keys(tmp_path, fmu_dir):
 
 
 def test_set_overrides_reach_the_fmus(tmp_path, fmu_dir):
-    r = cosim("run", "paper", "--stop-time", "0.5", "--json", "--no-log", "--set", "posture.mu_x=8",
-              "--set", "attitude.rho=0.5", fmu_dir=fmu_dir)
+    r = cosim(
+        "run",
+        "paper",
+        "--stop-time",
+        "0.5",
+        "--json",
+        "--no-log",
+        "--set",
+        "posture.mu_x=8",
+        "--set",
+        "attitude.rho=0.5",
+        fmu_dir=fmu_dir,
+    )
     assert r.returncode == 0, r.stderr
     g = json.loads(r.stdout)["gains"]
     assert g["k1_x"] == pytest.approx(1 / 8**0.5, abs=1e-9)

@@ -20,8 +20,12 @@ HOVER = ["trajectory.kind=hover", "trajectory.climb_height=0", "plant.psi0=0"]
 
 def _run(fmu_dir, sets, stop, instances=("plant",), scenario="paper"):
     c = SampleCollector(list(instances))
-    s = run_scenario(with_overrides(load_scenario(scenario), sets=sets, stop_time=stop), record=False,
-                     fmu_dir=fmu_dir, extra_observers=[c]).summary
+    s = run_scenario(
+        with_overrides(load_scenario(scenario), sets=sets, stop_time=stop),
+        record=False,
+        fmu_dir=fmu_dir,
+        extra_observers=[c],
+    ).summary
     return s, c
 
 
@@ -65,8 +69,18 @@ def test_each_disturbance_is_reproducible_from_its_seed(fmu_dir, sets):
 
 
 def test_sensor_noise_has_the_configured_spread_and_leaves_the_state_alone(fmu_dir):
-    _, c = _run(fmu_dir, [*HOVER, "plant.noise_position=0.01", "plant.seed=3", "posture.mu_x=1000",
-                          "posture.mu_y=1000", "posture.mu_z=1000"], 2.0)
+    _, c = _run(
+        fmu_dir,
+        [
+            *HOVER,
+            "plant.noise_position=0.01",
+            "plant.seed=3",
+            "posture.mu_x=1000",
+            "posture.mu_y=1000",
+            "posture.mu_z=1000",
+        ],
+        2.0,
+    )
     _, xm = c.series("plant", "x_m")
     _, x = c.series("plant", "x")
     assert np.std(xm - x) == pytest.approx(0.01, rel=0.05)
@@ -100,8 +114,7 @@ def test_rotor_limits_clamp_count_and_log(fmu_dir, tmp_path):
 
     log = tmp_path / "limits.mcap"
     sets = ["plant.rotor_limits=true", "plant.w_min=610", "posture.mu_x=0.05", "posture.mu_y=0.05"]
-    s = run_scenario(with_overrides(load_scenario("paper"), sets=sets, stop_time=2.0), log=log,
-                     fmu_dir=fmu_dir).summary
+    s = run_scenario(with_overrides(load_scenario("paper"), sets=sets, stop_time=2.0), log=log, fmu_dir=fmu_dir).summary
     assert s["metrics"]["rotor_saturations"] > 0
     import json
 
@@ -160,8 +173,13 @@ def test_every_trajectory_is_tracked(fmu_dir, kind):
 
 @pytest.mark.parametrize(
     "tr",
-    [trajectory.Hover(), trajectory.Helix(), trajectory.FigureEight(), trajectory.Waypoints(),
-     trajectory.PaperTrajectory()],
+    [
+        trajectory.Hover(),
+        trajectory.Helix(),
+        trajectory.FigureEight(),
+        trajectory.Waypoints(),
+        trajectory.PaperTrajectory(),
+    ],
     ids=lambda t: type(t).__name__,
 )
 def test_trajectory_derivatives_match_finite_differences(tr):

@@ -19,8 +19,14 @@ from fmpy.validation import validate_fmu
 
 from build_fmu.builder import SLAVES
 
-EXACT = {"k1": 0.70710678, "k2": 1.38355107, "t_ss": 7.22777801, "zeta": 0.82266439,
-         "k2_att": 6.91775535, "k1_att": 1.85980582}
+EXACT = {
+    "k1": 0.70710678,
+    "k2": 1.38355107,
+    "t_ss": 7.22777801,
+    "zeta": 0.82266439,
+    "k2_att": 6.91775535,
+    "k1_att": 1.85980582,
+}
 PRINTED = {"k1": 0.7071, "k2": 1.3836, "t_ss": 7.2278, "zeta": 0.8227, "k2_att": 6.9177, "k1_att": 1.8597}
 
 _extracted = {}
@@ -53,8 +59,12 @@ class Fmu:
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         self._cb = cb
-        self.s = FMU2Slave(guid=self.md.guid, unzipDirectory=unzip,
-                           modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+        self.s = FMU2Slave(
+            guid=self.md.guid,
+            unzipDirectory=unzip,
+            modelIdentifier=self.md.coSimulation.modelIdentifier,
+            instanceName=name,
+        )
         self.s.instantiate(callbacks=cb, loggingOn=True)  # pythonfmu drops all messages otherwise
         _keep.append(self)
 

@@ -51,7 +51,10 @@ def _run_helper(code: str, *args: str, timeout: float = 300) -> dict:
     """Run ``code`` in a fresh Python; return the JSON object it printed on its last line."""
     proc = subprocess.run(
         [sys.executable, "-c", textwrap.dedent(code) + _EXIT, *args],
-        capture_output=True, text=True, timeout=timeout, cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=REPO,
     )
     assert proc.returncode == 0, f"helper failed (exit {proc.returncode}):\n{proc.stderr[-4000:]}"
     lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
@@ -220,8 +223,21 @@ def c_host(tmp_path_factory):
         pytest.skip("no C compiler (cc or gcc) on this machine")
     exe = tmp_path_factory.mktemp("c_host") / "fmi2_host"
     proc = subprocess.run(
-        [cc, "-std=c11", "-D_GNU_SOURCE", "-O2", "-Wall", "-Wextra", "-Werror", "-o", str(exe), str(C_HOST_SOURCE), "-ldl"],
-        capture_output=True, text=True,
+        [
+            cc,
+            "-std=c11",
+            "-D_GNU_SOURCE",
+            "-O2",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-o",
+            str(exe),
+            str(C_HOST_SOURCE),
+            "-ldl",
+        ],
+        capture_output=True,
+        text=True,
     )
     assert proc.returncode == 0, proc.stderr
     return exe

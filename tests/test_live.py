@@ -137,15 +137,24 @@ def _watch(port: int, topic: str, timeout: float, until_ns: int | None = None) -
                     for ch in msg["channels"]:
                         if ch["topic"] == topic:
                             seen["channel"] = ch
-                            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub_id, "channelId": ch["id"]}]}))
+                            ws.send(
+                                json.dumps(
+                                    {"op": "subscribe", "subscriptions": [{"id": sub_id, "channelId": ch["id"]}]}
+                                )
+                            )
             elif frame[0] == 1:
                 sid, log_time = struct.unpack_from("<IQ", frame, 1)
                 assert sid == sub_id
                 seen["messages"].append((log_time, bytes(frame[13:])))
             elif frame[0] == 2:
                 seen["times"].append(struct.unpack_from("<Q", frame, 1)[0])
-            if (until_ns is not None and seen["messages"] and seen["times"]
-                    and seen["messages"][-1][0] >= until_ns and seen["times"][-1] >= until_ns):
+            if (
+                until_ns is not None
+                and seen["messages"]
+                and seen["times"]
+                and seen["messages"][-1][0] >= until_ns
+                and seen["times"][-1] >= until_ns
+            ):
                 break
     return seen
 
@@ -181,8 +190,26 @@ def _check_sim_time(seen: dict, stop_ns: int) -> list[int]:
 
 def test_run_live_streams_simulation_time(fmu_dir, tmp_path):
     log = tmp_path / "live.mcap"
-    argv = ["run", "paper", "--live", "--port", "0", "--live-wait", "30", "--live-linger", "30", "--stop-time", "2",
-            "--out", str(log), "--fmu-dir", str(fmu_dir), "--no-plot", "--json"]
+    argv = [
+        "run",
+        "paper",
+        "--live",
+        "--realtime",  # paced as a viewer watches it: no message may be dropped, even under load
+        "--port",
+        "0",
+        "--live-wait",
+        "30",
+        "--live-linger",
+        "30",
+        "--stop-time",
+        "2",
+        "--out",
+        str(log),
+        "--fmu-dir",
+        str(fmu_dir),
+        "--no-plot",
+        "--json",
+    ]
     served = _Served(_command(argv), tmp_path)
     try:
         port = served.port(timeout=30)
@@ -335,13 +362,15 @@ def test_live_sink_in_process():
     with LiveSink("127.0.0.1", 0, wait=0) as sink:
         assert sink.port > 0 and sink.url == f"ws://127.0.0.1:{sink.port}"
         sink.start(profile="", library="test")
-        sid = sink.register_schema("cosim.plant.outputs", "jsonschema",
-                                   b'{"type":"object","properties":{"z":{"type":"number"}}}')
+        sid = sink.register_schema(
+            "cosim.plant.outputs", "jsonschema", b'{"type":"object","properties":{"z":{"type":"number"}}}'
+        )
         cid = sink.register_channel("/plant/outputs", "json", sid)
         raw = sink.register_channel("/raw", "protobuf", 0)  # no schema: cannot be advertised
         results: dict = {}
         watcher = threading.Thread(
-            target=lambda: results.update(_watch(sink.port, "/plant/outputs", timeout=20, until_ns=199 * MS)))
+            target=lambda: results.update(_watch(sink.port, "/plant/outputs", timeout=20, until_ns=199 * MS))
+        )
         watcher.start()
         assert sink.wait_for_client(timeout=5)
         for i in range(200):
@@ -491,7 +520,13 @@ def test_live_options_parse():
     add_run_options(p)
     args = p.parse_args([])
     assert (args.live, args.realtime, args.host, args.port, args.live_wait, args.live_linger) == (
-        False, False, "127.0.0.1", 8765, 0.0, 1.0)
+        False,
+        False,
+        "127.0.0.1",
+        8765,
+        0.0,
+        1.0,
+    )
     sinks, observers, close = live_sinks_and_observers(args)
     assert sinks == [] and observers == [] and close() is None
     with pytest.raises(SystemExit), contextlib.redirect_stderr(io.StringIO()):

@@ -81,8 +81,12 @@ def make_system(tiny_fmus, tmp_path):
             a, b = (x.strip() for x in text.split("->"))
             conns.append(Connection(*a.split("."), *b.split(".")))
         system = System(
-            name="t", components=comps, connections=conns,
-            start_time=start_time, stop_time=stop_time, base_step=base_step,
+            name="t",
+            components=comps,
+            connections=conns,
+            start_time=start_time,
+            stop_time=stop_time,
+            base_step=base_step,
         )
         count[0] += 1
         path = write_ssd(system, tmp_path / f"system{count[0]}.ssd", source_prefix=f"{fmu_dir}/")
@@ -140,9 +144,7 @@ def euler(y0, h, rates):
 
 @pytest.mark.parametrize("coupling", [GS, JACOBI])
 def test_decimation_samples_and_steps(make_system, coupling):
-    system = make_system(
-        [("c1", "Counter", 0.001), ("c2", "Counter", 0.002), ("c10", "Counter", 0.010)], stop_time=0.1
-    )
+    system = make_system([("c1", "Counter", 0.001), ("c2", "Counter", 0.002), ("c10", "Counter", 0.010)], stop_time=0.1)
     rec = run(system, coupling)
     assert rec.base_ns == 1 * MS
     assert rec.decimation == {"c1": 1, "c2": 2, "c10": 10}
@@ -386,9 +388,7 @@ def test_error_unknown_variable(make_system):
 
 
 def test_error_step_not_multiple_of_base_step(make_system):
-    system = make_system(
-        [("counter", "Counter", 0.002), ("gain", "Gain", 0.003)], stop_time=0.006, base_step=0.002
-    )
+    system = make_system([("counter", "Counter", 0.002), ("gain", "Gain", 0.003)], stop_time=0.006, base_step=0.002)
     (p,) = problems_of(system)
     assert "'gain'" in p and "base step" in p and "0.003" in p
 

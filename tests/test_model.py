@@ -10,16 +10,26 @@ from quadmodel import attitude, dynamics, gains, posture, trajectory
 from quadmodel.params import PRESETS, Airframe, get_preset
 
 # PAPER_NOTES section 1: exact values and the paper's printed (truncated) ones.
-EXACT = {"k1": 0.70710678, "k2": 1.38355107, "t_ss": 7.22777801, "zeta": 0.82266439,
-         "k2_att": 6.91775535, "k1_att": 1.85980582}
+EXACT = {
+    "k1": 0.70710678,
+    "k2": 1.38355107,
+    "t_ss": 7.22777801,
+    "zeta": 0.82266439,
+    "k2_att": 6.91775535,
+    "k1_att": 1.85980582,
+}
 PRINTED = {"k1": 0.7071, "k2": 1.3836, "t_ss": 7.2278, "zeta": 0.8227, "k2_att": 6.9177, "k1_att": 1.8597}
 
 
 def test_posture_gains_match_the_paper():
     g = gains.posture_gains(2.0, 2.0, 2.0)
     for axis in "xyz":
-        values = {"k1": getattr(g, f"k1_{axis}"), "k2": getattr(g, f"k2_{axis}"), "t_ss": g.t_ss(axis),
-                  "zeta": g.zeta(axis)}
+        values = {
+            "k1": getattr(g, f"k1_{axis}"),
+            "k2": getattr(g, f"k2_{axis}"),
+            "t_ss": g.t_ss(axis),
+            "zeta": g.zeta(axis),
+        }
         for key, value in values.items():
             assert value == pytest.approx(EXACT[key], abs=1e-6), key
             assert value == pytest.approx(PRINTED[key], abs=2e-4), key
@@ -50,8 +60,12 @@ def test_zeta_rule_gives_the_damping_ratio():
 
 @pytest.mark.parametrize(
     "args, word",
-    [((0.0, 2.0, 2.0), "mu_x"), ((2.0, -1.0, 2.0), "mu_y"), ((2.0, 2.0, math.nan), "mu_z"),
-     ((2.0, 2.0, math.inf), "mu_z")],
+    [
+        ((0.0, 2.0, 2.0), "mu_x"),
+        ((2.0, -1.0, 2.0), "mu_y"),
+        ((2.0, 2.0, math.nan), "mu_z"),
+        ((2.0, 2.0, math.inf), "mu_z"),
+    ],
 )
 def test_bad_mu_is_rejected_with_its_name(args, word):
     with pytest.raises(ValueError, match=word):

@@ -77,8 +77,9 @@ def test_gain_domain_is_enforced(value):
             gains.posture_gains(value, 1.0, 1.0)
 
 
-@given(st.lists(st.floats(-3.0, 3.0), min_size=10, max_size=10), st.lists(st.floats(-2.0, 2.0), min_size=18,
-                                                                            max_size=18))
+@given(
+    st.lists(st.floats(-3.0, 3.0), min_size=10, max_size=10), st.lists(st.floats(-2.0, 2.0), min_size=18, max_size=18)
+)
 def test_posture_law_outputs_are_always_finite(state, ref):
     g = gains.posture_gains(2, 2, 2)
     gt = (g.k1_x, g.k2_x, g.k1_y, g.k2_y, g.k1_z, g.k2_z)
@@ -90,8 +91,11 @@ def test_posture_law_outputs_are_always_finite(state, ref):
             assert abs(out[1]) < math.pi / 2 and abs(out[2]) < math.pi / 2
 
 
-@given(st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6), st.lists(st.floats(-3.0, 3.0), min_size=9,
-                                                                          max_size=9), st.floats(0.0, 20.0))
+@given(
+    st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6),
+    st.lists(st.floats(-3.0, 3.0), min_size=9, max_size=9),
+    st.floats(0.0, 20.0),
+)
 def test_attitude_law_rotor_speeds_are_real(meas, sp, F):
     af = PRESETS["f450"]
     out = attitude.attitude_law(*meas, *sp, F, 1.86, 6.92, af.Jxx, af.Jyy, af.Jzz, af.l, af.k, af.b)
@@ -100,10 +104,20 @@ def test_attitude_law_rotor_speeds_are_real(meas, sp, F):
 
 # -- scenario parsing -----------------------------------------------------------------------
 
-scalars = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True),
-                    st.text(max_size=20), st.lists(st.integers(), max_size=3))
-keys = st.one_of(st.sampled_from(["name", "description", "system", "stop_time", "coupling", "step_sizes",
-                                  "parameters", "posture.mu_x", "colour"]), st.text(string.ascii_letters + "._", max_size=12))
+scalars = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**6), 10**6),
+    st.floats(allow_nan=True),
+    st.text(max_size=20),
+    st.lists(st.integers(), max_size=3),
+)
+keys = st.one_of(
+    st.sampled_from(
+        ["name", "description", "system", "stop_time", "coupling", "step_sizes", "parameters", "posture.mu_x", "colour"]
+    ),
+    st.text(string.ascii_letters + "._", max_size=12),
+)
 tables = st.recursive(scalars, lambda children: st.dictionaries(keys, children, max_size=5), max_leaves=12)
 
 

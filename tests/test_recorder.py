@@ -10,8 +10,14 @@ from mcap.reader import make_reader
 
 pytestmark = pytest.mark.slow
 
-EXACT = {"k1": 0.70710678, "k2": 1.38355107, "t_ss": 7.22777801, "zeta": 0.82266439,
-         "k2_att": 6.91775535, "k1_att": 1.85980582}
+EXACT = {
+    "k1": 0.70710678,
+    "k2": 1.38355107,
+    "t_ss": 7.22777801,
+    "zeta": 0.82266439,
+    "k2_att": 6.91775535,
+    "k1_att": 1.85980582,
+}
 STEPS_NS = {"trajectory": 10_000_000, "posture": 10_000_000, "attitude": 2_000_000, "plant": 1_000_000}
 
 

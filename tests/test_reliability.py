@@ -27,8 +27,9 @@ def faulty_fmus(tmp_path_factory):
     dest = tmp_path_factory.mktemp("faulty")
     out = {}
     for script in ("trel_faulty.py", "tmaster_counter.py"):
-        path = FmuBuilder.build_FMU(TINY / script, dest=dest, project_files=[FMU_SRC / "quadfmu"],
-                                    needsExecutionTool=False)
+        path = FmuBuilder.build_FMU(
+            TINY / script, dest=dest, project_files=[FMU_SRC / "quadfmu"], needsExecutionTool=False
+        )
         out[Path(path).stem] = Path(path)
     return out
 
@@ -38,8 +39,12 @@ def faulty_system(tmp_path, fmus, *, mode, fault_time=0.05, stop=0.2, sleep=60.0
         name="faulty",
         components=[
             Component("counter", fmus["Counter"], step_size=0.001),
-            Component("faulty", fmus["Faulty"], step_size=0.001,
-                      parameters={"mode": mode, "fault_time": fault_time, "sleep": sleep}),
+            Component(
+                "faulty",
+                fmus["Faulty"],
+                step_size=0.001,
+                parameters={"mode": mode, "fault_time": fault_time, "sleep": sleep},
+            ),
         ],
         connections=[Connection("counter", "n", "faulty", "u")],
         stop_time=stop,
@@ -84,8 +89,11 @@ def test_non_finite_values_never_reach_the_json(tmp_path, faulty_fmus):
 
     with open(log, "rb") as f:
         for _, _, m in make_reader(f).iter_messages():
-            assert b"NaN" not in m.data and b"Infinity" not in m.data and b"nan" not in m.data.lower().replace(
-                b"nan of", b"")
+            assert (
+                b"NaN" not in m.data
+                and b"Infinity" not in m.data
+                and b"nan" not in m.data.lower().replace(b"nan of", b"")
+            )
 
 
 def test_system_file_problems_are_all_reported(tmp_path, fmu_dir):
@@ -120,12 +128,19 @@ def test_missing_fmu_file_is_named(tmp_path, fmu_dir):
 
 def test_scenario_problems_are_all_reported_with_lines(tmp_path):
     bad = tmp_path / "bad.toml"
-    bad.write_text('name = "bad"\nstop_time = -3\ncoupling = "parallel"\ncolour = "red"\n\n[step_sizes]\n'
-                   'plant = "fast"\n\n[parameters]\n"posture.mu_x" = [1, 2]\n')
+    bad.write_text(
+        'name = "bad"\nstop_time = -3\ncoupling = "parallel"\ncolour = "red"\n\n[step_sizes]\n'
+        'plant = "fast"\n\n[parameters]\n"posture.mu_x" = [1, 2]\n'
+    )
     r = cosim("run", bad, "--no-log")
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    for expected in (f"{bad}:2: stop_time", f"{bad}:3: coupling", f"{bad}:4: unknown key 'colour'",
-                     f"{bad}:7: step_sizes.plant", f"{bad}:10: parameters.posture.mu_x"):
+    for expected in (
+        f"{bad}:2: stop_time",
+        f"{bad}:3: coupling",
+        f"{bad}:4: unknown key 'colour'",
+        f"{bad}:7: step_sizes.plant",
+        f"{bad}:10: parameters.posture.mu_x",
+    ):
         assert expected in r.stderr, (expected, r.stderr)
 
 
@@ -139,8 +154,9 @@ def test_step_size_not_a_multiple_of_the_stop_time(tmp_path, fmu_dir):
 
 def _start(args, fmu_dir):
     env = dict(os.environ, COSIM_FMU_DIR=str(fmu_dir))
-    return subprocess.Popen([*COSIM, *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=env)
+    return subprocess.Popen(
+        [*COSIM, *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
 
 
 def _wait_for_file(path, size=50_000, timeout=60.0):
@@ -210,8 +226,21 @@ def test_info_of_a_finished_log(tmp_path, fmu_dir):
 def test_singularity_guards_are_counted_and_logged(tmp_path, fmu_dir):
     """Far above the reference with a weak altitude loop: r_z + g < 0 is guarded, never NaN."""
     log = tmp_path / "guard.mcap"
-    r = cosim("run", "paper", "--stop-time", "2", "--out", log, "--no-plot", "--json", "--set", "plant.z0=20",
-              "--set", "posture.mu_z=0.01", fmu_dir=fmu_dir)
+    r = cosim(
+        "run",
+        "paper",
+        "--stop-time",
+        "2",
+        "--out",
+        log,
+        "--no-plot",
+        "--json",
+        "--set",
+        "plant.z0=20",
+        "--set",
+        "posture.mu_z=0.01",
+        fmu_dir=fmu_dir,
+    )
     assert r.returncode == 0, r.stderr
     m = json.loads(r.stdout)["metrics"]
     assert m["singularity_guards"] > 0
@@ -221,6 +250,8 @@ def test_singularity_guards_are_counted_and_logged(tmp_path, fmu_dir):
 def test_exit_code_is_the_truth_across_many_runs(tmp_path, fmu_dir):
     """pythonfmu's exit-time crash (PITFALLS 9) must never turn into the exit code."""
     codes = [cosim("run", "paper", "--stop-time", "0.05", "--no-log", fmu_dir=fmu_dir).returncode for _ in range(4)]
-    codes += [cosim("run", "paper", "--stop-time", "0.05", "--no-log", "--set", "posture.mu_x=-1",
-                    fmu_dir=fmu_dir).returncode for _ in range(4)]
+    codes += [
+        cosim("run", "paper", "--stop-time", "0.05", "--no-log", "--set", "posture.mu_x=-1", fmu_dir=fmu_dir).returncode
+        for _ in range(4)
+    ]
     assert codes == [0] * 4 + [1] * 4

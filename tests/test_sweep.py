@@ -77,8 +77,20 @@ def test_each_ok_row_equals_the_run_done_alone(six_runs, fmu_dir, capsys):
     header, rows = read_results(out / RESULTS_FILE)
     capsys.readouterr()
     for r in (r for r in rows if r["status"] == "ok"):
-        code = run_cli(["run", "paper", "--stop-time", str(STOP), "--set", f"posture.mu_x={r['posture.mu_x']}",
-                        "--json", "--no-log", "--fmu-dir", str(fmu_dir)])
+        code = run_cli(
+            [
+                "run",
+                "paper",
+                "--stop-time",
+                str(STOP),
+                "--set",
+                f"posture.mu_x={r['posture.mu_x']}",
+                "--json",
+                "--no-log",
+                "--fmu-dir",
+                str(fmu_dir),
+            ]
+        )
         assert code == 0
         metrics = json.loads(capsys.readouterr().out)["metrics"]
         assert set(metrics) <= set(header)
@@ -106,10 +118,10 @@ def test_resume_keeps_ok_rows_and_reruns_the_rest_on_an_existing_cluster(six_run
         seen.append(row["run_id"])
         assert len(read_results(d / RESULTS_FILE)[1]) == 2 + len(seen)
 
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster:
-        result = run_sweep(plan, d, scheduler=cluster.scheduler_address, resume=True, logs=True,
-                           on_result=on_result)
+    with LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        result = run_sweep(plan, d, scheduler=cluster.scheduler_address, resume=True, logs=True, on_result=on_result)
     assert (result.n_skipped, result.n_ok, result.n_failed) == (2, 3, 1)
     assert sorted(seen) == sorted(r["run_id"] for r in rows if r not in (kept[0], kept[2]))
     _, again = read_results(d / RESULTS_FILE)
@@ -123,7 +135,9 @@ def test_resume_keeps_ok_rows_and_reruns_the_rest_on_an_existing_cluster(six_run
 
 
 def test_spec_structure_problems_are_all_reported(tmp_path, capsys):
-    spec = write(tmp_path / "bad.toml", """
+    spec = write(
+        tmp_path / "bad.toml",
+        """
 scenario = "paper"
 stop_time = -1
 colour = "red"
@@ -135,19 +149,29 @@ colour = "red"
 [random]
 n = 0
 "attitude.zeta" = [2.0, 1.0]
-""")
+""",
+    )
     assert cosim("sweep", spec) == 2
     err = capsys.readouterr().err
-    for text in ("unknown key 'colour'", "stop_time = -1", "'posture.mu_x' = [] must be a non-empty list",
-                 "'mu_y' in key 'mu_y' must be instance.variable", "a value is listed twice",
-                 "names a parameter twice", "random.n = 0", "low must be <= high"):
+    for text in (
+        "unknown key 'colour'",
+        "stop_time = -1",
+        "'posture.mu_x' = [] must be a non-empty list",
+        "'mu_y' in key 'mu_y' must be instance.variable",
+        "a value is listed twice",
+        "names a parameter twice",
+        "random.n = 0",
+        "low must be <= high",
+    ):
         assert text in err, text
     assert "Traceback" not in err
     assert all(line.startswith("cosim: ") for line in err.splitlines())
 
 
 def test_spec_names_and_values_are_checked_against_the_fmus(tmp_path, fmu_dir, capsys):
-    spec = write(tmp_path / "names.toml", """
+    spec = write(
+        tmp_path / "names.toml",
+        """
 scenario = "paper"
 [parameters]
 "attitude.gain_rule" = 3.5
@@ -161,13 +185,19 @@ scenario = "paper"
 n = 2
 "posture.feedforward" = [0, 1]
 "plant.substeps" = [1.0, 2.5]
-""")
+""",
+    )
     assert cosim("sweep", spec, "--fmu-dir", fmu_dir) == 2
     err = capsys.readouterr().err
-    for text in ("unknown instance 'nothing'", "unknown variable posture.mu_q; the parameters of 'posture' are",
-                 "posture.k1_x is a calculatedParameter, not a parameter", "attitude.rho = 'high': expected a Real",
-                 "posture.mu_y = True: expected a Real", "needs a Real or Integer variable, not String",
-                 "low and high must be integers"):
+    for text in (
+        "unknown instance 'nothing'",
+        "unknown variable posture.mu_q; the parameters of 'posture' are",
+        "posture.k1_x is a calculatedParameter, not a parameter",
+        "attitude.rho = 'high': expected a Real",
+        "posture.mu_y = True: expected a Real",
+        "needs a Real or Integer variable, not String",
+        "low and high must be integers",
+    ):
         assert text in err, text
     assert "attitude.gain_rule" not in err  # 3.5 is a fine string
     assert "Traceback" not in err
@@ -175,14 +205,19 @@ n = 2
 
 def test_tied_keys_and_seeded_draws_expand_reproducibly(fmu_dir):
     data = {
-        "scenario": "paper", "stop_time": 1.0,
+        "scenario": "paper",
+        "stop_time": 1.0,
         "grid": {"posture.mu_x,posture.mu_y,posture.mu_z": [1, 2.5], "attitude.gain_rule": ["paper", "zeta"]},
         "random": {"n": 3, "seed": 7, "attitude.rho": [0.1, 0.3], "plant.substeps": [1, 4]},
     }
     plan = prepare(spec_from_dict(data), fmu_dir=fmu_dir)
     assert len(plan.runs) == 2 * 2 * 3
-    assert plan.spec.columns == ["posture.mu_x,posture.mu_y,posture.mu_z", "attitude.gain_rule", "attitude.rho",
-                                 "plant.substeps"]
+    assert plan.spec.columns == [
+        "posture.mu_x,posture.mu_y,posture.mu_z",
+        "attitude.gain_rule",
+        "attitude.rho",
+        "plant.substeps",
+    ]
     first = plan.runs[0]
     assert first.sets[:3] == ("posture.mu_x=1.0", "posture.mu_y=1.0", "posture.mu_z=1.0")  # Real: 1 -> 1.0
     assert first.scenario.parameters["posture"]["mu_z"] == "1.0" and first.scenario.stop_time == 1.0
@@ -262,8 +297,9 @@ def test_the_bundle_is_self_contained(scenario, fmu_dir, tmp_path, monkeypatch):
     monkeypatch.setattr(sweep, "cache_root", lambda: tmp_path / "cache")
     monkeypatch.setattr(sweep, "_MATERIALIZED", {})
     ref = str(fmu_dir / scenario) if scenario.endswith(".ssp") else scenario
-    plan = prepare(spec_from_dict({"scenario": ref, "stop_time": 1.0, "grid": {"attitude.rho": [0.1]}}),
-                   fmu_dir=fmu_dir)
+    plan = prepare(
+        spec_from_dict({"scenario": ref, "stop_time": 1.0, "grid": {"attitude.rho": [0.1]}}), fmu_dir=fmu_dir
+    )
     ssd = sweep.materialize(plan.bundle)
     assert ssd.parent.parent == tmp_path / "cache" and sweep.materialize(plan.bundle) == ssd
     system = load_system(ssd)

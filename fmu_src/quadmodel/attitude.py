@@ -31,16 +31,30 @@ def wrap_angle(a: float) -> float:
 
 
 def attitude_law(
-    phi: float, theta: float, psi: float,
-    phi_dot: float, theta_dot: float, psi_dot: float,
-    phi_d: float, theta_d: float, psi_d: float,
-    phi_d1: float, theta_d1: float, psi_d1: float,
-    phi_d2: float, theta_d2: float, psi_d2: float,
+    phi: float,
+    theta: float,
+    psi: float,
+    phi_dot: float,
+    theta_dot: float,
+    psi_dot: float,
+    phi_d: float,
+    theta_d: float,
+    psi_d: float,
+    phi_d1: float,
+    theta_d1: float,
+    psi_d1: float,
+    phi_d2: float,
+    theta_d2: float,
+    psi_d2: float,
     F: float,
     k1: float,
     k2: float,
-    Jxx: float, Jyy: float, Jzz: float,
-    l: float, k: float, b: float,
+    Jxx: float,
+    Jyy: float,
+    Jzz: float,
+    l: float,
+    k: float,
+    b: float,
 ) -> tuple[float, ...]:
     """Rotor speed commands from the attitude error.
 
@@ -71,8 +85,15 @@ def attitude_law(
     ct, st = cos(theta), sin(theta)
     # W_n tau~ + W_n' eta'
     u0 = a_phi - st * a_psi - ct * theta_dot * psi_dot
-    u1 = cf * a_theta + ct * sf * a_psi - sf * phi_dot * theta_dot + (-st * sf * theta_dot + ct * cf * phi_dot) * psi_dot
-    u2 = -sf * a_theta + ct * cf * a_psi - cf * phi_dot * theta_dot + (-st * cf * theta_dot - ct * sf * phi_dot) * psi_dot
+    u1 = (
+        cf * a_theta + ct * sf * a_psi - sf * phi_dot * theta_dot + (-st * sf * theta_dot + ct * cf * phi_dot) * psi_dot
+    )
+    u2 = (
+        -sf * a_theta
+        + ct * cf * a_psi
+        - cf * phi_dot * theta_dot
+        + (-st * cf * theta_dot - ct * sf * phi_dot) * psi_dot
+    )
     tau_phi, tau_theta, tau_psi = Jxx * u0, Jyy * u1, Jzz * u2
 
     s1, s2, s3, s4 = unmix_squared(F, tau_phi, tau_theta, tau_psi, l, k, b)

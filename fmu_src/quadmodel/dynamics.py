@@ -46,9 +46,7 @@ def euler_rate_matrix(phi: float, theta: float) -> tuple[tuple[float, ...], ...]
     return ((1.0, 0.0, -st), (0.0, cf, ct * sf), (0.0, -sf, ct * cf))
 
 
-def euler_rate_matrix_dot(
-    phi: float, theta: float, phi_dot: float, theta_dot: float
-) -> tuple[tuple[float, ...], ...]:
+def euler_rate_matrix_dot(phi: float, theta: float, phi_dot: float, theta_dot: float) -> tuple[tuple[float, ...], ...]:
     """Time derivative of W_n along (phi', theta') (row-major 3x3)."""
     cf, sf = cos(phi), sin(phi)
     ct, st = cos(theta), sin(theta)
@@ -184,6 +182,7 @@ def hover_rotor_speed(af: Airframe) -> float:
 
 # -- beyond the paper: a consistent rigid body, drag, motor lag ---------------------------------
 
+
 def body_rate_matrix(phi: float, theta: float, psi: float) -> tuple[tuple[float, ...], ...]:
     """W with Omega = W eta' for the printed rotation R = Rx(phi) Ry(theta) Rz(psi) (body rates Omega).
 
@@ -197,10 +196,18 @@ def body_rate_matrix(phi: float, theta: float, psi: float) -> tuple[tuple[float,
 
 
 def rigid_angular_acceleration(
-    tau_phi: float, tau_theta: float, tau_psi: float,
-    phi: float, theta: float, psi: float,
-    phi_dot: float, theta_dot: float, psi_dot: float,
-    Jxx: float, Jyy: float, Jzz: float,
+    tau_phi: float,
+    tau_theta: float,
+    tau_psi: float,
+    phi: float,
+    theta: float,
+    psi: float,
+    phi_dot: float,
+    theta_dot: float,
+    psi_dot: float,
+    Jxx: float,
+    Jyy: float,
+    Jzz: float,
 ) -> tuple[float, float, float]:
     """eta'' of a rigid body: J Omega' = tau - Omega x (J Omega), Omega = W eta' (body_rate_matrix)."""
     ct, st = cos(theta), sin(theta)
@@ -246,8 +253,9 @@ def extended_derivative(
         ay -= c * (s[4] - wind[1])
         az -= c * (s[5] - wind[2])
     if rigid:
-        pdd, tdd, ydd = rigid_angular_acceleration(tp, tt, ty, phi, theta, psi, s[9], s[10], s[11],
-                                                   af.Jxx, af.Jyy, af.Jzz)
+        pdd, tdd, ydd = rigid_angular_acceleration(
+            tp, tt, ty, phi, theta, psi, s[9], s[10], s[11], af.Jxx, af.Jyy, af.Jzz
+        )
     else:
         pdd, tdd, ydd = angular_acceleration(tp, tt, ty, phi, theta, s[9], s[10], s[11], af.Jxx, af.Jyy, af.Jzz)
     out = [s[3], s[4], s[5], ax, ay, az, s[9], s[10], s[11], pdd, tdd, ydd]

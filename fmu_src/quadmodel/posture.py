@@ -47,10 +47,18 @@ COS_MIN = 0.1
 #: Names of the values returned by :func:`posture_law`, in order.
 OUTPUT_NAMES = (
     "F",
-    "phi_d", "theta_d", "psi_d",
-    "phi_d1", "theta_d1", "psi_d1",
-    "phi_d2", "theta_d2", "psi_d2",
-    "r_x", "r_y", "r_z",
+    "phi_d",
+    "theta_d",
+    "psi_d",
+    "phi_d1",
+    "theta_d1",
+    "psi_d1",
+    "phi_d2",
+    "theta_d2",
+    "psi_d2",
+    "r_x",
+    "r_y",
+    "r_z",
     "guard",
 )
 
@@ -67,9 +75,16 @@ def _atan_derivatives(N: float, N1: float, N2: float, D: float, D1: float, D2: f
 
 
 def posture_law(
-    x: float, y: float, z: float,
-    vx: float, vy: float, vz: float,
-    phi: float, theta: float, phi_dot: float, theta_dot: float,
+    x: float,
+    y: float,
+    z: float,
+    vx: float,
+    vy: float,
+    vz: float,
+    phi: float,
+    theta: float,
+    phi_dot: float,
+    theta_dot: float,
     ref: tuple[float, ...] | list[float],
     gains: tuple[float, float, float, float, float, float],
     m: float,
@@ -189,4 +204,3 @@ def posture_law(
     _, thetad2 = _atan_derivatives(Nt, Nt1, Nt2, w, w1, w2)
 
     return (F, phid, thetad, psid, phid1, thetad1, psid1, phid2, thetad2, psid2, rx, ry, rz, guard)
-

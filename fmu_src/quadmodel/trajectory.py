@@ -20,16 +20,44 @@ from dataclasses import dataclass
 from math import atan2, cos, isfinite, pi, sin
 
 REFERENCE_NAMES = (
-    "x_d", "x_d1", "x_d2", "x_d3", "x_d4",
-    "y_d", "y_d1", "y_d2", "y_d3", "y_d4",
-    "z_d", "z_d1", "z_d2", "z_d3", "z_d4",
-    "psi_d", "psi_d1", "psi_d2",
+    "x_d",
+    "x_d1",
+    "x_d2",
+    "x_d3",
+    "x_d4",
+    "y_d",
+    "y_d1",
+    "y_d2",
+    "y_d3",
+    "y_d4",
+    "z_d",
+    "z_d1",
+    "z_d2",
+    "z_d3",
+    "z_d4",
+    "psi_d",
+    "psi_d1",
+    "psi_d2",
 )
 REFERENCE_UNITS = (
-    "m", "m/s", "m/s2", "m/s3", "m/s4",
-    "m", "m/s", "m/s2", "m/s3", "m/s4",
-    "m", "m/s", "m/s2", "m/s3", "m/s4",
-    "rad", "rad/s", "rad/s2",
+    "m",
+    "m/s",
+    "m/s2",
+    "m/s3",
+    "m/s4",
+    "m",
+    "m/s",
+    "m/s2",
+    "m/s3",
+    "m/s4",
+    "m",
+    "m/s",
+    "m/s2",
+    "m/s3",
+    "m/s4",
+    "rad",
+    "rad/s",
+    "rad/s2",
 )
 
 
@@ -108,12 +136,18 @@ class Hover:
     climb_time: float = 30.0
 
     def problems(self) -> list[str]:
-        return [] if self.climb_time > 0 and all(isfinite(v) for v in (self.x, self.y, self.climb_height)) else [
-            "hover: x, y, climb_height must be finite and climb_time > 0"]
+        return (
+            []
+            if self.climb_time > 0 and all(isfinite(v) for v in (self.x, self.y, self.climb_height))
+            else ["hover: x, y, climb_height must be finite and climb_time > 0"]
+        )
 
     def evaluate(self, t: float) -> tuple[float, ...]:
-        return (self.x, 0.0, 0.0, 0.0, 0.0, self.y, 0.0, 0.0, 0.0, 0.0) + _climb(t, self.climb_height,
-                                                                                 self.climb_time) + (0.0, 0.0, 0.0)
+        return (
+            (self.x, 0.0, 0.0, 0.0, 0.0, self.y, 0.0, 0.0, 0.0, 0.0)
+            + _climb(t, self.climb_height, self.climb_time)
+            + (0.0, 0.0, 0.0)
+        )
 
 
 @dataclass(frozen=True)
@@ -146,8 +180,9 @@ class FigureEight:
     climb_time: float = 30.0
 
     def problems(self) -> list[str]:
-        return PaperTrajectory(self.radius, self.period, self.center_x, self.center_y, self.climb_height,
-                               self.climb_time).problems()
+        return PaperTrajectory(
+            self.radius, self.period, self.center_x, self.center_y, self.climb_height, self.climb_time
+        ).problems()
 
     def evaluate(self, t: float) -> tuple[float, ...]:
         R, w = self.radius, 2.0 * pi / self.period
@@ -182,8 +217,14 @@ class Waypoints:
     ``points`` is parsed from "x,y,z; x,y,z; ..." [m].
     """
 
-    points: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), (2.0, 0.0, 1.0),
-                                                      (2.0, 2.0, 1.5), (0.0, 2.0, 1.0), (0.0, 0.0, 1.0))
+    points: tuple[tuple[float, float, float], ...] = (
+        (0.0, 0.0, 0.0),
+        (0.0, 0.0, 1.0),
+        (2.0, 0.0, 1.0),
+        (2.0, 2.0, 1.5),
+        (0.0, 2.0, 1.0),
+        (0.0, 0.0, 1.0),
+    )
     segment_time: float = 8.0
 
     @staticmethod

@@ -24,8 +24,12 @@ class PlainGain(Fmi2Slave):
         self.register_variable(Real("k", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed))
         self.register_variable(Real("u", causality=Fmi2Causality.input, variability=Fmi2Variability.continuous))
         self.register_variable(
-            Real("y", causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
-                 getter=lambda: self.k * self.u)
+            Real(
+                "y",
+                causality=Fmi2Causality.output,
+                variability=Fmi2Variability.continuous,
+                getter=lambda: self.k * self.u,
+            )
         )
 
     def do_step(self, current_time, step_size):

@@ -26,7 +26,9 @@ class Faulty(Fmi2Slave):
     def step(self, t, h):
         if t + 1e-12 >= self.fault_time:
             if self.mode == "raise":
-                self.log(f"deliberate fault at t = {t:.4f} s", )
+                self.log(
+                    f"deliberate fault at t = {t:.4f} s",
+                )
                 raise RuntimeError(f"deliberate fault at t = {t:.4f} s")
             if self.mode == "discard":
                 self.log(f"deliberate discard at t = {t:.4f} s")
