@@ -47,6 +47,12 @@ def test_cosimulation_stays_within_a_centimetre_of_the_continuous_loop(paper_run
     assert t[-1] == pytest.approx(60.0)
     assert dev.max() < 1e-2
     assert summary["metrics"]["final_position_error_m"] < 1e-3
+    # the tilt is bounded as in the continuous loop (PAPER_NOTES 4: about 0.025 rad)
+    ref = reference(t)
+    for i, name in ((6, "phi"), (7, "theta")):
+        _, v = collector.series("plant", name)
+        assert np.abs(v).max() == pytest.approx(np.abs(ref[i]).max(), abs=5e-4), name
+    assert np.abs(ref[6]).max() < 0.0255 and np.abs(ref[7]).max() < 0.0255
 
 
 def test_deviation_shrinks_as_the_rates_rise(fmu_dir, reference):
