@@ -43,7 +43,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -709,7 +708,9 @@ def replay(
 
 
 def _err(msg: str) -> None:
-    print(f"cosim: {msg}", file=sys.stderr)
+    from .cli import _err as err  # one place formats the command line's messages
+
+    err(msg)
 
 
 def _port(text: str) -> int:

@@ -1292,7 +1292,9 @@ def run_sweep(
 
 
 def _err(msg: str) -> None:
-    print(f"cosim: {msg}", file=sys.stderr)
+    from .cli import _err as err  # one place formats the command line's messages
+
+    err(msg)
 
 
 def cmd_sweep(args) -> int:
