@@ -201,7 +201,13 @@ class McapRecorder(Observer):
                 name=name, encoding="jsonschema", data=json.dumps(foxglove.SCHEMAS[name]).encode()
             )
         self._log_ch = w.register_channel("/log", "json", fx["foxglove.Log"])
+        # per instance, the channels it feeds and the buffers they read (views on the master's arrays)
+        self._by_slot = [
+            [(ch, buf) for ch, buf in ((self._out.get(s.index), s.outputs), (self._in.get(s.index), s.inputs)) if ch]
+            for s in ex.slots
+        ]
         self._scene = self._find_scene_sources(ex)
+        self._vehicle = self._scene["vehicle"] if self._scene is not None else -1
         if self._scene is not None:
             self._tf_ch = w.register_channel("/tf", "json", fx["foxglove.FrameTransform"])
             self._scene_ch = w.register_channel("/scene", "json", fx["foxglove.SceneUpdate"])
@@ -294,15 +300,19 @@ class McapRecorder(Observer):
         return orjson.dumps(dict(zip(ch.names, vals)))
 
     def sample(self, ex: Execution, slot: Slot, t_ns: int) -> None:
-        i = slot.index
-        ch = self._out.get(i)
-        if ch is not None:
-            self._write(ch.id, t_ns, self._encode(ch, slot.outputs, t_ns))
-        ch = self._in.get(i)
-        if ch is not None:
-            self._write(ch.id, t_ns, self._encode(ch, slot.inputs, t_ns))
-        sc = self._scene
-        if sc is not None and i == sc["vehicle"]:
+        # the hot path of logging: one or two messages per communication point of every instance
+        channels = self._by_slot[slot.index]
+        rel = t_ns - self._start_ns
+        add = self._writer.add_message
+        for ch, values in channels:
+            vals = values.tolist()
+            if not math.isfinite(sum(vals)):  # orjson would write null for NaN: refuse instead
+                self._encode(ch, values, t_ns)  # raises, naming the field
+            # orjson writes the shortest representation that round-trips every double exactly,
+            # six times faster than float.__repr__ on 60 fields
+            add(ch.id, rel, orjson.dumps(dict(zip(ch.names, vals))), rel)
+        self.messages += len(channels)
+        if slot.index == self._vehicle:
             self._scene_sample(ex, slot, t_ns)
         if t_ns >= self._next_flush:
             self._writer.flush()
