@@ -498,11 +498,11 @@ class Execution:
         for _ in range(2):
             for s in order:
                 self._pull(s)
-                self._get(s)
+                s.instance.get_batch(s.out_batch)
         for s in order:
             self._pull(s)
             s.instance.exit_initialization_mode()
-            self._get(s)
+            s.instance.get_batch(s.out_batch)
         self.time_ns = self.start_ns
         self._initialized = True
 
@@ -510,9 +510,6 @@ class Execution:
         if s.gather.size:
             np.take(self.bus, s.gather, out=s.inputs)
             s.instance.set_batch(s.in_batch)
-
-    def _get(self, s: Slot) -> None:
-        s.instance.get_batch(s.out_batch)
 
     def _check_bus(self, t_ns: int) -> None:
         """Stop with NonFiniteError if any output is NaN or infinite (one sum per tick)."""
@@ -590,7 +587,7 @@ class Execution:
         others = [s for s in self.slots if not s.feedthrough]
         phases = self._phases(others, self.order, self.slots)
         period = len(phases)
-        pull, get = self._pull, self._get
+        pull = self._pull
         check = self.check_finite
         for n, t_ns in self._ticks(progress):
             t = t_ns / NS
@@ -598,10 +595,10 @@ class Execution:
             # outputs of this instant: a state-like instance publishes what its last step
             # reached only now, at its own communication point (zero-order hold in between)
             for s in state_like:
-                get(s)
+                s.instance.get_batch(s.out_batch)
             for s in feedthrough:
                 pull(s)
-                get(s)
+                s.instance.get_batch(s.out_batch)
             for s in state_like:
                 pull(s)
             if check:
@@ -613,10 +610,10 @@ class Execution:
                 s.steps += 1
         # final communication point: outputs at the stop time, no step
         for s in others:
-            get(s)
+            s.instance.get_batch(s.out_batch)
         for s in self.order:
             pull(s)
-            get(s)
+            s.instance.get_batch(s.out_batch)
         for s in others:
             pull(s)
         if check:
@@ -643,7 +640,6 @@ class Execution:
                 s.instance.set_batch(s.in_batch)
 
     def _run_jacobi(self, samplers, progress) -> None:
-        get = self._get
         phases = self._phases(self.slots)
         period = len(phases)
         for n, t_ns in self._ticks(progress):
@@ -660,7 +656,7 @@ class Execution:
                 s.instance.do_step(t, s.step_ns / NS)
                 s.steps += 1
             for s in active:
-                get(s)
+                s.instance.get_batch(s.out_batch)
         n_final = (self.stop_ns - self.start_ns) // self.base_ns
         self._transfer(n_final)
         if self.check_finite:

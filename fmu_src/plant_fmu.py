@@ -321,12 +321,7 @@ class QuadcopterPlant(Fmi2Slave):
         f1, f2, f3, f4 = k * s1, k * s2, k * s3, k * s4
         P1, P2, P3, P4 = b * s1 * abs(w1), b * s2 * abs(w2), b * s3 * abs(w3), b * s4 * abs(w4)
         d = self.__dict__
-        d["F"], d["tau_phi"], d["tau_theta"], d["tau_psi"] = (
-            f1 + f2 + f3 + f4,
-            l * (f2 - f1),
-            l * (f4 - f3),
-            b * (s3 + s4 - s1 - s2),
-        )
+        d["F"], d["tau_phi"], d["tau_theta"], d["tau_psi"] = mix(w1, w2, w3, w4, l, k, b)
         d["f1"], d["f2"], d["f3"], d["f4"] = f1, f2, f3, f4
         d["P1"], d["P2"], d["P3"], d["P4"] = P1, P2, P3, P4
         d["w1_act"], d["w2_act"], d["w3_act"], d["w4_act"] = w1, w2, w3, w4
@@ -344,13 +339,13 @@ class QuadcopterPlant(Fmi2Slave):
         hs = h / n
         s = self._state
         if self._ideal:
-            w1, w2, w3, w4 = w
-            F, tp, tt, ty = mix(w1, w2, w3, w4, af.l, af.k, af.b)
+            # the rotor outputs of this step are the wrench the step applies: compute them once
+            self.energy += self._publish_rotors(w) * h
+            F, tp, tt, ty = self.F, self.tau_phi, self.tau_theta, self.tau_psi
             for _ in range(n):
                 s = rk4_step(s, F, tp, tt, ty, af, hs)
             self._state = s
             self._publish()
-            self.energy += self._publish_rotors(w) * h
         else:
             wind = self._wind.step(h) if self._wind is not None else (0.0, 0.0, 0.0)
             self.wind_x, self.wind_y, self.wind_z = wind
