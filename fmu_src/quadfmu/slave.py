@@ -18,15 +18,24 @@ Outputs are computed on demand: a controller's outputs at a communication point 
 the inputs set at that point (direct feedthrough, declared in ModelStructure), so that a
 Gauss-Seidel master sees no artificial delay and a Jacobi master sees exactly one step.
 
-pythonfmu turns every Python exception into fmi2Fatal (its binary has no path to fmi2Error), and
-it drops the exception text; so a parameter problem is first written to the FMU log with status
-Error, naming the parameter, its value and the allowed range, and then raised.
+A parameter problem is written to the FMU log with status Error, naming the parameter, its value
+and the allowed range, and then raised: the project's FMI library (``build_fmu/bridge``) answers
+the call with fmi2Error; pythonfmu's own binary, the fallback, answers every exception with
+fmi2Fatal and drops its text, so the log line is what says what is wrong there.
+
+Values through the project's FMI library (its buffer protocol, ``build_fmu/bridge/cosim_fmi2.c``):
+:meth:`QuadSlave.fmi2_buffers` hands the library one array of doubles and one of ints indexed by
+value reference, which mirror the attributes; the library writes inputs into them and reads every
+value out of them without calling Python, and calls :meth:`QuadSlave.fmi2_sync` before a read
+when inputs were written or outputs changed since the last one. With pythonfmu's binary the
+``get_*``/``set_*`` methods serve instead.
 """
 
 from __future__ import annotations
 
 import operator
 import sys
+from array import array
 from collections.abc import Sequence
 from dataclasses import dataclass
 from xml.etree.ElementTree import Element, SubElement
@@ -36,6 +45,11 @@ from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 #: References to slave modules' globals that pythonfmu's binary releases (QuadSlave.__init_subclass__).
 _MODULE_GLOBALS_REFS: list[dict] = []
+#: The module the project's FMI library puts in sys.modules before it imports a slave.
+BRIDGE_MARKER = "_cosim_fmi2_bridge"
+#: kinds of the buffer protocol: the FMI type of each value reference, and 0x10 for inputs
+_KIND = {Real: 1, Integer: 2, Boolean: 3, String: 4}
+_DIRECT = 0x10
 
 
 class ParameterError(ValueError):
@@ -57,6 +71,26 @@ class Declaration:
 
 
 _TYPES = {float: Real, int: Integer, bool: Boolean, str: String}
+
+
+def _pull_plan(pairs, cast):
+    """(getter over a buffer, attribute names, cast) for the inputs ``pairs`` of (vr, name)."""
+    vrs = [vr for vr, _ in pairs]
+    return (operator.itemgetter(*vrs) if vrs else None, [n for _, n in pairs], cast)
+
+
+def _push_runs(pairs):
+    """(lo, hi, getter over the attribute dict) for each run of consecutive value references."""
+    runs, start = [], 0
+    for i in range(1, len(pairs) + 1):
+        if i == len(pairs) or pairs[i][0] != pairs[i - 1][0] + 1:
+            names = [n for _, n in pairs[start:i]]
+            getter = operator.itemgetter(*names)
+            if len(names) == 1:
+                getter = (lambda g: lambda d: (g(d),))(getter)
+            runs.append((pairs[start][0], pairs[i - 1][0] + 1, getter))
+            start = i
+    return runs
 
 
 class QuadSlave(Fmi2Slave):
@@ -88,6 +122,8 @@ class QuadSlave(Fmi2Slave):
         at the first import).
         """
         super().__init_subclass__(**kwargs)
+        if BRIDGE_MARKER in sys.modules:  # the project's FMI library takes no reference it does not own
+            return
         module = sys.modules.get(cls.__module__)
         if module is not None:
             _MODULE_GLOBALS_REFS.append(module.__dict__)
@@ -101,6 +137,7 @@ class QuadSlave(Fmi2Slave):
         self._dirty = True
         self._prepared = False
         self.time = 0.0
+        self._fast = False  # True once the FMI library took the buffers (fmi2_buffers)
 
     # -- declaration -------------------------------------------------------------------------
 
@@ -203,8 +240,11 @@ class QuadSlave(Fmi2Slave):
             if problems:
                 self.fail(problems)
             self._prepared = True
+            self._push_all = True  # calculated parameters and start values changed
         self.evaluate()
         self._dirty = False
+        if self._fast:
+            self._flags[1] = 1
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self.time = float(start_time)
@@ -215,12 +255,89 @@ class QuadSlave(Fmi2Slave):
         self._refresh()
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        if self._fast:
+            flags = self._flags
+            if flags[0]:
+                self._pull()
+            if self._dirty:
+                self._refresh()
+            ok = self.step(current_time, step_size)
+            self.time = current_time + step_size
+            if self.time_dependent:
+                self._dirty = True
+            flags[1] = 1
+            return ok
         if self._dirty:
             self._refresh()
         ok = self.step(current_time, step_size)
         self.time = current_time + step_size
         self._dirty = True if self.time_dependent else self._dirty
         return ok
+
+    # -- the FMI library's buffer protocol (module docstring) -----------------------------------
+
+    def fmi2_buffers(self):
+        """(reals, ints, flags, kinds) for the project's FMI library; called once per instance."""
+        n = len(self.vars)
+        kinds = bytearray(n)
+        real_in, int_in, bool_in = [], [], []
+        real_out, int_out = [], []
+        decls = {d.name: d for d in self.decls}
+        for vr, var in self.vars.items():
+            vtype = type(var)
+            kind = _KIND[vtype]
+            decl = decls[var.name]
+            if decl.causality == "input" and vtype is not String:
+                kind |= _DIRECT
+                (real_in if vtype is Real else int_in if vtype is Integer else bool_in).append((vr, decl.name))
+            if vtype is not String:
+                (real_out if vtype is Real else int_out).append((vr, decl.name, decl.causality == "output"))
+            kinds[vr] = kind
+        self._reals = array("d", bytes(8 * n))
+        self._ints = array("i", bytes(4 * n))
+        self._flags = array("i", [0, 1])
+        self._pull_plan = [
+            (buf, _pull_plan(pairs, cast))
+            for buf, pairs, cast in ((self._reals, real_in, float), (self._ints, int_in, int), (self._ints, bool_in, bool))
+        ]
+        self._push_plans = (
+            (_push_runs([(vr, n) for vr, n, out in real_out if out]), _push_runs([(vr, n) for vr, n, out in int_out if out])),
+            (_push_runs([(vr, n) for vr, n, _ in real_out]), _push_runs([(vr, n) for vr, n, _ in int_out])),
+        )
+        self._push_all = True
+        self._fast = True
+        self._push()
+        return self._reals, self._ints, self._flags, bytes(kinds)
+
+    def fmi2_sync(self) -> None:
+        """Take the inputs the library wrote, evaluate if needed, and publish every value."""
+        if self._flags[0]:
+            self._pull()
+        if self._dirty:
+            self._refresh()
+        self._push()
+
+    def _pull(self) -> None:
+        d = self.__dict__
+        for buf, (getter, names, cast) in self._pull_plan:
+            if names:
+                values = getter(buf)
+                if len(names) == 1:
+                    values = (values,)
+                d.update(zip(names, map(cast, values) if cast is not float else values))
+        self._flags[0] = 0
+        self._dirty = True
+
+    def _push(self) -> None:
+        d = self.__dict__
+        real_runs, int_runs = self._push_plans[1 if self._push_all else 0]
+        reals, ints = self._reals, self._ints
+        for lo, hi, getter in real_runs:
+            reals[lo:hi] = array("d", getter(d))
+        for lo, hi, getter in int_runs:
+            ints[lo:hi] = array("i", getter(d))
+        self._push_all = False
+        self._flags[1] = 0
 
     def _get(self, vtype, vrs, cast):
         if self._dirty:
@@ -247,6 +364,13 @@ class QuadSlave(Fmi2Slave):
             if vr in self._parameter_vrs:
                 self._prepared = False
         self._dirty = True
+        if self._fast:  # keep the buffers the attributes' mirror (the library reads them directly)
+            buf = self._reals if vtype is Real else self._ints if vtype is not String else None
+            if buf is not None:
+                for vr in vrs:
+                    buf[vr] = d[names[vr]]
+            self._push_all = True
+            self._flags[1] = 1
 
     def get_real(self, vrs):
         return self._get(Real, vrs, float)
