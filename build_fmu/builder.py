@@ -7,9 +7,12 @@
 2. build each slave with ``--no-external-tool`` (PITFALLS 3), bundling ``quadmodel`` and
    ``quadfmu`` (identical copies in every FMU, PITFALLS 4); the slaves write units and a complete
    ModelStructure themselves (:meth:`quadfmu.QuadSlave.to_xml`, PITFALLS 1);
-3. make each FMU's Linux binary load in hosts that are not Python processes (a DT_NEEDED entry
-   on the build's libpython and two resource modules, :mod:`build_fmu.native`); skipped, with a
-   logged warning, where the build's Python has no shared libpython;
+3. put the project's own FMI library (:mod:`build_fmu.bridge`, compiled once per Python and
+   cached) in place of pythonfmu's Linux binary (``bridge="native"``); without a C compiler
+   (``bridge="auto"`` warns and falls back) or with ``bridge="pythonfmu"``, keep pythonfmu's
+   binary and make it load in hosts that are not Python processes (a DT_NEEDED entry on the
+   build's libpython and two resource modules, :mod:`build_fmu.native`); pythonfmu's binaries
+   for other platforms (win64) stay as they are either way;
 4. validate each FMU with fmpy's validator and fail on any problem;
 5. write ``quadcopter.ssd`` beside the FMUs, and ``quadcopter.ssp`` (the same system as an SSP
    archive with the FMUs under ``resources/``);
@@ -34,7 +37,7 @@ from pathlib import Path
 
 from pythonfmu.builder import FmuBuilder  # import early: loaded FMUs put their own copy first on sys.path
 
-from . import native, quadcopter
+from . import bridge, native, quadcopter
 
 FMU_SRC = Path(__file__).resolve().parent.parent / "fmu_src"
 SLAVES = {
@@ -64,6 +67,7 @@ class BuildResult:
     system: Path
     rebuilt: bool
     source_hash: str
+    bridge: str = "native"  # the FMI library in the Linux binaries: native or pythonfmu
 
 
 def default_out_dir() -> Path:
@@ -85,18 +89,22 @@ def _sources() -> list[Path]:
         Path(__file__),
         Path(quadcopter.__file__),
         here / "native.py",
+        bridge.SOURCE,
+        Path(bridge.__file__),
         here / "container.py",
         here.parent / "cosim" / "system.py",
     ]
     return files
 
 
-def source_hash() -> str:
-    """SHA-256 over every file that goes into the FMUs and the system file, and pythonfmu's version."""
+def source_hash(bridge_kind: str = "native") -> str:
+    """SHA-256 over every file that goes into the FMUs and the system file, pythonfmu's version,
+    and which FMI library the FMUs carry (with the native one, also the Python it was built for)."""
     import pythonfmu
 
     h = hashlib.sha256()
     h.update(f"pythonfmu {pythonfmu.__version__}\n".encode())
+    h.update(f"bridge {bridge_kind} {bridge.library_hash() if bridge_kind == 'native' else ''}\n".encode())
     for f in _sources():
         h.update(f.relative_to(FMU_SRC.parent).as_posix().encode() + b"\0")
         h.update(f.read_bytes())
@@ -156,7 +164,64 @@ def _is_current(out_dir: Path, digest: str) -> bool:
     return recorded.get("source_hash") == digest and all(f.exists() for f in files)
 
 
-def build(out_dir: str | Path | None = None, *, force: bool = False, container: bool = False) -> BuildResult:
+def choose_bridge(kind: str = "auto") -> str:
+    """``native`` or ``pythonfmu``: which FMI library the FMUs get (``auto``: native when it can be built).
+
+    Raises
+    ------
+    BuildError
+        For ``native`` where the library cannot be compiled, or an unknown choice.
+    """
+    if kind not in bridge.CHOICES:
+        raise BuildError(f"bridge {kind!r} is not one of {', '.join(bridge.CHOICES)}")
+    if kind == "pythonfmu":
+        return kind
+    reason = bridge.unsupported_reason()
+    if reason is None:
+        return "native"
+    if kind == "native":
+        raise BuildError(f"--bridge native: the project's FMI library cannot be built here: {reason}")
+    log.warning("keeping pythonfmu's FMI library in the FMUs (use --bridge pythonfmu to say so): %s", reason)
+    return "pythonfmu"
+
+
+def _place_library(model: str, path: Path, kind: str, library: Path | None) -> None:
+    if kind == "native":
+        try:
+            bridge.install(path, library)
+        except bridge.BridgeError as e:
+            raise BuildError(f"{model}.fmu: {e}") from e
+        return
+    try:
+        patched = native.patch_fmu(path)
+    except native.NativePatchError as e:
+        raise BuildError(f"{model}.fmu: {e}") from e
+    if patched.skipped_reason:
+        log.warning("%s.fmu loads only in Python hosts: %s", model, patched.skipped_reason)
+
+
+def build_slave(
+    script: str | Path, dest: str | Path, project_files=(), *, bridge_kind: str = "auto"
+) -> Path:
+    """Build any pythonfmu slave script into an FMU in ``dest`` with the FMI library ``bridge_kind``
+    chooses (:func:`choose_bridge`); for test and benchmark FMUs, and users' own slaves."""
+    kind = choose_bridge(bridge_kind)
+    try:
+        path = Path(
+            FmuBuilder.build_FMU(
+                Path(script), dest=Path(dest), project_files=[Path(p) for p in project_files], needsExecutionTool=False
+            )
+        )
+    except Exception as e:  # pythonfmu raises bare exceptions of many kinds
+        raise BuildError(f"pythonfmu could not build {Path(script).name}: {e}") from e
+    library = bridge.compile_library() if kind == "native" else None
+    _place_library(path.stem, path, kind, library)
+    return path
+
+
+def build(
+    out_dir: str | Path | None = None, *, force: bool = False, container: bool = False, bridge_kind: str = "auto"
+) -> BuildResult:
     """Build, validate and place the four FMUs and ``quadcopter.ssd`` in ``out_dir``.
 
     Parameters
@@ -168,6 +233,8 @@ def build(out_dir: str | Path | None = None, *, force: bool = False, container: 
     container : bool
         Also build ``QuadcopterSystem.fmu``, the closed loop as one FMU (:mod:`build_fmu.container`),
         if it is missing or older than the FMUs.
+    bridge_kind : {"auto", "native", "pythonfmu"}
+        The FMI library in the FMUs' Linux binaries (:func:`choose_bridge`).
 
     Raises
     ------
@@ -176,7 +243,8 @@ def build(out_dir: str | Path | None = None, *, force: bool = False, container: 
     """
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir()
     out_dir.mkdir(parents=True, exist_ok=True)
-    digest = source_hash()
+    kind = choose_bridge(bridge_kind)
+    digest = source_hash(kind)
     fmus = {m: out_dir / f"{m}.fmu" for m in SLAVES}
     system_path = out_dir / SYSTEM_FILE
     with open(out_dir / ".build.lock", "w") as lock:
@@ -186,18 +254,17 @@ def build(out_dir: str | Path | None = None, *, force: bool = False, container: 
                 from .container import ensure_container  # raises ContainerError, a BuildError
 
                 ensure_container(out_dir)
-            return BuildResult(out_dir, fmus, system_path, False, digest)
+            return BuildResult(out_dir, fmus, system_path, False, digest, kind)
         with tempfile.TemporaryDirectory(prefix="cosim-build-", dir=out_dir) as tmp:
             tmp = Path(tmp)
             problems = []
+            try:
+                library = bridge.compile_library() if kind == "native" else None
+            except bridge.BridgeError as e:
+                raise BuildError(str(e)) from e
             for model, script in SLAVES.items():
                 path = _build_one(model, script, tmp)
-                try:
-                    patched = native.patch_fmu(path)
-                except native.NativePatchError as e:
-                    raise BuildError(f"{model}.fmu: {e}") from e
-                if patched.skipped_reason:
-                    log.warning("%s.fmu loads only in Python hosts: %s", model, patched.skipped_reason)
+                _place_library(model, path, kind, library)
                 problems += [f"{model}.fmu: {p}" for p in validate(path)]
             if problems:
                 raise BuildError("FMU validation failed:\n  " + "\n  ".join(problems))
@@ -207,12 +274,14 @@ def build(out_dir: str | Path | None = None, *, force: bool = False, container: 
 
         write_ssd(quadcopter.system(out_dir), system_path)
         _write_ssp(out_dir / ARCHIVE_FILE, fmus)
-        (out_dir / STAMP_FILE).write_text(json.dumps({"source_hash": digest, "fmus": sorted(SLAVES)}, indent=2))
+        (out_dir / STAMP_FILE).write_text(
+            json.dumps({"source_hash": digest, "fmus": sorted(SLAVES), "bridge": kind}, indent=2)
+        )
         if container:
             from .container import ensure_container
 
             ensure_container(out_dir, force=True)
-    return BuildResult(out_dir, fmus, system_path, True, digest)
+    return BuildResult(out_dir, fmus, system_path, True, digest, kind)
 
 
 def _write_ssp(path: Path, fmus: dict[str, Path]) -> None:

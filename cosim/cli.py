@@ -2,7 +2,7 @@
 
 ::
 
-    cosim build [--out DIR] [--force] [--container]
+    cosim build [--out DIR] [--force] [--container] [--bridge auto|native|pythonfmu]
     cosim run SCENARIO [--out FILE.mcap] [--set NAME=VALUE ...] [--stop-time S] [--json] [--no-log]
                        [--no-plot] [--fmu-dir DIR] [--live [--realtime] [--host H] [--port P]]
     cosim check [SCENARIO] [--set NAME=VALUE ...] [--json]
@@ -59,12 +59,13 @@ def cmd_build(args) -> int:
     from build_fmu import BuildError, build
 
     try:
-        result = build(args.out, force=args.force, container=args.container)
+        result = build(args.out, force=args.force, container=args.container, bridge_kind=args.bridge)
     except BuildError as e:
         _err(str(e))
         return EXIT_FAILED
     state = "built" if result.rebuilt else "up to date (sources unchanged)"
-    print(f"FMUs {state} in {result.out_dir}:")
+    library = {"native": "the project's FMI library", "pythonfmu": "pythonfmu's FMI library (fallback)"}
+    print(f"FMUs {state} in {result.out_dir}, Linux binaries: {library[result.bridge]}:")
     for path in result.fmus.values():
         print(f"  {path.name:<26} {path.stat().st_size / 1e3:8.0f} kB  validated by fmpy: no problems")
     print(f"  {result.system.name:<26} system description (SSP, OSP step-size hints)")
@@ -323,6 +324,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also build QuadcopterSystem.fmu, the closed loop as one FMU (needs fmu-manipulation-toolbox)",
     )
+    b.add_argument(
+        "--bridge",
+        choices=("auto", "native", "pythonfmu"),
+        default="auto",
+        help="FMI library in the Linux binaries: the project's own, compiled with the C compiler (native), "
+        "pythonfmu's (pythonfmu), or native when a compiler is found, else pythonfmu with a warning (auto, default)",
+    )
     b.set_defaults(func=cmd_build)
 
     r = sub.add_parser("run", help="co-simulate a scenario and record it to MCAP")
@@ -439,11 +447,13 @@ def run_cli(argv: list[str] | None = None) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``cosim`` script: run, then exit with the command's exit code.
 
-    A process that loaded a pythonfmu binary can abort at interpreter exit ("corrupted
+    A process that loaded pythonfmu's own binary (the fallback when the project's FMI library
+    cannot be compiled, or a foreign pythonfmu FMU) can abort at interpreter exit ("corrupted
     double-linked list", exit 134 / -6: the binary's finalizer runs after Python's), which would
     turn a success or a clean failure into a crash (PITFALLS, pythonfmu 9). Everything the
-    command writes is closed before it returns, so once an FMU was loaded the process leaves
-    with ``os._exit`` after flushing its streams, skipping the finalizers.
+    command writes is closed before it returns, so then the process leaves with ``os._exit``
+    after flushing its streams, skipping the finalizers; with only the project's library loaded
+    it exits normally.
     """
     try:
         code = run_cli(argv)
@@ -452,7 +462,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout = None
     from .fmi import FmuLibrary
 
-    if FmuLibrary.loaded():
+    if FmuLibrary.needs_hard_exit():
         for stream in (sys.stdout, sys.stderr):
             try:
                 if stream is not None:
