@@ -16,12 +16,19 @@ Life cycle of an instance (the order FMI 2.0 requires)::
     {set / get / do_step}*                values move in batches (:class:`Batch`)
     terminate(); free()                   fmi2Terminate, fmi2FreeInstance
 
-Instances are created with loggingOn = true: pythonfmu's binary otherwise drops every log
-message, errors included, and the master needs them to say why an FMU failed.
+Which FMI library an FMU carries matters in two places, and :attr:`FmuLibrary.native` says it
+(the project's library exports ``cosim_fmi2_bridge_version``, :mod:`build_fmu.bridge`):
 
-Libraries are loaded once per process and never unloaded: unloading a pythonfmu binary tears
-down its embedded interpreter state, after which no other pythonfmu FMU instantiates in that
-process (measured: the second ``fmpy.simulate_fmu`` of two pythonfmu FMUs in one process fails).
+- logging: the project's library always passes warnings and errors to the logger, so instances
+  are created with loggingOn = false unless debug messages are asked for; pythonfmu's binary
+  drops every message, errors included, unless loggingOn = true, so its instances always get it;
+- exit: a process that loaded pythonfmu's binary can abort at interpreter exit (PITFALLS,
+  pythonfmu 9), so :meth:`FmuLibrary.needs_hard_exit` tells the CLI and the test session to leave
+  with ``os._exit``; with only the project's library loaded the process exits normally.
+
+Libraries are loaded once per process and kept loaded (fmpy's ``FMU2Slave`` objects stay
+referenced): nothing requires it of the project's library, which may be freed, unloaded and
+loaded again (tests/test_bridge.py does), but loading costs a few milliseconds per instance.
 """
 
 from __future__ import annotations
@@ -134,6 +141,7 @@ class FmuLibrary:
         self.default_step = md.defaultExperiment.stepSize if md.defaultExperiment else None
         self.default_stop = md.defaultExperiment.stopTime if md.defaultExperiment else None
         self._slaves: list[FMU2Slave] = []
+        self.native: bool | None = None  # known once the binary is loaded (new_slave)
 
     @classmethod
     def load(cls, path: str | Path) -> FmuLibrary:
@@ -153,6 +161,11 @@ class FmuLibrary:
         """Whether this process has loaded any FMU library."""
         return bool(cls._cache)
 
+    @classmethod
+    def needs_hard_exit(cls) -> bool:
+        """Whether a library loaded in this process is pythonfmu's (module docstring: exit)."""
+        return any(lib.native is False for lib in cls._cache.values())
+
     def new_slave(self, instance_name: str) -> FMU2Slave:
         # One fmpy object per instance (fmpy stores the component on it); the shared object is
         # loaded by the dynamic linker once per path and stays loaded (see the module docstring).
@@ -163,6 +176,8 @@ class FmuLibrary:
             instanceName=instance_name,
         )
         self._slaves.append(slave)  # keep the ctypes library object alive
+        if self.native is None:
+            self.native = hasattr(slave.dll, "cosim_fmi2_bridge_version")
         return slave
 
     def outputs(self) -> list[Variable]:
@@ -197,7 +212,7 @@ class Batch:
 class FmuInstance:
     """One FMI 2.0 co-simulation instance (life cycle in the module docstring)."""
 
-    def __init__(self, library: FmuLibrary, name: str, *, logging_on: bool = True):
+    def __init__(self, library: FmuLibrary, name: str, *, logging_on: bool | None = None):
         self.library = library
         self.name = name
         self.variables = library.variables
@@ -209,6 +224,8 @@ class FmuInstance:
         self.fatal = False
         self.on_log = None  # optional callable(instance, status, category, message)
         self._slave = library.new_slave(name)
+        if logging_on is None:  # debug messages only when asked for; pythonfmu's binary needs it on
+            logging_on = not library.native
         f = self._slave._functions
         self._do_step = f["fmi2DoStep"]
         self._get = {"Real": f["fmi2GetReal"], "Integer": f["fmi2GetInteger"], "Boolean": f["fmi2GetBoolean"]}
@@ -296,9 +313,9 @@ class FmuInstance:
         """fmi2FreeInstance (the library stays loaded)."""
         if not self._freed:
             self._freed = True
-            # not after fmi2Fatal (FMI 2.0), and not before setup: freeing a pythonfmu instance
-            # that was never set up crashes its binary at the next garbage collection (measured)
-            if not self.fatal and self._initialized:
+            # not after fmi2Fatal (FMI 2.0), and, with pythonfmu's binary, not before setup:
+            # freeing its instance that was never set up crashes at the next garbage collection
+            if not self.fatal and (self._initialized or self.library.native):
                 self._slave.fmi2FreeInstance(self._component)
             _LOG_TARGETS.pop(self._env, None)
 

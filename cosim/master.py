@@ -238,7 +238,7 @@ class Execution:
         record_outputs: dict[str, list[str]] | None = None,
         progress_interval: float = 0.1,
         check_finite: bool = True,
-        fmu_logging: bool = True,
+        fmu_logging: bool | None = None,
     ):
         self.system = system
         self.coupling = Coupling(coupling)

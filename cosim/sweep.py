@@ -104,10 +104,11 @@ interpreter per process, so runs in one worker process are serialized anyway. Th
 also turns off the workers' statistical profiler (a few per cent per run); on a cluster of your
 own, ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False`` does the same.
 
-Worker processes that loaded a pythonfmu binary can abort at interpreter exit ("corrupted
-double-linked list", PITFALLS pythonfmu 9); a worker that ran a sweep task therefore leaves with
-``os._exit`` once its interpreter starts to shut down (an ``atexit`` hook), so the shutdown of a
-cluster prints nothing and never changes the driver's exit code.
+Worker processes that loaded pythonfmu's own binary (FMUs built without the project's FMI
+library) can abort at interpreter exit ("corrupted double-linked list", PITFALLS pythonfmu 9); a
+worker that ran such FMUs therefore leaves with ``os._exit`` once its interpreter starts to shut
+down (an ``atexit`` hook), so the shutdown of a cluster prints nothing and never changes the
+driver's exit code. With the project's library the workers exit normally.
 """
 
 from __future__ import annotations
@@ -681,6 +682,10 @@ _QUIET_EXIT = []
 
 
 def _quiet_exit() -> None:
+    from .fmi import FmuLibrary
+
+    if not FmuLibrary.needs_hard_exit():
+        return
     try:
         sys.stdout.flush()
         sys.stderr.flush()
@@ -1466,7 +1471,9 @@ t0 = time.perf_counter()
 for s in scenarios:
     run_scenario(s, record=False)
 print(time.perf_counter() - t0, flush=True)
-os._exit(0)
+from cosim.fmi import FmuLibrary
+if FmuLibrary.needs_hard_exit():
+    os._exit(0)
 """
 
 
@@ -1609,7 +1616,11 @@ if __name__ == "__main__":  # pragma: no cover
     # the importable module, not __main__: tasks must pickle by reference to cosim.sweep
     from cosim.sweep import _benchmark_main as _main
 
+    from cosim.fmi import FmuLibrary
+
     code = _main()
     sys.stdout.flush()
     sys.stderr.flush()
-    os._exit(code)  # this process ran pythonfmu FMUs (PITFALLS pythonfmu 9)
+    if FmuLibrary.needs_hard_exit():
+        os._exit(code)  # this process ran pythonfmu's binary (PITFALLS pythonfmu 9)
+    sys.exit(code)

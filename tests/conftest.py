@@ -30,7 +30,8 @@ def paper_run(fmu_dir, tmp_path_factory):
     return result.summary, log, collector
 
 
-# A process that loaded a pythonfmu binary can abort at interpreter exit (PITFALLS, pythonfmu 9):
+# A process that loaded pythonfmu's own binary (fallback builds, the container's or a foreign
+# FMU) can abort at interpreter exit (PITFALLS, pythonfmu 9):
 # the binary's finalizer runs after Python's own. The test session's verdict must not depend on
 # that, so once the summary is printed the session leaves with its real exit status.
 _exit_status = {}
@@ -44,7 +45,7 @@ def pytest_sessionfinish(session, exitstatus):
 def pytest_unconfigure(config):
     from cosim.fmi import FmuLibrary
 
-    if FmuLibrary.loaded() and "code" in _exit_status and not hasattr(config, "workerinput"):
+    if FmuLibrary.needs_hard_exit() and "code" in _exit_status and not hasattr(config, "workerinput"):
         import os
         import sys
 
