@@ -85,8 +85,6 @@ class {model}(Fmi2Slave):
 
 def build_null_fmus(out_dir: Path, fmu_dir: Path | None = None) -> Path:
     """The floor's FMUs (same model identifiers and variables, no work) and their system file."""
-    from pythonfmu.builder import FmuBuilder
-
     from build_fmu import builder, quadcopter
     from cosim.system import write_ssd
 
@@ -103,7 +101,7 @@ def build_null_fmus(out_dir: Path, fmu_dir: Path | None = None) -> Path:
         if added:
             sys.path.insert(0, str(builder.FMU_SRC))
         try:
-            FmuBuilder.build_FMU(path, dest=out_dir, project_files=project, needsExecutionTool=False)
+            builder.build_slave(path, out_dir, project)
         finally:
             if added:
                 sys.path.remove(str(builder.FMU_SRC))

@@ -65,7 +65,7 @@ class Fmu:
             modelIdentifier=self.md.coSimulation.modelIdentifier,
             instanceName=name,
         )
-        self.s.instantiate(callbacks=cb, loggingOn=True)  # pythonfmu drops all messages otherwise
+        self.s.instantiate(callbacks=cb, loggingOn=False)  # warnings and errors arrive all the same
         _keep.append(self)
 
     def set(self, **values):
@@ -245,10 +245,10 @@ def test_bad_parameter_is_rejected_at_initialization(fmu_dir, model, values, wor
     f.s.enterInitializationMode()
     with pytest.raises(FMICallException) as info:
         f.s.exitInitializationMode()
-    # pythonfmu maps any Python exception to fmi2Fatal; the message is logged with status Error
-    assert info.value.status in (3, 4)
+    # the project's FMI library: fmi2Error, the slave's own message with status Error
+    assert info.value.status == 3
     errors = " | ".join(msg for status, msg in log if status == 3)
     for w in words:
         assert w in errors, (w, log)
-    # no fmi2FreeInstance after fmi2Fatal (FMI 2.0): pythonfmu has already released the instance's
-    # Python objects, and freeing it would release them twice (heap corruption, later segfaults)
+    f.s.terminate()  # the error state allows terminate and free
+    f.s.freeInstance()

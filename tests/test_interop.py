@@ -1,11 +1,10 @@
 """The FMUs and the system in other tools: fmpy alone, fmpy.ssp, libcosim, a C host, a container FMU.
 
-Every run that loads an FMU in another tool happens in a subprocess: unloading a pythonfmu
-binary breaks every later pythonfmu FMU in the same process (fmpy.simulate_fmu frees the
-library), libcosim loads the FMUs into its process, and a process that loaded a pythonfmu
-binary can abort at exit (PITFALLS, pythonfmu 9). The helpers print their result, flush and
-leave with ``os._exit(0)``, so that their exit status is truthful. The project master runs in
-this process, as in the other tests.
+Every run that loads an FMU in another tool happens in a subprocess of its own, as a user runs
+that tool: libcosim loads the FMUs into its process, fmpy frees and unloads each library. The
+helpers print their result and exit the way any Python program does (no ``os._exit``): with the
+project's FMI library in the FMUs nothing may crash at unload or exit, and the exit status says
+so. The project master runs in this process, as in the other tests.
 
 Measured on the reference machine (2 cores), 60 s of the paper's scenario:
 
@@ -43,14 +42,10 @@ REPO = Path(__file__).resolve().parent.parent
 C_HOST_SOURCE = REPO / "tests" / "c_host" / "fmi2_host.c"
 TOLERANCE_M = 1e-3  # the issue's bound: 1 mm over 60 s
 
-# Each helper ends with this, so that the exit status is the helper's, not the exit handlers'.
-_EXIT = "\nsys.stdout.flush(); sys.stderr.flush(); os._exit(0)\n"
-
-
 def _run_helper(code: str, *args: str, timeout: float = 300) -> dict:
     """Run ``code`` in a fresh Python; return the JSON object it printed on its last line."""
     proc = subprocess.run(
-        [sys.executable, "-c", textwrap.dedent(code) + _EXIT, *args],
+        [sys.executable, "-c", textwrap.dedent(code), *args],
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -273,42 +268,66 @@ def _series(stdout: str) -> np.ndarray:
     return np.array([[float(a), float(b)] for a, b in (line.split() for line in stdout.splitlines()[:-1])])
 
 
-def test_patched_binaries_name_the_builds_libpython(fmu_dir):
+def test_the_binaries_name_the_builds_libpython(fmu_dir):
+    """The project's FMI library links libpython itself; slavemodule.txt stays pythonfmu's."""
     reason = native.unsupported_reason()
     if reason is not None:
         pytest.skip(reason)
     soname = native.find_libpython().soname
-    for model in SLAVES:
+    for model, script in SLAVES.items():
         needed = native.fmu_libpython(fmu_dir / f"{model}.fmu")
         assert needed and all(v == [soname] for v in needed.values()), (model, needed)
         with zipfile.ZipFile(fmu_dir / f"{model}.fmu") as z:
-            entry = z.read(native.SLAVE_MODULE_FILE).decode()
-            assert entry.endswith(native.ENTRY_SUFFIX) and f"resources/{entry}.py" in z.namelist()
-            assert f"resources/{native.LIBPYTHON_MODULE}.py" in z.namelist()
+            assert z.read(native.SLAVE_MODULE_FILE).decode().strip() == Path(script).stem
+            assert f"resources/{native.LIBPYTHON_MODULE}.py" not in z.namelist()
 
 
-def test_a_static_python_leaves_the_fmus_unpatched_and_says_why(fmu_dir, tmp_path, monkeypatch):
+@pytest.fixture(scope="module")
+def pythonfmu_plant(tmp_path_factory):
+    """The plant with pythonfmu's own binary, patched (``--bridge pythonfmu``); never loaded here."""
+    from build_fmu.builder import _build_one, _place_library
+
+    dest = tmp_path_factory.mktemp("pythonfmu_plant")
+    path = _build_one("QuadcopterPlant", SLAVES["QuadcopterPlant"], dest)
+    _place_library("QuadcopterPlant", path, "pythonfmu", None)
+    return path
+
+
+def test_pythonfmus_binary_is_patched_to_name_the_builds_libpython(pythonfmu_plant):
+    reason = native.unsupported_reason()
+    if reason is not None:
+        pytest.skip(reason)
+    soname = native.find_libpython().soname
+    needed = native.fmu_libpython(pythonfmu_plant)
+    assert needed == {"binaries/linux64/QuadcopterPlant.so": [soname]}
+    with zipfile.ZipFile(pythonfmu_plant) as z:
+        entry = z.read(native.SLAVE_MODULE_FILE).decode()
+        assert entry.endswith(native.ENTRY_SUFFIX) and f"resources/{entry}.py" in z.namelist()
+        assert f"resources/{native.LIBPYTHON_MODULE}.py" in z.namelist()
+
+
+def test_a_static_python_leaves_the_fmus_unpatched_and_says_why(pythonfmu_plant, tmp_path, monkeypatch):
     import sysconfig
 
     if not sys.platform.startswith("linux"):
         pytest.skip(f"only Linux binaries are patched; this is {sys.platform}")
     fmu = tmp_path / "QuadcopterPlant.fmu"
-    shutil.copy(fmu_dir / "QuadcopterPlant.fmu", fmu)
+    shutil.copy(pythonfmu_plant, fmu)
     real = sysconfig.get_config_var
     monkeypatch.setattr(sysconfig, "get_config_var", lambda name: 0 if name == "Py_ENABLE_SHARED" else real(name))
     result = native.patch_fmu(fmu)
     assert result.patched == [] and "without a shared libpython" in result.skipped_reason
-    assert fmu.read_bytes() == (fmu_dir / "QuadcopterPlant.fmu").read_bytes()
+    assert fmu.read_bytes() == pythonfmu_plant.read_bytes()
 
 
-def test_patching_twice_changes_nothing(fmu_dir, tmp_path):
+def test_patching_twice_changes_nothing(pythonfmu_plant, tmp_path):
     if native.unsupported_reason() is not None:
         pytest.skip(native.unsupported_reason())
     fmu = tmp_path / "QuadcopterPlant.fmu"
-    shutil.copy(fmu_dir / "QuadcopterPlant.fmu", fmu)
+    shutil.copy(pythonfmu_plant, fmu)
     result = native.patch_fmu(fmu)
     assert result.patched == [] and result.already == ["binaries/linux64/QuadcopterPlant.so"]
-    assert fmu.read_bytes() == (fmu_dir / "QuadcopterPlant.fmu").read_bytes()
+    assert fmu.read_bytes() == pythonfmu_plant.read_bytes()
 
 
 def test_c_host_steps_the_plant_at_hover(fmu_dir, c_host, tmp_path):

@@ -49,13 +49,13 @@ GS, JACOBI = "gauss-seidel", "jacobi"
 @pytest.fixture(scope="session")
 def tiny_fmus(tmp_path_factory) -> dict[str, Path]:
     """The four tiny FMUs, built once per session: model name -> FMU path."""
-    from pythonfmu.builder import FmuBuilder
+    from build_fmu import build_slave
 
     dest = tmp_path_factory.mktemp("tiny_fmus")
     out = {}
     for model, (script, bundle) in SCRIPTS.items():
         project = [QUADFMU] if bundle else []
-        path = Path(FmuBuilder.build_FMU(TINY / script, dest=dest, project_files=project, needsExecutionTool=False))
+        path = build_slave(TINY / script, dest, project)
         assert path.name == f"{model}.fmu"
         out[model] = path
     return out

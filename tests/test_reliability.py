@@ -22,15 +22,13 @@ FMU_SRC = Path(__file__).resolve().parent.parent / "fmu_src"
 
 @pytest.fixture(scope="session")
 def faulty_fmus(tmp_path_factory):
-    from pythonfmu.builder import FmuBuilder
+    from build_fmu import build_slave
 
     dest = tmp_path_factory.mktemp("faulty")
     out = {}
     for script in ("trel_faulty.py", "tmaster_counter.py"):
-        path = FmuBuilder.build_FMU(
-            TINY / script, dest=dest, project_files=[FMU_SRC / "quadfmu"], needsExecutionTool=False
-        )
-        out[Path(path).stem] = Path(path)
+        path = build_slave(TINY / script, dest, [FMU_SRC / "quadfmu"])
+        out[path.stem] = path
     return out
 
 
@@ -62,7 +60,7 @@ def _log_messages(path):
 @pytest.mark.parametrize(
     "mode, words",
     [
-        ("raise", ["'faulty'", "fmi2DoStep", "Fatal", "t = 0.05 s", "deliberate fault"]),
+        ("raise", ["'faulty'", "fmi2DoStep returned Error", "t = 0.05 s", "deliberate fault"]),
         ("discard", ["'faulty'", "fmi2DoStep", "Discard", "t = 0.05 s", "deliberate discard"]),
         ("nan", ["non-finite value nan of faulty.y", "produced by instance 'faulty'", "t = 0.051"]),
     ],

@@ -363,10 +363,20 @@ static fmi2Status exception_status(Instance *c, const char *call, int slave_logg
     return status;
 }
 
+/* Forward the slave's messages while an exception is pending, keeping it pending. */
+static int drain_log_keeping_error(Instance *c)
+{
+    PyObject *type, *value, *tb;
+    PyErr_Fetch(&type, &value, &tb);
+    int worst = drain_log(c);
+    PyErr_Restore(type, value, tb);
+    return worst;
+}
+
 /* After a failed slave call (GIL held): log, move to the error or fatal state. */
 static fmi2Status fail_call(Instance *c, const char *call)
 {
-    int worst = drain_log(c);
+    int worst = drain_log_keeping_error(c);
     fmi2Status s = exception_status(c, call, worst >= fmi2Error);
     c->state = (s == fmi2Fatal) ? S_FATAL : S_ERROR;
     return s;
@@ -693,7 +703,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
     PyGILState_STATE g = PyGILState_Ensure();
     int ok = load_class(c) == 0;
     if (ok && make_slave(c) != 0) {
-        drain_log(c);
+        drain_log_keeping_error(c);
         exception_status(c, "fmi2Instantiate: the slave's constructor", 0);
         ok = 0;
     }
@@ -816,7 +826,7 @@ EXPORT fmi2Status fmi2Reset(fmi2Component component)
     drop_slave(c);
     fmi2Status s = fmi2OK;
     if (make_slave(c) != 0) {
-        drain_log(c);
+        drain_log_keeping_error(c);
         exception_status(c, "fmi2Reset: the slave's constructor", 0);
         drop_slave(c);
         c->state = S_FATAL;

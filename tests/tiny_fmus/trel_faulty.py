@@ -1,6 +1,6 @@
 """Tiny test FMU ``Faulty`` (tests/test_reliability.py only): misbehaves on purpose at ``fault_time``.
 
-``mode``: ``none`` (behaves), ``raise`` (a Python exception in do_step: fmi2Fatal), ``discard``
+``mode``: ``none`` (behaves), ``raise`` (a Python exception in do_step: fmi2Error), ``discard``
 (do_step returns False: fmi2Discard), ``nan`` (its output becomes NaN), ``sleep`` (do_step
 blocks for ``sleep`` seconds of wall time, for interruption tests). Output ``y`` is its time.
 """
@@ -8,6 +8,7 @@ blocks for ``sleep`` seconds of wall time, for interruption tests). Output ``y``
 import math
 import time
 
+from pythonfmu.enums import Fmi2Status
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
 
 
@@ -31,7 +32,7 @@ class Faulty(Fmi2Slave):
                 )
                 raise RuntimeError(f"deliberate fault at t = {t:.4f} s")
             if self.mode == "discard":
-                self.log(f"deliberate discard at t = {t:.4f} s")
+                self.log(f"deliberate discard at t = {t:.4f} s", Fmi2Status.warning)  # why: a warning
                 return False
             if self.mode == "nan":
                 self.y = math.nan
