@@ -6,7 +6,7 @@ from math import sqrt
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
-from quadmodel.dynamics import STATE_NAMES, STATE_UNITS, mix, rk4_step, rk4_step_extended
+from quadmodel.dynamics import STATE_NAMES, STATE_UNITS, mix, mix_health, rk4_step, rk4_step_extended
 from quadmodel.environment import SensorNoise, Wind, induced_power
 from quadmodel.params import DEFAULT_PRESET, DESCRIPTIONS, PRESETS, UNITS, get_preset
 
@@ -91,6 +91,27 @@ FIDELITY = {
     "noise_rate": (0.0, "rad/s", "standard deviation of the Euler-rate measurement noise"),
     "seed": (0, "", "seed of the random generator for gusts and noise (runs are reproducible)"),
 }
+#: Faults (issue "Scenario events"): tunable, so that a scenario event can set them during a run;
+#: name -> (start, unit, description); the starts change nothing.
+FAULTS = {
+    **{
+        f"rotor_health_{i}": (
+            1.0,
+            "",
+            f"fraction of rotor {i}'s thrust and drag torque it still produces, 0 to 1 (1: intact)",
+        )
+        for i in range(1, 5)
+    },
+    "payload_mass": (
+        0.0,
+        "kg",
+        "mass carried by the body but not by the controllers' model of it (airframe_m stays the "
+        "airframe's); a point mass at the centre of gravity (no inertia), >= 0",
+    ),
+    "sensor_freeze": (False, "", "the measured outputs (x_m ... psi_dot_m) hold their last values"),
+}
+#: Options of FIDELITY that may change during a run (the others shape the model at initialization).
+TUNABLE_FIDELITY = ("wind_speed", "wind_direction")
 MAX_SATURATION_MESSAGES = 20
 _MEASURED_NAMES = tuple(f"{n}_m" for n in STATE_NAMES)
 HOVER_F450 = PRESETS["f450"].hover_speed
@@ -139,7 +160,10 @@ class QuadcopterPlant(Fmi2Slave):
             "with the gyroscopic term and Euler rates consistent with (2))",
         )
         for name, (start, unit, text) in FIDELITY.items():
-            self.declare(name, start, "parameter", unit=unit, description=text)
+            variability = "tunable" if name in TUNABLE_FIDELITY else None
+            self.declare(name, start, "parameter", unit=unit, description=text, variability=variability)
+        for name, (start, unit, text) in FAULTS.items():
+            self.declare(name, start, "parameter", unit=unit, description=text, variability="tunable")
         for i in range(1, 5):
             self.declare(
                 f"w{i}",
@@ -216,6 +240,9 @@ class QuadcopterPlant(Fmi2Slave):
         self._wind = None
         self._ideal = True
         self._induced_factor = 0.0
+        self._health = None  # None: all rotors intact
+        self._body = self._airframe  # the airframe with the payload, what the dynamics fly
+        self._tuned = None  # the tunable values the plant was set up for (_tune)
 
     def prepare(self):
         problems = []
@@ -253,6 +280,7 @@ class QuadcopterPlant(Fmi2Slave):
                 )
         if self.seed < 0:
             problems.append(f"seed = {self.seed!r} must be >= 0")
+        problems += self._fault_problems()
         if problems:
             return problems
         try:
@@ -268,13 +296,13 @@ class QuadcopterPlant(Fmi2Slave):
             import numpy as np
 
             wind_rng, noise_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(2))
+        self._wind_rng = wind_rng
         self._wind = None
-        if self.wind_speed > 0.0 or self.gust_intensity > 0.0:
-            self._wind = Wind(self.wind_speed, self.wind_direction, self.gust_intensity, self.gust_length, wind_rng)
         self._noise = SensorNoise(
             self.noise_position, self.noise_velocity, self.noise_angle, self.noise_rate, noise_rng
         )
-        self._ideal = self.body == "paper" and self.motor_tau == 0.0 and self.drag == 0.0 and self._wind is None
+        self._tuned = None
+        self._tune()
         self._saturation_messages = 0
         self.saturation_count = 0.0
         for name in AIRFRAME_OUTPUTS:
@@ -287,11 +315,71 @@ class QuadcopterPlant(Fmi2Slave):
         self._publish_rotors(self._state[12:16] if self.motor_tau > 0.0 else [self.w1, self.w2, self.w3, self.w4])
         return []
 
+    def _fault_problems(self) -> list[str]:
+        problems = []
+        for i in range(1, 5):
+            v = getattr(self, f"rotor_health_{i}")
+            if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+                problems.append(f"rotor_health_{i} = {v!r} must be in [0, 1]")
+        if not (math.isfinite(self.payload_mass) and self.payload_mass >= 0.0):
+            problems.append(f"payload_mass = {self.payload_mass!r} kg must be finite and >= 0")
+        return problems
+
+    def _tune(self):
+        """Apply the tunable parameters (faults, wind) if they changed since the last step."""
+        key = (
+            self.rotor_health_1,
+            self.rotor_health_2,
+            self.rotor_health_3,
+            self.rotor_health_4,
+            self.payload_mass,
+            self.wind_speed,
+            self.wind_direction,
+        )
+        if key == self._tuned:
+            return
+        problems = self._fault_problems()
+        for name in TUNABLE_FIDELITY:
+            v = getattr(self, name)
+            if not math.isfinite(v) or (name == "wind_speed" and v < 0.0):
+                problems.append(f"{name} = {v!r} {FIDELITY[name][1]} must be finite" + (" and >= 0" if name == "wind_speed" else ""))
+        if problems:
+            self.fail(problems)
+        first = self._tuned is None
+        self._tuned = key
+        health = key[:4]
+        self._health = None if health == (1.0, 1.0, 1.0, 1.0) else health
+        af = self._airframe
+        self._body = af.with_overrides(m=af.m + self.payload_mass) if self.payload_mass > 0.0 else af
+        if self.wind_speed > 0.0 or self.gust_intensity > 0.0:
+            if self._wind is None or first:
+                self._wind = Wind(
+                    self.wind_speed, self.wind_direction, self.gust_intensity, self.gust_length, self._wind_rng
+                )
+            else:  # the gusts go on; the mean wind follows the new speed and direction
+                self._wind.mean = (
+                    self.wind_speed * math.cos(self.wind_direction),
+                    self.wind_speed * math.sin(self.wind_direction),
+                    0.0,
+                )
+        else:
+            self._wind = None
+        self._ideal = (
+            self.body == "paper"
+            and self.motor_tau == 0.0
+            and self.drag == 0.0
+            and self._wind is None
+            and self._health is None
+            and self._body is af
+        )
+
     def _publish(self):
         d = self.__dict__
         state = self._state
         for name, value in zip(STATE_NAMES, state):
             d[name] = value
+        if self.sensor_freeze:
+            return  # the measured outputs hold
         measured = self._noise.measure(state[:12]) if self._noise.active else state
         for name, value in zip(_MEASURED_NAMES, measured):
             d[name] = value
@@ -318,10 +406,16 @@ class QuadcopterPlant(Fmi2Slave):
         k, b, l = af.k, af.b, af.l
         w1, w2, w3, w4 = w_act
         s1, s2, s3, s4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
+        health = self._health
+        if health is not None:  # a damaged rotor gives that fraction of its thrust and drag torque
+            s1, s2, s3, s4 = s1 * health[0], s2 * health[1], s3 * health[2], s4 * health[3]
         f1, f2, f3, f4 = k * s1, k * s2, k * s3, k * s4
         P1, P2, P3, P4 = b * s1 * abs(w1), b * s2 * abs(w2), b * s3 * abs(w3), b * s4 * abs(w4)
         d = self.__dict__
-        d["F"], d["tau_phi"], d["tau_theta"], d["tau_psi"] = mix(w1, w2, w3, w4, l, k, b)
+        if health is None:
+            d["F"], d["tau_phi"], d["tau_theta"], d["tau_psi"] = mix(w1, w2, w3, w4, l, k, b)
+        else:
+            d["F"], d["tau_phi"], d["tau_theta"], d["tau_psi"] = mix_health(w1, w2, w3, w4, l, k, b, health)
         d["f1"], d["f2"], d["f3"], d["f4"] = f1, f2, f3, f4
         d["P1"], d["P2"], d["P3"], d["P4"] = P1, P2, P3, P4
         d["w1_act"], d["w2_act"], d["w3_act"], d["w4_act"] = w1, w2, w3, w4
@@ -331,7 +425,8 @@ class QuadcopterPlant(Fmi2Slave):
         return p
 
     def step(self, t, h):
-        af = self._airframe
+        self._tune()
+        af = self._body
         w = [self.w1, self.w2, self.w3, self.w4]
         if self.rotor_limits:
             w = self._limit(w, t)
@@ -351,7 +446,9 @@ class QuadcopterPlant(Fmi2Slave):
             self.wind_x, self.wind_y, self.wind_z = wind
             lag = self.motor_tau > 0.0
             p0 = self.power
-            options = dict(rigid=self.body == "rigid", drag=self.drag, wind=wind, motor_tau=self.motor_tau)
+            options = dict(
+                rigid=self.body == "rigid", drag=self.drag, wind=wind, motor_tau=self.motor_tau, health=self._health
+            )
             for _ in range(n):
                 s = rk4_step_extended(s, w, af, hs, **options)
             self._state = s

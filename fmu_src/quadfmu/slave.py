@@ -133,6 +133,7 @@ class QuadSlave(Fmi2Slave):
         self.decls: list[Declaration] = []
         self._names: dict[type, dict[int, str]] = {t: {} for t in _TYPES.values()}
         self._parameter_vrs: set[int] = set()
+        self._tunable_vrs: set[int] = set()  # parameters a step takes up itself (no new prepare)
         self._getters: dict = {}
         self._dirty = True
         self._prepared = False
@@ -168,7 +169,8 @@ class QuadSlave(Fmi2Slave):
             Unit of a Real variable ("" for dimensionless).
         variability : str, optional
             FMI variability; default ``fixed`` for parameters, ``continuous`` for Real inputs and
-            outputs, ``discrete`` for other inputs and outputs.
+            outputs, ``discrete`` for other inputs and outputs. A ``tunable`` parameter may be set
+            during a run: it does not run :meth:`prepare` again, the slave takes it up in its step.
         depends_on : sequence of str, optional
             Outputs only: the inputs this output depends on at the same communication point
             (ModelStructure/Outputs). Default: none.
@@ -200,6 +202,8 @@ class QuadSlave(Fmi2Slave):
         self._names[vtype][var.value_reference] = name
         if causality == "parameter":
             self._parameter_vrs.add(var.value_reference)
+            if variability == "tunable":
+                self._tunable_vrs.add(var.value_reference)
         self.decls.append(
             Declaration(
                 name=name,
@@ -361,7 +365,7 @@ class QuadSlave(Fmi2Slave):
         names = self._names[vtype]
         for vr, v in zip(vrs, values):
             d[names[vr]] = cast(v)
-            if vr in self._parameter_vrs:
+            if vr in self._parameter_vrs and vr not in self._tunable_vrs:
                 self._prepared = False
         self._dirty = True
         if self._fast:  # keep the buffers the attributes' mirror (the library reads them directly)

@@ -116,6 +116,21 @@ def mix(w1: float, w2: float, w3: float, w4: float, l: float, k: float, b: float
     )
 
 
+def mix_health(
+    w1: float, w2: float, w3: float, w4: float, l: float, k: float, b: float, health: tuple[float, float, float, float]
+) -> tuple[float, float, float, float]:
+    """:func:`mix` for damaged rotors: rotor i gives ``health[i]`` of its thrust k w^2 and its
+    drag torque b w^2 (0: none, 1: intact), so every term of (10)-(11) scales with it."""
+    h1, h2, h3, h4 = health
+    s1, s2, s3, s4 = h1 * w1 * w1, h2 * w2 * w2, h3 * w3 * w3, h4 * w4 * w4
+    return (
+        k * (s1 + s2 + s3 + s4),
+        l * k * (s2 - s1),
+        l * k * (s4 - s3),
+        b * (-s1 - s2 + s3 + s4),
+    )
+
+
 def unmix_squared(
     F: float, tau_phi: float, tau_theta: float, tau_psi: float, l: float, k: float, b: float
 ) -> tuple[float, float, float, float]:
@@ -232,19 +247,32 @@ def rigid_angular_acceleration(
 
 
 def extended_derivative(
-    s, w_cmd, af: Airframe, *, rigid: bool, drag: float, wind: tuple[float, float, float], motor_tau: float
+    s,
+    w_cmd,
+    af: Airframe,
+    *,
+    rigid: bool,
+    drag: float,
+    wind: tuple[float, float, float],
+    motor_tau: float,
+    health: tuple[float, float, float, float] | None = None,
 ) -> list[float]:
     """Derivative of the plant state with the options beyond the paper.
 
     ``s`` holds the 12 states of STATE_NAMES, then, when ``motor_tau`` > 0, the four actual rotor
     speeds (first-order lag w' = (w_cmd - w) / motor_tau); otherwise ``w_cmd`` drives the rotors
-    directly. ``drag`` [N s/m] acts on the airspeed v - wind.
+    directly. ``drag`` [N s/m] acts on the airspeed v - wind. ``health``: the fraction of thrust
+    and drag torque each rotor still produces (:func:`mix_health`; None: all intact). A payload
+    is an airframe ``af`` with the payload's mass added to ``m``.
     """
     if motor_tau > 0.0:
         w1, w2, w3, w4 = s[12], s[13], s[14], s[15]
     else:
         w1, w2, w3, w4 = w_cmd
-    F, tp, tt, ty = mix(w1, w2, w3, w4, af.l, af.k, af.b)
+    if health is None:
+        F, tp, tt, ty = mix(w1, w2, w3, w4, af.l, af.k, af.b)
+    else:
+        F, tp, tt, ty = mix_health(w1, w2, w3, w4, af.l, af.k, af.b, health)
     phi, theta, psi = s[6], s[7], s[8]
     ax, ay, az = translational_acceleration(F, phi, theta, af.m, af.g)
     if drag > 0.0:
