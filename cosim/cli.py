@@ -3,7 +3,8 @@
 ::
 
     cosim build [--out DIR] [--force] [--container] [--bridge auto|native|pythonfmu]
-    cosim run SCENARIO [--out FILE.mcap] [--set NAME=VALUE ...] [--stop-time S] [--json] [--no-log]
+    cosim run SCENARIO [--out FILE.mcap] [--set NAME=VALUE ...] [--event T:NAME=VALUE ...] [--stop-time S]
+                       [--json] [--no-log]
                        [--no-plot] [--fmu-dir DIR] [--live [--realtime] [--host H] [--port P]]
     cosim check [SCENARIO] [--set NAME=VALUE ...] [--json]
     cosim plot FILE.mcap [--out DIR]
@@ -102,6 +103,11 @@ def _print_summary(s: dict) -> None:
             ("k1_psi", "k2_psi"),
         ):
             print("  " + "  ".join(f"{k} = {g[k]:.6g}" for k in keys if k in g))
+    if s.get("events"):
+        print("events:")
+        for e in s["events"]:
+            ramp = f" (ramp over {e['ramp']:g} s)" if e["ramp"] else ""
+            print(f"  t = {e['time']:<8g} {e['variable']} = {e['value']}{ramp}")
     m = s.get("metrics") or {}
     if m:
         print("metrics:")
@@ -120,7 +126,9 @@ def cmd_run(args) -> int:
     from .system import SystemFileError
 
     try:
-        scenario = with_overrides(load_scenario(args.scenario), sets=args.set, stop_time=args.stop_time)
+        scenario = with_overrides(
+            load_scenario(args.scenario), sets=args.set, stop_time=args.stop_time, events=args.event
+        )
     except ScenarioError as e:
         _scenario_problems(e)
         return EXIT_USAGE
@@ -348,6 +356,14 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         help="override a parameter, e.g. --set posture.mu_x=5 (repeatable)",
+    )
+    r.add_argument(
+        "--event",
+        metavar="TIME[+RAMP]:NAME=VALUE[,...]",
+        action="append",
+        default=[],
+        help="a timed change during the run, e.g. --event 30:plant.rotor_health_1=0.6 or "
+        "--event 40+2:plant.wind_speed=3 (ramp over 2 s); repeatable, after the scenario's [[events]]",
     )
     r.add_argument("--stop-time", type=float, metavar="S", help="simulated seconds")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")

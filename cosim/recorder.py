@@ -14,6 +14,10 @@ Channels
     200 s of it.
 ``/log``
     ``foxglove.Log``: FMU log messages and master events (start, finish, errors).
+``/events``
+    Scenario events as applied (cosim.events), one message per variable changed, with the time
+    it took effect, the time it was scheduled for, the variable and its value (``value`` as a
+    number, Booleans 0/1; ``value_text`` as given); only in runs that have events.
 
 Every message's ``log_time`` and ``publish_time`` are simulation time in integer nanoseconds
 from the start of the run, never the wall clock. Chunks are zstd-compressed; the file is indexed
@@ -50,6 +54,22 @@ LOG_LEVELS = {"OK": 2, "Warning": 3, "Discard": 3, "Error": 4, "Fatal": 5, "Pend
 
 class RecorderError(RuntimeError):
     """A value cannot be written (non-finite) or the file cannot be written."""
+
+
+EVENT_SCHEMA = json.dumps(
+    {
+        "title": "/events",
+        "type": "object",
+        "properties": {
+            "time": {"type": "number", "description": "when it took effect [s]"},
+            "scheduled": {"type": "number", "description": "when the scenario asked for it [s]"},
+            "variable": {"type": "string", "description": "instance.variable"},
+            "value": {"type": "number", "description": "the value set (Booleans 0/1)"},
+            "value_text": {"type": "string", "description": "the value set, as text"},
+            "ramp": {"type": "number", "description": "ramp duration [s] (0: a step)"},
+        },
+    }
+).encode()
 
 
 def _signal_schema(title: str, names: list[str]) -> bytes:
@@ -357,6 +377,34 @@ class McapRecorder(Observer):
     def _on_fmu_log(self, instance: str, status: str, category: str, message: str) -> None:
         if self._writer is not None and not self.finished:
             self.log(self._ex.time_ns, LOG_LEVELS.get(status, 2), instance, message)
+
+    def event(self, applied) -> None:
+        """Record one applied scenario event (a cosim.events.Applied) on ``/events`` and ``/log``."""
+        if self._writer is None or self.finished:
+            return
+        if not hasattr(self, "_events_ch"):
+            sid = self._writer.register_schema(name="cosim.events", encoding="jsonschema", data=EVENT_SCHEMA)
+            self._events_ch = self._writer.register_channel("/events", "json", sid)
+        v = applied.value
+        number = float(v) if isinstance(v, (bool, int, float)) else 0.0
+        message = {
+            "time": applied.time,
+            "scheduled": applied.scheduled,
+            "variable": applied.variable,
+            "value": number if math.isfinite(number) else 0.0,
+            "value_text": str(v).lower() if isinstance(v, bool) else str(v),
+            "ramp": applied.ramp,
+        }
+        t_ns = self._ex.time_ns
+        self._write(self._events_ch, t_ns, json.dumps(message).encode())
+        ramp = f", ramp over {applied.ramp:g} s" if applied.ramp else ""
+        self.log(
+            t_ns,
+            2,
+            "cosim",
+            f"event: {applied.variable} = {message['value_text']} at t = {applied.time:g} s "
+            f"(scheduled {applied.scheduled:g} s{ramp})",
+        )
 
     def log(self, t_ns: int, level: int, name: str, message: str) -> None:
         """Write one ``foxglove.Log`` message at simulation time ``t_ns`` (absolute ns)."""

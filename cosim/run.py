@@ -12,7 +12,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .master import Execution, Observer
+from .master import ConfigurationError, Execution, Observer
 from .metrics import TrackingMetrics
 from .scenario import Scenario
 from .system import System, load_system
@@ -130,6 +130,15 @@ def run_scenario(
 
         observers.append(ProgressBar())
     observers += list(extra_observers or [])
+    manipulators = []
+    events = None
+    if scenario.events:
+        from .events import EventManipulator
+
+        events = EventManipulator(list(scenario.events))
+        if recorder is not None:
+            events.listeners.append(recorder.event)
+        manipulators.append(events)
     wall0 = time.perf_counter()
     ex = Execution(
         system,
@@ -138,7 +147,15 @@ def run_scenario(
         step_sizes=scenario.step_sizes,
         parameters=scenario.parameters,
         observers=observers,
+        manipulators=manipulators,
     )
+    if events is not None:
+        from .events import check_events
+
+        problems = check_events(events.events, ex)
+        if problems:
+            ex.close()
+            raise ConfigurationError(problems)
     try:
         ex.run()
         gains = _read_gains(ex)
@@ -157,6 +174,8 @@ def run_scenario(
         "wall_s": wall,
         "real_time_factor": stop / wall if wall > 0 else math.inf,
     }
+    if events is not None:
+        summary["events"] = [a.as_dict() for a in events.applied]
     if recorder is not None:
         summary["log_messages"] = recorder.messages
     return RunResult(summary=summary, execution=ex, log=log_path, observers=observers)

@@ -15,6 +15,10 @@ A scenario is a TOML file::
     [parameters]                         # "instance.variable" = value
     "posture.mu_x" = 2.0
 
+    [[events]]                           # timed changes during the run (cosim.events)
+    time = 30.0
+    set = { "plant.rotor_health_1" = 0.6 }
+
 Built-in scenarios live in ``cosim/scenarios/`` and are named without the extension
 (``paper``). ``--set instance.variable=value`` and ``--stop-time`` override a scenario; a value
 given on the command line is converted to the variable's FMI type when the FMUs are loaded.
@@ -29,7 +33,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 BUILTIN_DIR = Path(__file__).resolve().parent / "scenarios"
-KEYS = {"name", "description", "system", "stop_time", "coupling", "step_sizes", "parameters"}
+KEYS = {"name", "description", "system", "stop_time", "coupling", "step_sizes", "parameters", "events"}
 COUPLINGS = ("gauss-seidel", "jacobi")
 
 
@@ -54,6 +58,7 @@ class Scenario:
     step_sizes: dict[str, float] = field(default_factory=dict)
     parameters: dict[str, dict[str, object]] = field(default_factory=dict)
     source: Path | None = None
+    events: tuple = ()  # cosim.events.Event, in the order given
 
     def flat_parameters(self) -> dict[str, object]:
         """``{"instance.variable": value}``."""
@@ -160,9 +165,23 @@ def from_dict(
                 bad(key, f"parameters.{key} must be a number, boolean or string, not a list")
                 continue
             parameters.setdefault(instance, {})[var] = value
+    events = []
+    if "events" in data:
+        from .events import parse_table
+
+        headers = [m.start() for m in re.finditer(r"^[ \t]*\[\[[ \t]*events[ \t]*\]\]", text or "", re.M)]
+
+        def where(i: int) -> str:
+            if i < len(headers):
+                return f"line {text.count(chr(10), 0, headers[i]) + 1}: events[{i}]"
+            return f"events[{i}]"
+
+        events, event_problems = parse_table(data["events"], where)
+        problems += event_problems
     if problems:
         raise ScenarioError(source, problems)
     return Scenario(
+        events=tuple(events),
         name=name,
         description=description,
         system=system_path,
@@ -220,10 +239,32 @@ def parse_set(items: list[str]) -> dict[str, dict[str, object]]:
     return out
 
 
-def with_overrides(scenario: Scenario, *, sets: list[str] | None = None, stop_time: float | None = None) -> Scenario:
-    """The scenario with ``--set`` values and a stop time applied."""
+def with_overrides(
+    scenario: Scenario,
+    *,
+    sets: list[str] | None = None,
+    stop_time: float | None = None,
+    events: list[str] | None = None,
+) -> Scenario:
+    """The scenario with ``--set`` values, a stop time and ``--event`` options (added after the
+    scenario's own events) applied."""
+    if events:
+        from .events import parse_option
+
+        extra, problems = parse_option(events)
+        if problems:
+            raise ScenarioError("command line", problems)
+        scenario = replace(scenario, events=tuple(scenario.events) + tuple(extra))
     params = {k: dict(v) for k, v in scenario.parameters.items()}
-    for inst, values in parse_set(sets or []).items():
+    overrides = parse_set(sets or [])
+    if "events" in overrides:  # events.N.time=... : a field of the scenario's events (sweeps)
+        from .events import override
+
+        events, problems = override(scenario.events, overrides.pop("events"))
+        if problems:
+            raise ScenarioError("command line", problems)
+        scenario = replace(scenario, events=events)
+    for inst, values in overrides.items():
         params.setdefault(inst, {}).update(values)
     if stop_time is not None and (not math.isfinite(stop_time) or stop_time <= 0):
         raise ScenarioError("command line", [f"--stop-time {stop_time!r} must be a number of seconds > 0"])

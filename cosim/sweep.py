@@ -126,6 +126,7 @@ import sys
 import tempfile
 import threading
 import time
+import types
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -585,6 +586,8 @@ def prepare(spec: SweepSpec, *, fmu_dir: str | Path | None = None) -> SweepPlan:
         raise SweepError(spec.source, problems)
 
     def lookup(name: str, where: str):
+        if name.startswith("events."):  # a field of the scenario's events (cosim.events.override)
+            return event_field(name, where)
         instance, _, var = name.partition(".")
         if instance not in variables:
             problems.append(
@@ -598,6 +601,18 @@ def prepare(spec: SweepSpec, *, fmu_dir: str | Path | None = None) -> SweepPlan:
             problems.append(f"{where}: {what}; the parameters of {instance!r} are {settable}")
             return None
         return v
+
+    def event_field(name: str, where: str):
+        from .events import override
+
+        _, problems_here = override(base.events, {name[len("events.") :]: 0.0})
+        if problems_here:
+            problems.extend(f"{where}: {p}" for p in problems_here)
+            return None
+        target = name.split(".", 3)[3] if name.split(".")[2] == "set" else None
+        if target is None:
+            return _EVENT_TIME
+        return lookup(target, where)
 
     def convert(name: str, fmi_type: str, value: object, where: str):
         try:
@@ -675,6 +690,8 @@ def prepare(spec: SweepSpec, *, fmu_dir: str | Path | None = None) -> SweepPlan:
 
 
 # -- worker side --------------------------------------------------------------------------------
+
+_EVENT_TIME = types.SimpleNamespace(type="Real")  # what events.N.time and events.N.ramp take
 
 _RUN_LOCK = threading.Lock()
 _MATERIALIZED: dict[str, Path] = {}

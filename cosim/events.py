@@ -1,0 +1,282 @@
+"""Scenario events: timed changes of variables during a run (a fault, a gust, a setpoint jump).
+
+In a scenario file (**contract**)::
+
+    [[events]]
+    time = 30.0                                   # simulated seconds
+    set = { "plant.rotor_health_1" = 0.6 }        # one or more variables, each instance.name
+
+    [[events]]
+    time = 40.0
+    ramp = 2.0                                    # optional: linear over 2 s (Real only)
+    set = { "plant.wind_speed" = 3.0 }
+
+and on the command line, repeatable: ``--event TIME[+RAMP]:NAME=VALUE[,NAME=VALUE...]``, e.g.
+``--event "30:plant.rotor_health_1=0.6"`` or ``--event "40+2:plant.wind_speed=3"``.
+
+Rules, checked before the run with every problem listed (:func:`check_events`): an event sets a
+tunable parameter or an input that no connection drives, with a value of the variable's type; a
+ramp sets Real variables only. Events act between communication points, at the first tick at or
+after their time, in the order given; a ramp then moves the value linearly from what it was at
+that tick to the target, at every tick, reaching it at time + ramp. Each applied change is
+reported to the :class:`EventManipulator`'s listeners (the recorder's ``/events`` channel and
+``/log``, the run's summary) with the time actually applied.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from .master import NS, Execution, Manipulator, coerce
+
+
+@dataclass(frozen=True)
+class Event:
+    """One timed change: at ``time`` [s], set each ``instance.variable`` of ``values``."""
+
+    time: float
+    values: dict[str, object]
+    ramp: float = 0.0
+    where: str = ""  # where it was given (file:line or --event '...'), for messages
+
+    def __post_init__(self):
+        object.__setattr__(self, "values", dict(self.values))
+
+
+@dataclass
+class Applied:
+    """An event's change as applied: ``time`` [s] is the tick it took effect at."""
+
+    time: float
+    scheduled: float
+    variable: str
+    value: object
+    ramp: float = 0.0
+
+    def as_dict(self) -> dict:
+        return {
+            "time": self.time,
+            "scheduled": self.scheduled,
+            "variable": self.variable,
+            "value": self.value,
+            "ramp": self.ramp,
+        }
+
+
+def _number(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def parse_table(items: object, where: Callable[[int], str]) -> tuple[list[Event], list[str]]:
+    """``[[events]]`` of a scenario file: (events, problems); ``where(i)`` names event i's place."""
+    events, problems = [], []
+    if not isinstance(items, list):
+        return [], [f"{where(0)}: events must be an array of tables ([[events]])"]
+    for i, item in enumerate(items):
+        at = where(i)
+        if not isinstance(item, dict):
+            problems.append(f"{at}: an event must be a table with time and set")
+            continue
+        unknown = sorted(set(item) - {"time", "set", "ramp"})
+        if unknown:
+            problems.append(f"{at}: unknown key(s) {', '.join(unknown)}; an event has time, set and ramp")
+        t = item.get("time")
+        if not _number(t) or t < 0:
+            problems.append(f"{at}: time = {t!r} must be a number of seconds >= 0")
+        ramp = item.get("ramp", 0.0)
+        if not _number(ramp) or ramp < 0:
+            problems.append(f"{at}: ramp = {ramp!r} must be a number of seconds >= 0")
+        values = _flatten(item.get("set"), at, problems)
+        if _number(t) and t >= 0 and _number(ramp) and ramp >= 0 and values:
+            events.append(Event(float(t), values, float(ramp), at))
+    return events, problems
+
+
+def _flatten(table: object, at: str, problems: list[str]) -> dict[str, object]:
+    """``{"plant.a" = 1}`` or TOML's dotted ``{plant = {a = 1}}`` -> ``{"plant.a": 1}``."""
+    if not isinstance(table, dict) or not table:
+        problems.append(f'{at}: set must be a table of "instance.variable" = value, e.g. {{ "plant.rotor_health_1" = 0.6 }}')
+        return {}
+    out = {}
+    for key, value in table.items():
+        if isinstance(value, dict):
+            for var, v in value.items():
+                out[f"{key}.{var}"] = v
+        else:
+            out[key] = value
+    for key, value in list(out.items()):
+        instance, dot, var = key.partition(".")
+        if not dot or not instance or not var:
+            problems.append(f"{at}: {key!r} must be instance.variable, e.g. plant.rotor_health_1")
+            del out[key]
+        elif isinstance(value, (dict, list)):
+            problems.append(f"{at}: {key} must be a number, boolean or string")
+            del out[key]
+    return out
+
+
+def parse_option(items: list[str]) -> tuple[list[Event], list[str]]:
+    """``--event TIME[+RAMP]:NAME=VALUE[,NAME=VALUE...]`` options: (events, problems)."""
+    events, problems = [], []
+    for item in items:
+        at = f"--event {item!r}"
+        when, colon, sets = item.partition(":")
+        t_text, plus, ramp_text = when.partition("+")
+        try:
+            t = float(t_text)
+            ramp = float(ramp_text) if plus else 0.0
+        except ValueError:
+            t = ramp = math.nan
+        if not colon or not (math.isfinite(t) and t >= 0) or not (math.isfinite(ramp) and ramp >= 0):
+            problems.append(f"{at} must be TIME[+RAMP]:NAME=VALUE[,NAME=VALUE...], e.g. 30:plant.rotor_health_1=0.6")
+            continue
+        values = {}
+        for part in sets.split(","):
+            name, eq, value = part.partition("=")
+            if not eq or "." not in name.strip():
+                problems.append(f"{at}: {part!r} must be instance.variable=value")
+                continue
+            values[name.strip()] = value.strip()
+        if values:
+            events.append(Event(t, values, ramp, at))
+    return events, problems
+
+
+def override(events: tuple[Event, ...], fields: dict[str, object]) -> tuple[tuple[Event, ...], list[str]]:
+    """Events with fields replaced, as sweeps and ``--set`` name them: ``events.N.time``,
+    ``events.N.ramp``, ``events.N.set.instance.variable`` (``fields`` without the ``events.``)."""
+    out, problems = list(events), []
+    for key, value in fields.items():
+        index, _, field_name = key.partition(".")
+        if not index.isdigit() or int(index) >= len(out):
+            problems.append(
+                f"events.{key}: the scenario has {len(out)} event(s); name one as events.N.time, "
+                "events.N.ramp or events.N.set.instance.variable with N from 0"
+            )
+            continue
+        e = out[int(index)]
+        if field_name in ("time", "ramp"):
+            try:
+                number = float(value)
+            except (TypeError, ValueError):
+                number = math.nan
+            if not (math.isfinite(number) and number >= 0):
+                problems.append(f"events.{key} = {value!r} must be a number of seconds >= 0")
+                continue
+            out[int(index)] = Event(number if field_name == "time" else e.time, e.values,
+                                    number if field_name == "ramp" else e.ramp, e.where)
+        elif field_name.startswith("set.") and "." in field_name[4:]:
+            out[int(index)] = Event(e.time, {**e.values, field_name[4:]: value}, e.ramp, e.where)
+        else:
+            problems.append(f"events.{key}: an event's fields are time, ramp and set.instance.variable")
+    return tuple(out), problems
+
+
+def check_events(events: list[Event], ex: Execution) -> list[str]:
+    """Every problem of ``events`` against the loaded system (module docstring's rules)."""
+    problems = []
+    driven = {(k.end_element, k.end_connector) for k in ex.system.connections}
+    by_name = {s.name: s for s in ex.slots}
+    stop = ex.stop_time
+    for e in events:
+        if e.time >= stop:
+            problems.append(f"{e.where}: time = {e.time:g} s is not before the stop time {stop:g} s (it would never act)")
+        for key, value in e.values.items():
+            instance, _, name = key.partition(".")
+            slot = by_name.get(instance)
+            if slot is None:
+                problems.append(f"{e.where}: no instance {instance!r} (instances: {', '.join(by_name)})")
+                continue
+            var = slot.instance.variables.get(name)
+            if var is None:
+                problems.append(f"{e.where}: instance {instance!r} has no variable {name!r}")
+                continue
+            tunable = var.causality == "parameter" and var.variability == "tunable"
+            if not (tunable or var.causality == "input"):
+                problems.append(
+                    f"{e.where}: {key} is a {var.variability} {var.causality}: an event may set a tunable "
+                    "parameter or an input that no connection drives"
+                )
+                continue
+            if var.causality == "input" and (instance, name) in driven:
+                problems.append(f"{e.where}: {key} is driven by a connection; an event may set only an undriven input")
+                continue
+            try:
+                coerce(value, var.type)
+            except ValueError as err:
+                problems.append(f"{e.where}: {key} = {value!r}: {err} ({var.type} variable)")
+                continue
+            if e.ramp > 0 and var.type != "Real":
+                problems.append(f"{e.where}: ramp applies to Real variables only; {key} is {var.type}")
+    return problems
+
+
+@dataclass
+class _Ramp:
+    instance: str
+    name: str
+    v0: float
+    v1: float
+    t0_ns: int
+    t1_ns: int
+    event: Event
+    key: str
+
+
+@dataclass
+class EventManipulator(Manipulator):
+    """Applies events at their ticks (module docstring); ``listeners`` get each :class:`Applied`."""
+
+    events: list[Event]
+    listeners: list[Callable[[Applied], None]] = field(default_factory=list)
+    applied: list[Applied] = field(default_factory=list)
+
+    def __post_init__(self):
+        self._queue = sorted(enumerate(self.events), key=lambda p: (p[1].time, p[0]))
+        self._next = 0
+        self._ramps: list[_Ramp] = []
+        self._next_ns = round(self._queue[0][1].time * NS) if self._queue else None
+
+    def before_tick(self, ex: Execution, n: int, t_ns: int) -> None:
+        if self._ramps:
+            self._advance_ramps(ex, t_ns)
+        while self._next_ns is not None and t_ns - ex.start_ns >= self._next_ns:
+            event = self._queue[self._next][1]
+            self._next += 1
+            self._next_ns = round(self._queue[self._next][1].time * NS) if self._next < len(self._queue) else None
+            self._apply(ex, event, t_ns)
+
+    def _apply(self, ex: Execution, event: Event, t_ns: int) -> None:
+        t = (t_ns - ex.start_ns) / NS
+        for key, value in event.values.items():
+            instance, _, name = key.partition(".")
+            var = ex.slot(instance).instance.variables[name]
+            target = coerce(value, var.type)
+            if event.ramp > 0:
+                v0 = float(ex.slot(instance).instance.get_values([name])[name])
+                ramp = _Ramp(instance, name, v0, float(target), t_ns, t_ns + round(event.ramp * NS), event, key)
+                self._ramps = [r for r in self._ramps if r.key != key] + [ramp]
+                self._tell(Applied(t, event.time, key, v0, event.ramp))
+            else:
+                self._ramps = [r for r in self._ramps if r.key != key]  # a later set ends a ramp
+                ex.set_input(instance, name, target)
+                self._tell(Applied(t, event.time, key, target))
+
+    def _advance_ramps(self, ex: Execution, t_ns: int) -> None:
+        done = []
+        for r in self._ramps:
+            if t_ns >= r.t1_ns:
+                ex.set_input(r.instance, r.name, r.v1)
+                done.append(r)
+                self._tell(Applied((t_ns - ex.start_ns) / NS, r.event.time + r.event.ramp, r.key, r.v1))
+            else:
+                ex.set_input(r.instance, r.name, r.v0 + (r.v1 - r.v0) * (t_ns - r.t0_ns) / (r.t1_ns - r.t0_ns))
+        if done:
+            self._ramps = [r for r in self._ramps if r not in done]
+
+    def _tell(self, a: Applied) -> None:
+        self.applied.append(a)
+        for listener in self.listeners:
+            listener(a)
