@@ -13,6 +13,9 @@ Figures (Section 4 of the paper, "Numerical simulation"):
 - ``fig6_inputs.png``: the control inputs: thrust F (``/posture/outputs``), torques tau_phi,
   tau_theta, tau_psi and rotor speeds w1..w4 (``/attitude/outputs``).
 
+Scenario events (``/events``, cosim.events) are marked in the figures over time as dotted
+vertical lines at the times they took effect, named on the top axes.
+
 A figure is drawn only when every topic and field it plots is in the log with at least one
 message; otherwise it is skipped. Drawing uses matplotlib's object API with the Agg canvas
 (:class:`matplotlib.figure.Figure` and ``FigureCanvasAgg``), never ``pyplot``, so it leaves the
@@ -191,6 +194,7 @@ def plot_log(path: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, p
     """
     needed = list(dict.fromkeys(topic for _, _, needs in FIGURES for topic in needs))
     logs = read_topics(path, needed)
+    events = _events(path)
     out = Path(out_dir)
     written: list[Path] = []
     for name, draw, needs in FIGURES:
@@ -199,9 +203,37 @@ def plot_log(path: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, p
         out.mkdir(parents=True, exist_ok=True)
         target = out / f"{prefix or ''}{name}"
         fig = draw(logs)
+        if events and name != "fig3_path.png":
+            _mark_events(fig, events)
         fig.savefig(target, dpi=_DPI, format="png")
         written.append(target)
     return written
+
+
+def _events(path) -> list[tuple[float, str]]:
+    """(time [s], "variable = value") of each applied event in the log's /events channel."""
+    from mcap.reader import make_reader
+
+    import json
+
+    out = []
+    try:
+        with open(path, "rb") as f:
+            for _, _, m in make_reader(f).iter_messages(topics=["/events"]):
+                e = json.loads(m.data)
+                out.append((float(e["time"]), f"{e['variable'].split('.', 1)[-1]} = {e['value_text']}"))
+    except Exception:  # an unfinished log: the figures are still drawn, without the marks
+        return out
+    return out
+
+
+def _mark_events(fig: Figure, events: list[tuple[float, str]]) -> None:
+    for i, ax in enumerate(fig.axes):
+        for t, label in events:
+            ax.axvline(t, color="0.35", linestyle=":", linewidth=1.0)
+            if i == 0:
+                ax.annotate(label, (t, 1.0), xycoords=("data", "axes fraction"), fontsize=7, rotation=90,
+                            va="top", ha="right", color="0.35")
 
 
 def _available(logs: _Logs, needs: dict[str, Sequence[str]]) -> bool:

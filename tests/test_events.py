@@ -236,3 +236,19 @@ def test_a_sweep_varies_the_failure_time(fmu_dir, tmp_path):
     assert [s["events"][0]["time"] for s in summaries] == [1.0, 3.0]
     # carrying the payload longer costs more energy
     assert summaries[1]["metrics"]["energy_J"] > summaries[0]["metrics"]["energy_J"]
+
+
+def test_the_figures_mark_the_events(fmu_dir, tmp_path):
+    from matplotlib.figure import Figure
+
+    from cosim.plot import _events, _mark_events
+
+    log = tmp_path / "marked.mcap"
+    scenario = with_overrides(load_scenario("paper"), stop_time=0.05, events=["0.02:plant.payload_mass=0.05"])
+    run_scenario(scenario, log=log, fmu_dir=fmu_dir)
+    assert _events(log) == [(0.02, "payload_mass = 0.05")]
+    fig = Figure()
+    axes = fig.subplots(2, 1)
+    _mark_events(fig, _events(log))
+    for ax in axes:
+        assert [tuple(line.get_xdata()) for line in ax.get_lines()] == [(0.02, 0.02)]
