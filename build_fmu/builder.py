@@ -200,9 +200,7 @@ def _place_library(model: str, path: Path, kind: str, library: Path | None) -> N
         log.warning("%s.fmu loads only in Python hosts: %s", model, patched.skipped_reason)
 
 
-def build_slave(
-    script: str | Path, dest: str | Path, project_files=(), *, bridge_kind: str = "auto"
-) -> Path:
+def build_slave(script: str | Path, dest: str | Path, project_files=(), *, bridge_kind: str = "auto") -> Path:
     """Build any pythonfmu slave script into an FMU in ``dest`` with the FMI library ``bridge_kind``
     chooses (:func:`choose_bridge`); for test and benchmark FMUs, and users' own slaves."""
     kind = choose_bridge(bridge_kind)

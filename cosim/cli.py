@@ -129,6 +129,15 @@ def cmd_run(args) -> int:
         scenario = with_overrides(
             load_scenario(args.scenario), sets=args.set, stop_time=args.stop_time, events=args.event
         )
+        if args.scenario_events:
+            from dataclasses import replace
+
+            from .events import load_libcosim
+
+            extra, problems = load_libcosim(args.scenario_events)
+            if problems:
+                raise ScenarioError(args.scenario_events, problems)
+            scenario = replace(scenario, events=tuple(scenario.events) + tuple(extra))
     except ScenarioError as e:
         _scenario_problems(e)
         return EXIT_USAGE
@@ -364,6 +373,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         help="a timed change during the run, e.g. --event 30:plant.rotor_health_1=0.6 or "
         "--event 40+2:plant.wind_speed=3 (ramp over 2 s); repeatable, after the scenario's [[events]]",
+    )
+    r.add_argument(
+        "--scenario-events",
+        metavar="FILE.json",
+        help="also apply the events of a libcosim scenario file (override, bias, reset; JSON)",
     )
     r.add_argument("--stop-time", type=float, metavar="S", help="simulated seconds")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")

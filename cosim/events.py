@@ -14,6 +14,14 @@ In a scenario file (**contract**)::
 and on the command line, repeatable: ``--event TIME[+RAMP]:NAME=VALUE[,NAME=VALUE...]``, e.g.
 ``--event "30:plant.rotor_health_1=0.6"`` or ``--event "40+2:plant.wind_speed=3"``.
 
+A libcosim scenario file (JSON, as libcosim's ``scenario_parser`` reads it: ``defaults`` with
+``model``, ``variable``, ``action``; ``events`` with ``time``, ``model``, ``variable``,
+``action``, ``value``) is read by :func:`load_libcosim` (``cosim run --scenario-events FILE``):
+its models are this system's instance names, ``override`` sets the value, ``bias`` adds the
+value to what the variable holds at that time, ``reset`` restores the value it had before the
+first event that touched it. Its ``end`` is not used (the scenario's stop time is); YAML
+scenario files are not read.
+
 Rules, checked before the run with every problem listed (:func:`check_events`): an event sets a
 tunable parameter or an input that no connection drives, with a value of the variable's type; a
 ramp sets Real variables only. Events act between communication points, at the first tick at or
@@ -40,6 +48,7 @@ class Event:
     values: dict[str, object]
     ramp: float = 0.0
     where: str = ""  # where it was given (file:line or --event '...'), for messages
+    action: str = "set"  # or, from libcosim scenario files, "bias" (add) and "reset" (restore)
 
     def __post_init__(self):
         object.__setattr__(self, "values", dict(self.values))
@@ -97,7 +106,9 @@ def parse_table(items: object, where: Callable[[int], str]) -> tuple[list[Event]
 def _flatten(table: object, at: str, problems: list[str]) -> dict[str, object]:
     """``{"plant.a" = 1}`` or TOML's dotted ``{plant = {a = 1}}`` -> ``{"plant.a": 1}``."""
     if not isinstance(table, dict) or not table:
-        problems.append(f'{at}: set must be a table of "instance.variable" = value, e.g. {{ "plant.rotor_health_1" = 0.6 }}')
+        problems.append(
+            f'{at}: set must be a table of "instance.variable" = value, e.g. {{ "plant.rotor_health_1" = 0.6 }}'
+        )
         return {}
     out = {}
     for key, value in table.items():
@@ -144,6 +155,44 @@ def parse_option(items: list[str]) -> tuple[list[Event], list[str]]:
     return events, problems
 
 
+LIBCOSIM_ACTIONS = {"override": "set", "bias": "bias", "reset": "reset"}
+
+
+def load_libcosim(path) -> tuple[list[Event], list[str]]:
+    """A libcosim scenario file (module docstring): (events, problems)."""
+    import json
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as e:
+        return [], [f"{path}: cannot read the scenario events: {e}"]
+    except json.JSONDecodeError as e:
+        return [], [f"{path}:{e.lineno}: not valid JSON ({e.msg}); libcosim scenario files are read as JSON only"]
+    if not isinstance(data, dict) or not isinstance(data.get("events"), list):
+        return [], [f'{path}: a libcosim scenario is an object with "events": [{{"time", "model", "variable", ...}}]']
+    defaults = data.get("defaults") or {}
+    events, problems = [], []
+    for i, item in enumerate(data["events"]):
+        at = f"{path}: events[{i}]"
+        found = len(problems)
+        e = {**defaults, **item} if isinstance(item, dict) else {}
+        t, model, var = e.get("time"), e.get("model"), e.get("variable")
+        action = LIBCOSIM_ACTIONS.get(e.get("action", "override"))
+        if not _number(t) or t < 0:
+            problems.append(f"{at}: time = {t!r} must be a number of seconds >= 0")
+        if not isinstance(model, str) or not isinstance(var, str):
+            problems.append(f"{at}: model and variable must name an instance and one of its variables")
+        if action is None:
+            problems.append(f"{at}: action {e.get('action')!r} must be one of {', '.join(LIBCOSIM_ACTIONS)}")
+        if action != "reset" and "value" not in e:
+            problems.append(f"{at}: an {e.get('action', 'override')} needs a value")
+        if len(problems) == found:
+            events.append(Event(float(t), {f"{model}.{var}": e.get("value")}, 0.0, at, action))
+    return events, problems
+
+
 def override(events: tuple[Event, ...], fields: dict[str, object]) -> tuple[tuple[Event, ...], list[str]]:
     """Events with fields replaced, as sweeps and ``--set`` name them: ``events.N.time``,
     ``events.N.ramp``, ``events.N.set.instance.variable`` (``fields`` without the ``events.``)."""
@@ -165,8 +214,12 @@ def override(events: tuple[Event, ...], fields: dict[str, object]) -> tuple[tupl
             if not (math.isfinite(number) and number >= 0):
                 problems.append(f"events.{key} = {value!r} must be a number of seconds >= 0")
                 continue
-            out[int(index)] = Event(number if field_name == "time" else e.time, e.values,
-                                    number if field_name == "ramp" else e.ramp, e.where)
+            out[int(index)] = Event(
+                number if field_name == "time" else e.time,
+                e.values,
+                number if field_name == "ramp" else e.ramp,
+                e.where,
+            )
         elif field_name.startswith("set.") and "." in field_name[4:]:
             out[int(index)] = Event(e.time, {**e.values, field_name[4:]: value}, e.ramp, e.where)
         else:
@@ -182,7 +235,9 @@ def check_events(events: list[Event], ex: Execution) -> list[str]:
     stop = ex.stop_time
     for e in events:
         if e.time >= stop:
-            problems.append(f"{e.where}: time = {e.time:g} s is not before the stop time {stop:g} s (it would never act)")
+            problems.append(
+                f"{e.where}: time = {e.time:g} s is not before the stop time {stop:g} s (it would never act)"
+            )
         for key, value in e.values.items():
             instance, _, name = key.partition(".")
             slot = by_name.get(instance)
@@ -203,8 +258,12 @@ def check_events(events: list[Event], ex: Execution) -> list[str]:
             if var.causality == "input" and (instance, name) in driven:
                 problems.append(f"{e.where}: {key} is driven by a connection; an event may set only an undriven input")
                 continue
+            if e.action == "bias" and var.type not in ("Real", "Integer"):
+                problems.append(f"{e.where}: a bias adds to a number; {key} is {var.type}")
+                continue
             try:
-                coerce(value, var.type)
+                if e.action != "reset":
+                    coerce(value, var.type)
             except ValueError as err:
                 problems.append(f"{e.where}: {key} = {value!r}: {err} ({var.type} variable)")
                 continue
@@ -237,6 +296,7 @@ class EventManipulator(Manipulator):
         self._queue = sorted(enumerate(self.events), key=lambda p: (p[1].time, p[0]))
         self._next = 0
         self._ramps: list[_Ramp] = []
+        self._original: dict[str, object] = {}  # each variable's value before its first event
         self._next_ns = round(self._queue[0][1].time * NS) if self._queue else None
 
     def before_tick(self, ex: Execution, n: int, t_ns: int) -> None:
@@ -252,8 +312,16 @@ class EventManipulator(Manipulator):
         t = (t_ns - ex.start_ns) / NS
         for key, value in event.values.items():
             instance, _, name = key.partition(".")
-            var = ex.slot(instance).instance.variables[name]
-            target = coerce(value, var.type)
+            inst = ex.slot(instance).instance
+            var = inst.variables[name]
+            if key not in self._original:
+                self._original[key] = inst.get_values([name])[name]
+            if event.action == "reset":
+                target = self._original[key]
+            elif event.action == "bias":
+                target = inst.get_values([name])[name] + coerce(value, var.type)
+            else:
+                target = coerce(value, var.type)
             if event.ramp > 0:
                 v0 = float(ex.slot(instance).instance.get_values([name])[name])
                 ramp = _Ramp(instance, name, v0, float(target), t_ns, t_ns + round(event.ramp * NS), event, key)

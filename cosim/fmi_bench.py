@@ -103,7 +103,9 @@ def fmi_call_costs(fmu_dir: str | Path) -> dict:
                 t += h
             clock[0] = t
 
-        def null3(n, f=real_status, c=a, s=ctypes.byref(status)):
+        status_ref = ctypes.byref(status)
+
+        def null3(n, f=real_status, c=a, s=status_ref):
             for _ in range(n):
                 f(c, 2, s)
 

@@ -212,9 +212,9 @@ def plot_log(path: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, p
 
 def _events(path) -> list[tuple[float, str]]:
     """(time [s], "variable = value") of each applied event in the log's /events channel."""
-    from mcap.reader import make_reader
-
     import json
+
+    from mcap.reader import make_reader
 
     out = []
     try:
@@ -232,8 +232,16 @@ def _mark_events(fig: Figure, events: list[tuple[float, str]]) -> None:
         for t, label in events:
             ax.axvline(t, color="0.35", linestyle=":", linewidth=1.0)
             if i == 0:
-                ax.annotate(label, (t, 1.0), xycoords=("data", "axes fraction"), fontsize=7, rotation=90,
-                            va="top", ha="right", color="0.35")
+                ax.annotate(
+                    label,
+                    (t, 1.0),
+                    xycoords=("data", "axes fraction"),
+                    fontsize=7,
+                    rotation=90,
+                    va="top",
+                    ha="right",
+                    color="0.35",
+                )
 
 
 def _available(logs: _Logs, needs: dict[str, Sequence[str]]) -> bool:

@@ -1631,9 +1631,8 @@ def _benchmark_main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":  # pragma: no cover
     # the importable module, not __main__: tasks must pickle by reference to cosim.sweep
-    from cosim.sweep import _benchmark_main as _main
-
     from cosim.fmi import FmuLibrary
+    from cosim.sweep import _benchmark_main as _main
 
     code = _main()
     sys.stdout.flush()

@@ -342,7 +342,9 @@ class QuadcopterPlant(Fmi2Slave):
         for name in TUNABLE_FIDELITY:
             v = getattr(self, name)
             if not math.isfinite(v) or (name == "wind_speed" and v < 0.0):
-                problems.append(f"{name} = {v!r} {FIDELITY[name][1]} must be finite" + (" and >= 0" if name == "wind_speed" else ""))
+                problems.append(
+                    f"{name} = {v!r} {FIDELITY[name][1]} must be finite" + (" and >= 0" if name == "wind_speed" else "")
+                )
         if problems:
             self.fail(problems)
         first = self._tuned is None

@@ -150,7 +150,12 @@ def test_scenario_file_events_name_their_lines(tmp_path):
         "line 8: events[1]: time = -1.0 must be a number of seconds >= 0",
         "line 8: events[1]: ramp = 'slow' must be a number of seconds >= 0",
     ]
-    path.write_text(path.read_text().replace("time = -1.0", "time = 2.0").replace('ramp = "slow"\n', "").replace('colour = "red"\n', ""))
+    path.write_text(
+        path.read_text()
+        .replace("time = -1.0", "time = 2.0")
+        .replace('ramp = "slow"\n', "")
+        .replace('colour = "red"\n', "")
+    )
     s = load_scenario(path)
     assert [(e.time, e.values, e.ramp) for e in s.events] == [
         (1.0, {"plant.rotor_health_1": 0.5}, 0.0),
@@ -191,7 +196,9 @@ def test_a_payload_the_controllers_do_not_know_sags_the_vehicle_by_the_closed_fo
     the offset is e = -g (1 - r) / (r k1_z). The built-in paper-payload-drop carries 0.1 kg to 30 s,
     when the reference has been at z = 1 m for a while: e = -2.963 m; after the drop it recovers."""
     collector = SampleCollector(["plant", "trajectory"])
-    result = run_scenario(load_scenario("paper-payload-drop"), record=False, fmu_dir=fmu_dir, extra_observers=[collector])
+    result = run_scenario(
+        load_scenario("paper-payload-drop"), record=False, fmu_dir=fmu_dir, extra_observers=[collector]
+    )
     z, zd = _by_centisecond(collector, "plant", "z"), _by_centisecond(collector, "trajectory", "z_d")
     m, p, g, k1 = 0.468, 0.1, 9.81, 0.70710678118654757  # f450; k1_z for mu_z = 2 (gains 1e-6 of the paper)
     r = m / (m + p)
@@ -205,7 +212,9 @@ def test_the_motor_fault_scenario_rolls_the_vehicle_over(fmu_dir):
     """Rotor 1 at 60 %: a roll torque deficit l k 0.4 w1^2 (about 0.1 N m at hover) that the attitude
     loop's PD law answers with a steady error of about tau / (J k2_phi) = 3 rad: it rolls over."""
     collector = SampleCollector(["plant"])
-    result = run_scenario(load_scenario("paper-motor-fault"), record=False, fmu_dir=fmu_dir, extra_observers=[collector])
+    result = run_scenario(
+        load_scenario("paper-motor-fault"), record=False, fmu_dir=fmu_dir, extra_observers=[collector]
+    )
     t, phi = collector.series("plant", "phi")
     before = [abs(v) for a, v in zip(t, phi) if a <= 30.0]
     after = [abs(v) for a, v in zip(t, phi) if 30.0 < a <= 31.0]
@@ -252,3 +261,51 @@ def test_the_figures_mark_the_events(fmu_dir, tmp_path):
     _mark_events(fig, _events(log))
     for ax in axes:
         assert [tuple(line.get_xdata()) for line in ax.get_lines()] == [(0.02, 0.02)]
+
+
+def test_a_libcosim_scenario_file_is_read_with_override_bias_and_reset(fmu_dir, tmp_path):
+    from cosim.events import load_libcosim
+
+    path = tmp_path / "scenario.json"
+    path.write_text(
+        json.dumps(
+            {
+                "description": "libcosim's format",
+                "defaults": {"model": "plant", "action": "override"},
+                "events": [
+                    {"time": 0.01, "variable": "payload_mass", "value": 0.05},
+                    {"time": 0.02, "variable": "payload_mass", "action": "bias", "value": 0.02},
+                    {"time": 0.03, "variable": "payload_mass", "action": "reset"},
+                    {"time": 0.015, "variable": "sensor_freeze", "value": True},
+                ],
+                "end": 1.0,
+            }
+        )
+    )
+    events, problems = load_libcosim(path)
+    assert problems == []
+    scenario = dataclasses.replace(with_overrides(load_scenario("paper"), stop_time=0.05), events=tuple(events))
+    summary = run_scenario(scenario, record=False, fmu_dir=fmu_dir).summary
+    assert [(e["time"], e["variable"], e["value"]) for e in summary["events"]] == [
+        (0.01, "plant.payload_mass", 0.05),
+        (0.015, "plant.sensor_freeze", True),
+        (0.02, "plant.payload_mass", pytest.approx(0.07)),
+        (0.03, "plant.payload_mass", 0.0),
+    ]
+    path.write_text(
+        json.dumps(
+            {
+                "events": [
+                    {"time": -1, "model": "plant"},
+                    {"time": 1, "model": "plant", "variable": "m", "action": "scale", "value": 2},
+                ]
+            }
+        )
+    )
+    _, problems = load_libcosim(path)
+    assert [p.split(": ", 1)[1] for p in problems] == [
+        "events[0]: time = -1 must be a number of seconds >= 0",
+        "events[0]: model and variable must name an instance and one of its variables",
+        "events[0]: an override needs a value",
+        "events[1]: action 'scale' must be one of override, bias, reset",
+    ]

@@ -42,6 +42,7 @@ REPO = Path(__file__).resolve().parent.parent
 C_HOST_SOURCE = REPO / "tests" / "c_host" / "fmi2_host.c"
 TOLERANCE_M = 1e-3  # the issue's bound: 1 mm over 60 s
 
+
 def _run_helper(code: str, *args: str, timeout: float = 300) -> dict:
     """Run ``code`` in a fresh Python; return the JSON object it printed on its last line."""
     proc = subprocess.run(

@@ -302,10 +302,17 @@ class QuadSlave(Fmi2Slave):
         self._flags = array("i", [0, 1])
         self._pull_plan = [
             (buf, _pull_plan(pairs, cast))
-            for buf, pairs, cast in ((self._reals, real_in, float), (self._ints, int_in, int), (self._ints, bool_in, bool))
+            for buf, pairs, cast in (
+                (self._reals, real_in, float),
+                (self._ints, int_in, int),
+                (self._ints, bool_in, bool),
+            )
         ]
         self._push_plans = (
-            (_push_runs([(vr, n) for vr, n, out in real_out if out]), _push_runs([(vr, n) for vr, n, out in int_out if out])),
+            (
+                _push_runs([(vr, n) for vr, n, out in real_out if out]),
+                _push_runs([(vr, n) for vr, n, out in int_out if out]),
+            ),
             (_push_runs([(vr, n) for vr, n, _ in real_out]), _push_runs([(vr, n) for vr, n, _ in int_out])),
         )
         self._push_all = True
