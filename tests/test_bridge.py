@@ -326,6 +326,29 @@ def test_a_plain_pythonfmu_slave_survives_many_instantiations_and_unloads(plain_
     assert growth < 5, f"{growth:.1f} Python objects kept per instantiation"
 
 
+def test_instances_are_freed_in_any_order_and_in_any_state(fmu_dir):
+    """pythonfmu's binary crashed when an instance was freed before setup or after Fatal; here an
+    instance freed right after fmi2Instantiate, one freed in the error state, and one freed
+    while another of the same library keeps stepping."""
+    fresh = Raw(fmu_dir / "QuadcopterPlant.fmu", name="fresh")
+    fresh.free()
+    broken = Raw(fmu_dir / "QuadcopterPlant.fmu", name="broken")
+    assert broken.init(m=-1.0) == ERROR
+    first = Raw(fmu_dir / "QuadcopterPlant.fmu", name="first")
+    second = Raw(fmu_dir / "QuadcopterPlant.fmu", name="second")
+    assert first.init(z0=1.0) == OK and second.init(z0=2.0) == OK
+    broken.free()
+    assert first.step(0.0, 0.001) == OK
+    first.free()
+    for n in range(10):
+        assert second.step(n * 0.001, 0.001) == OK
+    status, (z,) = second.get("Real", "z")
+    assert status == OK and z == pytest.approx(2.0, abs=1e-9)  # the start inputs hover it at 2 m
+    assert second("Terminate") == OK
+    second.free()
+    gc.collect()
+
+
 # -- hosts that are not Python: the C host of tests/c_host ---------------------------------------
 
 
