@@ -30,6 +30,14 @@ def paper_run(fmu_dir, tmp_path_factory):
     return result.summary, log, collector
 
 
+@pytest.fixture(scope="session")
+def independent_loop():
+    """The independent continuous-time loop (tests/independent.py), 60 s: t -> (13, n) array."""
+    from .independent import closed_loop
+
+    return closed_loop(60.0)
+
+
 # A process that loaded a pythonfmu binary can abort at interpreter exit (PITFALLS, pythonfmu 9):
 # the binary's finalizer runs after Python's own. The test session's verdict must not depend on
 # that, so once the summary is printed the session leaves with its real exit status.

@@ -125,12 +125,15 @@ def test_summary_gains_are_exact(paper_run):
 
 def test_summary_metrics_of_the_paper_run(paper_run):
     m = paper_run[0]["metrics"]
-    assert m["final_position_error_m"] < 1e-3
-    assert 5e-3 < m["position_error_at_20s_m"] < 2e-2
-    assert m["max_tilt_rad"] < 0.04 and m["max_abs_phi_rad"] < 0.03 and m["max_abs_theta_rad"] < 0.03
+    # python -m tests.measure ("gauss-seidel"): 3.29e-4 m, 8.98e-3 m, tilt 0.03256, phi 0.02522, theta 0.02227
+    assert m["final_position_error_m"] < 4.3e-4
+    assert 7e-3 < m["position_error_at_20s_m"] < 1.2e-2
+    assert m["max_tilt_rad"] < 0.0424 and m["max_abs_phi_rad"] < 0.0328 and m["max_abs_theta_rad"] < 0.029
     assert m["saturated_steps"] == 0
-    # energy: 60 s near hover of the f450, 4 b w^3 = 109 W
-    assert 6400 < m["energy_J"] < 6700
+    # energy: README 6542 J, 109 W; the continuous loop's 6542.0097 J differs by 1.03e-3 J
+    # (tests/test_reference.py bounds the difference); here the README's rounded numbers
+    assert round(m["energy_J"]) == 6542
+    assert round(m["mean_power_W"]) == 109
     assert paper_run[0]["stop_time"] == 60.0
 
 
