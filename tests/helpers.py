@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import importlib
+import os
+
 import numpy as np
+import pytest
 
 from cosim.master import Observer
 
@@ -44,3 +48,27 @@ class SampleCollector(Observer):
             if rec[0] == instance:
                 return len(rec[1])
         raise KeyError(instance)
+
+
+def in_ci() -> bool:
+    """True when the tests run in CI (``CI=true``, as .ci/run is run)."""
+    return os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
+
+
+def unavailable(reason: str) -> None:
+    """Skip the test for a missing dependency, tool or platform feature; under CI, fail instead.
+
+    CI installs everything the tests need (.ci/run): there a missing dependency is a broken
+    install, and a skip would let the feature go unverified.
+    """
+    if in_ci():
+        pytest.fail(f"CI=true: {reason}", pytrace=False)
+    pytest.skip(reason)
+
+
+def require(module: str, reason: str | None = None):
+    """Import ``module``; if it is missing, :func:`unavailable` (skip, or fail under CI)."""
+    try:
+        return importlib.import_module(module)
+    except ImportError as e:
+        unavailable(reason or f"{module} is not installed ({e}): pip install -e '.[test]'")

@@ -12,6 +12,8 @@ import pytest
 
 from cosim import foxglove as fx
 
+from .helpers import require
+
 LAYOUT_PATH = Path(__file__).resolve().parents[1] / "cosim" / "layouts" / "quadcopter.json"
 
 #: Topics the recorder writes (the logging contract).
@@ -173,7 +175,7 @@ def _messages():
 
 @pytest.mark.parametrize("name,msg", _messages())
 def test_messages_validate(name, msg):
-    jsonschema = pytest.importorskip("jsonschema")
+    jsonschema = require("jsonschema")
     jsonschema.validate(msg, fx.SCHEMAS[name], cls=jsonschema.Draft7Validator)
     # Every required field present everywhere (Draft 7 checks it), and the JSON round-trips.
     assert json.loads(fx.dumps(msg)) == msg

@@ -39,6 +39,8 @@ import pytest
 from build_fmu import native, quadcopter
 from build_fmu.builder import SLAVES, validate
 
+from .helpers import unavailable
+
 REPO = Path(__file__).resolve().parent.parent
 C_HOST_SOURCE = REPO / "tests" / "c_host" / "fmi2_host.c"
 TOLERANCE_M = 1e-3  # the bound: 1 mm over 60 s
@@ -217,10 +219,10 @@ def c_host(tmp_path_factory):
         pytest.skip(f"the C host uses dlopen and the Linux binaries; this is {sys.platform}")
     reason = native.unsupported_reason()
     if reason is not None:
-        pytest.skip(f"the FMU binaries were not patched: {reason}")
+        unavailable(f"the FMU binaries were not patched: {reason}")
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
-        pytest.skip("no C compiler (cc or gcc) on this machine")
+        unavailable("no C compiler (cc or gcc) on this machine")
     exe = tmp_path_factory.mktemp("c_host") / "fmi2_host"
     proc = subprocess.run(
         [
@@ -276,7 +278,7 @@ def _series(stdout: str) -> np.ndarray:
 def test_patched_binaries_name_the_builds_libpython(fmu_dir):
     reason = native.unsupported_reason()
     if reason is not None:
-        pytest.skip(reason)
+        unavailable(reason)
     soname = native.find_libpython().soname
     for model in SLAVES:
         needed = native.fmu_libpython(fmu_dir / f"{model}.fmu")
@@ -303,7 +305,7 @@ def test_a_static_python_leaves_the_fmus_unpatched_and_says_why(fmu_dir, tmp_pat
 
 def test_patching_twice_changes_nothing(fmu_dir, tmp_path):
     if native.unsupported_reason() is not None:
-        pytest.skip(native.unsupported_reason())
+        unavailable(native.unsupported_reason())
     fmu = tmp_path / "QuadcopterPlant.fmu"
     shutil.copy(fmu_dir / "QuadcopterPlant.fmu", fmu)
     result = native.patch_fmu(fmu)

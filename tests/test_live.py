@@ -24,8 +24,10 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("foxglove", reason="the live view needs foxglove-sdk")
-ws_client = pytest.importorskip("websockets.sync.client", reason="the tests' WebSocket client needs websockets")
+from .helpers import require  # noqa: E402
+
+require("foxglove", "the live view needs foxglove-sdk: pip install -e '.[test]'")
+ws_client = require("websockets.sync.client", "the tests' WebSocket client needs websockets: pip install -e '.[test]'")
 
 from websockets.exceptions import ConnectionClosed, InvalidHandshake  # noqa: E402
 

@@ -8,6 +8,8 @@ from collections import defaultdict
 import pytest
 from mcap.reader import make_reader
 
+from .helpers import require
+
 pytestmark = pytest.mark.slow
 
 EXACT = {
@@ -87,7 +89,7 @@ def test_log_time_is_simulation_time(log_contents):
 
 
 def test_every_message_parses_and_matches_its_schema(log_contents):
-    jsonschema = pytest.importorskip("jsonschema")
+    jsonschema = require("jsonschema")
     _, _, samples, schemas, _ = log_contents
     for topic, messages in samples.items():
         name, schema = schemas[topic]

@@ -255,3 +255,18 @@ def test_exit_code_is_the_truth_across_many_runs(tmp_path, fmu_dir):
         for _ in range(4)
     ]
     assert codes == [0] * 4 + [1] * 4
+
+
+def test_a_missing_dependency_fails_under_ci_and_skips_elsewhere(monkeypatch):
+    """CI installs everything (.ci/run): there a missing module must not turn into a skip."""
+    from .helpers import require, unavailable
+
+    monkeypatch.setenv("CI", "true")
+    with pytest.raises(pytest.fail.Exception, match="CI=true"):
+        require("no_such_module_for_the_tests")
+    with pytest.raises(pytest.fail.Exception):
+        unavailable("no C compiler")
+    monkeypatch.delenv("CI")
+    with pytest.raises(pytest.skip.Exception):
+        require("no_such_module_for_the_tests")
+    assert require("json").dumps([1]) == "[1]"

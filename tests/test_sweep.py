@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("distributed")
+from .helpers import require  # noqa: E402
+
+require("distributed", "sweeps need dask[distributed]: pip install -e '.[test]'")
 
 from cosim.sweep import (  # noqa: E402
     RESULTS_FILE,
