@@ -2,7 +2,30 @@
 
 from __future__ import annotations
 
+import os
+import sys
+from pathlib import Path
+
 import pytest
+
+
+def _map_mutated_model_package() -> None:
+    """Under mutmut (cwd ``mutants/``) import ``quadmodel`` from the mutated copy ``fmu_src/quadmodel``.
+
+    mutmut names mutants by file path (``fmu_src.quadmodel.dynamics``) and puts ``mutants/`` on
+    ``sys.path``; the project imports the package as ``quadmodel`` (setuptools' package-dir).
+    """
+    here = Path.cwd()
+    if here.name != "mutants" or not (here / "fmu_src" / "quadmodel").is_dir() or "quadmodel" in sys.modules:
+        return
+    import importlib
+
+    for name in ("", ".params", ".dynamics", ".gains", ".posture", ".attitude", ".trajectory", ".environment"):
+        sys.modules["quadmodel" + name] = importlib.import_module("fmu_src.quadmodel" + name)
+
+
+if os.environ.get("MUTANT_UNDER_TEST") is not None or Path.cwd().name == "mutants":
+    _map_mutated_model_package()
 
 
 @pytest.fixture(scope="session")
