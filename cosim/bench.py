@@ -11,6 +11,14 @@ which is the least disturbed by other load on a shared machine):
 4. the floor: the same master and the same FMI call pattern with FMUs that have the same
    variables but whose steps and evaluations do nothing: the cost of the machinery alone.
 
+Equal scopes: every run times the stepping loop only. Loading, instantiating and initializing
+the FMUs (runs 1, 2, 4) and computing the gains (run 3) happen before the clock starts; no run
+has an observer except run 1's MCAP recorder, which is what run 1 measures; the final error is
+read after the clock stops. A first round of all four runs is discarded (imports, unpacking, the
+first load of each binary), then ``repeat`` timed rounds follow. ``work`` reports, per run, how
+many steps each instance made (the direct run counts its own law evaluations), so that equal
+work is checked, not assumed.
+
 Ratios: FMI overhead 2 / 3, logging overhead 1 / 2, floor 2 / 4. Peak memory is the process's
 peak resident set size; MCAP bytes per simulated second come from run 1's file. Wall times are
 reported, never asserted: these machines are shared.
@@ -25,7 +33,6 @@ import tempfile
 import time
 from pathlib import Path
 
-from .run import run_scenario
 from .scenario import load_scenario, with_overrides
 
 NULL_SUFFIX = "_null"
@@ -35,7 +42,8 @@ def direct_loop(stop_time: float) -> dict:
     """Run 3: the paper's closed loop from the model package, in process, at the default rates.
 
     Same laws, same rates, same hold and ordering as the Gauss-Seidel co-simulation, so the
-    final position error matches the co-simulation's (checked by the tests).
+    final position error matches the co-simulation's (checked by the tests). Only the loop is
+    timed; it counts its own law evaluations and plant steps (``work``).
     """
     from quadmodel import attitude, dynamics, gains, posture, trajectory
     from quadmodel.params import get_preset
@@ -50,23 +58,32 @@ def direct_loop(stop_time: float) -> dict:
     h = 0.001
     n_ticks = round(stop_time / h)
     out = w = None
-    energy = 0.0
+    n_outer = n_inner = 0
     t0 = time.perf_counter()
     for n in range(n_ticks):
-        t = n * h
         if n % 10 == 0:
-            out = posture.posture_law(*s[0:6], s[6], s[7], s[9], s[10], tr.evaluate(t), gt, af.m, af.g)
+            out = posture.posture_law(*s[0:6], s[6], s[7], s[9], s[10], tr.evaluate(n * h), gt, af.m, af.g)
+            n_outer += 1
         if n % 2 == 0:
             w = attitude.attitude_law(
                 *s[6:12], *out[1:10], out[0], ag.k1, ag.k2, af.Jxx, af.Jyy, af.Jzz, af.l, af.k, af.b
             )
+            n_inner += 1
         F, tp, tt, ty = dynamics.mix(w[0], w[1], w[2], w[3], af.l, af.k, af.b)
         s = dynamics.rk4_step(s, F, tp, tt, ty, af, h)
-        energy += dynamics.shaft_power(w[0], w[1], w[2], w[3], af.b) * h
     wall = time.perf_counter() - t0
-    ref = tr.evaluate(n_ticks * h)
-    err = math.sqrt((s[0] - ref[0]) ** 2 + (s[1] - ref[5]) ** 2 + (s[2] - ref[10]) ** 2)
-    return {"wall_s": wall, "final_position_error_m": err, "energy_J": energy}
+    return {
+        "wall_s": wall,
+        "final_position_error_m": _final_error(s[0], s[1], s[2], n_ticks * h),
+        "work": {"trajectory": n_outer, "posture": n_outer, "attitude": n_inner, "plant": n_ticks},
+    }
+
+
+def _final_error(x: float, y: float, z: float, t: float) -> float:
+    from quadmodel import trajectory
+
+    ref = trajectory.PaperTrajectory().evaluate(t)
+    return math.sqrt((x - ref[0]) ** 2 + (y - ref[5]) ** 2 + (z - ref[10]) ** 2)
 
 
 _NULL_SCRIPT = '''"""Bench floor: {model} with the same variables, doing nothing in its steps (cosim bench)."""
@@ -111,16 +128,54 @@ def build_null_fmus(out_dir: Path, fmu_dir: Path | None = None) -> Path:
 
 
 def _cosim(stop_time: float, *, log: Path | None, fmu_dir, system: Path | None = None) -> dict:
+    """Runs 1, 2 and 4: only :meth:`Execution.run` is timed (module docstring, equal scopes)."""
+    from dataclasses import replace
+
+    from .master import Execution
+    from .run import resolve_system
+
     scenario = with_overrides(load_scenario("paper"), stop_time=stop_time)
     if system is not None:
-        from dataclasses import replace
-
         scenario = replace(scenario, system=system)
-    s = run_scenario(scenario, log=log, record=log is not None, fmu_dir=fmu_dir).summary
+    observers = []
+    recorder = None
+    if log is not None:
+        from .recorder import McapRecorder
+
+        recorder = McapRecorder(log, metadata={"scenario": scenario.name, "bench": "logged"})
+        observers.append(recorder)
+    ex = Execution(
+        resolve_system(scenario, fmu_dir),
+        stop_time=scenario.stop_time,
+        coupling=scenario.coupling,
+        step_sizes=scenario.step_sizes,
+        parameters=scenario.parameters,
+        observers=observers,
+    )
+    try:
+        ex.initialize()
+        t0 = time.perf_counter()
+        ex.run()
+        wall = time.perf_counter() - t0
+        plant = ex.slot("plant")
+        state = dict(zip(plant.output_names, plant.outputs.tolist()))
+        steps = {s.name: (ex.time_ns - ex.start_ns) // s.step_ns for s in ex.slots}
+    finally:
+        ex.close()
     return {
-        "wall_s": s["wall_s"],
-        "final_position_error_m": s["metrics"].get("final_position_error_m"),
-        "log_messages": s.get("log_messages"),
+        "wall_s": wall,
+        "final_position_error_m": _final_error(state["x"], state["y"], state["z"], ex.time_ns / 1e9),
+        "log_messages": recorder.messages if recorder is not None else None,
+        "work": steps,
+    }
+
+
+def _round(stop_time: float, *, log: Path, fmu_dir, null_system: Path) -> dict[str, dict]:
+    return {
+        "logged": _cosim(stop_time, log=log, fmu_dir=fmu_dir),
+        "no_log": _cosim(stop_time, log=None, fmu_dir=fmu_dir),
+        "direct": direct_loop(stop_time),
+        "floor": _cosim(stop_time, log=None, fmu_dir=fmu_dir, system=null_system),
     }
 
 
@@ -134,16 +189,11 @@ def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path |
         null_system = build_null_fmus(tmp / "null")
         log = tmp / "bench.mcap"
         best: dict[str, dict] = {}
-
-        def keep(name, result):
-            if name not in best or result["wall_s"] < best[name]["wall_s"]:
-                best[name] = result
-
+        _round(stop_time, log=log, fmu_dir=fmu_dir, null_system=null_system)  # warm-up, discarded
         for _ in range(max(1, repeat)):  # interleaved, so that a burst of load hits all four alike
-            keep("logged", _cosim(stop_time, log=log, fmu_dir=fmu_dir))
-            keep("no_log", _cosim(stop_time, log=None, fmu_dir=fmu_dir))
-            keep("direct", direct_loop(stop_time))
-            keep("floor", _cosim(stop_time, log=None, fmu_dir=fmu_dir, system=null_system))
+            for name, result in _round(stop_time, log=log, fmu_dir=fmu_dir, null_system=null_system).items():
+                if name not in best or result["wall_s"] < best[name]["wall_s"]:
+                    best[name] = result
         mcap_bytes = log.stat().st_size
     rtf = {k: stop_time / v["wall_s"] for k, v in best.items()}
     peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -162,13 +212,16 @@ def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path |
         "mcap_bytes_per_sim_s": mcap_bytes / stop_time,
         "log_messages_per_sim_s": best["logged"]["log_messages"] / stop_time,
         "final_position_error_m": {k: v["final_position_error_m"] for k, v in best.items() if k != "floor"},
+        "work": {k: v["work"] for k, v in best.items()},
+        "warm_up_rounds": 1,
     }
 
 
 def format_bench(r: dict) -> str:
     w = r["wall_s"]
     lines = [
-        f"paper scenario, {r['stop_time']:g} s simulated, best of {r['repeat']} (wall time, real-time factor):",
+        f"paper scenario, {r['stop_time']:g} s simulated, best of {r['repeat']} after a discarded warm-up round"
+        " (wall time of the stepping loop, real-time factor):",
         f"  1. co-simulation, full MCAP log   {w['logged']:8.3f} s   {r['real_time_factor']:7.1f} x",
         f"  2. co-simulation, no log          {w['no_log']:8.3f} s   {r['real_time_factor_no_log']:7.1f} x",
         f"  3. model package, direct calls    {w['direct']:8.3f} s   {r['real_time_factor_direct']:7.1f} x",

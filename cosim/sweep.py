@@ -1491,10 +1491,24 @@ def _bare_processes(scenarios: list[Scenario], n: int, tmp: Path) -> float:
         for p in procs:
             p.stdin.write("go\n")
             p.stdin.flush()
-        return max(float(p.stdout.readline()) for p in procs)
+        times = []
+        for p in procs:
+            line = p.stdout.readline().strip()
+            try:
+                times.append(float(line))
+            except ValueError:
+                raise RuntimeError(f"a bare benchmark process failed: {line!r}") from None
+        return max(times)
     finally:
         for p in procs:
             p.wait(timeout=60)
+
+
+def _require_all_ok(result, n_runs: int, where: str) -> None:
+    """A benchmark of a sweep with a failed run would time different work: refuse it."""
+    if result.n_ok != n_runs or result.n_failed:
+        errors = sorted({row.get("error", "") for row in read_results(result.results)[1] if row.get("status") != "ok"})
+        raise RuntimeError(f"benchmark {where}: {result.n_ok} of {n_runs} runs ok, {result.n_failed} failed: {errors}")
 
 
 def benchmark_sweep(
@@ -1510,10 +1524,12 @@ def benchmark_sweep(
 
     The runs vary ``posture.mu_x`` (``n_runs`` values from 1.5). For each worker count the
     cluster is started and its workers warmed up (``setup_s``), then the runs are timed from
-    submission to the last row written (``run_s``). The bare runs are the same scenarios run one
-    after another in this process with :func:`~cosim.run.run_scenario` after one warm-up run
-    (``bare_s``), and split over as many plain processes as the largest worker count, started
-    together (``bare_parallel_s``: what the machine gives without Dask). Each round runs every
+    submission to the last row written (``run_s``); every run must succeed (RuntimeError
+    otherwise: a failed run is less work). The bare runs are the same scenarios run with
+    :func:`~cosim.run.run_scenario` in plain processes without Dask, each process warmed up by
+    one run first and all started together: in one process (``bare_s``) and split over as many
+    processes as the largest worker count (``bare_parallel_s``: what the machine gives without
+    Dask). Both are measured the same way, so their ratio is the machine's own ceiling. Each round runs every
     configuration back to back; with ``repeats`` rounds the summary numbers are medians over the
     rounds (other processes on the machine disturb single measurements).
 
@@ -1533,8 +1549,6 @@ def benchmark_sweep(
     """
     import statistics
 
-    from .run import run_scenario
-
     mus = [1.5 + 0.5 * i for i in range(n_runs)]
     spec = spec_from_dict(
         {"name": "benchmark", "scenario": scenario, "stop_time": stop_time, "grid": {"posture.mu_x": mus}},
@@ -1545,12 +1559,12 @@ def benchmark_sweep(
     rounds = []
     system = materialize(plan.bundle)
     scenarios = [replace(run.scenario, system=system) for run in plan.runs]
-    warm = False
     with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
         for k in range(repeats):
             rnd: dict = {}
             for n in worker_counts:
                 r = run_sweep(plan, Path(tmp) / f"r{k}-w{n}", workers=n)
+                _require_all_ok(r, n_runs, f"round {k}, {n} workers")
                 task = sum(float(row["wall_s"]) for row in read_results(r.results)[1]) / n_runs
                 rnd[n] = {
                     "setup_s": r.setup_s,
@@ -1562,13 +1576,7 @@ def benchmark_sweep(
                     "scheduling_per_run_s": r.run_s * n / n_runs - task,
                 }
             rnd["bare_parallel_s"] = _bare_processes(scenarios, hi, Path(tmp))
-            if not warm:
-                run_scenario(scenarios[0], record=False)
-                warm = True
-            t0 = time.perf_counter()
-            for s in scenarios:
-                run_scenario(s, record=False)
-            rnd["bare_s"] = time.perf_counter() - t0
+            rnd["bare_s"] = _bare_processes(scenarios, 1, Path(tmp))
             rounds.append(rnd)
     med = statistics.median
     out: dict = {"n_runs": n_runs, "stop_time": stop_time, "repeats": repeats, "rounds": rounds}

@@ -19,7 +19,11 @@ KEYS = (
 )
 
 
-def test_bench_json_has_every_key(fmu_dir):
+def test_bench_json_has_every_key_and_equal_work(fmu_dir, tmp_path):
+    """Every run steps every instance as often as the others; the log holds what ``cosim run`` writes."""
+    from cosim.run import run_scenario
+    from cosim.scenario import load_scenario, with_overrides
+
     r = cosim("bench", "--stop-time", "1", "--repeat", "1", "--json", fmu_dir=fmu_dir)
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
@@ -29,8 +33,45 @@ def test_bench_json_has_every_key(fmu_dir):
     errs = d["final_position_error_m"]
     assert errs["logged"] == errs["no_log"]
     assert errs["direct"] == pytest.approx(errs["no_log"], rel=1e-9)
+    work = d["work"]
+    assert set(work) == {"logged", "no_log", "direct", "floor"}
+    for name, counts in work.items():
+        assert counts == {"trajectory": 100, "posture": 100, "attitude": 500, "plant": 1000}, name
+    assert d["warm_up_rounds"] == 1
+    # the bench's recorder writes the messages of a recorded run of the same length
+    s = run_scenario(with_overrides(load_scenario("paper"), stop_time=1.0), log=tmp_path / "p.mcap", fmu_dir=fmu_dir)
+    assert d["log_messages_per_sim_s"] == s.summary["log_messages"]
 
 
 def test_bench_rejects_a_bad_stop_time():
     r = cosim("bench", "--stop-time", "-1")
     assert r.returncode == 2 and "--stop-time" in r.stderr
+
+
+def test_bench_discards_a_warm_up_round_and_keeps_the_best_of_the_rest(fmu_dir, monkeypatch, tmp_path):
+    from cosim import bench
+
+    walls = iter([0.1, 9.0, 5.0, 3.0])  # warm-up fastest: it must not count
+    calls = []
+
+    def fake_round(stop_time, *, log, fmu_dir, null_system):
+        calls.append(stop_time)
+        log.write_bytes(b"x" * 10)
+        w = next(walls)
+        return {k: {"wall_s": w, "final_position_error_m": 0.0, "log_messages": 10, "work": {}} for k in ("logged", "no_log", "direct", "floor")}
+
+    monkeypatch.setattr(bench, "_round", fake_round)
+    monkeypatch.setattr(bench, "build_null_fmus", lambda out: tmp_path / "null.ssd")
+    r = bench.run_bench(1.0, repeat=3, fmu_dir=fmu_dir)
+    assert len(calls) == 4
+    assert r["wall_s"]["logged"] == 3.0
+
+
+def test_direct_loop_counts_its_work_and_matches_the_cosimulation(fmu_dir):
+    from cosim import bench
+
+    d = bench.direct_loop(0.3)
+    assert d["work"] == {"trajectory": 30, "posture": 30, "attitude": 150, "plant": 300}
+    c = bench._cosim(0.3, log=None, fmu_dir=fmu_dir)
+    assert c["work"] == d["work"]
+    assert c["final_position_error_m"] == pytest.approx(d["final_position_error_m"], rel=1e-9)

@@ -308,3 +308,32 @@ def test_the_bundle_is_self_contained(scenario, fmu_dir, tmp_path, monkeypatch):
     assert [c.name for c in system.components] == ["trajectory", "posture", "attitude", "plant"]
     for c in system.components:
         assert c.source.parent == ssd.parent and c.source.read_bytes() == (fmu_dir / c.source.name).read_bytes()
+
+
+@pytest.mark.slow
+def test_sweep_benchmark_runs_and_measures_its_baseline_like_the_parallel_one(fmu_dir, monkeypatch):
+    """Every run ok, and bare_s and bare_parallel_s both from plain processes (_bare_processes)."""
+    from cosim import sweep
+
+    calls = []
+    real = sweep._bare_processes
+    monkeypatch.setattr(sweep, "_bare_processes", lambda sc, n, tmp: calls.append((len(sc), n)) or real(sc, n, tmp))
+    r = sweep.benchmark_sweep(n_runs=2, stop_time=0.2, worker_counts=(1,), repeats=1, fmu_dir=fmu_dir)
+    rnd = r["rounds"][0]
+    assert rnd[1]["ok"] == 2 and rnd[1]["failed"] == 0
+    assert sorted(calls) == [(2, 1), (2, 1)]  # the baseline and the "parallel" run, measured alike
+    assert r["bare_s"] > 0 and r["bare_parallel_s"] > 0 and r["task_s"][1] > 0
+    # each task did the work of a bare run: the same stop time, so the same number of plant steps
+    assert r["n_runs"] == 2 and r["stop_time"] == 0.2
+
+
+def test_sweep_benchmark_refuses_a_sweep_with_a_failed_run(tmp_path):
+    from types import SimpleNamespace
+
+    from cosim import sweep
+
+    results = tmp_path / "results.csv"
+    results.write_text("run_id,status,error\n0,ok,\n1,failed,FmuError: mu_x = -1\n")
+    with pytest.raises(RuntimeError, match="1 of 2 runs ok.*mu_x = -1"):
+        sweep._require_all_ok(SimpleNamespace(n_ok=1, n_failed=1, results=results), 2, "round 0")
+    sweep._require_all_ok(SimpleNamespace(n_ok=2, n_failed=0, results=results), 2, "round 0")
