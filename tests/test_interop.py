@@ -207,6 +207,10 @@ def test_libcosim_runs_the_ssd_like_the_master_in_jacobi_coupling(fmu_dir, tmp_p
     assert deviation < TOLERANCE_M, f"libcosim vs master (jacobi): {deviation:.3g} m"
     assert deviation < 1e-9, f"libcosim vs master (jacobi) {deviation:.3g} m: more than rounding"
     assert abs(xyz[-1, 2] - 1.0) < 0.01  # and the run flew the paper's climb
+    # README: the default Gauss-Seidel coupling differs from libcosim by 7.6 mm
+    _, xyz_gs = _master_plant(fmu_dir)
+    gs = float(np.max(np.linalg.norm(cosim[1:].T - xyz_gs, axis=1)))
+    assert gs == pytest.approx(7.6e-3, abs=0.05e-3), f"libcosim vs master (gauss-seidel): {gs:.4g} m"
 
 
 # -- a host that is not a Python process --------------------------------------------------------
@@ -413,3 +417,8 @@ def test_container_in_fmpy_matches_the_master_at_its_step(container_fmu, fmu_dir
     deviation = float(np.max(np.linalg.norm(sim[1:].T - xyz[index], axis=1)))
     assert deviation < TOLERANCE_M, f"container vs master (jacobi, 1 ms): {deviation:.3g} m"
     assert deviation < 1e-9, f"container vs master (jacobi, 1 ms) {deviation:.3g} m: more than rounding"
+    # README: 1.7 mm from the default run at the system's rates
+    t_gs, xyz_gs = _master_plant(fmu_dir)
+    index = np.searchsorted(t_gs, sim[0] - 1e-9)
+    default = float(np.max(np.linalg.norm(sim[1:].T - xyz_gs[index], axis=1)))
+    assert default == pytest.approx(1.7e-3, abs=0.05e-3), f"container vs default run: {default:.4g} m"
