@@ -2,7 +2,30 @@
 
 from __future__ import annotations
 
+import os
+import sys
+from pathlib import Path
+
 import pytest
+
+
+def _map_mutated_model_package() -> None:
+    """Under mutmut (cwd ``mutants/``) import ``quadmodel`` from the mutated copy ``fmu_src/quadmodel``.
+
+    mutmut names mutants by file path (``fmu_src.quadmodel.dynamics``) and puts ``mutants/`` on
+    ``sys.path``; the project imports the package as ``quadmodel`` (setuptools' package-dir).
+    """
+    here = Path.cwd()
+    if here.name != "mutants" or not (here / "fmu_src" / "quadmodel").is_dir() or "quadmodel" in sys.modules:
+        return
+    import importlib
+
+    for name in ("", ".params", ".dynamics", ".gains", ".posture", ".attitude", ".trajectory", ".environment"):
+        sys.modules["quadmodel" + name] = importlib.import_module("fmu_src.quadmodel" + name)
+
+
+if os.environ.get("MUTANT_UNDER_TEST") is not None or Path.cwd().name == "mutants":
+    _map_mutated_model_package()
 
 
 @pytest.fixture(scope="session")
@@ -28,6 +51,14 @@ def paper_run(fmu_dir, tmp_path_factory):
     collector = SampleCollector()
     result = run_scenario(load_scenario("paper"), log=log, fmu_dir=fmu_dir, extra_observers=[collector])
     return result.summary, log, collector
+
+
+@pytest.fixture(scope="session")
+def independent_loop():
+    """The independent continuous-time loop (tests/independent.py), 60 s: t -> (13, n) array."""
+    from .independent import closed_loop
+
+    return closed_loop(60.0)
 
 
 # A process that loaded pythonfmu's own binary (fallback builds, the container's or a foreign

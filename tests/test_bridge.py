@@ -27,7 +27,7 @@ import pytest
 from build_fmu import BuildError, bridge, build_slave
 from build_fmu.builder import SLAVES, choose_bridge
 
-from .requirements import missing, require_compiler
+from .helpers import require, require_compiler
 
 HERE = Path(__file__).resolve().parent
 TINY = HERE / "tiny_fmus"
@@ -430,10 +430,7 @@ def test_c_host_gets_an_error_for_a_bad_parameter_and_still_frees(c_cycle, fmu_d
 
 
 def test_c_host_cycles_the_container_ten_times(c_cycle, fmu_dir, tmp_path):
-    try:
-        import fmu_manipulation_toolbox  # noqa: F401
-    except ImportError:
-        missing("fmu-manipulation-toolbox (pip install -e '.[interop]')")
+    require("fmu_manipulation_toolbox", "fmu-manipulation-toolbox is not installed: pip install -e '.[interop]'")
     from build_fmu import build
     from build_fmu.container import CONTAINER_FILE
 

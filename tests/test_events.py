@@ -22,7 +22,7 @@ from cosim.master import ConfigurationError
 from cosim.run import run_scenario
 from cosim.scenario import ScenarioError, load_scenario, with_overrides
 
-from .helpers import SampleCollector
+from .helpers import SampleCollector, require
 
 GS, JACOBI = "gauss-seidel", "jacobi"
 
@@ -223,7 +223,7 @@ def test_the_motor_fault_scenario_rolls_the_vehicle_over(fmu_dir):
 
 
 def test_a_sweep_varies_the_failure_time(fmu_dir, tmp_path):
-    pytest.importorskip("distributed")
+    require("distributed")
     spec = tmp_path / "fault_time.toml"
     spec.write_text(
         textwrap.dedent(

@@ -38,6 +38,8 @@ import pytest
 from build_fmu import native, quadcopter
 from build_fmu.builder import SLAVES, validate
 
+from .helpers import unavailable
+
 REPO = Path(__file__).resolve().parent.parent
 C_HOST_SOURCE = REPO / "tests" / "c_host" / "fmi2_host.c"
 TOLERANCE_M = 1e-3  # the issue's bound: 1 mm over 60 s
@@ -201,6 +203,10 @@ def test_libcosim_runs_the_ssd_like_the_master_in_jacobi_coupling(fmu_dir, tmp_p
     assert deviation < TOLERANCE_M, f"libcosim vs master (jacobi): {deviation:.3g} m"
     assert deviation < 1e-9, f"libcosim vs master (jacobi) {deviation:.3g} m: more than rounding"
     assert abs(xyz[-1, 2] - 1.0) < 0.01  # and the run flew the paper's climb
+    # README: the default Gauss-Seidel coupling differs from libcosim by 7.6 mm
+    _, xyz_gs = _master_plant(fmu_dir)
+    gs = float(np.max(np.linalg.norm(cosim[1:].T - xyz_gs, axis=1)))
+    assert gs == pytest.approx(7.6e-3, abs=0.05e-3), f"libcosim vs master (gauss-seidel): {gs:.4g} m"
 
 
 # -- a host that is not a Python process --------------------------------------------------------
@@ -213,10 +219,10 @@ def c_host(tmp_path_factory):
         pytest.skip(f"the C host uses dlopen and the Linux binaries; this is {sys.platform}")
     reason = native.unsupported_reason()
     if reason is not None:
-        pytest.skip(f"the FMU binaries were not patched: {reason}")
+        unavailable(f"the FMU binaries were not patched: {reason}")
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
-        pytest.skip("no C compiler (cc or gcc) on this machine")
+        unavailable("no C compiler (cc or gcc) on this machine")
     exe = tmp_path_factory.mktemp("c_host") / "fmi2_host"
     proc = subprocess.run(
         [
@@ -273,7 +279,7 @@ def test_the_binaries_name_the_builds_libpython(fmu_dir):
     """The project's FMI library links libpython itself; slavemodule.txt stays pythonfmu's."""
     reason = native.unsupported_reason()
     if reason is not None:
-        pytest.skip(reason)
+        unavailable(reason)
     soname = native.find_libpython().soname
     for model, script in SLAVES.items():
         needed = native.fmu_libpython(fmu_dir / f"{model}.fmu")
@@ -323,7 +329,7 @@ def test_a_static_python_leaves_the_fmus_unpatched_and_says_why(pythonfmu_plant,
 
 def test_patching_twice_changes_nothing(pythonfmu_plant, tmp_path):
     if native.unsupported_reason() is not None:
-        pytest.skip(native.unsupported_reason())
+        unavailable(native.unsupported_reason())
     fmu = tmp_path / "QuadcopterPlant.fmu"
     shutil.copy(pythonfmu_plant, fmu)
     result = native.patch_fmu(fmu)
@@ -431,3 +437,8 @@ def test_container_in_fmpy_matches_the_master_at_its_step(container_fmu, fmu_dir
     deviation = float(np.max(np.linalg.norm(sim[1:].T - xyz[index], axis=1)))
     assert deviation < TOLERANCE_M, f"container vs master (jacobi, 1 ms): {deviation:.3g} m"
     assert deviation < 1e-9, f"container vs master (jacobi, 1 ms) {deviation:.3g} m: more than rounding"
+    # README: 1.7 mm from the default run at the system's rates
+    t_gs, xyz_gs = _master_plant(fmu_dir)
+    index = np.searchsorted(t_gs, sim[0] - 1e-9)
+    default = float(np.max(np.linalg.norm(sim[1:].T - xyz_gs[index], axis=1)))
+    assert default == pytest.approx(1.7e-3, abs=0.05e-3), f"container vs default run: {default:.4g} m"
