@@ -19,7 +19,9 @@ first load of each binary), then ``repeat`` timed rounds follow. ``work`` report
 many steps each instance made (the direct run counts its own law evaluations), so that equal
 work is checked, not assumed.
 
-Ratios: FMI overhead 2 / 3, logging overhead 1 / 2, floor 2 / 4. Peak memory is the process's
+Ratios: FMI overhead 2 / 3, logging overhead 1 / 2, floor 2 / 4. The cost of single FMI calls
+(``fmi_get_real_60_us``, ``fmi_set_real_4_us``, ``fmi_do_step_overhead_us``) comes from
+:mod:`cosim.fmi_bench`, measured after the runs in the same process. Peak memory is the process's
 peak resident set size; MCAP bytes per simulated second come from run 1's file. Wall times are
 reported, never asserted: these machines are shared.
 """
@@ -193,6 +195,9 @@ def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path |
                 if name not in best or result["wall_s"] < best[name]["wall_s"]:
                     best[name] = result
         mcap_bytes = log.stat().st_size
+    from .fmi_bench import fmi_call_costs
+
+    calls = fmi_call_costs(fmu_dir)
     rtf = {k: stop_time / v["wall_s"] for k, v in best.items()}
     peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {
@@ -212,6 +217,7 @@ def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path |
         "final_position_error_m": {k: v["final_position_error_m"] for k, v in best.items() if k != "floor"},
         "work": {k: v["work"] for k, v in best.items()},
         "warm_up_rounds": 1,
+        **calls,
     }
 
 
@@ -230,5 +236,8 @@ def format_bench(r: dict) -> str:
         f"peak memory                   {r['peak_rss_mb']:.0f} MB",
         f"MCAP                          {r['mcap_bytes_per_sim_s'] / 1e3:.0f} kB per simulated second, "
         f"{r['log_messages_per_sim_s']:.0f} messages per simulated second",
+        f"FMI calls ({r['fmi_library']} library, beyond the {r['fmi_call_ctypes_us']:.2f} us of a ctypes call): "
+        f"get 60 Reals {r['fmi_get_real_60_us']:.2f} us, set 4 Reals {r['fmi_set_real_4_us']:.2f} us, "
+        f"do_step {r['fmi_do_step_overhead_us']:.2f} us beyond the slave's own",
     ]
     return "\n".join(lines)

@@ -38,6 +38,10 @@ def test_bench_json_has_every_key_and_equal_work(fmu_dir, tmp_path):
     for name, counts in work.items():
         assert counts == {"trajectory": 100, "posture": 100, "attitude": 500, "plant": 1000}, name
     assert d["warm_up_rounds"] == 1
+    # single FMI calls through the project's library (differences of timings: reported, not bounded)
+    assert d["fmi_library"] == "native" and d["fmi_call_ctypes_us"] > 0
+    for key in ("fmi_get_real_60_us", "fmi_set_real_4_us", "fmi_do_step_overhead_us"):
+        assert isinstance(d[key], float) and abs(d[key]) < 1e3, key
     # the bench's recorder writes the messages of a recorded run of the same length
     s = run_scenario(with_overrides(load_scenario("paper"), stop_time=1.0), log=tmp_path / "p.mcap", fmu_dir=fmu_dir)
     assert d["log_messages_per_sim_s"] == s.summary["log_messages"]
