@@ -164,6 +164,12 @@ def cmd_run(args) -> int:
     finally:
         live = close_live()
     summary = result.summary
+    if summary.get("terminated"):
+        term = summary["terminated"]
+        _err(
+            f"the run ended at t = {term['time']:g} s, before the stop time {summary['stop_time']:g} s, because "
+            f"instance {term['instance']!r} asked to terminate the simulation: {term['message']}"
+        )
     if live:
         summary["live"] = live
     if stability is not None:

@@ -47,7 +47,19 @@ from fmpy.fmi2 import (
 STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 LOG_LINES = 50
 
-_C_TYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean": ctypes.c_int}
+#: ctypes element of each FMI 2 transfer type (fmi2Boolean is an int; Enumeration travels as Integer).
+_C_TYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean": ctypes.c_int, "String": ctypes.c_char_p}
+
+#: The range of fmi2Integer (a C int, 32 bits on every platform FMI 2 binaries exist for).
+INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
+
+FMI2_LAST_SUCCESSFUL_TIME = 2  # fmi2StatusKind
+FMI2_TERMINATED = 3
+
+
+def transfer_type(fmi_type: str) -> str:
+    """The FMI 2 get/set family of a variable type: Enumeration values are fmi2Integer."""
+    return "Integer" if fmi_type == "Enumeration" else fmi_type
 
 
 # fmpy's native logger proxy (which formats the variadic message) keeps one global target, the
@@ -95,9 +107,48 @@ class FmuError(RuntimeError):
         super().__init__(text)
 
 
+class StepDiscarded(FmuError):
+    """fmi2DoStep returned fmi2Discard (FMI 2.0, section 4.2.3).
+
+    Attributes
+    ----------
+    terminated : bool
+        What ``fmi2GetBooleanStatus(fmi2Terminated)`` said: the FMU asks to end the simulation
+        (False also when the FMU cannot say).
+    last_successful_time : float or None
+        ``fmi2GetRealStatus(fmi2LastSuccessfulTime)`` [s], None when the FMU cannot say.
+    """
+
+    def __init__(self, instance, call, time, log, *, terminated: bool, last_successful_time: float | None):
+        self.terminated = terminated
+        self.last_successful_time = last_successful_time
+        if terminated:
+            detail = "the FMU asks to terminate the simulation (fmi2Terminated)"
+        else:
+            detail = "the FMU could not complete the step and did not ask to terminate"
+        if last_successful_time is not None:
+            detail += f"; its last successful time is {last_successful_time:.6g} s"
+        if not terminated:
+            detail += "; the master cannot repeat a step with a smaller one (no FMU state rollback), so the run ends"
+        super().__init__(instance, call, "Discard", time, log, detail)
+
+
+def _number(raw, cast):
+    if raw is None or raw == "":
+        return None
+    try:
+        return cast(raw)
+    except (TypeError, ValueError):
+        return None
+
+
 @dataclass(frozen=True)
 class Variable:
-    """What the master needs to know of one model variable."""
+    """What the master needs to know of one model variable.
+
+    ``min`` and ``max`` are the declared bounds (the variable's own, else its declared type's;
+    None when not declared); ``items`` are an Enumeration's ``(name, value)`` pairs.
+    """
 
     name: str
     vr: int
@@ -107,6 +158,14 @@ class Variable:
     start: object
     unit: str | None
     description: str | None
+    min: float | int | None = None
+    max: float | int | None = None
+    items: tuple[tuple[str, int], ...] = ()
+    declared_type: str | None = None
+
+    @property
+    def transfer_type(self) -> str:
+        return transfer_type(self.type)
 
 
 class FmuLibrary:
@@ -127,9 +186,27 @@ class FmuLibrary:
         self.model_identifier = md.coSimulation.modelIdentifier
         self.variables: dict[str, Variable] = {}
         for v in md.modelVariables:
-            unit = v.unit if getattr(v, "unit", None) else (v.declaredType.unit if v.declaredType else None)
+            dt = v.declaredType
+            unit = v.unit if getattr(v, "unit", None) else (dt.unit if dt else None)
+            cast = float if v.type == "Real" else int
+            lo = _number(getattr(v, "min", None) or (dt.min if dt else None), cast)
+            hi = _number(getattr(v, "max", None) or (dt.max if dt else None), cast)
+            items = ()
+            if v.type == "Enumeration" and dt is not None:
+                items = tuple((i.name, int(i.value)) for i in dt.items if _number(i.value, int) is not None)
             self.variables[v.name] = Variable(
-                v.name, v.valueReference, v.type, v.causality, v.variability, v.start, unit, v.description
+                v.name,
+                v.valueReference,
+                v.type,
+                v.causality,
+                v.variability,
+                v.start,
+                unit,
+                v.description,
+                min=lo,
+                max=hi,
+                items=items,
+                declared_type=dt.name if dt else None,
             )
         self.default_step = md.defaultExperiment.stepSize if md.defaultExperiment else None
         self.default_stop = md.defaultExperiment.stopTime if md.defaultExperiment else None
@@ -173,16 +250,18 @@ class FmuLibrary:
 
 
 class Batch:
-    """Preallocated value references and values of one type for one instance.
+    """Preallocated value references and values of one transfer type for one instance.
 
-    ``values`` is a ctypes array; :meth:`FmuInstance.get_batch` fills it with one FMI call and
-    :meth:`FmuInstance.set_batch` sends it with one call.
+    ``values`` is a ctypes array (double, int, or char* for String; Enumeration variables travel
+    in Integer batches); :meth:`FmuInstance.get_batch` fills it with one FMI call and
+    :meth:`FmuInstance.set_batch` sends it with one call. The strings an fmi2GetString call
+    returns belong to the FMU and are valid until its next call: read them at once.
     """
 
     __slots__ = ("names", "type", "n", "vrs", "values")
 
     def __init__(self, variables: list[Variable]):
-        types = {v.type for v in variables}
+        types = {v.transfer_type for v in variables}
         if len(types) > 1:
             raise ValueError(f"a batch holds one type, got {sorted(types)}")
         self.names = [v.name for v in variables]
@@ -211,8 +290,8 @@ class FmuInstance:
         self._slave = library.new_slave(name)
         f = self._slave._functions
         self._do_step = f["fmi2DoStep"]
-        self._get = {"Real": f["fmi2GetReal"], "Integer": f["fmi2GetInteger"], "Boolean": f["fmi2GetBoolean"]}
-        self._set = {"Real": f["fmi2SetReal"], "Integer": f["fmi2SetInteger"], "Boolean": f["fmi2SetBoolean"]}
+        self._get = {t: f[f"fmi2Get{t}"] for t in _C_TYPES}
+        self._set = {t: f[f"fmi2Set{t}"] for t in _C_TYPES}
         self._env = next(_NEXT_ENV)
         _LOG_TARGETS[self._env] = weakref.ref(self)
         self._callbacks = fmi2CallbackFunctions()
@@ -284,8 +363,30 @@ class FmuInstance:
         self.time = t
         status = self._do_step(self._component, t, h, 1)
         if status:
+            if status == 2:
+                self._discarded()
             self._check(status, "fmi2DoStep")
         self.time = t + h
+
+    def _discarded(self) -> None:
+        """After fmi2Discard: ask the FMU whether it wants to terminate, and how far it got."""
+        f = self._slave._functions
+        terminated, last = False, None
+        flag = ctypes.c_int(0)
+        try:
+            if f["fmi2GetBooleanStatus"](self._component, FMI2_TERMINATED, ctypes.byref(flag)) == 0:
+                terminated = bool(flag.value)
+        except (KeyError, OSError):  # pragma: no cover - a library without the status functions
+            pass
+        real = ctypes.c_double(0.0)
+        try:
+            if f["fmi2GetRealStatus"](self._component, FMI2_LAST_SUCCESSFUL_TIME, ctypes.byref(real)) == 0:
+                last = real.value
+        except (KeyError, OSError):  # pragma: no cover
+            pass
+        raise StepDiscarded(
+            self.name, "fmi2DoStep", self.time, list(self.log), terminated=terminated, last_successful_time=last
+        )
 
     def terminate(self) -> None:
         if not self._terminated and not self._freed and not self.fatal:
@@ -333,17 +434,21 @@ class FmuInstance:
         for name, value in values.items():
             v = self.variable(name)
             vr = [v.vr]
-            call = {"Real": "setReal", "Integer": "setInteger", "Boolean": "setBoolean", "String": "setString"}.get(
-                v.type
-            )
+            t = v.transfer_type
+            call = {"Real": "setReal", "Integer": "setInteger", "Boolean": "setBoolean", "String": "setString"}.get(t)
             if call is None:
                 raise ValueError(f"{self.name}.{name}: cannot set a variable of type {v.type}")
-            if v.type == "String":
+            if t == "String":
                 value = [str(value)]
-            elif v.type == "Boolean":
+            elif t == "Boolean":
                 value = [bool(value)]
-            elif v.type == "Integer":
-                value = [int(value)]
+            elif t == "Integer":
+                value = int(value)
+                if not INT32_MIN <= value <= INT32_MAX:  # ctypes would silently keep the low 32 bits
+                    raise ValueError(
+                        f"{self.name}.{name} = {value}: outside the fmi2Integer range {INT32_MIN} to {INT32_MAX}"
+                    )
+                value = [value]
             else:
                 value = [float(value)]
             try:
@@ -356,7 +461,9 @@ class FmuInstance:
         out = {}
         for name in names:
             v = self.variable(name)
-            call = {"Real": "getReal", "Integer": "getInteger", "Boolean": "getBoolean", "String": "getString"}[v.type]
+            call = {"Real": "getReal", "Integer": "getInteger", "Boolean": "getBoolean", "String": "getString"}[
+                v.transfer_type
+            ]
             try:
                 value = getattr(self._slave, call)([v.vr])[0]
             except FMICallException as e:

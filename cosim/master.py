@@ -54,7 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .fmi import Batch, FmuError, FmuInstance, FmuLibrary, Variable
+from .fmi import INT32_MAX, INT32_MIN, Batch, FmuError, FmuInstance, FmuLibrary, StepDiscarded, Variable
 from .system import System
 
 NS = 1_000_000_000
@@ -85,6 +85,11 @@ class NonFiniteError(RuntimeError):
         )
 
 
+def system_label(system: System) -> str:
+    """How messages name a system: its file name, else its name."""
+    return system.path.name if system.path is not None else f"system {system.name!r}"
+
+
 def seconds_to_ns(value: float, what: str) -> int:
     """Nanoseconds of a time in seconds (ValueError when not a whole number of nanoseconds)."""
     if not math.isfinite(value):
@@ -95,35 +100,81 @@ def seconds_to_ns(value: float, what: str) -> int:
     return ns
 
 
-def coerce(value: object, fmi_type: str) -> object:
-    """``value`` (a TOML value or a command-line string) as a value of FMI type ``fmi_type``."""
+def coerce(value: object, fmi_type: str, *, variable: Variable | None = None) -> object:
+    """``value`` (a TOML value, an SSP binding or a command-line string) as a value of FMI type ``fmi_type``.
+
+    Accepted: Real, a number (not a Boolean); Integer, a whole number (also ``5.0`` and ``"5"``)
+    in the fmi2Integer range (int32: 4294967297 is an error, never 1); Boolean, true/false or
+    1/0 (also as strings); String, anything (turned into text); Enumeration, an item's name or
+    its value. With ``variable`` (the :class:`~cosim.fmi.Variable` the value is for), the
+    declared ``min``/``max`` are checked too, and an Enumeration value must be one of its items.
+    ValueError names what is wrong and what would be right.
+    """
     if fmi_type == "String":
         return str(value)
     if fmi_type == "Boolean":
         if isinstance(value, bool):
             return value
-        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0"):
-            return value.lower() in ("true", "1")
-        raise ValueError("expected a Boolean (true or false)")
+        if isinstance(value, int) and value in (0, 1):
+            return bool(value)
+        if isinstance(value, str) and value.strip().lower() in ("true", "false", "1", "0"):
+            return value.strip().lower() in ("true", "1")
+        raise ValueError("expected a Boolean (true, false, 1 or 0)")
+    if fmi_type == "Enumeration" and variable is not None and variable.items and isinstance(value, str):
+        by_name = dict(variable.items)
+        if value.strip() in by_name:
+            return by_name[value.strip()]
     if fmi_type in ("Integer", "Enumeration"):
+        out = None
         if isinstance(value, bool):
-            raise ValueError("expected an Integer")
-        if isinstance(value, int):
-            return value
-        if isinstance(value, float) and value.is_integer():
-            return int(value)
-        if isinstance(value, str):
+            pass
+        elif isinstance(value, int):
+            out = value
+        elif isinstance(value, float) and value.is_integer():
+            out = int(value)
+        elif isinstance(value, str):
             try:
-                return int(value)
+                out = int(value.strip())
             except ValueError:
                 pass
-        raise ValueError("expected an Integer")
+        if out is None:
+            if fmi_type == "Enumeration" and variable is not None and variable.items:
+                raise ValueError(f"expected one of {_items_text(variable)}")
+            raise ValueError("expected an Integer (a whole number)")
+        if not INT32_MIN <= out <= INT32_MAX:
+            raise ValueError(f"outside the fmi2Integer range {INT32_MIN} to {INT32_MAX}")
+        if fmi_type == "Enumeration" and variable is not None and variable.items:
+            if out not in {v for _, v in variable.items}:
+                raise ValueError(
+                    f"not an item of {variable.declared_type or 'the enumeration'}: expected one of "
+                    f"{_items_text(variable)}"
+                )
+        _check_bounds(out, variable)
+        return out
     if isinstance(value, bool):
         raise ValueError("expected a Real number")
     try:
-        return float(value)
+        out = float(value)
     except (TypeError, ValueError):
         raise ValueError("expected a Real number") from None
+    if variable is not None and not math.isfinite(out):
+        raise ValueError("expected a finite Real number")
+    _check_bounds(out, variable)
+    return out
+
+
+def _items_text(variable: Variable) -> str:
+    return ", ".join(f"{n} ({v})" for n, v in variable.items)
+
+
+def _check_bounds(value: float | int, variable: Variable | None) -> None:
+    if variable is None:
+        return
+    lo, hi = variable.min, variable.max
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        lo_text = "-inf" if lo is None else f"{lo:g}"
+        hi_text = "inf" if hi is None else f"{hi:g}"
+        raise ValueError(f"outside the declared range [{lo_text}, {hi_text}] of {variable.name}")
 
 
 class RunInterrupted(Exception):
@@ -179,9 +230,35 @@ class Manipulator:
         """Called before tick ``n`` at time ``t_ns``; may call :meth:`Execution.set_input`."""
 
 
+#: The FMI 2 transfer types other than Real, in the order their batches are handled.
+OTHER_TYPES = ("Integer", "Boolean", "String")
+
+
+@dataclass
+class Port:
+    """The inputs or outputs of one instance of one FMI type other than Real (read-only for observers).
+
+    ``values`` holds the current values: int32 for Integer (Enumerations included) and Boolean
+    (0 or 1, as fmi2Boolean), Python ``str`` objects for String. For outputs it is a view on the
+    execution's bus of that type; for numeric inputs a view on the batch's ctypes array.
+    """
+
+    type: str
+    names: list[str]
+    values: np.ndarray
+    batch: Batch
+    gather: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # inputs: bus index
+    groups: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)  # Jacobi: (lcm, dst, src)
+
+
 @dataclass
 class Slot:
-    """One instance in the execution with its buffers (read-only for observers)."""
+    """One instance in the execution with its buffers (read-only for observers).
+
+    ``inputs``/``outputs`` (and ``input_names``/``output_names``) are the Real ones, float64;
+    the other FMI types are in ``other_inputs``/``other_outputs``, one :class:`Port` per type
+    present (Integer, Boolean, String, in that order). :meth:`signals` lists them all.
+    """
 
     index: int
     name: str
@@ -196,8 +273,33 @@ class Slot:
     in_batch: Batch
     out_batch: Batch
     gather: np.ndarray  # bus index of each input's source (-1: unconnected)
-    groups: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)  # Jacobi: (lcm, dst, src)
+    groups: list[tuple] = field(default_factory=list)  # Jacobi: (lcm, dst, src, scale or None)
     steps: int = 0
+    other_inputs: list[Port] = field(default_factory=list)
+    other_outputs: list[Port] = field(default_factory=list)
+    transform: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # Real inputs: (index, factor, offset)
+
+    def signals(self, kind: str) -> list[tuple[str, str, np.ndarray, int]]:
+        """``(name, FMI type, values array, index)`` of every ``"inputs"`` or ``"outputs"`` signal.
+
+        The type is the variable's own (``Enumeration`` stays ``Enumeration``).
+        """
+        names, values = (self.input_names, self.inputs) if kind == "inputs" else (self.output_names, self.outputs)
+        ports = self.other_inputs if kind == "inputs" else self.other_outputs
+        variables = self.instance.variables
+        out = [(n, "Real", values, j) for j, n in enumerate(names)]
+        for p in ports:
+            out += [(n, variables[n].type, p.values, j) for j, n in enumerate(p.names)]
+        return out
+
+    def value(self, name: str) -> object:
+        """The current value of one input or output by name (not for hot paths)."""
+        for kind in ("outputs", "inputs"):
+            for n, t, values, j in self.signals(kind):
+                if n == name:
+                    v = values[j]
+                    return bool(v) if t == "Boolean" else (v if t == "String" else v.item())
+        raise KeyError(f"instance {self.name!r} has no connected input or recorded output {name!r}")
 
 
 class Execution:
@@ -318,8 +420,10 @@ class Execution:
                 )
         self.base_ns = base
 
-        # Connections: resolve variables, check types and causalities.
+        # Connections: resolve variables, check types, causalities, connectors, transformations.
+        problems += self._connector_problems(system, libraries)
         incoming: dict[str, list[tuple[str, Variable, Variable]]] = {c.name: [] for c in system.components}
+        linear: dict[tuple[str, str], tuple[float, float]] = {}  # (end element, input) -> (factor, offset)
         sources_used: dict[str, list[str]] = {c.name: [] for c in system.components}
         for k in system.connections:
             try:
@@ -336,67 +440,107 @@ class Execution:
                 problems.append(f"connection {k}: the start {src.name!r} is a {src.causality}, not an output")
             if dst.causality != "input":
                 problems.append(f"connection {k}: the end {dst.name!r} is a {dst.causality}, not an input")
-            if src.type != dst.type:
-                problems.append(f"connection {k}: types differ ({src.type} -> {dst.type})")
-            elif src.type != "Real":
-                problems.append(f"connection {k}: only Real connections are supported, not {src.type}")
+            if src.transfer_type != dst.transfer_type:
+                problems.append(
+                    f"connection {k}: types differ ({src.type} -> {dst.type}); connect variables of the same FMI "
+                    "type (Enumeration and Integer both travel as fmi2Integer)"
+                )
+            elif src.transfer_type not in ("Real", *OTHER_TYPES):
+                problems.append(f"connection {k}: variables of type {src.type} cannot be connected")
+            elif (
+                src.type == dst.type == "Enumeration"
+                and src.declared_type != dst.declared_type
+                and set(src.items) != set(dst.items)
+            ):
+                problems.append(
+                    f"connection {k}: enumerations differ ({src.declared_type} -> {dst.declared_type}) "
+                    "and their items are not the same"
+                )
+            tr = k.transformation
+            if tr is not None:
+                if tr.kind != "Linear":
+                    problems.append(
+                        f"connection {k}: ssc:{tr.kind}Transformation is not supported "
+                        "(only ssc:LinearTransformation, on Real connections)"
+                    )
+                elif src.type != "Real" or dst.type != "Real":
+                    problems.append(
+                        f"connection {k}: ssc:LinearTransformation applies to Real connections only, "
+                        f"not {src.type} -> {dst.type}"
+                    )
+                elif (tr.factor, tr.offset) != (1.0, 0.0):
+                    linear[(k.end_element, dst.name)] = (tr.factor, tr.offset)
             if any(d.name == dst.name for _, _, d in incoming[k.end_element]):
                 problems.append(f"connection {k}: input {k.end_element}.{dst.name} is connected twice")
             incoming[k.end_element].append((k.start_element, src, dst))
             sources_used[k.start_element].append(src.name)
         for name, values in parameters.items():
-            lib = libraries[name]
-            for var, value in values.items():
-                v = lib.variables.get(var)
-                if v is None:
-                    settable = sorted(n for n, x in lib.variables.items() if x.causality == "parameter")
-                    problems.append(
-                        f"unknown variable {name}.{var}; the parameters of {name!r} are {', '.join(settable)}"
-                    )
-                elif v.causality not in ("parameter", "input"):
-                    problems.append(f"{name}.{var} is a {v.causality}, not a parameter or input")
-                else:
-                    try:
-                        values[var] = coerce(value, v.type)
-                    except ValueError as e:
-                        problems.append(f"{name}.{var} = {value!r}: {e}")
+            problems += self._coerce_parameters(name, libraries[name], values, "")
+        component_params = {}
+        for c in system.components:
+            bound = dict(c.parameters)
+            problems += self._coerce_parameters(c.name, libraries[c.name], bound, f"{system_label(system)}: ")
+            component_params[c.name] = bound
         if problems:
             raise ConfigurationError(problems)
 
-        # The bus: every instance's outputs of interest, contiguous float64.
-        order_out: dict[str, list[str]] = {}
+        # The buses: every instance's outputs of interest, one contiguous array per FMI type
+        # (float64 Real, int32 Integer and Boolean, str objects String).
+        order_out: dict[str, dict[str, list[str]]] = {}
         for c in system.components:
             lib = libraries[c.name]
-            reals = [v.name for v in lib.outputs() if v.type == "Real"]
+            per_type = {t: [] for t in ("Real", *OTHER_TYPES)}
+            for v in lib.outputs():
+                if v.transfer_type in per_type:
+                    per_type[v.transfer_type].append(v.name)
             if record_outputs is not None:
                 wanted = set(record_outputs.get(c.name, ())) | set(sources_used[c.name])
-                reals = [n for n in reals if n in wanted]
-            order_out[c.name] = reals
-        self.bus = np.zeros(sum(len(v) for v in order_out.values()))
-        offset = 0
-        offsets = {}
+                per_type = {t: [n for n in names if n in wanted] for t, names in per_type.items()}
+            order_out[c.name] = per_type
+        offsets: dict[str, dict[str, int]] = {t: {} for t in ("Real", *OTHER_TYPES)}
+        sizes = dict.fromkeys(offsets, 0)
         for c in system.components:
-            offsets[c.name] = offset
-            offset += len(order_out[c.name])
+            for t in offsets:
+                offsets[t][c.name] = sizes[t]
+                sizes[t] += len(order_out[c.name][t])
+        self.bus = np.zeros(sizes["Real"])
+        self.buses = {
+            "Real": self.bus,
+            "Integer": np.zeros(sizes["Integer"], dtype=np.int32),
+            "Boolean": np.zeros(sizes["Boolean"], dtype=np.int32),
+            "String": np.full(sizes["String"], "", dtype=object),
+        }
 
         feedthrough = self._feedthrough(libraries, incoming)
-        self._component_params = {c.name: {**c.parameters, **parameters.get(c.name, {})} for c in system.components}
+        self._component_params = {
+            c.name: {**component_params[c.name], **parameters.get(c.name, {})} for c in system.components
+        }
         try:
             for i, c in enumerate(system.components):
                 lib = libraries[c.name]
                 inst = FmuInstance(lib, c.name, logging_on=fmu_logging)
-                out_names = order_out[c.name]
+                out_names = order_out[c.name]["Real"]
                 out_batch = inst.batch(out_names)
                 n_out = len(out_names)
+                off = offsets["Real"][c.name]
                 # point the output batch's values at the bus (no copy between get and observers)
                 out_batch.values = (
-                    (ctypes.c_double * n_out).from_buffer(self.bus, offsets[c.name] * 8) if n_out else out_batch.values
+                    (ctypes.c_double * n_out).from_buffer(self.bus, off * 8) if n_out else out_batch.values
                 )
-                in_names = [d.name for _, _, d in incoming[c.name]]
+                real_in = [(s, src, d) for s, src, d in incoming[c.name] if d.transfer_type == "Real"]
+                in_names = [d.name for _, _, d in real_in]
                 in_batch = inst.batch(in_names)
                 gather = np.array(
-                    [offsets[s] + order_out[s].index(src.name) for s, src, _ in incoming[c.name]], dtype=np.intp
+                    [offsets["Real"][s] + order_out[s]["Real"].index(src.name) for s, src, _ in real_in], dtype=np.intp
                 )
+                transform = None
+                scaled = [(j, linear[(c.name, n)]) for j, n in enumerate(in_names) if (c.name, n) in linear]
+                if scaled:
+                    transform = (
+                        np.array([j for j, _ in scaled], dtype=np.intp),
+                        np.array([f for _, (f, _) in scaled]),
+                        np.array([o for _, (_, o) in scaled]),
+                    )
                 h = steps_ns[c.name]
                 slot = Slot(
                     index=i,
@@ -408,27 +552,119 @@ class Execution:
                     input_names=in_names,
                     output_names=out_names,
                     inputs=np.frombuffer(in_batch.values, dtype=np.float64) if in_names else np.zeros(0),
-                    outputs=self.bus[offsets[c.name] : offsets[c.name] + n_out],
+                    outputs=self.bus[off : off + n_out],
                     in_batch=in_batch,
                     out_batch=out_batch,
                     gather=gather,
+                    transform=transform,
                 )
+                for t in OTHER_TYPES:
+                    names = order_out[c.name][t]
+                    if names:
+                        b = inst.batch(names)
+                        o = offsets[t][c.name]
+                        view = self.buses[t][o : o + len(names)]
+                        if t != "String":
+                            b.values = (ctypes.c_int * len(names)).from_buffer(self.buses[t], o * 4)
+                        slot.other_outputs.append(Port(t, names, view, b))
+                    conns = [(s, src, d) for s, src, d in incoming[c.name] if d.transfer_type == t]
+                    if conns:
+                        b = inst.batch([d.name for _, _, d in conns])
+                        g = np.array(
+                            [offsets[t][s] + order_out[s][t].index(src.name) for s, src, _ in conns], dtype=np.intp
+                        )
+                        if t == "String":
+                            values = np.full(len(conns), "", dtype=object)
+                        else:
+                            values = np.frombuffer(b.values, dtype=np.int32)
+                        slot.other_inputs.append(Port(t, [d.name for _, _, d in conns], values, b, gather=g))
                 self.slots.append(slot)
         except BaseException:
             self.close()
             raise
         by_name = {s.name: s for s in self.slots}
         for s in self.slots:
-            groups: dict[int, tuple[list[int], list[int]]] = {}
-            for j, (src_name, _, _) in enumerate(incoming[s.name]):
+            by_type: dict[str, dict[int, tuple[list[int], list[int]]]] = {}
+            counters = dict.fromkeys(("Real", *OTHER_TYPES), 0)
+            for src_name, _, dst in incoming[s.name]:
+                t = dst.transfer_type
+                j = counters[t]
+                counters[t] += 1
                 src = by_name[src_name]
                 L = s.decimation * src.decimation // math.gcd(s.decimation, src.decimation)
-                dst_idx, src_idx = groups.setdefault(L, ([], []))
+                gather = s.gather if t == "Real" else next(p.gather for p in s.other_inputs if p.type == t)
+                dst_idx, src_idx = by_type.setdefault(t, {}).setdefault(L, ([], []))
                 dst_idx.append(j)
-                src_idx.append(int(s.gather[j]))
-            s.groups = [(L, np.array(d, dtype=np.intp), np.array(b, dtype=np.intp)) for L, (d, b) in groups.items()]
+                src_idx.append(int(gather[j]))
+            groups = []
+            for L, (d, b) in by_type.get("Real", {}).items():
+                scale = None
+                if s.transform is not None:
+                    pos = {int(j): k for k, j in enumerate(s.transform[0])}
+                    if any(j in pos for j in d):
+                        f = np.array([s.transform[1][pos[j]] if j in pos else 1.0 for j in d])
+                        o = np.array([s.transform[2][pos[j]] if j in pos else 0.0 for j in d])
+                        scale = (f, o)
+                groups.append((L, np.array(d, dtype=np.intp), np.array(b, dtype=np.intp), scale))
+            s.groups = groups
+            for p in s.other_inputs:
+                p.groups = [
+                    (L, np.array(d, dtype=np.intp), np.array(b, dtype=np.intp))
+                    for L, (d, b) in by_type.get(p.type, {}).items()
+                ]
         self.order = self._evaluation_order(by_name, incoming)
         self._by_name = by_name
+        self.terminated: StepDiscarded | None = None  # set when an FMU asked to end the run
+
+    @staticmethod
+    def _connector_problems(system: System, libraries) -> list[str]:
+        """Connectors the system file declares, checked against the FMUs (kind and ssc: type)."""
+        problems = []
+        kinds = {
+            "input": "input",
+            "output": "output",
+            "parameter": "parameter",
+            "calculatedParameter": "calculatedParameter",
+            "inout": None,
+        }
+        for c in system.components:
+            variables = libraries[c.name].variables
+            for k in c.connectors:
+                v = variables.get(k.name)
+                if v is None:
+                    problems.append(f"component {c.name!r}: connector {k.name!r} is not a variable of its FMU")
+                    continue
+                if kinds.get(k.kind, v.causality) not in (None, v.causality):
+                    problems.append(
+                        f"component {c.name!r}: connector {k.name!r} has kind {k.kind!r}, its FMU variable is a "
+                        f"{v.causality}"
+                    )
+                if k.type is not None and k.type != v.type:
+                    problems.append(
+                        f"component {c.name!r}: connector {k.name!r} is declared ssc:{k.type}, its FMU variable is "
+                        f"{v.type}"
+                    )
+        return problems
+
+    @staticmethod
+    def _coerce_parameters(instance: str, lib: FmuLibrary, values: dict, where: str) -> list[str]:
+        """Convert and range-check ``values`` in place; return every problem."""
+        problems = []
+        for var, value in values.items():
+            v = lib.variables.get(var)
+            if v is None:
+                settable = sorted(n for n, x in lib.variables.items() if x.causality == "parameter")
+                problems.append(
+                    f"{where}unknown variable {instance}.{var}; the parameters of {instance!r} are {', '.join(settable)}"
+                )
+            elif v.causality not in ("parameter", "input"):
+                problems.append(f"{where}{instance}.{var} is a {v.causality}, not a parameter or input")
+            else:
+                try:
+                    values[var] = coerce(value, v.type, variable=v)
+                except ValueError as e:
+                    problems.append(f"{where}{instance}.{var} = {value!r}: {e} ({var} is {v.type})")
+        return problems
 
     # -- structure ------------------------------------------------------------------------------
 
@@ -498,18 +734,48 @@ class Execution:
         for _ in range(2):
             for s in order:
                 self._pull(s)
-                s.instance.get_batch(s.out_batch)
+                self._get(s)
         for s in order:
             self._pull(s)
             s.instance.exit_initialization_mode()
-            s.instance.get_batch(s.out_batch)
+            self._get(s)
         self.time_ns = self.start_ns
         self._initialized = True
 
     def _pull(self, s: Slot) -> None:
+        """Gauss-Seidel: read every connected input from the buses and set it, one call per type."""
         if s.gather.size:
             np.take(self.bus, s.gather, out=s.inputs)
+            if s.transform is not None:
+                idx, factor, offset = s.transform
+                s.inputs[idx] = s.inputs[idx] * factor + offset
             s.instance.set_batch(s.in_batch)
+        if s.other_inputs:
+            buses = self.buses
+            for p in s.other_inputs:
+                np.take(buses[p.type], p.gather, out=p.values)
+                self._set_port(s, p)
+
+    @staticmethod
+    def _set_port(s: Slot, p: Port) -> None:
+        if p.type == "String":
+            p.batch.values[:] = [v.encode("utf-8") for v in p.values]
+        s.instance.set_batch(p.batch)
+
+    @staticmethod
+    def _get(s: Slot) -> None:
+        """Read an instance's outputs into the buses: one get per FMI type."""
+        s.instance.get_batch(s.out_batch)
+        if s.other_outputs:
+            Execution._get_other(s)
+
+    @staticmethod
+    def _get_other(s: Slot) -> None:
+        inst = s.instance
+        for p in s.other_outputs:
+            inst.get_batch(p.batch)
+            if p.type == "String":  # the FMU owns the returned strings until its next call: copy now
+                p.values[:] = [b.decode("utf-8", "replace") if b is not None else "" for b in p.batch.values]
 
     def _check_bus(self, t_ns: int) -> None:
         """Stop with NonFiniteError if any output is NaN or infinite (one sum per tick)."""
@@ -538,10 +804,19 @@ class Execution:
                 started.append(o)
             if not self._initialized:
                 self.initialize()
-            if self.coupling is Coupling.GAUSS_SEIDEL:
-                self._run_gauss_seidel(samplers, progress)
-            else:
-                self._run_jacobi(samplers, progress)
+            try:
+                if self.coupling is Coupling.GAUSS_SEIDEL:
+                    self._run_gauss_seidel(samplers, progress)
+                else:
+                    self._run_jacobi(samplers, progress)
+            except StepDiscarded as e:
+                if not e.terminated:
+                    raise
+                # FMI 2.0 (4.2.3): the FMU asks to end the simulation; every instance was sampled
+                # at this communication point, the run ends here and is not an error
+                self.terminated = e
+                for o in progress:
+                    o.advanced(self, self.time_ns)
         except BaseException as e:
             error = e
             self.error = e
@@ -588,6 +863,7 @@ class Execution:
         phases = self._phases(others, self.order, self.slots)
         period = len(phases)
         pull = self._pull
+        get_other = self._get_other
         check = self.check_finite
         for n, t_ns in self._ticks(progress):
             t = t_ns / NS
@@ -596,9 +872,13 @@ class Execution:
             # reached only now, at its own communication point (zero-order hold in between)
             for s in state_like:
                 s.instance.get_batch(s.out_batch)
+                if s.other_outputs:
+                    get_other(s)
             for s in feedthrough:
                 pull(s)
                 s.instance.get_batch(s.out_batch)
+                if s.other_outputs:
+                    get_other(s)
             for s in state_like:
                 pull(s)
             if check:
@@ -606,14 +886,15 @@ class Execution:
             for s in active:
                 for o in samplers:
                     o.sample(self, s, t_ns)
+            for s in active:
                 s.instance.do_step(t, s.step_ns / NS)
                 s.steps += 1
         # final communication point: outputs at the stop time, no step
         for s in others:
-            s.instance.get_batch(s.out_batch)
+            self._get(s)
         for s in self.order:
             pull(s)
-            s.instance.get_batch(s.out_batch)
+            self._get(s)
         for s in others:
             pull(s)
         if check:
@@ -632,12 +913,24 @@ class Execution:
         bus = self.bus
         for s in self.slots:
             changed = False
-            for L, dst, src in s.groups:
+            for L, dst, src, scale in s.groups:
                 if n % L == 0:
-                    s.inputs[dst] = bus[src]
+                    if scale is None:
+                        s.inputs[dst] = bus[src]
+                    else:
+                        s.inputs[dst] = bus[src] * scale[0] + scale[1]
                     changed = True
             if changed:
                 s.instance.set_batch(s.in_batch)
+            if s.other_inputs:
+                for p in s.other_inputs:
+                    changed = False
+                    for L, dst, src in p.groups:
+                        if n % L == 0:
+                            p.values[dst] = self.buses[p.type][src]
+                            changed = True
+                    if changed:
+                        self._set_port(s, p)
 
     def _run_jacobi(self, samplers, progress) -> None:
         phases = self._phases(self.slots)
@@ -657,6 +950,8 @@ class Execution:
                 s.steps += 1
             for s in active:
                 s.instance.get_batch(s.out_batch)
+                if s.other_outputs:
+                    self._get_other(s)
         n_final = (self.stop_ns - self.start_ns) // self.base_ns
         self._transfer(n_final)
         if self.check_finite:

@@ -52,11 +52,22 @@ class RecorderError(RuntimeError):
     """A value cannot be written (non-finite) or the file cannot be written."""
 
 
-def _signal_schema(title: str, names: list[str]) -> bytes:
+#: JSON Schema type of each FMI 2 type (Enumeration values are their integers).
+JSON_TYPES = {
+    "Real": "number",
+    "Integer": "integer",
+    "Enumeration": "integer",
+    "Boolean": "boolean",
+    "String": "string",
+}
+
+
+def _signal_schema(title: str, names: list[str], types: list[str] | None = None) -> bytes:
+    types = types or ["Real"] * len(names)
     schema = {
         "title": title,
         "type": "object",
-        "properties": {n: {"type": "number"} for n in names},
+        "properties": {n: {"type": JSON_TYPES[t]} for n, t in zip(names, types)},
     }
     return json.dumps(schema).encode()
 
@@ -120,11 +131,11 @@ class _Channel:
 
     __slots__ = ("id", "names", "topic")
 
-    def __init__(self, writer: Writer, topic: str, names: list[str]):
+    def __init__(self, writer: Writer, topic: str, names: list[str], types: list[str] | None = None):
         self.topic = topic
         self.names = names
         sid = writer.register_schema(
-            name=f"cosim{topic.replace('/', '.')}", encoding="jsonschema", data=_signal_schema(topic, names)
+            name=f"cosim{topic.replace('/', '.')}", encoding="jsonschema", data=_signal_schema(topic, names, types)
         )
         self.id = writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
 
@@ -190,11 +201,16 @@ class McapRecorder(Observer):
         self._next_flush = ex.start_ns + self.flush_ns
         self._out: dict[int, _Channel] = {}
         self._in: dict[int, _Channel] = {}
+        # per instance and channel: the Real values and the other types' (values, is Boolean);
+        # the fields of a message are the Real ones first, then Integer, Boolean, String
+        others = {}
         for s in ex.slots:
-            if s.output_names:
-                self._out[s.index] = _Channel(w, f"/{s.name}/outputs", s.output_names)
-            if s.input_names:
-                self._in[s.index] = _Channel(w, f"/{s.name}/inputs", s.input_names)
+            for kind, store, ports in (("outputs", self._out, s.other_outputs), ("inputs", self._in, s.other_inputs)):
+                signals = s.signals(kind)
+                if signals:
+                    names = [n for n, _, _, _ in signals]
+                    store[s.index] = _Channel(w, f"/{s.name}/{kind}", names, [t for _, t, _, _ in signals])
+                others[(s.index, kind)] = tuple((p.values, p.type == "Boolean") for p in ports)
         fx = {}
         for name in ("foxglove.FrameTransform", "foxglove.SceneUpdate", "foxglove.PosesInFrame", "foxglove.Log"):
             fx[name] = w.register_schema(
@@ -203,7 +219,14 @@ class McapRecorder(Observer):
         self._log_ch = w.register_channel("/log", "json", fx["foxglove.Log"])
         # per instance, the channels it feeds and the buffers they read (views on the master's arrays)
         self._by_slot = [
-            [(ch, buf) for ch, buf in ((self._out.get(s.index), s.outputs), (self._in.get(s.index), s.inputs)) if ch]
+            [
+                (ch, buf, others[(s.index, kind)])
+                for ch, buf, kind in (
+                    (self._out.get(s.index), s.outputs, "outputs"),
+                    (self._in.get(s.index), s.inputs, "inputs"),
+                )
+                if ch
+            ]
             for s in ex.slots
         ]
         self._scene = self._find_scene_sources(ex)
@@ -270,6 +293,16 @@ class McapRecorder(Observer):
                     "cosim",
                     f"run stopped at t = {(t - ex.start_ns) / NS:g} s: {type(error).__name__}: {error}",
                 )
+            elif getattr(ex, "terminated", None) is not None:
+                e = ex.terminated
+                self.log(
+                    t,
+                    3,
+                    "cosim",
+                    f"run finished at t = {(t - ex.start_ns) / NS:g} s, before the stop time {ex.stop_time:g} s: "
+                    f"instance {e.instance!r} asked to terminate the simulation "
+                    "(fmi2DoStep returned Discard, fmi2GetBooleanStatus(fmi2Terminated) is true)",
+                )
             else:
                 self.log(t, 2, "cosim", f"run finished at t = {(t - ex.start_ns) / NS:g} s")
             self._writer.finish()
@@ -288,7 +321,7 @@ class McapRecorder(Observer):
         self.messages += 1
 
     def _encode(self, ch: _Channel, values, t_ns: int) -> bytes:
-        vals = values.tolist()
+        vals = values.tolist()  # the Real fields (the first len(values) names)
         if not math.isfinite(sum(vals)):  # orjson would write null for NaN: refuse instead
             bad = [n for n, v in zip(ch.names, vals) if not math.isfinite(v)]
             if bad:
@@ -304,10 +337,13 @@ class McapRecorder(Observer):
         channels = self._by_slot[slot.index]
         rel = t_ns - self._start_ns
         add = self._writer.add_message
-        for ch, values in channels:
+        for ch, values, others in channels:
             vals = values.tolist()
             if not math.isfinite(sum(vals)):  # orjson would write null for NaN: refuse instead
                 self._encode(ch, values, t_ns)  # raises, naming the field
+            if others:  # Integer, Boolean (JSON true/false), String fields after the Real ones
+                for arr, is_bool in others:
+                    vals += (arr != 0).tolist() if is_bool else arr.tolist()
             # orjson writes the shortest representation that round-trips every double exactly,
             # six times faster than float.__repr__ on 60 fields
             add(ch.id, rel, orjson.dumps(dict(zip(ch.names, vals))), rel)

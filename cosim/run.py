@@ -159,4 +159,12 @@ def run_scenario(
     }
     if recorder is not None:
         summary["log_messages"] = recorder.messages
+    if ex.terminated is not None:  # an FMU asked to end the run early (fmi2Discard + fmi2Terminated)
+        e = ex.terminated
+        summary["terminated"] = {
+            "instance": e.instance,
+            "time": (ex.time_ns - ex.start_ns) / 1e9,
+            "last_successful_time": e.last_successful_time,
+            "message": str(e),
+        }
     return RunResult(summary=summary, execution=ex, log=log_path, observers=observers)

@@ -45,11 +45,15 @@ class SystemFileError(ValueError):
 
 @dataclass(frozen=True)
 class Connector:
-    """A variable of a component that the system file declares."""
+    """A variable of a component that the system file declares.
+
+    ``type`` is the ``ssc:`` type element the file states (Real, Integer, Boolean, String,
+    Enumeration, Binary), None when it states none; the master checks it against the FMU.
+    """
 
     name: str
     kind: str  # input, output, parameter, calculatedParameter
-    type: str  # Real, Integer, Boolean, String
+    type: str | None  # Real, Integer, Boolean, String, Enumeration; None: not stated
 
 
 @dataclass
@@ -78,6 +82,21 @@ class Component:
 
 
 @dataclass(frozen=True)
+class Transformation:
+    """An SSP connection transformation (``ssc:LinearTransformation`` and the mapping ones).
+
+    ``kind`` is the element name without ``Transformation`` (``Linear``, ``BooleanMapping``,
+    ``IntegerMapping``, ``EnumerationMapping``). A linear one gives the target
+    ``factor * source + offset``; the master applies it on Real connections (SSP 1.0 defines it
+    for Real) and refuses every transformation it cannot apply, rather than ignore it.
+    """
+
+    kind: str
+    factor: float = 1.0
+    offset: float = 0.0
+
+
+@dataclass(frozen=True)
 class Connection:
     """A value flowing from an output to an input: (start element, connector) -> (end element, connector)."""
 
@@ -85,6 +104,7 @@ class Connection:
     start_connector: str
     end_element: str
     end_connector: str
+    transformation: Transformation | None = None
 
     def __str__(self) -> str:
         return f"{self.start_element}.{self.start_connector} -> {self.end_element}.{self.end_connector}"
@@ -150,7 +170,8 @@ def write_ssd(system: System, path: str | Path, *, source_prefix: str | None = N
             conns = ET.SubElement(comp, _q("ssd", "Connectors"))
             for k in c.connectors:
                 node = ET.SubElement(conns, _q("ssd", "Connector"), {"name": k.name, "kind": k.kind})
-                ET.SubElement(node, _q("ssc", k.type))
+                if k.type:
+                    ET.SubElement(node, _q("ssc", k.type))
         if c.parameters:
             bindings = ET.SubElement(comp, _q("ssd", "ParameterBindings"))
             binding = ET.SubElement(bindings, _q("ssd", "ParameterBinding"))
@@ -172,7 +193,7 @@ def write_ssd(system: System, path: str | Path, *, source_prefix: str | None = N
             ET.SubElement(a, _q("osp", "StepSizeHint"), {"value": _format_float(c.step_size)})
     connections = ET.SubElement(sysnode, _q("ssd", "Connections"))
     for k in system.connections:
-        ET.SubElement(
+        node = ET.SubElement(
             connections,
             _q("ssd", "Connection"),
             {
@@ -182,6 +203,12 @@ def write_ssd(system: System, path: str | Path, *, source_prefix: str | None = N
                 "endConnector": k.end_connector,
             },
         )
+        tr = k.transformation
+        if tr is not None:
+            attrs = (
+                {"factor": _format_float(tr.factor), "offset": _format_float(tr.offset)} if tr.kind == "Linear" else {}
+            )
+            ET.SubElement(node, _q("ssc", f"{tr.kind}Transformation"), attrs)
     attrs = {"startTime": _format_float(system.start_time)}
     if system.stop_time is not None:
         attrs["stopTime"] = _format_float(system.stop_time)
@@ -206,8 +233,10 @@ def _parse_value(node: ET.Element, where: str, problems: list[str]):
     try:
         if tag == "Real":
             return float(raw)
-        if tag in ("Integer", "Enumeration"):
+        if tag == "Integer":
             return int(raw)
+        if tag == "Enumeration":  # SSV 1.0: the item's name; the master resolves it against the FMU
+            return raw
         if tag == "Boolean":
             if raw not in ("true", "false", "1", "0"):
                 raise ValueError(raw)
@@ -218,6 +247,34 @@ def _parse_value(node: ET.Element, where: str, problems: list[str]):
         problems.append(f"{where}: {raw!r} is not a valid {tag}")
         return None
     problems.append(f"{where}: unsupported parameter type ssv:{tag}")
+    return None
+
+
+#: ssc: connector type elements (SSP 1.0).
+_SSC_TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration", "Binary")
+
+
+def _transformation(node: ET.Element, where: str, problems: list[str]) -> Transformation | None:
+    """The transformation a connection states, if any."""
+    for e in node:
+        tag = e.tag.split("}")[-1]
+        if not (e.tag.startswith(f"{{{SSC_NS}}}") and tag.endswith("Transformation")):
+            continue
+        kind = tag[: -len("Transformation")]
+        if kind != "Linear":
+            return Transformation(kind)
+        values = []
+        for attr, default in (("factor", 1.0), ("offset", 0.0)):
+            raw = e.get(attr)
+            try:
+                v = default if raw is None else float(raw)
+            except ValueError:
+                v = None
+            if v is None or not math.isfinite(v):
+                problems.append(f"{where}: ssc:LinearTransformation {attr}={raw!r} is not a finite number")
+                v = default
+            values.append(v)
+        return Transformation("Linear", *values)
     return None
 
 
@@ -293,8 +350,8 @@ def read_ssd(path: str | Path, *, resources: str | Path | None = None) -> System
                 params[pname] = value
         connectors = []
         for k in node.iterfind("ssd:Connectors/ssd:Connector", _NS):
-            typed = list(k)
-            ctype = typed[0].tag.split("}")[-1] if typed else "Real"
+            typed = [e for e in k if e.tag.startswith(f"{{{SSC_NS}}}") and e.tag.split("}")[-1] in _SSC_TYPES]
+            ctype = typed[0].tag.split("}")[-1] if typed else None
             connectors.append(Connector(k.get("name", ""), k.get("kind", ""), ctype))
         components.append(Component(name=name, source=fmu, step_size=step, parameters=params, connectors=connectors))
     names = {c.name for c in components}
@@ -302,11 +359,15 @@ def read_ssd(path: str | Path, *, resources: str | Path | None = None) -> System
         problems.append("component names are not unique")
     connections = []
     for node in sysnode.findall("ssd:Connections/ssd:Connection", _NS):
+        where = f"connection {node.get('startElement', '')}.{node.get('startConnector', '')} -> " + (
+            f"{node.get('endElement', '')}.{node.get('endConnector', '')}"
+        )
         k = Connection(
             node.get("startElement", ""),
             node.get("startConnector", ""),
             node.get("endElement", ""),
             node.get("endConnector", ""),
+            _transformation(node, where, problems),
         )
         for element in (k.start_element, k.end_element):
             if element not in names:

@@ -60,25 +60,28 @@ def _log_messages(path):
 
 
 @pytest.mark.parametrize(
-    "mode, words",
+    "mode, code, words",
     [
-        ("raise", ["'faulty'", "fmi2DoStep", "Fatal", "t = 0.05 s", "deliberate fault"]),
-        ("discard", ["'faulty'", "fmi2DoStep", "Discard", "t = 0.05 s", "deliberate discard"]),
-        ("nan", ["non-finite value nan of faulty.y", "produced by instance 'faulty'", "t = 0.051"]),
+        ("raise", 1, ["'faulty'", "fmi2DoStep", "Fatal", "t = 0.05 s", "deliberate fault"]),
+        # pythonfmu's binary answers fmi2Terminated = true after every Discard: the FMU asks to
+        # end the simulation (FMI 2.0, 4.2.3), which ends the run early but is not a failure
+        ("discard", 0, ["'faulty'", "fmi2DoStep", "Discard", "t = 0.05 s", "deliberate discard", "terminate"]),
+        ("nan", 1, ["non-finite value nan of faulty.y", "produced by instance 'faulty'", "t = 0.051"]),
     ],
 )
-def test_fmu_fault_stops_the_run_and_finishes_the_log(tmp_path, faulty_fmus, mode, words):
+def test_fmu_fault_stops_the_run_and_finishes_the_log(tmp_path, faulty_fmus, mode, code, words):
     ssd = faulty_system(tmp_path, faulty_fmus, mode=mode)
     log = tmp_path / f"{mode}.mcap"
     r = cosim("run", ssd, "--out", log, "--no-plot")
-    assert r.returncode == 1, (r.returncode, r.stderr)
+    assert r.returncode == code, (r.returncode, r.stderr)
     assert "Traceback" not in r.stderr
     for w in words:
         assert w in r.stderr, (w, r.stderr)
     info = summary_info(log)
     assert info["complete"]  # summary and index present: readable by the indexed reader
     assert info["topics"]["/faulty/outputs"] >= 50  # everything up to the fault is kept
-    assert any("run stopped" in m for m in _log_messages(log))
+    ending = "asked to terminate the simulation" if mode == "discard" else "run stopped"
+    assert any(ending in m for m in _log_messages(log))
 
 
 def test_non_finite_values_never_reach_the_json(tmp_path, faulty_fmus):
