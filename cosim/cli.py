@@ -238,7 +238,8 @@ def cmd_check(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from .plot import plot_log
+    """Draw a log's figures; exit 2, saying why, when nothing can be drawn."""
+    from .plot import plot_report
 
     path = Path(args.file)
     if not path.exists():
@@ -246,11 +247,21 @@ def cmd_plot(args) -> int:
         return EXIT_USAGE
     out = Path(args.out) if args.out else path.parent / f"{path.stem}_figures"
     try:
-        written = plot_log(path, out)
+        report = plot_report(path, out)
     except ValueError as e:
         _err(str(e))
         return EXIT_USAGE
-    for p in written:
+    for note in report.notes:
+        _err(note)
+    if not report.written:
+        _err(f"nothing drawn from {path}")
+        return EXIT_USAGE
+    if not report.paper:
+        _err(
+            f"not the paper's system: drew every numeric output channel over time, one figure per instance "
+            f"({len(report.written)}), into {out}"
+        )
+    for p in report.written:  # stdout: the files written, one per line
         print(p)
     return 0
 

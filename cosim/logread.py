@@ -72,7 +72,8 @@ class Series:
         nanoseconds divided by 1e9, in ascending order.
     fields : dict of str to numpy.ndarray
         One float64 array per JSON field, each of the same length as `t`. A field missing from
-        some messages is NaN there.
+        some messages is NaN there. Booleans are 1.0 and 0.0; fields the channel's schema types
+        ``string`` are not numbers and are left out (their names are in ``strings``).
 
     Examples
     --------
@@ -85,6 +86,7 @@ class Series:
 
     t: np.ndarray
     fields: dict[str, np.ndarray]
+    strings: tuple[str, ...] = ()
 
     def __getitem__(self, name: str) -> np.ndarray:
         """Return the array of field `name`; raise KeyError naming the known fields if absent."""
@@ -181,7 +183,9 @@ def summary_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         ``topics`` (dict of str to int): message count per topic, every channel included.
         ``start_ns``, ``end_ns`` (int or None): first and last ``log_time`` in nanoseconds, None
         without messages. ``schemas`` (dict of str to str): schema name per topic, ``""`` for a
-        channel without schema. For an unfinished file the counts are those of the complete
+        channel without schema. ``fields`` (dict of str to dict): per topic with a JSON Schema,
+        each property's JSON type (``number``, ``integer``, ``boolean``, ``string``) by name.
+        For an unfinished file the counts are those of the complete
         chunks, found by streaming through the file.
 
     Raises
@@ -209,7 +213,21 @@ def summary_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         "start_ns": start_ns,
         "end_ns": end_ns,
         "schemas": {t: (s.name if s is not None else "") for t, (_, s) in channels.items()},
+        "fields": {t: f for t, (_, s) in channels.items() if (f := schema_field_types(s)) is not None},
     }
+
+
+def schema_field_types(schema: Schema | None) -> dict[str, str] | None:
+    """``{field: JSON type}`` of a JSON Schema's properties; None when not a JSON Schema object."""
+    if schema is None or schema.encoding != "jsonschema":
+        return None
+    try:
+        props = json.loads(schema.data).get("properties")
+    except (ValueError, AttributeError):
+        return None
+    if not isinstance(props, dict):
+        return None
+    return {k: (v.get("type") if isinstance(v, dict) else None) for k, v in props.items()}
 
 
 def _check_magic(f: IO[bytes], path: str | os.PathLike[str]) -> None:
@@ -340,6 +358,8 @@ def _to_series(topic: str, times: list[int], chunks: list[bytes], schema: Schema
     if n == 0:
         return _frozen(np.empty(0), {k: np.empty(0) for k in _schema_fields(schema)})
 
+    types = schema_field_types(schema) or {}
+    strings = tuple(k for k, v in types.items() if v == "string")
     parts: dict[str, list[np.ndarray]] = {}
     done = 0  # messages decoded so far
     for start in range(0, n, _DECODE_BATCH):
@@ -347,6 +367,11 @@ def _to_series(topic: str, times: list[int], chunks: list[bytes], schema: Schema
             decoded = json.loads(b"[" + b",".join(chunks[start : start + _DECODE_BATCH]) + b"]")
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise ValueError(f"topic {topic!r}: a message is not valid JSON ({exc})") from None
+        if strings:
+            for m in decoded:
+                if type(m) is dict:
+                    for k in strings:
+                        m.pop(k, None)
         batch = dict(_batch_columns(topic, decoded))
         for name in batch:
             if name not in parts:  # first seen in this batch: NaN in the earlier ones
@@ -362,7 +387,7 @@ def _to_series(topic: str, times: list[int], chunks: list[bytes], schema: Schema
         order = np.argsort(t_ns, kind="stable")
         t_ns = t_ns[order]
         fields = {k: v[order] for k, v in fields.items()}
-    return _frozen(t_ns / 1e9, fields)
+    return _frozen(t_ns / 1e9, fields, strings)
 
 
 def _batch_columns(topic: str, decoded: list[Any]) -> Iterator[tuple[str, np.ndarray]]:
@@ -399,12 +424,12 @@ def _schema_fields(schema: Schema | None) -> list[str]:
     return [k for k, v in props.items() if isinstance(v, dict) and v.get("type") in ("number", "integer", "boolean")]
 
 
-def _frozen(t: np.ndarray, fields: dict[str, np.ndarray]) -> Series:
+def _frozen(t: np.ndarray, fields: dict[str, np.ndarray], strings: tuple[str, ...] = ()) -> Series:
     t = np.ascontiguousarray(t, dtype=np.float64)
     t.flags.writeable = False
     for arr in fields.values():
         arr.flags.writeable = False
-    return Series(t=t, fields=fields)
+    return Series(t=t, fields=fields, strings=strings)
 
 
 def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> dict[str, Any]:

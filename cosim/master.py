@@ -478,7 +478,8 @@ class Execution:
             problems += self._coerce_parameters(name, libraries[name], values, "")
         component_params = {}
         for c in system.components:
-            bound = dict(c.parameters)
+            # a binding overridden by the scenario or --set is never used, so never checked
+            bound = {k: v for k, v in c.parameters.items() if k not in parameters.get(c.name, {})}
             problems += self._coerce_parameters(c.name, libraries[c.name], bound, f"{system_label(system)}: ")
             component_params[c.name] = bound
         if problems:

@@ -14,23 +14,33 @@ Figures (Section 4 of the paper, "Numerical simulation"):
   tau_theta, tau_psi and rotor speeds w1..w4 (``/attitude/outputs``).
 
 A figure is drawn only when every topic and field it plots is in the log with at least one
-message; otherwise it is skipped. Drawing uses matplotlib's object API with the Agg canvas
+message; otherwise it is skipped.
+
+Other systems: a log whose instances are not (a part of) the paper's system (``trajectory``,
+``posture``, ``attitude``, ``plant``) and from which no paper figure can be drawn gets one
+figure per instance instead, ``<instance>_outputs.png``: every numeric output channel field
+over simulation time (Real as lines, Integer and Boolean as steps, since they hold between
+communication points). What cannot be drawn (String fields, channels without messages or not
+of flat numbers) is said in :attr:`PlotReport.notes`; :func:`plot_report` returns both. Drawing uses matplotlib's object API with the Agg canvas
 (:class:`matplotlib.figure.Figure` and ``FigureCanvasAgg``), never ``pyplot``, so it leaves the
 global backend and figure state of the process alone.
 """
 
 from __future__ import annotations
 
+import math
 import os
+import re
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from cosim.logread import Series, read_topics
+from cosim.logread import IO_TOPIC, Series, read_topics, summary_info
 
-__all__ = ["FIGURES", "plot_log"]
+__all__ = ["FIGURES", "PlotReport", "plot_log", "plot_report"]
 
 PLANT_OUT = "/plant/outputs"
 TRAJ_OUT = "/trajectory/outputs"
@@ -189,19 +199,116 @@ def plot_log(path: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, p
     >>> plot_log("logs/paper.mcap", "logs/plots")  # doctest: +SKIP
     [PosixPath('logs/plots/fig3_path.png'), ..., PosixPath('logs/plots/fig6_inputs.png')]
     """
+    return plot_report(path, out_dir, prefix=prefix).written
+
+
+@dataclass
+class PlotReport:
+    """What :func:`plot_report` drew and what it could not.
+
+    Attributes
+    ----------
+    written : list of pathlib.Path
+        The PNG files written.
+    notes : list of str
+        One line per thing that could not be drawn, naming it and why.
+    paper : bool
+        Whether the log was treated as the paper's system (figures 3-6) or generically.
+    """
+
+    written: list[Path] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    paper: bool = True
+
+
+PAPER_INSTANCES = frozenset({"trajectory", "posture", "attitude", "plant"})
+_OUTPUTS = re.compile(r"^/([^/]+)/outputs$")
+_MAX_LINES_PER_AXIS = 6
+
+
+def plot_report(
+    path: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, prefix: str | None = None
+) -> PlotReport:
+    """Draw what can be drawn from a log: the paper's figures, or one figure per instance.
+
+    The paper's figures 3-6 (as :func:`plot_log` documents) when the log is of the paper's
+    system: some paper figure can be drawn, or every instance in the log is one of the paper's.
+    Otherwise every numeric field of every ``/<instance>/outputs`` channel over time, one figure
+    per instance (``<prefix><instance>_outputs.png``). Raises ValueError if `path` is not MCAP.
+    """
+    info = summary_info(path)
+    instances = {t.split("/")[1] for t in info["topics"] if IO_TOPIC.match(t)}
     needed = list(dict.fromkeys(topic for _, _, needs in FIGURES for topic in needs))
-    logs = read_topics(path, needed)
+    logs = read_topics(path, [t for t in needed if t in info["topics"]])
     out = Path(out_dir)
-    written: list[Path] = []
-    for name, draw, needs in FIGURES:
-        if not _available(logs, needs):
+    report = PlotReport()
+    drawable = [(name, draw, needs) for name, draw, needs in FIGURES if _available(logs, needs)]
+    if drawable or (instances and instances <= PAPER_INSTANCES):
+        for name, draw, needs in FIGURES:
+            if (name, draw, needs) not in drawable:
+                missing = [
+                    f"{t} {', '.join(f for f in fields if t not in logs or f not in logs[t]) or '(no messages)'}"
+                    for t, fields in needs.items()
+                    if t not in logs or len(logs[t]) == 0 or any(f not in logs[t] for f in fields)
+                ]
+                report.notes.append(f"{name}: not drawn, the log lacks {'; '.join(missing)}")
+                continue
+            out.mkdir(parents=True, exist_ok=True)
+            target = out / f"{prefix or ''}{name}"
+            fig = draw(logs)
+            fig.savefig(target, dpi=_DPI, format="png")
+            report.written.append(target)
+        return report
+    report.paper = False
+    topics = [t for t in info["topics"] if _OUTPUTS.match(t)]
+    if not topics:
+        report.notes.append("the log has no /<instance>/outputs channel: nothing to draw")
+        return report
+    for topic in topics:
+        instance = _OUTPUTS.match(topic).group(1)
+        types = info["fields"].get(topic, {})
+        try:
+            series = read_topics(path, [topic]).get(topic)
+        except ValueError as e:
+            report.notes.append(f"{topic}: not drawn ({e})")
+            continue
+        if series is None or len(series) == 0:
+            report.notes.append(f"{topic}: not drawn, the channel has no message")
+            continue
+        for name in series.strings:
+            report.notes.append(f"{topic} field {name!r}: not drawn, it is a String")
+        names = [n for n in series.fields if not all(math.isnan(v) for v in series[n])]
+        if not names:
+            report.notes.append(f"{topic}: not drawn, it has no numeric field")
             continue
         out.mkdir(parents=True, exist_ok=True)
-        target = out / f"{prefix or ''}{name}"
-        fig = draw(logs)
-        fig.savefig(target, dpi=_DPI, format="png")
-        written.append(target)
-    return written
+        target = out / f"{prefix or ''}{instance}_outputs.png"
+        _instance_figure(instance, series, names, types).savefig(target, dpi=_DPI, format="png")
+        report.written.append(target)
+    return report
+
+
+def _instance_figure(instance: str, series: Series, names: list[str], types: dict[str, str]) -> Figure:
+    """One axis per field up to eight fields, else up to six fields per axis."""
+    per_axis = 1 if len(names) <= 8 else _MAX_LINES_PER_AXIS
+    groups = [names[i : i + per_axis] for i in range(0, len(names), per_axis)]
+    fig = _figure((9.0, 1.2 + 1.6 * len(groups)))
+    axes = fig.subplots(len(groups), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, group in zip(axes, groups, strict=True):
+        for name in group:
+            kind = types.get(name, "number")
+            style = {"drawstyle": "steps-post"} if kind in ("integer", "boolean") else {}
+            label = f"{name} ({kind})" if kind != "number" else name
+            ax.plot(series.t, series[name], label=label, **_ACTUAL, **style)
+        if per_axis == 1:
+            ax.set_ylabel(group[0], rotation=0, ha="right")
+            if types.get(group[0]) == "boolean":
+                ax.set_yticks([0, 1], ["false", "true"])
+        ax.legend(loc="best", fontsize="small", ncol=3)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"/{instance}/outputs")
+    return fig
 
 
 def _available(logs: _Logs, needs: dict[str, Sequence[str]]) -> bool:
