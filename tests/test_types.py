@@ -17,6 +17,7 @@ outputs at t_n come from the inputs it held at its previous communication point.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import subprocess
@@ -156,20 +157,36 @@ def test_jacobi_delays_integer_boolean_and_string_by_one_step(typed_fmus):
 
 
 @pytest.mark.parametrize("coupling", [GS, JACOBI])
-def test_multi_rate_integer_and_boolean_hold_between_steps(typed_fmus, coupling):
-    """Relay at 20 ms, source at 10 ms: the relay sees every other source value."""
+@pytest.mark.parametrize("ds, dr", [(1, 3), (2, 1), (2, 3)])
+def test_multi_rate_integer_and_boolean_hold_between_steps(typed_fmus, coupling, ds, dr):
+    """Source every ``ds``, relay every ``dr`` ticks of 10 ms.
+
+    The source's outputs hold between its steps. Gauss-Seidel: the relay reads them at its own
+    communication points. Jacobi (libcosim's rule): a connection transfers only at ticks that
+    are multiples of L = lcm(ds, dr), so a fast relay never sees a slow source's value early,
+    and the relay's outputs answer the inputs of its previous communication point.
+    """
+    L = ds * dr // math.gcd(ds, dr)
     rec, _ = run(
-        system(typed_fmus, [("src", "TypesSource", 0.01, SOURCE), ("relay", "TypesRelay", 0.02, {})], stop=0.1),
+        system(
+            typed_fmus, [("src", "TypesSource", 0.01 * ds, SOURCE), ("relay", "TypesRelay", 0.01 * dr, {})], stop=0.12
+        ),
         coupling,
     )
+    ticks = list(range(0, 13, dr))
+
+    def seen(n):  # the source's step count whose values the relay holds at tick n
+        return n // ds if coupling == GS else (n // L) * L // ds
+
     relay = rec.rows["relay"]
-    assert [t for t, _ in relay] == [m * 20 * MS for m in range(6)]
-    for m, (_, v) in enumerate(relay):
-        assert v["i_in"] == 10 + 2 * m and v["b_in"] is expected_source(2 * m)["b"]
-        seen = 2 * m if coupling == GS else max(2 * m - 2, 0)  # Jacobi: one relay step late
-        assert v["i_out"] == 10 + seen + 1, (coupling, m)
-        assert v["b_out"] is (not expected_source(seen)["b"]), (coupling, m)
-        assert v["i_sum"] == sum(10 + 2 * k for k in range(m))
+    assert [t for t, _ in relay] == [n * 10 * MS for n in ticks]
+    for k, (n, (_, v)) in enumerate(zip(ticks, relay)):
+        now = expected_source(seen(n))
+        assert v["i_in"] == now["i"] and v["b_in"] is now["b"] and v["s_in"] == now["s"], (n, v)
+        answered = seen(n) if coupling == GS else seen(max(n - dr, 0))
+        assert v["i_out"] == 10 + answered + 1, (n, v)
+        assert v["b_out"] is (not expected_source(answered)["b"]), (n, v)
+        assert v["i_sum"] == sum(10 + seen(m) for m in ticks[:k]), (n, v)
 
 
 def test_enumeration_connects_to_integer_and_linear_transformation_scales_reals(typed_fmus):
