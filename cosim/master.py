@@ -36,9 +36,30 @@ inputs they hold; each reads its outputs after its step; a connection transfers 
 tick that is a multiple of the lcm of its source's and target's decimation factors. Every
 instance then sees its producers one step late, as a real distributed computer would.
 
-Values move in batches: per instance one get of all its connected and recorded outputs and one
-set of all its connected inputs, value references resolved once, buffers preallocated. Between a
-producer's steps its outputs are held (zero-order hold).
+Values move in batches: per instance and FMI type one get of all its connected and recorded
+outputs and one set of all its connected inputs, value references resolved once, buffers
+preallocated. Between a producer's steps its outputs are held (zero-order hold).
+
+Types
+-----
+Every FMI 2 type moves: Real on a float64 bus, Integer (Enumerations included: they are
+fmi2Integer) and Boolean on int32 buses, String as ``str`` objects. A connection joins two
+variables of the same type (an Enumeration may feed an Integer and the reverse); an SSP
+``ssc:LinearTransformation`` is applied on Real connections, and a transformation the master
+cannot apply is a configuration error. Parameter and start values (scenario, ``--set``, SSP
+bindings) are converted by :func:`coerce` and checked against the declared ``min``/``max``,
+the int32 range and an Enumeration's items; every problem of a system is listed at once
+(:class:`ConfigurationError`).
+
+Discard and termination
+-----------------------
+When ``fmi2DoStep`` returns fmi2Discard, the adapter asks ``fmi2GetBooleanStatus
+(fmi2Terminated)`` and ``fmi2GetRealStatus(fmi2LastSuccessfulTime)`` (FMI 2.0, section 4.2.3).
+Every active instance is sampled before any of them steps, so the observers have seen the
+whole communication point. If the FMU asks to terminate, the run ends there without an error:
+``Execution.terminated`` holds the :class:`~cosim.fmi.StepDiscarded`, ``time_ns`` the time,
+and the observers finish normally. Otherwise the step cannot be repeated with a smaller one
+(the master does not roll FMU states back) and the run stops with that StepDiscarded.
 
 Observers (:class:`Observer`) watch; manipulators (:class:`Manipulator`) act before a tick. The
 algorithm does neither.
@@ -351,6 +372,7 @@ class Execution:
         self._initialized = False
         self._closed = False
         self.error: BaseException | None = None
+        self.terminated: StepDiscarded | None = None  # set when an FMU asked to end the run (fmi2Terminated)
         self.time_ns = 0
         problems: list[str] = []
 
@@ -615,7 +637,6 @@ class Execution:
                 ]
         self.order = self._evaluation_order(by_name, incoming)
         self._by_name = by_name
-        self.terminated: StepDiscarded | None = None  # set when an FMU asked to end the run
 
     @staticmethod
     def _connector_problems(system: System, libraries) -> list[str]:
@@ -959,8 +980,11 @@ class Execution:
             self._check_bus(self.stop_ns)
         self._final_samples(samplers, progress)
 
-    def set_input(self, instance: str, name: str, value: float) -> None:
-        """Override one Real input or tunable parameter now (for manipulators)."""
+    def set_input(self, instance: str, name: str, value: object) -> None:
+        """Override one input or tunable parameter of any type now (for manipulators).
+
+        Integers outside the int32 range are refused (ValueError), never wrapped.
+        """
         s = self._by_name[instance]
         s.instance.set_values({name: value})
 

@@ -598,18 +598,18 @@ def prepare(spec: SweepSpec, *, fmu_dir: str | Path | None = None) -> SweepPlan:
             return None
         return v
 
-    def convert(name: str, fmi_type: str, value: object, where: str):
-        try:
-            return coerce(value, fmi_type)
+    def convert(name: str, v, value: object, where: str):
+        try:  # declared bounds, the int32 range and enumeration items checked before any run
+            return coerce(value, v.type, variable=v)
         except ValueError as e:
-            problems.append(f"{where}: {name} = {value!r}: {e} ({name} is {fmi_type})")
+            problems.append(f"{where}: {name} = {value!r}: {e} ({name} is {v.type})")
             return None
 
     fixed_sets = []
     for name, value in spec.parameters.items():
         v = lookup(name, f"parameters.{name!r}")
         if v is not None:
-            c = convert(name, v.type, value, f"parameters.{name!r}")
+            c = convert(name, v, value, f"parameters.{name!r}")
             if c is not None:
                 fixed_sets.append(f"{name}={_set_text(c)}")
     grid_texts: list[list[list[str]]] = []  # per axis, per value: the --set strings
@@ -621,7 +621,7 @@ def prepare(spec: SweepSpec, *, fmu_dir: str | Path | None = None) -> SweepPlan:
             texts = []
             for n, v in found:
                 if v is not None:
-                    c = convert(n, v.type, value, where)
+                    c = convert(n, v, value, where)
                     if c is not None:
                         texts.append(f"{n}={_set_text(c)}")
             per_value.append(texts)
