@@ -278,6 +278,22 @@ def _transformation(node: ET.Element, where: str, problems: list[str]) -> Transf
     return None
 
 
+def _parameter_set_file(base: Path, source: str, where: str, problems: list[str]) -> list[ET.Element]:
+    """The ssv:ParameterSet of a binding's ``source`` file (an .ssv), relative to ``base``."""
+    if source.startswith("file:"):
+        source = unquote(urlparse(source).path)
+    path = (base / source).resolve()
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError) as e:
+        problems.append(f"{where} source={source!r}: cannot read the parameter values file {path}: {e}")
+        return []
+    if root.tag != _q("ssv", "ParameterSet"):
+        problems.append(f"{where} source={source!r}: the root of {path} is {root.tag}, not ssv:ParameterSet")
+        return []
+    return [root]
+
+
 def _positive_float(raw: str | None, where: str, problems: list[str]) -> float | None:
     if raw is None:
         return None
@@ -336,18 +352,25 @@ def read_ssd(path: str | Path, *, resources: str | Path | None = None) -> System
         for hint in node.iterfind("ssd:Annotations/ssc:Annotation/osp:StepSizeHint", _NS):
             step = _positive_float(hint.get("value"), f"component {name!r} StepSizeHint", problems)
         params: dict = {}
-        for p in node.iterfind(
-            "ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/ssv:ParameterSet/ssv:Parameters/ssv:Parameter",
-            _NS,
-        ):
-            pname = p.get("name")
-            typed = list(p)
-            if not pname or not typed:
-                problems.append(f"component {name!r}: a parameter without name or value")
-                continue
-            value = _parse_value(typed[0], f"parameter {name}.{pname}", problems)
-            if value is not None:
-                params[pname] = value
+        for binding in node.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", _NS):
+            where = f"component {name!r}: ssd:ParameterBinding"
+            if binding.get("prefix"):
+                problems.append(
+                    f"{where} prefix={binding.get('prefix')!r} is not supported; name the parameters in full"
+                )
+            sets = binding.findall("ssd:ParameterValues/ssv:ParameterSet", _NS)
+            if binding.get("source") is not None:
+                sets += _parameter_set_file(base, binding.get("source"), where, problems)
+            for pset in sets:
+                for p in pset.iterfind("ssv:Parameters/ssv:Parameter", _NS):
+                    pname = p.get("name")
+                    typed = [e for e in p if e.tag.startswith(f"{{{SSV_NS}}}")]
+                    if not pname or not typed:
+                        problems.append(f"component {name!r}: a parameter without name or value")
+                        continue
+                    value = _parse_value(typed[0], f"parameter {name}.{pname}", problems)
+                    if value is not None:
+                        params[pname] = value
         connectors = []
         for k in node.iterfind("ssd:Connectors/ssd:Connector", _NS):
             typed = [e for e in k if e.tag.startswith(f"{{{SSC_NS}}}") and e.tag.split("}")[-1] in _SSC_TYPES]

@@ -32,7 +32,16 @@ from cosim.logread import read_topics, summary_info
 from cosim.master import ConfigurationError, Execution, Observer
 from cosim.plot import plot_report
 from cosim.recorder import McapRecorder
-from cosim.system import Component, Connection, Connector, System, Transformation, read_ssd, write_ssd
+from cosim.system import (
+    Component,
+    Connection,
+    Connector,
+    System,
+    SystemFileError,
+    Transformation,
+    read_ssd,
+    write_ssd,
+)
 
 from .test_cli import cosim
 
@@ -256,6 +265,30 @@ def test_ssd_bindings_are_checked_too_and_enumerations_bind_by_name(typed_fmus, 
     ]
     rec, _ = run(loaded, parameters={"src": {"i0": 100}})
     assert rec.rows["src"][0][1]["mode"] == 3 and rec.rows["src"][0][1]["i"] == 100
+
+
+def test_ssd_binds_parameters_from_an_ssv_file(typed_fmus, tmp_path):
+    path = write_ssd(system(typed_fmus, [("src", "TypesSource", 0.01, {})], [], stop=0.02), tmp_path / "ext.ssd")
+    binding = '<ssd:ParameterBindings><ssd:ParameterBinding source="values/src.ssv"/></ssd:ParameterBindings>'
+    path.write_text(re.sub(r"(<ssd:Component [^>]*>)", r"\1" + binding, path.read_text(), count=1))
+    (tmp_path / "values").mkdir()
+    (tmp_path / "values" / "src.ssv").write_text(
+        '<ssv:ParameterSet xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" '
+        'version="1.0" name="src"><ssv:Parameters>'
+        '<ssv:Parameter name="i0"><ssv:Integer value="42"/></ssv:Parameter>'
+        '<ssv:Parameter name="gain"><ssv:Real value="2"/></ssv:Parameter>'
+        '<ssv:Parameter name="flag"><ssv:Boolean value="1"/></ssv:Parameter>'
+        '<ssv:Parameter name="label"><ssv:String value="x"/></ssv:Parameter>'
+        '<ssv:Parameter name="level"><ssv:Enumeration value="low"/></ssv:Parameter>'
+        "</ssv:Parameters></ssv:ParameterSet>"
+    )
+    loaded = read_ssd(path)
+    assert loaded.components[0].parameters == {"i0": 42, "gain": 2.0, "flag": True, "label": "x", "level": "low"}
+    rec, _ = run(loaded)
+    assert rec.rows["src"][1][1] == {"r": 2.0, "i": 43, "b": False, "s": "x1", "mode": 1}
+    (tmp_path / "values" / "src.ssv").unlink()
+    with pytest.raises(SystemFileError, match="source='values/src.ssv': cannot read the parameter values file"):
+        read_ssd(path)
 
 
 def test_the_adapter_refuses_integers_beyond_int32(typed_fmus):
