@@ -691,7 +691,7 @@ def prepare(spec: SweepSpec, *, fmu_dir: str | Path | None = None) -> SweepPlan:
 
 # -- worker side --------------------------------------------------------------------------------
 
-_EVENT_TIME = types.SimpleNamespace(type="Real")  # what events.N.time and events.N.ramp take
+_EVENT_TIME = types.SimpleNamespace(type="Real", min=None, max=None, items=None)  # events.N.time, .ramp
 
 _RUN_LOCK = threading.Lock()
 _MATERIALIZED: dict[str, Path] = {}

@@ -298,6 +298,7 @@ def test_the_adapter_refuses_integers_beyond_int32(typed_fmus):
         with pytest.raises(ValueError, match="outside the fmi2Integer range"):
             inst.set_values({"i0": 2**32 + 1})
         inst.set_values({"i0": 2**31 - 1})
+        inst.enter_initialization_mode()  # FMI 2.0: no get before initialization mode
         assert inst.get_values(["i0"]) == {"i0": 2**31 - 1}
     finally:
         inst.free()

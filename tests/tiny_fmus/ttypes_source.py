@@ -15,6 +15,7 @@ with fmi2Terminated true; 0: never).
 """
 
 import ttypes_xml
+from pythonfmu.enums import Fmi2Status
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
 
 LEVELS = [("low", 1), ("mid", 2), ("high", 3)]
@@ -49,7 +50,10 @@ class TypesSource(Fmi2Slave):
 
     def step(self, t, h):
         if self.stop_after and self.count >= self.stop_after:
-            self.log(f"TypesSource: done after {self.count} steps, asking to terminate at t = {t:.4f} s")
+            self.log(
+                f"TypesSource: done after {self.count} steps, asking to terminate at t = {t:.4f} s",
+                Fmi2Status.warning,  # a warning: the host logs it without loggingOn
+            )
             self.terminate_simulation = True  # what fmi2GetBooleanStatus(fmi2Terminated) answers
             return False
         self.count += 1
