@@ -21,22 +21,27 @@ and has a summary once finished. A chunk is closed every ``flush_interval`` of s
 that a killed run keeps all but the last moments; :meth:`McapRecorder.finish` runs on every exit
 path of the master. JSON never holds NaN or Infinity: a non-finite value is an error.
 
-Life cycle: ``McapRecorder(path)`` -> ``start(execution)`` (file opened, channels registered) ->
-``sample(...)`` per communication point -> ``finish(execution, error)`` (summary written, file
-closed). :meth:`log` may be called at any time between start and finish.
+Life cycle: ``McapRecorder(path)`` -> ``start(execution)`` (``<path>.partial`` claimed under an
+exclusive lock and its header flushed, channels registered) -> ``sample(...)`` per communication
+point -> ``finish(execution, error)`` (summary written, file fsynced and renamed onto ``path``,
+lock released). A second writer of the same path fails in ``start`` with
+:class:`cosim.logfile.LogBusyError`; a finished log is replaced only by another finished one
+(:mod:`cosim.logfile`). :meth:`log` may be called at any time between start and finish.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import threading
+import weakref
 from collections import deque
 from pathlib import Path
 
 import orjson
 from mcap.writer import CompressionType, Writer
 
-from . import foxglove
+from . import foxglove, logfile
 from .master import NS, Execution, Observer, RunInterrupted, Slot
 
 VEHICLE_POSE = ("x", "y", "z", "phi", "theta", "psi")
@@ -46,6 +51,14 @@ ROTORS = ("w1", "w2", "w3", "w4")
 
 PATH_POINTS = 2000
 LOG_LEVELS = {"OK": 2, "Warning": 3, "Discard": 3, "Error": 4, "Fatal": 5, "Pending": 2}
+
+
+#: Recorders between start and finish (the stop watchdog finishes them when a step hangs).
+_active: weakref.WeakSet = weakref.WeakSet()
+
+
+def active_recorders() -> list:
+    return list(_active)
 
 
 class RecorderError(RuntimeError):
@@ -169,23 +182,29 @@ class McapRecorder(Observer):
         self.point_ns = NS // 10
         self.chunk_size = chunk_size
         self.metadata = metadata or {}
-        self._file = None
+        self._claim = None
         self._writer: Writer | None = None
         self.messages = 0
         self.finished = False
+        self._stepping = -1  # the instance last sampled: the one stepping now (a hung step is named)
+        self._finish_lock = threading.Lock()
 
     # -- life cycle -----------------------------------------------------------------------------
 
     def start(self, ex: Execution) -> None:
         writers = list(self.sinks)
         if self.path is not None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(self.path, "wb")
-            writers.insert(0, Writer(self._file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD))
+            # written as <path>.partial under an exclusive lock, renamed onto <path> by finish()
+            self._claim = logfile.claim(self.path)
+            self._claim.written = True
+            writers.insert(0, Writer(self._claim.file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD))
         w = self._writer = writers[0] if len(writers) == 1 else _Tee(writers)
         w.start(profile="", library="quadcopter-cosim")
         if self.metadata:
             w.add_metadata("cosim", {k: str(v) for k, v in self.metadata.items()})
+        if self._claim is not None:  # header and metadata on disk at once: a killed run's file is MCAP
+            self._claim.file.flush()
+        _active.add(self)
         self._start_ns = ex.start_ns
         self._next_flush = ex.start_ns + self.flush_ns
         self._out: dict[int, _Channel] = {}
@@ -257,28 +276,54 @@ class McapRecorder(Observer):
             "l": l,
         }
 
-    def finish(self, ex: Execution, error: BaseException | None) -> None:
-        if self._writer is None or self.finished:
-            return
-        try:
-            t = ex.time_ns
-            if error is not None:
-                interrupted = isinstance(error, (KeyboardInterrupt, RunInterrupted))
-                self.log(
-                    t,
-                    3 if interrupted else 5,
-                    "cosim",
-                    f"run stopped at t = {(t - ex.start_ns) / NS:g} s: {type(error).__name__}: {error}",
-                )
-            else:
-                self.log(t, 2, "cosim", f"run finished at t = {(t - ex.start_ns) / NS:g} s")
-            self._writer.finish()
-        finally:
+    def finish(self, ex: Execution, error: BaseException | None, *, message: str | None = None) -> None:
+        """Write the last ``/log`` message and the summary, and move the file into place.
+
+        ``message`` replaces the default last message (the watchdog that abandons a hung step
+        says so). If the file cannot be written to the end, the ``.partial`` file keeps what was
+        written and the OSError is raised as :class:`~cosim.logfile.CannotWrite`.
+        """
+        with self._finish_lock:
+            if self._writer is None or self.finished:
+                return
             self.finished = True
-            for s in ex.slots:
-                s.instance.on_log = None
-            if self._file is not None:
-                self._file.close()
+            _active.discard(self)
+            try:
+                t = ex.time_ns
+                try:
+                    if message is not None:
+                        self.log(t, 4, "cosim", message)
+                    elif error is not None:
+                        interrupted = isinstance(error, (KeyboardInterrupt, RunInterrupted))
+                        self.log(
+                            t,
+                            3 if interrupted else 5,
+                            "cosim",
+                            f"run stopped at t = {(t - ex.start_ns) / NS:g} s: {type(error).__name__}: {error}",
+                        )
+                    else:
+                        self.log(t, 2, "cosim", f"run finished at t = {(t - ex.start_ns) / NS:g} s")
+                    self._writer.finish()
+                except OSError as e:
+                    if self._claim is not None:
+                        raise logfile.CannotWrite(self.path, logfile.reason(e), e.errno) from None
+                    raise
+                if self._claim is not None:
+                    self._claim.commit()
+            finally:
+                for s in ex.slots:
+                    s.instance.on_log = None
+                if self._claim is not None:
+                    self._claim.release()  # after a failure: unlocked, the partial file kept
+
+    @property
+    def committed(self) -> bool:
+        """Whether the finished log was moved into place."""
+        return self._claim is not None and self._claim.committed
+
+    def stepping(self, ex: Execution) -> str | None:
+        """The instance whose step the run is in (the last one sampled), if known."""
+        return ex.slots[self._stepping].name if 0 <= self._stepping < len(ex.slots) else None
 
     # -- messages -------------------------------------------------------------------------------
 
@@ -302,6 +347,7 @@ class McapRecorder(Observer):
     def sample(self, ex: Execution, slot: Slot, t_ns: int) -> None:
         # the hot path of logging: one or two messages per communication point of every instance
         channels = self._by_slot[slot.index]
+        self._stepping = slot.index
         rel = t_ns - self._start_ns
         add = self._writer.add_message
         for ch, values in channels:

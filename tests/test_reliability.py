@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from cosim.logfile import partial_path
 from cosim.logread import summary_info
 from cosim.system import Component, Connection, System, write_ssd
 
@@ -173,7 +174,7 @@ def test_sigint_and_sigterm_finish_the_log(tmp_path, fmu_dir, sig, code):
     log = tmp_path / "stopped.mcap"
     p = _start(["run", "paper", "--out", log, "--no-plot"], fmu_dir)
     try:
-        _wait_for_file(log)
+        _wait_for_file(partial_path(log))  # written beside the target until finished
         p.send_signal(sig)
         out, err = p.communicate(timeout=60)
     finally:
@@ -191,23 +192,26 @@ def test_sigkill_loses_at_most_the_last_second_and_recover_indexes_the_rest(tmp_
     ssd = faulty_system(tmp_path, faulty_fmus, mode="sleep", fault_time=2.0, stop=10.0)
     log = tmp_path / "killed.mcap"
     p = _start(["run", ssd, "--out", log, "--no-plot"], tmp_path)
+    partial = partial_path(log)
     try:
-        _wait_for_file(log, size=1000)
+        _wait_for_file(partial, size=1000)
         time.sleep(3.0)  # well past t = 2 s of a system that runs far faster than real time
         p.send_signal(signal.SIGKILL)
         p.communicate(timeout=30)
     finally:
         p.kill()
-    r = cosim("info", log)
+    r = cosim("info", log)  # the target was never written: the message points at the partial file
+    assert r.returncode == 2 and str(partial) in r.stderr
+    r = cosim("info", partial)
     assert r.returncode == 0 and "NOT finished" in r.stdout
-    assert not summary_info(log)["complete"]
-    r = cosim("recover", log)
+    assert not summary_info(partial)["complete"]
+    r = cosim("recover", partial)
     assert r.returncode == 0, r.stderr
     recovered = summary_info(tmp_path / "killed.recovered.mcap")
     assert recovered["complete"]
     assert recovered["end_ns"] >= 1.0e9  # the flush interval is 1 s of simulated time
     assert recovered["topics"]["/counter/outputs"] >= 1000
-    assert cosim("recover", log).returncode == 2  # does not overwrite without --force
+    assert cosim("recover", partial).returncode == 2  # does not overwrite without --force
 
 
 def test_info_of_a_finished_log(tmp_path, fmu_dir):
