@@ -573,21 +573,17 @@ def _open_log(path: Path):
 
 
 def _messages(f, summary):
-    """Messages of the file: by log_time through the index, else in file order by streaming."""
-    from mcap.reader import make_reader
+    """Messages of the file in file order (time order in cosim's logs), every intact chunk.
+
+    A chunk that fails its CRC check or does not decompress is skipped, not the end of the pass
+    (``cosim.logread._records``: through the chunk index of a finished file, else streaming).
+    """
     from mcap.records import Message
 
-    from .logread import _READ_ERRORS, _stream
+    from .logread import _records
 
     f.seek(0)
-    if summary is not None:
-        try:
-            for _, channel, message in make_reader(f).iter_messages(log_time_order=True):
-                yield channel.id, message
-            return
-        except _READ_ERRORS:
-            return  # a damaged chunk ends the pass; what came before was published
-    for record in _stream(f):
+    for record in _records(f):
         if isinstance(record, Message):
             yield record.channel_id, record
 

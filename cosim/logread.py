@@ -12,6 +12,14 @@ nanoseconds from the start of the run. This module turns such channels into arra
 Finished logs are read through their index (summary section). An unfinished log, left by a run
 that crashed or was killed, has no summary and has lost its last, open chunk; it is read by
 streaming through the file, which returns every complete chunk.
+
+Damaged chunks. Every chunk is decompressed and checked against its CRC (mcap's
+``breakup_chunk(chunk, validate_crc=True)``). A chunk that fails either is skipped, every intact
+one is kept, and the readers say what they skipped (:class:`DamagedLogWarning`, the ``damaged``
+count of :func:`summary_info`). In a finished file the chunks are found through the summary's
+chunk index (``ChunkIndex.chunk_start_offset``), so damage inside one chunk cannot hide the
+ones after it; an unfinished file is streamed (``StreamReader(emit_chunks=True)``) and reading
+stops at a record whose framing is broken (a truncated tail).
 """
 
 from __future__ import annotations
@@ -28,8 +36,8 @@ from typing import IO, Any
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, McapRecord, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, McapRecord, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 from mcap.summary import Summary
 
 try:  # zstandard is what the recorder compresses with; a truncated chunk fails inside it
@@ -37,7 +45,7 @@ try:  # zstandard is what the recorder compresses with; a truncated chunk fails 
 except ImportError:  # pragma: no cover - mcap itself then refuses zstd chunks
     _ZstdError = McapError
 
-__all__ = ["Series", "read_topics", "summary_info"]
+__all__ = ["DamagedLogWarning", "Series", "read_topics", "recover", "summary_info"]
 
 #: The 8 bytes every MCAP file starts and (when finished) ends with.
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -48,7 +56,13 @@ IO_TOPIC = re.compile(r"^/[^/]+/(outputs|inputs)$")
 #: Messages decoded per ``json.loads`` call; bounds the memory taken by decoded dicts.
 _DECODE_BATCH = 20_000
 
-# What a damaged or truncated MCAP raises from inside the mcap package.
+
+class DamagedLogWarning(UserWarning):
+    """Some chunks of a log failed their CRC check or did not decompress and were skipped."""
+
+
+# What a damaged or truncated MCAP raises from inside the mcap package (CRCValidationError is a
+# ValueError).
 _READ_ERRORS = (
     McapError,
     struct.error,
@@ -144,9 +158,14 @@ def read_topics(path: str | os.PathLike[str], topics: Iterable[str] | str | None
     else:
         explicit = list(dict.fromkeys(topics))
 
+    damage: list[str] = []
     with open(path, "rb") as f:
         _check_magic(f, path)
-        channels, raw = _collect(f, explicit)
+        channels, raw = _collect(f, explicit, damage)
+    if damage:
+        import warnings
+
+        warnings.warn(_damage_text(path, damage), DamagedLogWarning, stacklevel=2)
 
     order = explicit if explicit is not None else [t for t in channels if IO_TOPIC.match(t)]
     result: dict[str, Series] = {}
@@ -181,16 +200,21 @@ def summary_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         ``topics`` (dict of str to int): message count per topic, every channel included.
         ``start_ns``, ``end_ns`` (int or None): first and last ``log_time`` in nanoseconds, None
         without messages. ``schemas`` (dict of str to str): schema name per topic, ``""`` for a
-        channel without schema. For an unfinished file the counts are those of the complete
-        chunks, found by streaming through the file.
+        channel without schema. ``chunks`` (int) and ``damaged`` (int): the chunks found and
+        those that fail their CRC check or do not decompress (every chunk is checked).
+        ``size`` (int): the file's size in bytes. For an unfinished file the counts are those of
+        the complete, intact chunks, found by streaming through the file.
 
     Raises
     ------
     ValueError
         If the file is not MCAP.
     """
+    damage: list[str] = []
     with open(path, "rb") as f:
         _check_magic(f, path)
+        size = f.seek(0, io.SEEK_END)
+        f.seek(0)
         summary = _indexed_summary(f)
         if summary is not None and summary.statistics is not None:
             stats = summary.statistics
@@ -201,15 +225,56 @@ def summary_info(path: str | os.PathLike[str]) -> dict[str, Any]:
             start_ns = end_ns = None
             if stats.message_count > 0:
                 start_ns, end_ns = stats.message_start_time, stats.message_end_time
+            n_chunks = len(summary.chunk_indexes)
+            for ci in summary.chunk_indexes:
+                problem = _check_chunk(f, ci)
+                if problem:
+                    damage.append(problem)
         else:
-            channels, topics, start_ns, end_ns = _count_streaming(f)
+            chunks: list[int] = []
+            channels, topics, start_ns, end_ns = _count_streaming(f, damage, chunks)
+            n_chunks = len(chunks) + len(damage)
     return {
         "complete": summary is not None,
         "topics": topics,
         "start_ns": start_ns,
         "end_ns": end_ns,
         "schemas": {t: (s.name if s is not None else "") for t, (_, s) in channels.items()},
+        "chunks": n_chunks,
+        "damaged": len(damage),
+        "size": size,
     }
+
+
+def _damage_text(path, damage: list[str]) -> str:
+    n = len(damage)
+    return (
+        f"{os.fspath(path)}: {n} damaged chunk{'s' if n != 1 else ''} skipped "
+        f"(its messages are lost, every intact chunk is kept): {damage[0]}" + (" ..." if n > 1 else "")
+    )
+
+
+def _read_chunk_at(f: IO[bytes], offset: int) -> Chunk:
+    """The chunk record at ``offset`` (from the chunk index)."""
+    f.seek(offset)
+    record = next(StreamReader(f, skip_magic=True, emit_chunks=True).records)
+    if not isinstance(record, Chunk):
+        raise ValueError(f"no chunk at its indexed offset {offset}")
+    return record
+
+
+def _check_chunk(f: IO[bytes], ci) -> str:
+    """'' if the chunk indexed by ``ci`` decompresses and matches its CRC, else what is wrong."""
+    try:
+        get_chunk_data_stream(_read_chunk_at(f, ci.chunk_start_offset), validate_crc=True)
+    except (*_READ_ERRORS, StopIteration, MemoryError) as e:
+        return f"chunk at byte {ci.chunk_start_offset}: {_describe(e)}"
+    return ""
+
+
+def _describe(e: BaseException) -> str:
+    text = str(e).splitlines()[0] if str(e) else ""
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
 
 
 def _check_magic(f: IO[bytes], path: str | os.PathLike[str]) -> None:
@@ -234,20 +299,22 @@ def _indexed_summary(f: IO[bytes]) -> Summary | None:
             f.seek(0)
             try:
                 summary = make_reader(f).get_summary()
-            except _READ_ERRORS:
+            except (*_READ_ERRORS, OSError):  # OSError: a tiny file ending in the magic (EINVAL)
                 summary = None
     f.seek(0)
     return summary
 
 
-def _stream(f: IO[bytes]) -> Iterator[McapRecord]:
+def _stream(f: IO[bytes], damage: list[str] | None = None, chunks: list[int] | None = None) -> Iterator[McapRecord]:
     """Yield the records of `f` in file order, stopping quietly at a truncated tail.
 
-    The records inside a chunk are yielded only once the whole chunk has been read and
-    decompressed, so a chunk cut by a crash contributes nothing rather than garbage.
+    The records inside a chunk are yielded only once the whole chunk has been read,
+    decompressed and checked against its CRC, so a chunk cut by a crash contributes nothing
+    rather than garbage. A damaged chunk (CRC mismatch, decompression failure) is skipped and
+    described in ``damage``; the offsets of the intact chunks go to ``chunks``.
     """
     f.seek(0)
-    records = StreamReader(f).records
+    records = StreamReader(f, emit_chunks=True).records
     while True:
         try:
             record = next(records)
@@ -255,11 +322,46 @@ def _stream(f: IO[bytes]) -> Iterator[McapRecord]:
             return
         except _READ_ERRORS:
             return
-        yield record
+        if isinstance(record, Chunk):
+            try:
+                inner = breakup_chunk(record, validate_crc=True)
+            except (*_READ_ERRORS, MemoryError) as e:
+                if damage is not None:
+                    damage.append(f"chunk {len(damage) + len(chunks or ())} from the start: {_describe(e)}")
+                continue
+            if chunks is not None:
+                chunks.append(1)
+            yield from inner
+        else:
+            yield record
+
+
+def _records(f: IO[bytes], damage: list[str] | None = None) -> Iterator[McapRecord]:
+    """Schemas, channels and messages of every intact chunk of `f`, in file order.
+
+    A finished file is read chunk by chunk through its chunk index (schemas and channels from
+    its summary), so a damaged chunk costs only its own messages; an unfinished one is streamed.
+    """
+    summary = _indexed_summary(f)
+    if summary is None or not summary.chunk_indexes:
+        yield from _stream(f, damage)
+        return
+    yield from summary.schemas.values()
+    yield from summary.channels.values()
+    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        try:
+            inner = breakup_chunk(_read_chunk_at(f, ci.chunk_start_offset), validate_crc=True)
+        except (*_READ_ERRORS, StopIteration, MemoryError) as e:
+            if damage is not None:
+                damage.append(f"chunk at byte {ci.chunk_start_offset}: {_describe(e)}")
+            continue
+        for r in inner:
+            if isinstance(r, Message):
+                yield r
 
 
 def _count_streaming(
-    f: IO[bytes],
+    f: IO[bytes], damage: list[str] | None = None, chunks: list[int] | None = None
 ) -> tuple[dict[str, tuple[Channel, Schema | None]], dict[str, int], int | None, int | None]:
     """Channels, message count per topic and log_time range of `f`, by streaming through it."""
     schemas: dict[int, Schema] = {}
@@ -268,7 +370,7 @@ def _count_streaming(
     counts: dict[int, int] = {}
     start_ns: int | None = None
     end_ns: int | None = None
-    for record in _stream(f):
+    for record in _stream(f, damage, chunks):
         if isinstance(record, Message):
             counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
             t = record.log_time
@@ -291,29 +393,15 @@ def _count_streaming(
 _Raw = dict[str, tuple[list[int], list[bytes]]]
 
 
-def _collect(f: IO[bytes], explicit: list[str] | None) -> tuple[dict[str, tuple[Channel, Schema | None]], _Raw]:
-    """Gather channels and raw message bytes, through the index if possible, else by streaming."""
-    summary = _indexed_summary(f)
-    if summary is not None:
-        channels = {c.topic: (c, summary.schemas.get(c.schema_id)) for c in summary.channels.values()}
-        wanted = [t for t in channels if _is_wanted(channels[t][0], explicit)]
-        raw: _Raw = {t: ([], []) for t in wanted}
-        try:
-            if wanted:
-                reader = make_reader(f)
-                for _, channel, message in reader.iter_messages(topics=wanted, log_time_order=False):
-                    entry = raw[channel.topic]
-                    entry[0].append(message.log_time)
-                    entry[1].append(message.data)
-            return channels, raw
-        except _READ_ERRORS:
-            pass  # a damaged index or chunk: read what streaming can
-
+def _collect(
+    f: IO[bytes], explicit: list[str] | None, damage: list[str] | None = None
+) -> tuple[dict[str, tuple[Channel, Schema | None]], _Raw]:
+    """Gather channels and the raw message bytes of the wanted topics from every intact chunk."""
     schemas: dict[int, Schema] = {}
-    channels = {}
+    channels: dict[str, tuple[Channel, Schema | None]] = {}
     targets: dict[int, tuple[list[int], list[bytes]]] = {}
-    raw = {}
-    for record in _stream(f):
+    raw: _Raw = {}
+    for record in _records(f, damage):
         if isinstance(record, Message):
             entry = targets.get(record.channel_id)
             if entry is not None:
@@ -408,39 +496,80 @@ def _frozen(t: np.ndarray, fields: dict[str, np.ndarray]) -> Series:
 
 
 def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> dict[str, Any]:
-    """Write an indexed, finished copy of a (possibly unfinished) MCAP file.
+    """Write an indexed, finished copy of a (possibly unfinished or damaged) MCAP file.
 
-    Every complete chunk of ``src`` is read in file order (a chunk cut by a crash is lost whole)
-    and its schemas, channels and messages are written to ``dst`` with zstd chunks, indexes and
-    a summary. Returns ``summary_info(dst)``.
+    Every intact chunk of ``src`` is read in file order (a chunk cut by a crash is lost whole, a
+    chunk that fails its CRC check or does not decompress is skipped) and its schemas, channels
+    and messages are written to ``dst`` with zstd chunks, indexes and a summary. The source is
+    checked before the destination is touched; the copy is written to ``dst.partial`` under a
+    lock and renamed onto ``dst`` when finished (:mod:`cosim.logfile`), so a failed recovery
+    never truncates anything. Returns ``summary_info(dst)`` with ``skipped``, the list of the
+    damaged chunks left out.
 
     Raises
     ------
     ValueError
-        If ``src`` is not an MCAP file, or ``dst`` is ``src``.
+        If ``src`` is not an MCAP file, or ``dst`` (or its temporary file) is ``src`` itself,
+        also through a symbolic or hard link.
+    FileNotFoundError
+        If ``src`` does not exist.
+    cosim.logfile.CannotWrite
+        If ``dst`` cannot be written (the source is untouched, ``dst`` too).
     """
     from mcap.writer import CompressionType, Writer
 
-    if os.path.abspath(src) == os.path.abspath(dst):
-        raise ValueError(f"{os.fspath(dst)}: the recovered copy must not overwrite the original")
-    with open(src, "rb") as f, open(dst, "wb") as out:
+    from . import logfile
+
+    dst = os.fspath(dst)
+    with open(src, "rb") as f:
+        if not os.path.isfile(src):
+            raise ValueError(f"{os.fspath(src)}: not a regular file")
         _check_magic(f, src)
-        w = Writer(out, compression=CompressionType.ZSTD)
-        w.start(profile="", library="quadcopter-cosim recover")
-        schema_ids: dict[int, int] = {}
-        channel_ids: dict[int, int] = {}
-        for record in _stream(f):
-            if isinstance(record, Schema):
-                if record.id not in schema_ids:
-                    schema_ids[record.id] = w.register_schema(record.name, record.encoding, record.data)
-            elif isinstance(record, Channel):
-                if record.id not in channel_ids:
-                    channel_ids[record.id] = w.register_channel(
-                        record.topic, record.message_encoding, schema_ids.get(record.schema_id, 0), record.metadata
-                    )
-            elif isinstance(record, Message) and record.channel_id in channel_ids:
-                w.add_message(
-                    channel_ids[record.channel_id], record.log_time, record.data, record.publish_time, record.sequence
+        for target in (dst, os.fspath(logfile.partial_path(dst))):
+            if os.path.abspath(src) == os.path.abspath(target) or (
+                os.path.exists(target) and os.path.samefile(src, target)
+            ):
+                raise ValueError(
+                    f"{dst}: the recovered copy must not overwrite the original "
+                    f"({target} is {os.fspath(src)}, also through a link)"
                 )
-        w.finish()
-    return summary_info(dst)
+        claim = logfile.claim(dst)
+        damage: list[str] = []
+        try:
+            claim.written = True
+            try:
+                w = Writer(claim.file, compression=CompressionType.ZSTD)
+                w.start(profile="", library="quadcopter-cosim recover")
+                schema_ids: dict[int, int] = {}
+                channel_ids: dict[int, int] = {}
+                for record in _records(f, damage):
+                    if isinstance(record, Schema):
+                        if record.id not in schema_ids:
+                            schema_ids[record.id] = w.register_schema(record.name, record.encoding, record.data)
+                    elif isinstance(record, Channel):
+                        if record.id not in channel_ids:
+                            channel_ids[record.id] = w.register_channel(
+                                record.topic,
+                                record.message_encoding,
+                                schema_ids.get(record.schema_id, 0),
+                                record.metadata,
+                            )
+                    elif isinstance(record, Message) and record.channel_id in channel_ids:
+                        w.add_message(
+                            channel_ids[record.channel_id],
+                            record.log_time,
+                            record.data,
+                            record.publish_time,
+                            record.sequence,
+                        )
+                w.finish()
+            except OSError as e:
+                raise logfile.CannotWrite(dst, logfile.reason(e), e.errno) from None
+            claim.commit()
+        finally:
+            if not claim.committed:
+                claim.written = False  # nothing worth keeping: the partial copy is removed
+            claim.release()
+    info = summary_info(dst)
+    info["skipped"] = damage
+    return info
