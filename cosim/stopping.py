@@ -1,0 +1,150 @@
+"""One SIGINT or SIGTERM stops every command within about a second (exit 130 / 143).
+
+Two ways to stop, chosen by what the main thread is doing:
+
+immediate (the default)
+    The signal handler raises :class:`Interrupted` (a KeyboardInterrupt) wherever the main thread
+    is: a sweep waiting for its workers, a plot, a recovery, the stability check, a blocking
+    read of a FIFO. ``finally`` blocks close what was open.
+cooperative (inside :func:`cooperative`: a run, a replay)
+    FMU code may be running on the main thread, and pythonfmu turns an exception raised inside
+    it into fmi2Fatal, so the handler only asks the master to stop at its next tick
+    (:func:`cosim.master.request_stop`); the master unwinds and the recorder finishes the log.
+
+Either way a watchdog thread starts with the first signal. If the command has not returned
+after :data:`GRACE_S` (cooperative; an FMU step that does not return) or :data:`CLEANUP_S`
+(immediate; a cleanup that hangs), it finishes every open log itself, saying in ``/log`` which
+step was abandoned, removes the run's temporary folder and leaves the process with the signal's
+exit code: a thread stuck inside a C call cannot be unwound, only left. A second signal stops at
+once (it raises in cooperative mode too).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import sys
+import threading
+
+# cosim.master (numpy) is imported lazily: the handler is installed first thing in ``cosim``'s
+# main, and a signal during the imports that follow must not meet a half-imported module.
+NS = 1_000_000_000
+
+EXIT_CODES = {"SIGINT": 130, "SIGTERM": 143}
+
+#: Seconds a run may take to reach its next tick after a signal before its step is abandoned.
+GRACE_S = float(os.environ.get("COSIM_STOP_GRACE", "1.0"))
+#: Seconds the cleanup after an immediate stop may take before the process leaves regardless.
+CLEANUP_S = float(os.environ.get("COSIM_STOP_CLEANUP", "5.0"))
+
+_cooperative = 0
+_signals: list[str] = []
+_done = threading.Event()
+_watchdog: threading.Thread | None = None
+
+
+class Interrupted(KeyboardInterrupt):
+    """The command was stopped by a signal; ``reason`` is ``SIGINT`` or ``SIGTERM``."""
+
+    def __init__(self, reason: str):
+        self.reason = reason
+        super().__init__(reason)
+
+
+def exit_code(reason: str | None) -> int:
+    return EXIT_CODES.get(reason or "", 130)
+
+
+@contextlib.contextmanager
+def cooperative():
+    """While inside, a first signal asks the run to stop at its next tick instead of raising."""
+    global _cooperative
+    _cooperative += 1
+    try:
+        yield
+    finally:
+        _cooperative -= 1
+
+
+def handler(signum, frame) -> None:
+    """The SIGINT / SIGTERM handler of ``cosim`` (module docstring)."""
+    name = signal.Signals(signum).name
+    first = not _signals
+    _signals.append(name)
+    master = sys.modules.get("cosim.master")
+    if master is not None and hasattr(master, "request_stop"):
+        master.request_stop(name)
+    if first:
+        _start_watchdog(name, GRACE_S if _cooperative else CLEANUP_S)
+        if _cooperative:
+            return
+    raise Interrupted(name)
+
+
+def install() -> dict:
+    """Install the handler for SIGINT and SIGTERM; return the previous handlers."""
+    master = sys.modules.get("cosim.master")
+    if master is not None and hasattr(master, "clear_stop_request"):
+        master.clear_stop_request()
+    _signals.clear()
+    _done.clear()
+    return {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+
+
+def restore(previous: dict) -> None:
+    """The command returned: disarm the watchdog and put the previous handlers back."""
+    _done.set()
+    for sig, h in previous.items():
+        signal.signal(sig, h)
+
+
+def _start_watchdog(reason: str, grace: float) -> None:
+    global _watchdog
+    if _watchdog is not None and _watchdog.is_alive():
+        return
+    _watchdog = threading.Thread(target=_watch, args=(reason, grace), name="cosim-stop-watchdog", daemon=True)
+    _watchdog.start()
+
+
+def _watch(reason: str, grace: float) -> None:
+    if _done.wait(grace):
+        return
+    abandon(reason, grace)
+
+
+def abandon(reason: str, grace: float) -> None:
+    """Finish every open log, say what was abandoned, clean up and leave with the signal's code."""
+    from . import scratch
+    from .recorder import active_recorders
+
+    lines = []
+    for rec in active_recorders():
+        ex = rec._ex
+        inst = rec.stepping(ex)
+        t = (ex.time_ns - ex.start_ns) / NS
+        what = f"instance {inst!r} did not return from its step" if inst else "the run did not reach its next tick"
+        msg = f"stopped by {reason}: {what} at t = {t:g} s within {grace:g} s; the step was abandoned"
+        try:
+            rec.finish(ex, None, message=msg)
+            lines.append(f"{msg}; the log {rec.path} is finished and readable" if rec.path else msg)
+        except Exception as e:  # report and leave regardless
+            lines.append(f"{msg}; the log could not be finished: {e}")
+    if not lines:
+        lines.append(f"stopped by {reason}: the command did not stop within {grace:g} s and was abandoned")
+    for line in lines:
+        _write_err(f"cosim: {line}\n")
+    scratch.cleanup()
+    _write_err("")
+    os._exit(exit_code(reason))
+
+
+def _write_err(text: str) -> None:
+    try:
+        if text:
+            sys.stderr.write(text)
+        sys.stderr.flush()
+        if sys.stdout is not None:
+            sys.stdout.flush()
+    except (OSError, ValueError):
+        pass
