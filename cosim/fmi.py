@@ -30,6 +30,7 @@ import ctypes
 import itertools
 import threading
 import weakref
+import zipfile
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -123,8 +124,15 @@ class FmuLibrary:
             raise FmuError(path.name, "load", "Error", None, [], "the FMU does not support co-simulation")
         if md.fmiVersion != "2.0":
             raise FmuError(path.name, "load", "Error", None, [], f"FMI {md.fmiVersion} is not supported, only 2.0")
-        self.unzip_dir = extract(str(path))
+        self.unzip_dir = _extract(path)
         self.model_identifier = md.coSimulation.modelIdentifier
+        import fmpy
+
+        binary = Path(self.unzip_dir, "binaries", fmpy.platform, self.model_identifier + fmpy.sharedLibraryExtension)
+        if not binary.exists():
+            raise FmuError(
+                path.name, "load", "Error", None, [], f"the FMU has no binary for this platform ({fmpy.platform})"
+            )
         self.variables: dict[str, Variable] = {}
         for v in md.modelVariables:
             unit = v.unit if getattr(v, "unit", None) else (v.declaredType.unit if v.declaredType else None)
@@ -137,7 +145,11 @@ class FmuLibrary:
 
     @classmethod
     def load(cls, path: str | Path) -> FmuLibrary:
-        """The library for ``path``, loaded on first use (reloaded if the file changed)."""
+        """The library for ``path``, loaded on first use (reloaded if the file changed).
+
+        Raises FmuError (call ``load``) for a file that is not a readable FMU: not a zip, a
+        malformed modelDescription.xml, no binary for this platform, too large to extract.
+        """
         path = Path(path).resolve()
         if not path.exists():
             raise FmuError(path.name, "load", "Error", None, [], f"no FMU file at {path}")
@@ -145,7 +157,14 @@ class FmuLibrary:
         with cls._lock:
             lib = cls._cache.get(key)
             if lib is None:
-                lib = cls._cache[key] = cls(path)
+                try:
+                    lib = cls(path)
+                except FmuError:
+                    raise
+                except Exception as e:  # BadZipFile, XMLSyntaxError, ValidationError, OSError, ...
+                    detail = str(e).splitlines()[0] if str(e) else type(e).__name__
+                    raise FmuError(path.name, "load", "Error", None, [], f"cannot read {path}: {detail}") from None
+                cls._cache[key] = lib
             return lib
 
     @classmethod
@@ -170,6 +189,15 @@ class FmuLibrary:
 
     def inputs(self) -> list[Variable]:
         return [v for v in self.variables.values() if v.causality == "input"]
+
+
+def _extract(path: Path) -> str:
+    """Unzip an FMU below the process's temporary folder (removed at exit), size-capped."""
+    from . import scratch
+
+    with zipfile.ZipFile(path) as z:
+        scratch.check_archive(z, str(path))
+    return extract(str(path), unzipdir=str(scratch.subdir(f"{path.stem}-")))
 
 
 class Batch:

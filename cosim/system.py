@@ -12,7 +12,6 @@ The master steps components in the order the file lists them (the Gauss-Seidel o
 from __future__ import annotations
 
 import math
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -317,6 +316,9 @@ def read_ssd(path: str | Path, *, resources: str | Path | None = None) -> System
     if exp is not None:
         try:
             start = float(exp.get("startTime", "0"))
+            if not math.isfinite(start):
+                problems.append(f"DefaultExperiment startTime {exp.get('startTime')!r} must be a finite number")
+                start = 0.0
         except ValueError:
             problems.append(f"DefaultExperiment startTime {exp.get('startTime')!r} is not a number")
         stop = _positive_float(exp.get("stopTime"), "DefaultExperiment stopTime", problems)
@@ -336,13 +338,20 @@ def read_ssd(path: str | Path, *, resources: str | Path | None = None) -> System
 
 
 def read_ssp(path: str | Path, *, extract_to: str | Path | None = None) -> System:
-    """Read an .ssp archive: extract it and read its SystemStructure.ssd (sources relative to the root)."""
+    """Read an .ssp archive: extract it and read its SystemStructure.ssd (sources relative to the root).
+
+    The archive goes to a new folder below the process's temporary folder (removed at exit,
+    :mod:`cosim.scratch`) unless ``extract_to`` is given, and only if the sizes it declares stay
+    under the cap (1 GB unless ``COSIM_MAX_EXTRACT`` says otherwise).
+    """
+    from . import scratch
+
     path = Path(path)
-    target = Path(extract_to) if extract_to is not None else Path(tempfile.mkdtemp(prefix="cosim-ssp-"))
     try:
-        with zipfile.ZipFile(path) as z:
-            z.extractall(target)
-    except (zipfile.BadZipFile, OSError) as e:
+        target = scratch.extract(path, "ssp-", target=extract_to)
+    except scratch.ArchiveTooLarge as e:
+        raise SystemFileError(path, [str(e)]) from None
+    except (zipfile.BadZipFile, OSError, ValueError) as e:
         raise SystemFileError(path, [f"cannot open the SSP archive: {e}"]) from None
     ssd = target / "SystemStructure.ssd"
     if not ssd.exists():
