@@ -38,8 +38,48 @@ REQUIRED = {"posture": "PostureController", "attitude": "AttitudeController", "p
 STATE_GROUPS = {"outer": range(0, 6), "inner": range(6, 12)}
 
 
+#: Most plant RK4 sub-steps one evaluation of the sampled period map may take; the Jacobian
+#: takes 2 n of them (n = 12 or 16 states). The paper's rates need 10.
+MAX_PERIOD_SUBSTEPS = 20_000
+
+
 class NotApplicable(ValueError):
     """The system is not the project's quadcopter loop, so there is nothing to linearize."""
+
+
+class TooCostly(NotApplicable):
+    """The sampled check of this design would take too long (tiny steps, huge ``substeps``)."""
+
+
+class InvalidDesign(ValueError):
+    """A design value is out of range (``problems`` lists every one); the run would fail too."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = problems
+        super().__init__("; ".join(problems))
+
+
+def validate(d: Design) -> None:
+    """Raise InvalidDesign for values the loop cannot be built from, TooCostly when too slow."""
+    problems = []
+    if isinstance(d.substeps, bool) or not isinstance(d.substeps, int) or d.substeps < 1:
+        problems.append(f"plant.substeps = {d.substeps!r} must be an integer >= 1")
+    for name, h in (("outer (posture)", d.outer_step), ("inner (attitude)", d.inner_step), ("plant", d.plant_step)):
+        if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0):
+            problems.append(f"the {name} step {h!r} s must be a finite number > 0")
+    if problems:
+        raise InvalidDesign(problems)
+    ns = [round(h * 1e9) for h in (d.outer_step, d.inner_step, d.plant_step)]
+    if min(ns) < 1:
+        raise InvalidDesign([f"step sizes {ns} ns: every step must be at least 1 ns"])
+    L = math.lcm(*ns)
+    work = (L // ns[2]) * d.substeps
+    if work > MAX_PERIOD_SUBSTEPS:
+        raise TooCostly(
+            f"the sampled stability check was skipped: one period of the schedule ({L / 1e6:g} ms) takes "
+            f"{work} plant sub-steps (substeps = {d.substeps}, plant step {d.plant_step:g} s), "
+            f"more than the {MAX_PERIOD_SUBSTEPS} it allows"
+        )
 
 
 @dataclass(frozen=True)
@@ -84,7 +124,7 @@ def design_from_system(system: System, parameters: dict[str, dict], step_sizes: 
         c = names.get(inst)
         if c is None:
             continue
-        lib = FmuLibrary.load(c.source)
+        lib = FmuLibrary.load(c.source)  # FmuError (call "load") for a file that is not a readable FMU
         merged = {}
         for v in lib.variables.values():
             if v.causality == "parameter" and v.start is not None:
@@ -299,7 +339,12 @@ def _sorted(v):
 
 
 def check(design: Design) -> Stability:
-    """Linearize the continuous and the sampled closed loop of ``design`` about hover."""
+    """Linearize the continuous and the sampled closed loop of ``design`` about hover.
+
+    Raises InvalidDesign (a value out of range) or TooCostly (the sampled map would take more
+    than :data:`MAX_PERIOD_SUBSTEPS` plant sub-steps) before any work is done.
+    """
+    validate(design)
     loop = _Loop(design)
     x0 = loop.equilibrium()
     A = _jacobian(loop.rhs, x0)

@@ -60,6 +60,20 @@ class Scenario:
         return {f"{i}.{n}": v for i, values in self.parameters.items() for n, v in values.items()}
 
 
+#: Longest simulated time [s]: int64 nanoseconds hold 292 years; a year is more than any run.
+MAX_TIME_S = 365 * 86400.0
+
+
+def _time_problem(seconds: float, what: str) -> str:
+    """Why ``seconds`` is not a usable time of the master (integer ns, bounded), or ''."""
+    if seconds > MAX_TIME_S:
+        return f"{what} = {seconds!r} s is more than a year of simulated time ({MAX_TIME_S:g} s)"
+    ns = round(seconds * 1e9)
+    if ns < 1 or abs(ns - seconds * 1e9) > 1e-9 * seconds * 1e9 + 1e-6:
+        return f"{what} = {seconds!r} s is not a whole number of nanoseconds (the master's time unit)"
+    return ""
+
+
 def builtin_names() -> list[str]:
     """Names of the built-in scenarios."""
     return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
@@ -104,8 +118,8 @@ def from_dict(
         if key not in KEYS:
             bad(key, f"unknown key {key!r}; allowed: {', '.join(sorted(KEYS))}")
     name = data.get("name", default_name)
-    if not isinstance(name, str) or not name or "/" in name:
-        bad("name", f"name = {name!r} must be a non-empty string without '/'")
+    if not isinstance(name, str) or not name or "/" in name or "\0" in name or name in (".", ".."):
+        bad("name", f"name = {name!r} must be a non-empty string without '/' or NUL (it names the log file)")
     description = data.get("description", "")
     if not isinstance(description, str):
         bad("description", "description must be a string")
@@ -125,6 +139,8 @@ def from_dict(
         isinstance(stop, bool) or not isinstance(stop, (int, float)) or not math.isfinite(stop) or stop <= 0
     ):
         bad("stop_time", f"stop_time = {stop!r} must be a number of seconds > 0")
+    elif stop is not None and (problem := _time_problem(float(stop), "stop_time")):
+        bad("stop_time", problem)
     coupling = data.get("coupling", "gauss-seidel")
     if coupling not in COUPLINGS:
         bad("coupling", f"coupling = {coupling!r} must be one of {', '.join(COUPLINGS)}")
@@ -227,4 +243,6 @@ def with_overrides(scenario: Scenario, *, sets: list[str] | None = None, stop_ti
         params.setdefault(inst, {}).update(values)
     if stop_time is not None and (not math.isfinite(stop_time) or stop_time <= 0):
         raise ScenarioError("command line", [f"--stop-time {stop_time!r} must be a number of seconds > 0"])
+    if stop_time is not None and (problem := _time_problem(stop_time, "--stop-time")):
+        raise ScenarioError("command line", [problem])
     return replace(scenario, parameters=params, stop_time=stop_time if stop_time is not None else scenario.stop_time)
