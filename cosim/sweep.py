@@ -116,6 +116,7 @@ import argparse
 import atexit
 import csv
 import hashlib
+import io
 import itertools
 import json
 import math
@@ -682,6 +683,9 @@ _QUIET_EXIT = []
 
 def _quiet_exit() -> None:
     try:
+        from . import scratch
+
+        scratch.cleanup()  # the FMUs this worker extracted
         sys.stdout.flush()
         sys.stderr.flush()
     finally:
@@ -924,11 +928,20 @@ class ResultsTable:
 
 
 def read_results(path: str | Path) -> tuple[list[str], list[dict[str, str]]]:
-    """The header and rows of a results.csv (values as strings)."""
+    """The header and rows of a results.csv (values as strings).
+
+    A last row cut off by a killed sweep (the file does not end with a newline, or the row has
+    fewer fields than the header) is left out: its run counts as not done.
+    """
     with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        rows = list(reader)
-        return list(reader.fieldnames or []), rows
+        text = f.read()
+    reader = csv.DictReader(io.StringIO(text, newline=""))
+    rows = list(reader)
+    header = list(reader.fieldnames or [])
+    if rows and not text.endswith(("\n", "\r")):
+        rows.pop()  # written up to the middle of its line
+    rows = [r for r in rows if None not in r.values() and None not in r]
+    return header, rows
 
 
 def _write_json(path: Path, data: dict) -> None:
@@ -976,11 +989,31 @@ def _dashboard_available() -> bool:
     return importlib.util.find_spec("bokeh") is not None
 
 
+def local_security():
+    """Per-sweep TLS credentials for a local cluster (``Security.temporary()``).
+
+    The scheduler, the workers and the driver share a self-signed certificate made for this
+    sweep and held only in their memory, and every connection needs it (``require_encryption``):
+    another local user or process cannot join the cluster and have it run code.
+    """
+    from distributed.security import Security
+
+    try:
+        return Security.temporary()
+    except ImportError as e:  # Security.temporary needs the cryptography package
+        raise SweepRunError(
+            f"the local Dask cluster runs with TLS, which needs the cryptography package ({e}): "
+            "pip install cryptography"
+        ) from None
+
+
 def _start_local(workers: int):
     import logging
 
     import dask
     from distributed import Client, LocalCluster
+
+    security = local_security()
 
     # one retry for a run whose worker died; no statistical profiler sampling the runs' stacks
     # every 10 ms (it slows a run by a few per cent and only feeds the dashboard's profile page)
@@ -991,13 +1024,15 @@ def _start_local(workers: int):
                 threads_per_worker=1,
                 processes=True,
                 host="127.0.0.1",
+                protocol="tls://",
+                security=security,
                 dashboard_address="127.0.0.1:0" if _dashboard_available() else None,
                 silence_logs=logging.WARNING,
             )
         except Exception as e:  # distributed wraps every start-up failure in RuntimeError
             raise SweepRunError(f"could not start a local Dask cluster of {workers} workers: {e}") from None
         try:
-            client = Client(cluster, set_as_default=False)
+            client = Client(cluster, security=security, set_as_default=False)
         except BaseException:
             cluster.close()
             raise
@@ -1005,10 +1040,18 @@ def _start_local(workers: int):
 
 
 def _connect(address: str):
+    """A client of the scheduler at ``address`` with the cluster's own security settings.
+
+    ``distributed.security.Security()`` reads them from Dask's configuration
+    (``distributed.comm.tls.*``, ``distributed.comm.require-encryption``; the environment
+    variables ``DASK_DISTRIBUTED__COMM__TLS__CA_FILE`` and so on, or a YAML file in
+    ``~/.config/dask``), the same settings the cluster's scheduler and workers are started with.
+    """
     from distributed import Client
+    from distributed.security import Security
 
     try:
-        return Client(address, timeout="15s", set_as_default=False)
+        return Client(address, timeout="15s", security=Security(), set_as_default=False)
     except (OSError, TimeoutError) as e:
         raise SweepRunError(f"cannot connect to the Dask scheduler at {address}: {e}") from None
     except ValueError as e:
@@ -1260,8 +1303,10 @@ def run_sweep(
             row["worker"] = out.get("worker", "")
             if logs:
                 log = out_dir / LOGS_DIR / f"{run.run_id}.mcap"
-                if "log_bytes" in out:
-                    log.write_bytes(out["log_bytes"])
+                if "log_bytes" in out:  # written beside and moved into place: never half a log
+                    partial = log.with_name(log.name + ".partial")
+                    partial.write_bytes(out["log_bytes"])
+                    os.replace(partial, log)
                 row["log"] = f"{LOGS_DIR}/{log.name}" if log.exists() else ""
             table.append(row)
             if out["status"] == STATUS_OK:
