@@ -108,15 +108,43 @@ def _print_summary(s: dict) -> None:
             print(f"  {k:<32} {v:.6g}" if isinstance(v, float) else f"  {k:<32} {v}")
 
 
-def cmd_run(args) -> int:
-    from build_fmu import BuildError
+#: Bytes of MCAP per simulated second of the paper's system with full logging (README, Speed).
+LOG_BYTES_PER_S = 462_000
+#: Above this estimated size a run says how large its log will be.
+LOG_SIZE_NOTE = 5_000_000_000
 
-    from .fmi import FmuError
-    from .master import ConfigurationError, NonFiniteError
-    from .recorder import RecorderError
-    from .run import default_log_path, run_scenario
+
+def _log_size_note(log: Path, stop_time: float | None) -> None:
+    """Say how large the log will be when that is large, and whether the disk has room."""
+    import shutil
+
+    if stop_time is None:
+        return
+    estimate = stop_time * LOG_BYTES_PER_S
+    try:
+        free = shutil.disk_usage(log.parent if log.parent.exists() else Path.cwd()).free
+    except OSError:
+        free = None
+    if estimate >= LOG_SIZE_NOTE or (free is not None and estimate > free):
+        room = f"; {free / 1e9:.1f} GB are free there" if free is not None else ""
+        tight = " (NOT enough: the run will stop when the disk is full)" if free is not None and estimate > free else ""
+        _err(
+            f"note: the log {log} will take about {estimate / 1e9:.3g} GB "
+            f"({LOG_BYTES_PER_S / 1e3:.0f} kB per simulated second){room}{tight}; --no-log writes none"
+        )
+
+
+def _check_figures_dir(out_dir: Path) -> str | None:
+    """Why the figures cannot go to ``out_dir``, or None."""
+    if out_dir.exists() and not out_dir.is_dir():
+        return f"cannot write {out_dir}: it exists and is not a folder (the figures go there; use --no-plot)"
+    return None
+
+
+def cmd_run(args) -> int:
+    from . import logfile
+    from .run import default_log_path
     from .scenario import ScenarioError, load_scenario, with_overrides
-    from .system import SystemFileError
 
     try:
         scenario = with_overrides(load_scenario(args.scenario), sets=args.set, stop_time=args.stop_time)
@@ -129,7 +157,47 @@ def cmd_run(args) -> int:
         # the project's own output and is replaced by the next run of the same scenario
         _err(f"{log} exists; use --force to overwrite it, or another --out")
         return EXIT_USAGE
-    stability = _stability_warnings(scenario, args.fmu_dir)
+    figures = None if log is None or args.no_plot else log.parent / f"{log.stem}_figures"
+    problem = _check_figures_dir(figures) if figures is not None else None
+    if problem:
+        _err(problem)
+        return EXIT_USAGE
+    claim = None
+    try:
+        if log is not None:
+            # claimed before anything loads: a second writer of the same log fails at once
+            claim = logfile.claim(log)
+            _log_size_note(log, scenario.stop_time)
+        return _run_claimed(args, scenario, log, figures, claim)
+    except logfile.CannotWrite as e:  # the log cannot be claimed: a bad path or a busy log
+        _err(str(e))
+        return EXIT_USAGE
+    finally:
+        logfile.release_all()
+
+
+def _run_claimed(args, scenario, log, figures, claim) -> int:
+    from build_fmu import BuildError
+
+    from . import logfile, stopping
+    from .analysis import InvalidDesign
+    from .fmi import FmuError
+    from .master import ConfigurationError, NonFiniteError
+    from .recorder import RecorderError
+    from .run import run_scenario
+    from .scenario import ScenarioError
+    from .system import SystemFileError
+
+    try:
+        stability = _stability_warnings(scenario, args.fmu_dir)
+    except InvalidDesign as e:
+        for p in e.problems:
+            _err(f"invalid design: {p}")
+        return EXIT_USAGE
+    except (SystemFileError, FmuError) as e:
+        for p in getattr(e, "problems", [str(e)]):
+            _err(p)
+        return EXIT_USAGE
     from .live import LiveError, live_sinks_and_observers
 
     try:
@@ -138,16 +206,29 @@ def cmd_run(args) -> int:
         _err(str(e))
         return EXIT_USAGE
     live = None
+
+    def failed_log_note() -> None:
+        if claim is None:
+            return
+        if claim.committed:
+            _err(f"the log {log} is finished and holds everything up to the failure")
+        elif claim.written and claim.partial.exists():
+            _err(
+                f"the log could not be finished; what was written is in {claim.partial} "
+                f"('cosim recover {claim.partial}' indexes it)"
+            )
+
     try:
-        result = run_scenario(
-            scenario,
-            log=log,
-            record=log is not None,
-            fmu_dir=args.fmu_dir,
-            progress=not args.json and sys.stderr.isatty(),
-            sinks=sinks,
-            extra_observers=live_observers,
-        )
+        with stopping.cooperative():  # FMU code runs here: a signal stops the run at its next tick
+            result = run_scenario(
+                scenario,
+                log=log,
+                record=log is not None,
+                fmu_dir=args.fmu_dir,
+                progress=not args.json and sys.stderr.isatty(),
+                sinks=sinks,
+                extra_observers=live_observers,
+            )
     except (ScenarioError, SystemFileError, ConfigurationError) as e:
         problems = getattr(e, "problems", [str(e)])
         for p in problems:
@@ -156,10 +237,25 @@ def cmd_run(args) -> int:
     except BuildError as e:
         _err(str(e))
         return EXIT_FAILED
-    except (FmuError, NonFiniteError, RecorderError) as e:
+    except FmuError as e:
+        if e.call == "load":  # not a readable FMU: bad input
+            _err(str(e))
+            return EXIT_USAGE
         _err(f"run failed: {e}")
-        if log is not None and log.exists():
-            _err(f"the log {log} is finished and holds everything up to the failure")
+        failed_log_note()
+        return EXIT_FAILED
+    except (NonFiniteError, RecorderError) as e:
+        _err(f"run failed: {e}")
+        failed_log_note()
+        return EXIT_FAILED
+    except logfile.CannotWrite as e:
+        _err(f"run failed: {e}")
+        failed_log_note()
+        return EXIT_FAILED
+    except OSError as e:  # the log's file system failed under the recorder (disk full, I/O error)
+        where = log if log is not None else (e.filename or "an output")
+        _err(f"run failed: cannot write {where}: {logfile.reason(e)}")
+        failed_log_note()
         return EXIT_FAILED
     finally:
         live = close_live()
@@ -168,11 +264,14 @@ def cmd_run(args) -> int:
         summary["live"] = live
     if stability is not None:
         summary["stability"] = stability
-    if log is not None and not args.no_plot:
+    if figures is not None:
         from .plot import plot_log
 
-        out_dir = log.parent / f"{log.stem}_figures"
-        summary["figures"] = [str(p) for p in plot_log(log, out_dir)]
+        try:
+            summary["figures"] = [str(p) for p in plot_log(log, figures)]
+        except OSError as e:
+            _err(f"cannot write {e.filename or figures}: {logfile.reason(e)} (the log {log} is finished)")
+            return EXIT_FAILED
     if args.json:
         print(json.dumps(_json_safe(summary), indent=None))
     else:
@@ -181,14 +280,25 @@ def cmd_run(args) -> int:
 
 
 def _stability_warnings(scenario, fmu_dir) -> dict | None:
-    """Check the design before flying it; print a warning when a loop is unstable."""
-    from .analysis import NotApplicable, check_scenario
+    """Check the design before flying it; print a warning when a loop is unstable.
+
+    Raises InvalidDesign for values out of range (the run would fail on them too), and
+    SystemFileError or FmuError (call ``load``) for a system or FMU file that cannot be read.
+    """
+    from .analysis import InvalidDesign, NotApplicable, TooCostly, check_scenario
 
     try:
         st = check_scenario(scenario, fmu_dir)
+    except TooCostly as e:
+        _err(f"note: {e}")
+        return None
     except NotApplicable:
         return None
-    except (ValueError, KeyError) as e:  # invalid designs are reported by the run itself
+    except InvalidDesign:
+        raise
+    except (ValueError, KeyError) as e:  # other invalid designs are reported by the run itself
+        if type(e).__name__ == "SystemFileError":
+            raise
         return {"error": str(e)}
     for w in st.warnings():
         _err(f"warning: {w} (see 'cosim check')")
@@ -208,7 +318,8 @@ def _stability_warnings(scenario, fmu_dir) -> dict | None:
 
 
 def cmd_check(args) -> int:
-    from .analysis import NotApplicable, check_scenario, format_report
+    from .analysis import InvalidDesign, NotApplicable, check_scenario, format_report
+    from .fmi import FmuError
     from .scenario import ScenarioError, load_scenario, with_overrides
     from .system import SystemFileError
 
@@ -218,7 +329,11 @@ def cmd_check(args) -> int:
     except ScenarioError as e:
         _scenario_problems(e)
         return EXIT_USAGE
-    except (NotApplicable, SystemFileError) as e:
+    except InvalidDesign as e:
+        for p in e.problems:
+            _err(f"invalid design: {p}")
+        return EXIT_USAGE
+    except (NotApplicable, SystemFileError, FmuError) as e:
         _err(str(e))
         return EXIT_USAGE
     except (ValueError, KeyError) as e:
@@ -231,35 +346,82 @@ def cmd_check(args) -> int:
     return 0
 
 
+def _readable_log(path: Path) -> str | None:
+    """Why ``path`` cannot be read as a log, or None (a missing log hints at its .partial file)."""
+    from .logfile import partial_path
+
+    if path.is_file():
+        return None
+    if path.exists() and path.is_dir():
+        return f"{path} is a folder, not an MCAP log"
+    if path.exists():  # a FIFO, a device: read like a file
+        return None
+    partial = partial_path(path)
+    if partial.exists():
+        return f"no such file {path}; a run that was killed left {partial}: 'cosim recover {partial}' indexes it"
+    return f"no such file {path}"
+
+
+def _print_warnings(caught) -> None:
+    for w in caught:
+        _err(f"warning: {w.message}")
+
+
 def cmd_plot(args) -> int:
+    import warnings
+
+    from .logfile import reason
     from .plot import plot_log
 
     path = Path(args.file)
-    if not path.exists():
-        _err(f"no such file {path}")
+    problem = _readable_log(path)
+    if problem:
+        _err(problem)
         return EXIT_USAGE
     out = Path(args.out) if args.out else path.parent / f"{path.stem}_figures"
+    problem = _check_figures_dir(out)
+    if problem:
+        _err(problem)
+        return EXIT_USAGE
     try:
-        written = plot_log(path, out)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            written = plot_log(path, out)
     except ValueError as e:
         _err(str(e))
         return EXIT_USAGE
+    except OSError as e:
+        what = "read" if e.filename is not None and Path(e.filename) == path else "write"
+        _err(f"cannot {what} {e.filename or out}: {reason(e)}")
+        return EXIT_USAGE
+    _print_warnings([w for w in caught if issubclass(w.category, UserWarning)])
     for p in written:
         print(p)
     return 0
 
 
 def cmd_info(args) -> int:
-    from .logread import summary_info
+    from .logfile import reason
+    from .logread import MCAP_MAGIC, summary_info
 
     path = Path(args.file)
-    if not path.exists():
-        _err(f"no such file {path}")
+    problem = _readable_log(path)
+    if problem:
+        _err(problem)
         return EXIT_USAGE
     try:
         info = summary_info(path)
     except ValueError as e:
-        _err(str(e))
+        if path.is_file() and path.stat().st_size < len(MCAP_MAGIC):
+            _err(
+                f"{path}: empty or nearly empty ({path.stat().st_size} bytes): the run that wrote it was "
+                "stopped before it wrote its first records; there is nothing to recover"
+            )
+        else:
+            _err(str(e))
+        return EXIT_USAGE
+    except OSError as e:
+        _err(f"cannot read {path}: {reason(e)}")
         return EXIT_USAGE
     if args.json:
         print(json.dumps(info))
@@ -269,6 +431,12 @@ def cmd_info(args) -> int:
         if info["complete"]
         else ("NOT finished (no summary: the run was killed or crashed); 'cosim recover' writes an indexed copy")
     )
+    if info["damaged"]:
+        state = (
+            f"DAMAGED: {info['damaged']} of {info['chunks']} chunks fail their CRC check or do not decompress; "
+            f"'cosim recover' writes a copy with every intact chunk (the file is "
+            + ("otherwise complete)" if info["complete"] else "also NOT finished)")
+        )
     print(f"{path}: {state}")
     if info["start_ns"] is not None:
         print(f"time range: {info['start_ns'] / 1e9:.6g} s to {info['end_ns'] / 1e9:.6g} s (simulation time)")
@@ -279,13 +447,26 @@ def cmd_info(args) -> int:
 
 
 def cmd_recover(args) -> int:
+    from .logfile import PARTIAL_SUFFIX, CannotWrite, reason
     from .logread import recover
 
     src = Path(args.file)
-    if not src.exists():
-        _err(f"no such file {src}")
+    problem = _readable_log(src)
+    if problem:
+        _err(problem)
         return EXIT_USAGE
-    dst = Path(args.out) if args.out else src.with_name(f"{src.stem}.recovered.mcap")
+    if args.out:
+        dst = Path(args.out)
+    else:
+        stem = src.name[: -len(PARTIAL_SUFFIX)] if src.name.endswith(PARTIAL_SUFFIX) else src.name
+        stem = stem[: -len(".mcap")] if stem.endswith(".mcap") else Path(stem).stem
+        dst = src.with_name(f"{stem}.recovered.mcap")
+    if not dst.parent.is_dir():
+        _err(f"cannot write {dst}: no such folder {dst.parent}")
+        return EXIT_USAGE
+    if dst.is_dir():
+        _err(f"cannot write {dst}: it is a folder")
+        return EXIT_USAGE
     if dst.exists() and not args.force:
         _err(f"{dst} exists; use --force to overwrite it, or another --out")
         return EXIT_USAGE
@@ -294,9 +475,18 @@ def cmd_recover(args) -> int:
     except ValueError as e:
         _err(str(e))
         return EXIT_USAGE
+    except CannotWrite as e:
+        _err(str(e))
+        return EXIT_USAGE
+    except OSError as e:
+        _err(f"cannot read {src}: {reason(e)}")
+        return EXIT_USAGE
     n = sum(info["topics"].values())
     end = info["end_ns"] / 1e9 if info["end_ns"] is not None else 0.0
-    print(f"{dst}: {n} messages up to t = {end:.6g} s, indexed and finished")
+    for d in info["skipped"]:
+        _err(f"warning: skipped a damaged {d}")
+    skipped = f", {len(info['skipped'])} damaged chunk(s) skipped" if info["skipped"] else ""
+    print(f"{dst}: {n} messages up to t = {end:.6g} s, indexed and finished{skipped}")
     return 0
 
 
@@ -394,62 +584,69 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-_SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143}
-
-
-def _on_signal(signum, frame):
-    import signal
-
-    from .master import _stop_request, request_stop
-
-    name = signal.Signals(signum).name
-    if _stop_request:  # a second signal: stop now, wherever we are
-        raise KeyboardInterrupt(name)
-    request_stop(name)
-
-
 def run_cli(argv: list[str] | None = None) -> int:
     """Run one command; return its exit code (for calling the CLI in-process).
 
-    SIGINT and SIGTERM ask the run to stop at its next tick (not inside an FMU, where pythonfmu
-    would turn the interruption into fmi2Fatal); the master unwinds, its observers finish the
-    MCAP file (summary and index written), and the exit code is 130 (SIGINT) or 143 (SIGTERM).
-    A second signal stops at once.
+    One SIGINT or SIGTERM stops every command within about a second, with exit code 130 or
+    143 (:mod:`cosim.stopping`): a run stops at its next tick (not inside an FMU, where
+    pythonfmu would turn the interruption into fmi2Fatal) and its recorder finishes the log;
+    other commands are interrupted where they are. A step that does not return is abandoned
+    after a second, the log finished first. A second signal stops at once.
     """
-    import signal
+    from . import stopping
+    from .master import RunInterrupted
 
-    from .master import RunInterrupted, clear_stop_request
-
-    args = build_parser().parse_args(argv)
-    clear_stop_request()
-    previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = stopping.install()
     try:
+        args = build_parser().parse_args(argv)
+        if args.command == "replay":  # the replay loop polls for the stop request itself
+            with stopping.cooperative():
+                return args.func(args)
         return args.func(args)
     except RunInterrupted as e:
         _err(f"{e}; the log, if any, is finished and readable")
-        return _SIGNAL_EXIT.get(e.reason, 130)
-    except KeyboardInterrupt:
-        _err("interrupted; the log, if any, is finished and readable")
-        return 130
+        return stopping.exit_code(e.reason)
+    except KeyboardInterrupt as e:
+        reason = getattr(e, "reason", "SIGINT")
+        _err(f"stopped by {reason}; the log, if any, is finished and readable")
+        return stopping.exit_code(reason)
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        stopping.restore(previous)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``cosim`` script: run, then exit with the command's exit code.
 
+    The process's temporary folder (extracted FMUs and archives) is removed on every exit path.
     A process that loaded a pythonfmu binary can abort at interpreter exit ("corrupted
     double-linked list", exit 134 / -6: the binary's finalizer runs after Python's), which would
     turn a success or a clean failure into a crash (PITFALLS, pythonfmu 9). Everything the
     command writes is closed before it returns, so once an FMU was loaded the process leaves
     with ``os._exit`` after flushing its streams, skipping the finalizers.
     """
+    from . import stopping
+
+    previous = stopping.install()  # first: a signal during the imports below is no traceback
     try:
-        code = run_cli(argv)
-    except BrokenPipeError:  # output piped into head and the like
-        code = 0
-        sys.stdout = None
+        try:
+            code = run_cli(argv)
+        except BrokenPipeError:  # output piped into head and the like
+            code = 0
+            sys.stdout = None
+        except KeyboardInterrupt as e:  # a signal before run_cli's own handling
+            reason = getattr(e, "reason", "SIGINT")
+            _err(f"stopped by {reason}")
+            code = stopping.exit_code(reason)
+        from . import scratch
+
+        scratch.cleanup()
+    except KeyboardInterrupt as e:  # a signal while cleaning up: clean up and leave with its code
+        from . import scratch
+
+        scratch.cleanup()
+        code = stopping.exit_code(getattr(e, "reason", "SIGINT"))
+    finally:
+        stopping.restore(previous)
     from .fmi import FmuLibrary
 
     if FmuLibrary.loaded():
