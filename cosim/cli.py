@@ -400,9 +400,25 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def _not_a_log(path: Path, e: Exception) -> str:
+    """The message for a file that is not MCAP; an empty one is a run stopped before its header."""
+    from .logread import MCAP_MAGIC
+
+    try:
+        size = path.stat().st_size if path.is_file() else None
+    except OSError:
+        size = None
+    if size is not None and size < len(MCAP_MAGIC):
+        return (
+            f"{path}: empty or nearly empty ({size} bytes): the run that wrote it was stopped before it "
+            "wrote its first records; there is nothing to recover"
+        )
+    return str(e)
+
+
 def cmd_info(args) -> int:
     from .logfile import reason
-    from .logread import MCAP_MAGIC, summary_info
+    from .logread import summary_info
 
     path = Path(args.file)
     problem = _readable_log(path)
@@ -412,13 +428,7 @@ def cmd_info(args) -> int:
     try:
         info = summary_info(path)
     except ValueError as e:
-        if path.is_file() and path.stat().st_size < len(MCAP_MAGIC):
-            _err(
-                f"{path}: empty or nearly empty ({path.stat().st_size} bytes): the run that wrote it was "
-                "stopped before it wrote its first records; there is nothing to recover"
-            )
-        else:
-            _err(str(e))
+        _err(_not_a_log(path, e))
         return EXIT_USAGE
     except OSError as e:
         _err(f"cannot read {path}: {reason(e)}")
@@ -473,7 +483,7 @@ def cmd_recover(args) -> int:
     try:
         info = recover(src, dst)
     except ValueError as e:
-        _err(str(e))
+        _err(_not_a_log(src, e))
         return EXIT_USAGE
     except CannotWrite as e:
         _err(str(e))
