@@ -134,6 +134,22 @@ def _log_size_note(log: Path, stop_time: float | None) -> None:
         )
 
 
+def _locked(path: Path) -> bool:
+    """Whether another process holds the write lock of ``path`` (then claiming it says who)."""
+    import fcntl
+
+    try:
+        with open(path, "rb") as f:
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return True
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+    except OSError:
+        return False
+    return False
+
+
 def _check_figures_dir(out_dir: Path) -> str | None:
     """Why the figures cannot go to ``out_dir``, or None."""
     if out_dir.exists() and not out_dir.is_dir():
@@ -156,6 +172,13 @@ def cmd_run(args) -> int:
         # a file the user named is never overwritten silently; the default logs/<name>.mcap is
         # the project's own output and is replaced by the next run of the same scenario
         _err(f"{log} exists; use --force to overwrite it, or another --out")
+        return EXIT_USAGE
+    if args.out and logfile.partial_path(log).is_file() and not args.force and not _locked(logfile.partial_path(log)):
+        partial = logfile.partial_path(log)
+        _err(
+            f"{partial} holds what a killed run left ('cosim recover {partial}' indexes it); "
+            "use --force to overwrite it, or another --out"
+        )
         return EXIT_USAGE
     figures = None if log is None or args.no_plot else log.parent / f"{log.stem}_figures"
     problem = _check_figures_dir(figures) if figures is not None else None
@@ -405,10 +428,11 @@ def _not_a_log(path: Path, e: Exception) -> str:
     from .logread import MCAP_MAGIC
 
     try:
-        size = path.stat().st_size if path.is_file() else None
+        head = path.read_bytes()[: len(MCAP_MAGIC)] if path.is_file() and path.stat().st_size < 64 else None
     except OSError:
-        size = None
-    if size is not None and size < len(MCAP_MAGIC):
+        head = None
+    if head is not None and len(head) < len(MCAP_MAGIC) and MCAP_MAGIC.startswith(head):
+        size = len(head)
         return (
             f"{path}: empty or nearly empty ({size} bytes): the run that wrote it was stopped before it "
             "wrote its first records; there is nothing to recover"

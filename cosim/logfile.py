@@ -108,7 +108,11 @@ class LogClaim:
         try:
             partial.parent.mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise CannotWrite(partial.parent, reason(e), e.errno) from None
+            blocker = next((p for p in partial.parent.parents if p.exists() and not p.is_dir()), None)
+            if partial.parent.exists() and not partial.parent.is_dir():
+                blocker = partial.parent
+            why = f"{blocker} is a file, not a folder" if blocker is not None else reason(e)
+            raise CannotWrite(target, why, e.errno) from None
         for _ in range(10):
             try:
                 fd = os.open(partial, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)

@@ -115,7 +115,7 @@ def _watch(reason: str, grace: float) -> None:
 
 def abandon(reason: str, grace: float) -> None:
     """Finish every open log, say what was abandoned, clean up and leave with the signal's code."""
-    from . import scratch
+    from . import logfile, scratch
     from .recorder import active_recorders
 
     lines = []
@@ -134,6 +134,7 @@ def abandon(reason: str, grace: float) -> None:
         lines.append(f"stopped by {reason}: the command did not stop within {grace:g} s and was abandoned")
     for line in lines:
         _write_err(f"cosim: {line}\n")
+    logfile.release_all()  # a log claimed but never started: its empty partial file goes
     scratch.cleanup()
     _write_err("")
     os._exit(exit_code(reason))

@@ -1317,20 +1317,37 @@ def run_sweep(
                 on_result(row, summary)
         summary.run_s = time.perf_counter() - t_run
         table.sort()
+    except KeyboardInterrupt:  # stopped by a signal: the rows written are kept, the runs dropped
+        if cluster is not None:
+            _kill_local_workers(cluster)  # a graceful close waits for the runs in progress
+        raise
     finally:
         if table is not None:
             table.close()
-        if futures and client is not None:
+        if futures and client is not None and cluster is None:
             try:
                 client.cancel([f for f in futures if not f.done()])
             except Exception:
                 pass
         if own_client is not None:
-            own_client.close()
+            own_client.close(timeout=5 if cluster is None else 2)
         if cluster is not None:
-            cluster.close()
+            cluster.close(timeout=5)
         summary.wall_s = time.perf_counter() - wall0
     return summary
+
+
+def _kill_local_workers(cluster) -> None:
+    """SIGKILL the worker processes of a local cluster (their runs' results are not wanted)."""
+    import signal
+
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        pid = getattr(getattr(getattr(nanny, "process", None), "process", None), "pid", None)
+        if pid:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
 
 
 # -- command line -------------------------------------------------------------------------------
@@ -1419,11 +1436,12 @@ def cmd_sweep(args) -> int:
     except SweepRunError as e:
         _err(f"sweep failed: {e}")
         return EXIT_FAILED
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
         if bar is not None:
             bar.close()
-        _err(f"interrupted; the finished runs are in {out / RESULTS_FILE}; --resume continues")
-        return 130
+        reason = getattr(e, "reason", "SIGINT")
+        _err(f"stopped by {reason}; the finished runs are in {out / RESULTS_FILE}; --resume continues")
+        return 143 if reason == "SIGTERM" else 130
     finally:
         if bar is not None:
             bar.close()

@@ -127,9 +127,15 @@ def test_a_finished_log_is_never_replaced_half_written(tmp_path, fmu_dir, small_
     log = tmp_path / "keep.mcap"
     shutil.copy(small_log, log)
     before = log.read_bytes()
+    t0 = time.time_ns()
     p = _start(["run", "paper", "--out", log, "--force", "--no-plot"], fmu_dir=fmu_dir)
+    partial = partial_path(log)
     try:
-        _wait_for(_grown(partial_path(log)), what="the second run's log")
+        # written by the new run (not merely the old file still there), and past its first chunk
+        _wait_for(
+            lambda: partial.exists() and partial.stat().st_mtime_ns > t0 and partial.stat().st_size > 50_000,
+            what="the second run's log",
+        )
         p.send_signal(signal.SIGKILL)
         p.communicate(timeout=30)
     finally:
@@ -152,6 +158,10 @@ def test_the_log_has_its_header_on_disk_at_once(tmp_path, faulty_fmus):  # noqa:
         p.kill()
     r = cosim("info", partial_path(log))
     assert r.returncode == 0 and "NOT finished" in r.stdout, r.stderr
+    # what the killed run left is not overwritten by the next run without --force
+    before = partial_path(log).read_bytes()
+    r = cosim("run", ssd, "--out", log, "--no-plot")
+    assert r.returncode == 2 and "killed run left" in r.stderr and partial_path(log).read_bytes() == before
 
 
 # -- 2. recover onto its own source ----------------------------------------------------------
