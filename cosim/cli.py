@@ -309,6 +309,7 @@ def _stability_warnings(scenario, fmu_dir) -> dict | None:
     SystemFileError or FmuError (call ``load``) for a system or FMU file that cannot be read.
     """
     from .analysis import InvalidDesign, NotApplicable, TooCostly, check_scenario
+    from .system import SystemFileError
 
     try:
         st = check_scenario(scenario, fmu_dir)
@@ -317,11 +318,9 @@ def _stability_warnings(scenario, fmu_dir) -> dict | None:
         return None
     except NotApplicable:
         return None
-    except InvalidDesign:
+    except (InvalidDesign, SystemFileError):
         raise
     except (ValueError, KeyError) as e:  # other invalid designs are reported by the run itself
-        if type(e).__name__ == "SystemFileError":
-            raise
         return {"error": str(e)}
     for w in st.warnings():
         _err(f"warning: {w} (see 'cosim check')")

@@ -1052,6 +1052,12 @@ def _connect(address: str):
 
     try:
         return Client(address, timeout="15s", security=Security(), set_as_default=False)
+    except TypeError as e:  # a tls:// address without TLS settings: distributed wants an SSLContext
+        raise SweepRunError(
+            f"cannot connect to the Dask scheduler at {address}: it speaks TLS and no TLS credentials are "
+            "configured (set distributed.comm.tls.ca-file, .client.cert and .client.key, e.g. as "
+            f"DASK_DISTRIBUTED__COMM__TLS__CA_FILE=...): {e}"
+        ) from None
     except (OSError, TimeoutError) as e:
         raise SweepRunError(f"cannot connect to the Dask scheduler at {address}: {e}") from None
     except ValueError as e:

@@ -595,3 +595,31 @@ def test_a_very_long_run_says_how_large_its_log_will_be(tmp_path, capsys):
     _log_size_note(tmp_path / "x.mcap", 1e6)
     err = capsys.readouterr().err
     assert "x.mcap will take about 462 GB" in err and "free" in err
+
+
+def test_scheduler_option_takes_the_clusters_own_security_settings():
+    import dask
+    from distributed import LocalCluster
+    from distributed.security import Security
+
+    from cosim.sweep import SweepRunError, _connect
+
+    sec = Security.temporary()
+    with LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=False, protocol="tls://", host="127.0.0.1", security=sec
+    ) as cluster:
+        address = cluster.scheduler_address
+        with pytest.raises((SweepRunError, TypeError, OSError)):  # no credentials configured
+            _connect(address).close()
+        settings = {
+            "distributed.comm.require-encryption": True,
+            "distributed.comm.tls.ca-file": sec.tls_ca_file,
+            "distributed.comm.tls.client.cert": sec.tls_client_cert,
+            "distributed.comm.tls.client.key": sec.tls_client_key,
+        }
+        with dask.config.set(settings):
+            client = _connect(address)
+            try:
+                assert client.submit(sum, [1, 2]).result(timeout=30) == 3
+            finally:
+                client.close()
