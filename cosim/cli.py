@@ -134,6 +134,26 @@ def _log_size_note(log: Path, stop_time: float | None) -> None:
         )
 
 
+def _holds_chunks(partial: Path) -> bool:
+    """Whether a killed run's ``.partial`` file holds at least one chunk (something to recover).
+
+    A file another process is writing is left to :func:`cosim.logfile.claim`, which names it.
+    """
+    if not partial.is_file() or _locked(partial):
+        return False
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    try:
+        with open(partial, "rb") as f:
+            for record in StreamReader(f, emit_chunks=True).records:
+                if isinstance(record, Chunk):
+                    return True
+    except Exception:  # a truncated or foreign file: a chunk is what counts
+        return False
+    return False
+
+
 def _locked(path: Path) -> bool:
     """Whether another process holds the write lock of ``path`` (then claiming it says who)."""
     import fcntl
@@ -173,7 +193,7 @@ def cmd_run(args) -> int:
         # the project's own output and is replaced by the next run of the same scenario
         _err(f"{log} exists; use --force to overwrite it, or another --out")
         return EXIT_USAGE
-    if args.out and logfile.partial_path(log).is_file() and not args.force and not _locked(logfile.partial_path(log)):
+    if args.out and not args.force and _holds_chunks(logfile.partial_path(log)):
         partial = logfile.partial_path(log)
         _err(
             f"{partial} holds what a killed run left ('cosim recover {partial}' indexes it); "

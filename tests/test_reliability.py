@@ -212,6 +212,9 @@ def test_sigkill_loses_at_most_the_last_second_and_recover_indexes_the_rest(tmp_
     assert recovered["end_ns"] >= 1.0e9  # the flush interval is 1 s of simulated time
     assert recovered["topics"]["/counter/outputs"] >= 1000
     assert cosim("recover", partial).returncode == 2  # does not overwrite without --force
+    before = partial.read_bytes()  # nor does the next run of the same --out overwrite what was left
+    r = cosim("run", ssd, "--out", log, "--no-plot")
+    assert r.returncode == 2 and "killed run left" in r.stderr and partial.read_bytes() == before
 
 
 def test_info_of_a_finished_log(tmp_path, fmu_dir):

@@ -158,10 +158,6 @@ def test_the_log_has_its_header_on_disk_at_once(tmp_path, faulty_fmus):  # noqa:
         p.kill()
     r = cosim("info", partial_path(log))
     assert r.returncode == 0 and "NOT finished" in r.stdout, r.stderr
-    # what the killed run left is not overwritten by the next run without --force
-    before = partial_path(log).read_bytes()
-    r = cosim("run", ssd, "--out", log, "--no-plot")
-    assert r.returncode == 2 and "killed run left" in r.stderr and partial_path(log).read_bytes() == before
 
 
 # -- 2. recover onto its own source ----------------------------------------------------------
