@@ -341,10 +341,25 @@ def test_a_step_that_does_not_return_is_abandoned_and_the_log_finished(tmp_path,
     assert any("abandoned" in m for m in _log_messages(log))
 
 
+def _maps(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/maps") as f:
+            return f.read()
+    except OSError:
+        return ""
+
+
 def test_a_signal_right_at_the_start_is_no_traceback(tmp_path, fmu_dir):
+    """A signal while the command's modules load (numpy being imported) is no traceback.
+
+    The interpreter's own start-up before cosim's main runs (site, about 50 ms; 0.2 s on a
+    loaded machine) is Python's and out of reach.
+    """
     p = _start(["run", "paper", "--no-log"], fmu_dir=fmu_dir)
     try:
-        time.sleep(0.2)
+        t0 = time.monotonic()
+        while "_multiarray_umath" not in _maps(p.pid) and p.poll() is None and time.monotonic() - t0 < 60:
+            time.sleep(0.002)
         p.send_signal(signal.SIGINT)
         _, err = p.communicate(timeout=60)
     finally:
