@@ -117,6 +117,7 @@ import argparse
 import atexit
 import csv
 import hashlib
+import io
 import itertools
 import json
 import math
@@ -704,6 +705,9 @@ def _quiet_exit() -> None:
     if not FmuLibrary.needs_hard_exit():
         return
     try:
+        from . import scratch
+
+        scratch.cleanup()  # the FMUs this worker extracted
         sys.stdout.flush()
         sys.stderr.flush()
     finally:
@@ -946,11 +950,20 @@ class ResultsTable:
 
 
 def read_results(path: str | Path) -> tuple[list[str], list[dict[str, str]]]:
-    """The header and rows of a results.csv (values as strings)."""
+    """The header and rows of a results.csv (values as strings).
+
+    A last row cut off by a killed sweep (the file does not end with a newline, or the row has
+    fewer fields than the header) is left out: its run counts as not done.
+    """
     with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        rows = list(reader)
-        return list(reader.fieldnames or []), rows
+        text = f.read()
+    reader = csv.DictReader(io.StringIO(text, newline=""))
+    rows = list(reader)
+    header = list(reader.fieldnames or [])
+    if rows and not text.endswith(("\n", "\r")):
+        rows.pop()  # written up to the middle of its line
+    rows = [r for r in rows if None not in r.values() and None not in r]
+    return header, rows
 
 
 def _write_json(path: Path, data: dict) -> None:
@@ -998,11 +1011,31 @@ def _dashboard_available() -> bool:
     return importlib.util.find_spec("bokeh") is not None
 
 
+def local_security():
+    """Per-sweep TLS credentials for a local cluster (``Security.temporary()``).
+
+    The scheduler, the workers and the driver share a self-signed certificate made for this
+    sweep and held only in their memory, and every connection needs it (``require_encryption``):
+    another local user or process cannot join the cluster and have it run code.
+    """
+    from distributed.security import Security
+
+    try:
+        return Security.temporary()
+    except ImportError as e:  # Security.temporary needs the cryptography package
+        raise SweepRunError(
+            f"the local Dask cluster runs with TLS, which needs the cryptography package ({e}): "
+            "pip install cryptography"
+        ) from None
+
+
 def _start_local(workers: int):
     import logging
 
     import dask
     from distributed import Client, LocalCluster
+
+    security = local_security()
 
     # one retry for a run whose worker died; no statistical profiler sampling the runs' stacks
     # every 10 ms (it slows a run by a few per cent and only feeds the dashboard's profile page)
@@ -1013,13 +1046,15 @@ def _start_local(workers: int):
                 threads_per_worker=1,
                 processes=True,
                 host="127.0.0.1",
+                protocol="tls://",
+                security=security,
                 dashboard_address="127.0.0.1:0" if _dashboard_available() else None,
                 silence_logs=logging.WARNING,
             )
         except Exception as e:  # distributed wraps every start-up failure in RuntimeError
             raise SweepRunError(f"could not start a local Dask cluster of {workers} workers: {e}") from None
         try:
-            client = Client(cluster, set_as_default=False)
+            client = Client(cluster, security=security, set_as_default=False)
         except BaseException:
             cluster.close()
             raise
@@ -1027,10 +1062,24 @@ def _start_local(workers: int):
 
 
 def _connect(address: str):
+    """A client of the scheduler at ``address`` with the cluster's own security settings.
+
+    ``distributed.security.Security()`` reads them from Dask's configuration
+    (``distributed.comm.tls.*``, ``distributed.comm.require-encryption``; the environment
+    variables ``DASK_DISTRIBUTED__COMM__TLS__CA_FILE`` and so on, or a YAML file in
+    ``~/.config/dask``), the same settings the cluster's scheduler and workers are started with.
+    """
     from distributed import Client
+    from distributed.security import Security
 
     try:
-        return Client(address, timeout="15s", set_as_default=False)
+        return Client(address, timeout="15s", security=Security(), set_as_default=False)
+    except TypeError as e:  # a tls:// address without TLS settings: distributed wants an SSLContext
+        raise SweepRunError(
+            f"cannot connect to the Dask scheduler at {address}: it speaks TLS and no TLS credentials are "
+            "configured (set distributed.comm.tls.ca-file, .client.cert and .client.key, e.g. as "
+            f"DASK_DISTRIBUTED__COMM__TLS__CA_FILE=...): {e}"
+        ) from None
     except (OSError, TimeoutError) as e:
         raise SweepRunError(f"cannot connect to the Dask scheduler at {address}: {e}") from None
     except ValueError as e:
@@ -1282,8 +1331,10 @@ def run_sweep(
             row["worker"] = out.get("worker", "")
             if logs:
                 log = out_dir / LOGS_DIR / f"{run.run_id}.mcap"
-                if "log_bytes" in out:
-                    log.write_bytes(out["log_bytes"])
+                if "log_bytes" in out:  # written beside and moved into place: never half a log
+                    partial = log.with_name(log.name + ".partial")
+                    partial.write_bytes(out["log_bytes"])
+                    os.replace(partial, log)
                 row["log"] = f"{LOGS_DIR}/{log.name}" if log.exists() else ""
             table.append(row)
             if out["status"] == STATUS_OK:
@@ -1294,20 +1345,37 @@ def run_sweep(
                 on_result(row, summary)
         summary.run_s = time.perf_counter() - t_run
         table.sort()
+    except KeyboardInterrupt:  # stopped by a signal: the rows written are kept, the runs dropped
+        if cluster is not None:
+            _kill_local_workers(cluster)  # a graceful close waits for the runs in progress
+        raise
     finally:
         if table is not None:
             table.close()
-        if futures and client is not None:
+        if futures and client is not None and cluster is None:
             try:
                 client.cancel([f for f in futures if not f.done()])
             except Exception:
                 pass
         if own_client is not None:
-            own_client.close()
+            own_client.close(timeout=5 if cluster is None else 2)
         if cluster is not None:
-            cluster.close()
+            cluster.close(timeout=5)
         summary.wall_s = time.perf_counter() - wall0
     return summary
+
+
+def _kill_local_workers(cluster) -> None:
+    """SIGKILL the worker processes of a local cluster (their runs' results are not wanted)."""
+    import signal
+
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        pid = getattr(getattr(getattr(nanny, "process", None), "process", None), "pid", None)
+        if pid:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
 
 
 # -- command line -------------------------------------------------------------------------------
@@ -1396,11 +1464,12 @@ def cmd_sweep(args) -> int:
     except SweepRunError as e:
         _err(f"sweep failed: {e}")
         return EXIT_FAILED
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
         if bar is not None:
             bar.close()
-        _err(f"interrupted; the finished runs are in {out / RESULTS_FILE}; --resume continues")
-        return 130
+        reason = getattr(e, "reason", "SIGINT")
+        _err(f"stopped by {reason}; the finished runs are in {out / RESULTS_FILE}; --resume continues")
+        return 143 if reason == "SIGTERM" else 130
     finally:
         if bar is not None:
             bar.close()
