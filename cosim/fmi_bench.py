@@ -39,6 +39,16 @@ def _per_call(fn, calls: int = CALLS, rounds: int = ROUNDS) -> float:
     return best * 1e6
 
 
+def _repeat(f, *args):
+    """A loop that calls ``f(*args)`` n times (for :func:`_per_call`)."""
+
+    def calls(n: int) -> None:
+        for _ in range(n):
+            f(*args)
+
+    return calls
+
+
 def _ready(lib, name: str):
     from .fmi import FmuInstance
 
@@ -69,22 +79,10 @@ def fmi_call_costs(fmu_dir: str | Path) -> dict:
         sink = (ctypes.c_double * 1)()
         status = ctypes.c_double()
 
-        def get60(n, f=get, c=comp, v=out.vrs, x=out.values):
-            for _ in range(n):
-                f(c, v, 60, x)
-
-        def get0(n, f=get, c=comp, v=none, x=sink):
-            for _ in range(n):
-                f(c, v, 0, x)
-
-        def set4(n, f=set_, c=comp, v=rotors.vrs, x=rotors.values):
-            for _ in range(n):
-                f(c, v, 4, x)
-
-        def set0(n, f=set_, c=comp, v=none, x=sink):
-            for _ in range(n):
-                f(c, v, 0, x)
-
+        get60 = _repeat(get, comp, out.vrs, 60, out.values)
+        get0 = _repeat(get, comp, none, 0, sink)
+        set4 = _repeat(set_, comp, rotors.vrs, 4, rotors.values)
+        set0 = _repeat(set_, comp, none, 0, sink)
         get60(1)
         ctypes_us = _per_call(get0)
         get_us = _per_call(get60) - ctypes_us
@@ -103,11 +101,7 @@ def fmi_call_costs(fmu_dir: str | Path) -> dict:
                 t += h
             clock[0] = t
 
-        status_ref = ctypes.byref(status)
-
-        def null3(n, f=real_status, c=a, s=status_ref):
-            for _ in range(n):
-                f(c, 2, s)
+        null3 = _repeat(real_status, a, 2, ctypes.byref(status))
 
         slave = _python_twin(att_lib, "AttitudeController")
         py_clock = [0.0]

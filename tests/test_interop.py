@@ -41,7 +41,7 @@ from build_fmu.builder import SLAVES, validate
 from .helpers import unavailable
 
 REPO = Path(__file__).resolve().parent.parent
-C_HOST_SOURCE = REPO / "tests" / "c_host" / "fmi2_host.c"
+C_HOST_SOURCE = REPO / "tests" / "c_host" / "fmi2_cycle.c"
 TOLERANCE_M = 1e-3  # the issue's bound: 1 mm over 60 s
 
 
@@ -214,7 +214,7 @@ def test_libcosim_runs_the_ssd_like_the_master_in_jacobi_coupling(fmu_dir, tmp_p
 
 @pytest.fixture(scope="module")
 def c_host(tmp_path_factory):
-    """The minimal FMI host of tests/c_host, compiled (not linked against libpython)."""
+    """The C host of tests/c_host (it behaves like fmusim), compiled (not linked against libpython)."""
     if not sys.platform.startswith("linux"):
         pytest.skip(f"the C host uses dlopen and the Linux binaries; this is {sys.platform}")
     reason = native.unsupported_reason()
@@ -223,7 +223,7 @@ def c_host(tmp_path_factory):
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         unavailable("no C compiler (cc or gcc) on this machine")
-    exe = tmp_path_factory.mktemp("c_host") / "fmi2_host"
+    exe = tmp_path_factory.mktemp("c_host") / "fmi2_cycle"
     proc = subprocess.run(
         [
             cc,
@@ -237,6 +237,7 @@ def c_host(tmp_path_factory):
             str(exe),
             str(C_HOST_SOURCE),
             "-ldl",
+            "-lpthread",
         ],
         capture_output=True,
         text=True,
@@ -265,14 +266,18 @@ def _host_env(*, site_packages: list[str] = ()) -> dict[str, str]:
 
 
 def _host(exe, binary, uri, guid, stop, step, vr, sets=(), env=None):
-    args = [str(exe), str(binary), uri, guid, repr(stop), repr(step), str(vr), *(f"{k}={v!r}" for k, v in sets)]
+    spec = f"{binary}|{uri}|{guid}|{vr}"
+    if sets:
+        spec += "|" + ",".join(f"{k}={v!r}" for k, v in sets)
+    args = [str(exe), repr(stop), repr(step), spec]
     return subprocess.run(args, capture_output=True, text=True, env=env or _host_env(), timeout=120)
 
 
 def _series(stdout: str) -> np.ndarray:
-    lines = stdout.split()
-    assert lines and lines[-1] == "done", stdout[-500:]
-    return np.array([[float(a), float(b)] for a, b in (line.split() for line in stdout.splitlines()[:-1])])
+    """(t, value) rows of the one FMU the host ran (its lines are "fmu0 t value", then "fmu0 done")."""
+    lines = stdout.splitlines()
+    assert lines and lines[-1] == "fmu0 done", stdout[-500:]
+    return np.array([[float(a), float(b)] for _, a, b in (line.split() for line in lines[:-1])])
 
 
 def test_the_binaries_name_the_builds_libpython(fmu_dir):

@@ -1,5 +1,6 @@
 /*
- * A C FMI 2.0 co-simulation host that treats FMUs the way fmusim does, for tests/test_bridge.py.
+ * A C FMI 2.0 co-simulation host that treats FMUs the way fmusim does (tests/test_bridge.py and
+ * tests/test_interop.py).
  *
  * For each FMU named on the command line, in order: dlopen, fmi2Instantiate, start values,
  * fmi2SetupExperiment, fmi2Enter/ExitInitializationMode, fmi2DoStep and fmi2GetReal up to STOP,
