@@ -173,3 +173,48 @@ def test_airframe_problems_name_each_bad_field():
     with pytest.raises(ValueError, match="preset = 'nope' is not a known airframe; choose one of crazyflie, f450, os4"):
         params.get_preset("nope")
     assert params.get_preset("os4").name == "os4"
+
+
+def test_trajectory_problems_name_each_bad_parameter():
+    from quadmodel import trajectory as tr
+
+    assert tr.PaperTrajectory().problems() == []
+    p = tr.PaperTrajectory(radius=math.nan, period=0.0, center_x=math.inf, center_y=-math.inf, climb_height=math.nan, climb_time=-1.0).problems()
+    assert p == [
+        "radius = nan must be finite",
+        "center_x = inf must be finite",
+        "center_y = -inf must be finite",
+        "climb_height = nan must be finite",
+        "period = 0.0 s must be finite and > 0",
+        "climb_time = -1.0 s must be finite and > 0",
+    ]
+    assert tr.PaperTrajectory(period=math.inf).problems() == ["period = inf s must be finite and > 0"]
+    assert tr.Hover().problems() == [] and tr.Hover(climb_time=0.0).problems() != []
+    for bad in (dict(x=math.nan), dict(y=math.inf), dict(climb_height=math.nan)):
+        assert tr.Hover(**bad).problems() == ["hover: x, y, climb_height must be finite and climb_time > 0"]
+    assert tr.Helix().problems() == [] and tr.Helix(period=-1.0).problems() == ["period = -1.0 s must be finite and > 0"]
+    assert tr.Helix(radius=math.nan).problems() == ["radius = nan must be finite"]
+    assert tr.FigureEight().problems() == []
+    assert tr.FigureEight(climb_time=0.0).problems() == ["climb_time = 0.0 s must be finite and > 0"]
+    assert tr.FigureEight(center_y=math.nan, climb_height=math.inf).problems() == [
+        "center_y = nan must be finite",
+        "climb_height = inf must be finite",
+    ]
+    assert tr.Waypoints().problems() == []
+    assert tr.Waypoints(segment_time=0.0).problems() == ["segment_time = 0.0 s must be finite and > 0"]
+    assert tr.Waypoints(segment_time=math.nan).problems() == ["segment_time = nan s must be finite and > 0"]
+    assert tr.Waypoints(points=((0.0, 0.0, 0.0),)).problems() == ["waypoints need at least two points"]
+
+
+def test_waypoints_parse_and_its_messages():
+    from quadmodel.trajectory import Waypoints
+
+    assert Waypoints.parse("0,0,1; 1, 2, 3\n4,5,6;") == ((0.0, 0.0, 1.0), (1.0, 2.0, 3.0), (4.0, 5.0, 6.0))
+    with pytest.raises(ValueError, match=r"^waypoint 2 '1,2' must be 'x,y,z'$"):
+        Waypoints.parse("0,0,0; 1,2")
+    with pytest.raises(ValueError, match=r"^waypoint 1 'a,b,c' is not three numbers$"):
+        Waypoints.parse(" a,b,c ;1,2,3")
+    with pytest.raises(ValueError, match=r"^waypoint 2 '1,nan,3' must be finite$"):
+        Waypoints.parse("0,0,0;1,nan,3")
+    with pytest.raises(ValueError, match=r"^waypoints need at least two points 'x,y,z; x,y,z'$"):
+        Waypoints.parse("0,0,0;;")
