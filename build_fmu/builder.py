@@ -220,7 +220,12 @@ def build_slave(
 
 
 def build(
-    out_dir: str | Path | None = None, *, force: bool = False, container: bool = False, bridge_kind: str = "auto"
+    out_dir: str | Path | None = None,
+    *,
+    force: bool = False,
+    container: bool = False,
+    bridge_kind: str = "auto",
+    announce=None,
 ) -> BuildResult:
     """Build, validate and place the four FMUs and ``quadcopter.ssd`` in ``out_dir``.
 
@@ -235,6 +240,9 @@ def build(
         if it is missing or older than the FMUs.
     bridge_kind : {"auto", "native", "pythonfmu"}
         The FMI library in the FMUs' Linux binaries (:func:`choose_bridge`).
+    announce : callable, optional
+        ``announce(message)`` just before the FMUs are (re)built, so that a command line can say
+        why it is busy; not called when they are up to date.
 
     Raises
     ------
@@ -255,6 +263,8 @@ def build(
 
                 ensure_container(out_dir)
             return BuildResult(out_dir, fmus, system_path, False, digest, kind)
+        if announce is not None:
+            announce(f"building the FMUs into {out_dir} (missing or their sources changed; a few seconds)")
         with tempfile.TemporaryDirectory(prefix="cosim-build-", dir=out_dir) as tmp:
             tmp = Path(tmp)
             problems = []

@@ -166,10 +166,10 @@ def build_container(system: System, dest: str | Path, *, name: str = CONTAINER_F
     try:
         from fmu_manipulation_toolbox.assembly import AssemblyError, AssemblyNode
         from fmu_manipulation_toolbox.container import FMUContainerError
-    except ImportError:
-        raise ContainerError(
-            ["fmu-manipulation-toolbox is not installed: pip install 'fmu-manipulation-toolbox>=2.0'"]
-        ) from None
+    except ImportError as e:
+        from cosim.extras import MissingExtra
+
+        raise MissingExtra("interop", str(e)) from None
 
     from .builder import validate
 

@@ -15,7 +15,9 @@
     cosim recover FILE.mcap [--out FILE.mcap]
 
 Exit codes: 0 success; 1 the run failed (an FMU error, a non-finite value); 2 bad input (a
-scenario, parameter, system file or command-line mistake), with a message and no traceback.
+scenario, parameter, system file or command-line mistake: every problem listed before any FMU is
+instantiated), with a message and no traceback; 3 an optional dependency is missing (the message
+names the project's extra to install, :mod:`cosim.extras`).
 Library code never prints; this module does.
 """
 
@@ -59,7 +61,9 @@ def cmd_build(args) -> int:
     from build_fmu import BuildError, build
 
     try:
-        result = build(args.out, force=args.force, container=args.container, bridge_kind=args.bridge)
+        result = build(
+            args.out, force=args.force, container=args.container, bridge_kind=args.bridge, announce=_err
+        )
     except BuildError as e:
         _err(str(e))
         return EXIT_FAILED
@@ -115,7 +119,7 @@ def cmd_run(args) -> int:
     from .fmi import FmuError
     from .master import ConfigurationError, NonFiniteError
     from .recorder import RecorderError
-    from .run import default_log_path, run_scenario
+    from .run import default_log_path, override_tag, run_scenario
     from .scenario import ScenarioError, load_scenario, with_overrides
     from .system import SystemFileError
 
@@ -124,7 +128,12 @@ def cmd_run(args) -> int:
     except ScenarioError as e:
         _scenario_problems(e)
         return EXIT_USAGE
-    log = None if args.no_log else Path(args.out) if args.out else default_log_path(scenario)
+    code = _validate(scenario, args.fmu_dir)
+    if code:
+        return code
+    # a run with overrides gets a log of its own: it never replaces the scenario's own log
+    tag = override_tag(args.set, args.stop_time)
+    log = None if args.no_log else Path(args.out) if args.out else default_log_path(scenario, tag=tag)
     if args.out and log.exists() and not args.force:
         # a file the user named is never overwritten silently; the default logs/<name>.mcap is
         # the project's own output and is replaced by the next run of the same scenario
@@ -173,11 +182,37 @@ def cmd_run(args) -> int:
         from .plot import plot_log
 
         out_dir = log.parent / f"{log.stem}_figures"
+        if not args.json:
+            _err(f"drawing the figures into {out_dir} (a few seconds)")
         summary["figures"] = [str(p) for p in plot_log(log, out_dir)]
     if args.json:
         print(json.dumps(_json_safe(summary), indent=None))
     else:
         _print_summary(summary)
+    return 0
+
+
+def _validate(scenario, fmu_dir) -> int:
+    """Resolve the system (building the FMUs if needed, said on stderr) and check every value.
+
+    Returns 0 when the run can go ahead, else the exit code after printing every problem.
+    """
+    from build_fmu import BuildError
+
+    from .run import resolve_system
+    from .system import SystemFileError
+    from .validate import ValidationError, validate_scenario
+
+    try:
+        system = resolve_system(scenario, fmu_dir, announce=_err)
+        validate_scenario(scenario, system)
+    except (ValidationError, SystemFileError) as e:
+        for p in getattr(e, "problems", [str(e)]):
+            _err(p)
+        return EXIT_USAGE
+    except BuildError as e:
+        _err(str(e))
+        return EXIT_FAILED
     return 0
 
 
@@ -215,6 +250,9 @@ def cmd_check(args) -> int:
 
     try:
         scenario = with_overrides(load_scenario(args.scenario), sets=args.set)
+        code = _validate(scenario, args.fmu_dir)
+        if code:
+            return code
         st = check_scenario(scenario, args.fmu_dir)
     except ScenarioError as e:
         _scenario_problems(e)
@@ -334,13 +372,17 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_build)
 
     r = sub.add_parser("run", help="co-simulate a scenario and record it to MCAP")
+    from .scenario import builtin_names
+
+    builtins = ", ".join(builtin_names())
     r.add_argument(
-        "scenario", metavar="SCENARIO", help="built-in name (paper), a .toml scenario, or an .ssd/.ssp system"
+        "scenario", metavar="SCENARIO", help=f"a built-in name ({builtins}), a .toml scenario, or an .ssd/.ssp system"
     )
     r.add_argument(
         "--out",
         metavar="FILE.mcap",
-        help="log file, never overwritten without --force (default: logs/<scenario>.mcap, replaced)",
+        help="log file, never overwritten without --force (default: logs/<scenario>.mcap, replaced by the next "
+        "run of the scenario as written; with --set or --stop-time logs/<scenario>-<hash of them>.mcap)",
     )
     r.add_argument(
         "--set",
@@ -366,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="SCENARIO",
         nargs="?",
         default="paper",
-        help="built-in name, .toml scenario or .ssd/.ssp system (default: paper)",
+        help=f"a built-in name ({builtins}), a .toml scenario or an .ssd/.ssp system (default: paper)",
     )
     c.add_argument("--set", metavar="NAME=VALUE", action="append", default=[], help="override a parameter")
     c.add_argument("--json", action="store_true", help="print the result as one JSON object")
@@ -431,8 +473,13 @@ def run_cli(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     clear_stop_request()
     previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    from .extras import EXIT_MISSING_EXTRA, MissingExtra
+
     try:
         return args.func(args)
+    except MissingExtra as e:
+        _err(str(e))
+        return EXIT_MISSING_EXTRA
     except RunInterrupted as e:
         _err(f"{e}; the log, if any, is finished and readable")
         return _SIGNAL_EXIT.get(e.reason, 130)

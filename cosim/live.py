@@ -86,14 +86,14 @@ def _stop_requested() -> str | None:
 
 
 def _sdk():
-    """The foxglove module and its ``Capability`` enum, or LiveError naming the package."""
+    """The foxglove module and its ``Capability`` enum, or MissingExtra naming the 'live' extra."""
     try:
         import foxglove
         from foxglove.websocket import Capability, ServerListener
     except ImportError as e:  # pragma: no cover - depends on the environment
-        raise LiveError(
-            f"the live view needs the foxglove-sdk package ({e}); install it with pip install 'foxglove-sdk>=0.30'"
-        ) from None
+        from .extras import MissingExtra
+
+        raise MissingExtra("live", str(e)) from None
     return foxglove, Capability, ServerListener
 
 

@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from dataclasses import dataclass, field
@@ -44,17 +45,37 @@ class RunResult:
     observers: list[Observer] = field(default_factory=list)
 
 
-def default_log_path(scenario: Scenario, logs_dir: str | Path = "logs") -> Path:
-    return Path(logs_dir) / f"{scenario.name}.mcap"
+def override_tag(sets: list[str] | None = None, stop_time: float | None = None) -> str | None:
+    """A short hash of a run's command-line overrides (None without any).
+
+    The same overrides in any order give the same tag: ``--set`` items are parsed
+    (:func:`cosim.scenario.parse_set`), sorted by name, and hashed with the stop time.
+    """
+    from .scenario import parse_set
+
+    flat = sorted(f"{i}.{n}={v}" for i, values in parse_set(sets or []).items() for n, v in values.items())
+    if not flat and stop_time is None:
+        return None
+    text = "\n".join(flat + ([f"stop_time={float(stop_time)!r}"] if stop_time is not None else []))
+    return hashlib.sha256(text.encode()).hexdigest()[:8]
 
 
-def resolve_system(scenario: Scenario, fmu_dir: str | Path | None = None) -> System:
-    """The scenario's system file, or the project's quadcopter system (built if missing or stale)."""
+def default_log_path(scenario: Scenario, logs_dir: str | Path = "logs", *, tag: str | None = None) -> Path:
+    """``logs/<scenario>.mcap``, or ``logs/<scenario>-<tag>.mcap`` for a run with overrides
+    (:func:`override_tag`), so that it never replaces the log of the scenario as written."""
+    return Path(logs_dir) / (f"{scenario.name}-{tag}.mcap" if tag else f"{scenario.name}.mcap")
+
+
+def resolve_system(scenario: Scenario, fmu_dir: str | Path | None = None, *, announce=None) -> System:
+    """The scenario's system file, or the project's quadcopter system (built if missing or stale).
+
+    ``announce(message)`` is called before a build starts (the command line prints it).
+    """
     if scenario.system is not None:
         return load_system(scenario.system)
     from build_fmu import build
 
-    result = build(fmu_dir)
+    result = build(fmu_dir, announce=announce)
     return load_system(result.system)
 
 

@@ -671,7 +671,51 @@ def prepare(spec: SweepSpec, *, fmu_dir: str | Path | None = None) -> SweepPlan:
             scenario = with_overrides(base, sets=sets)
             runs.append(Run(index, f"{index:04d}-{_run_key(scenario)}", values, tuple(sets), scenario))
             index += 1
+    problems = _value_problems(spec, base, system, runs)
+    if problems:
+        raise SweepError(spec.source, problems)
     return SweepPlan(spec, base, tuple(runs), make_bundle(system))
+
+
+def _value_problems(spec: SweepSpec, base: Scenario, system, runs) -> list[str]:
+    """Every value a run would be refused for (:mod:`cosim.validate`), named by its spec key."""
+    from .validate import check_values, locate_scenario_problems
+
+    origin = {n: f"parameters.{n!r}" for n in spec.parameters}
+    for axis in spec.grid:
+        origin.update({n: f"grid.{axis.key!r}" for n in axis.names})
+    for axis in spec.random:
+        origin.update({n: f"random.{axis.key!r}" for n in axis.names})
+    seen: dict[str, None] = {}
+    for run in runs:
+        for p in check_values(system, run.scenario.parameters):
+            if p.key in origin:
+                text = f"{p.instance}.{p.message}" if p.name and p.message.startswith(p.name) else p.message
+                seen[f"{origin[p.key]}: {text}"] = None
+            else:  # a value of the scenario itself
+                for m in locate_scenario_problems(base, system, [p]):
+                    seen[f"scenario {spec.scenario!r}: {m}"] = None
+    return list(seen)
+
+
+def format_plan(plan: SweepPlan, out_dir: Path) -> str:
+    """What ``cosim sweep --dry-run`` prints: the runs, the columns of results.csv, where they go."""
+    spec = plan.spec
+    stop = plan.scenario.stop_time
+    lines = [
+        f"sweep {spec.name}: {len(plan.runs)} runs of scenario {spec.scenario!r}"
+        + (f", {stop:g} s each" if stop is not None else "")
+        + f"; every value checked, nothing run (--dry-run)",
+        f"results: {out_dir / RESULTS_FILE}",
+        "columns: run_id, " + ", ".join(spec.columns) + ", status, error, the summary metrics, "
+        + ", ".join(TAIL_COLUMNS),
+    ]
+    if spec.parameters:
+        lines.append("fixed: " + ", ".join(f"{k}={_set_text(v)}" for k, v in spec.parameters.items()))
+    lines.append("runs:")
+    for run in plan.runs:
+        lines.append(f"  {run.run_id}  " + "  ".join(f"{k}={cell(v)}" for k, v in run.values.items()))
+    return "\n".join(lines)
 
 
 # -- worker side --------------------------------------------------------------------------------
@@ -1306,11 +1350,8 @@ def cmd_sweep(args) -> int:
     """``cosim sweep``: run a sweep; exit 0 done, 1 the sweep failed, 2 bad input."""
     from build_fmu import BuildError
 
-    try:
-        import distributed  # noqa: F401
-    except ImportError:
-        _err("cosim sweep needs Dask's distributed scheduler: pip install 'dask[distributed]>=2024.1'")
-        return EXIT_FAILED
+    from .extras import require
+
     if args.scheduler and args.workers is not None:
         _err("--workers sets the size of the local cluster; with --scheduler the cluster has its own workers")
         return EXIT_USAGE
@@ -1331,6 +1372,10 @@ def cmd_sweep(args) -> int:
         _err(str(e))
         return EXIT_FAILED
     out = Path(args.out) if args.out else Path("logs") / f"{spec.name}-sweep"
+    if args.dry_run:
+        print(format_plan(plan, out))
+        return 0
+    require("distributed", "sweep")  # MissingExtra: the command line names the extra, exit 3
     bar = None
 
     def on_start(s: SweepStart) -> None:
@@ -1396,7 +1441,7 @@ def cmd_sweep(args) -> int:
     if result.n_failed:
         runs = "run" if result.n_failed == 1 else "runs"
         _err(f"{result.n_failed} {runs} failed; the error column of {result.results} says why")
-    if ran and result.n_ok == 0:
+    if ran and result.n_ok == 0 and result.n_skipped == 0:
         _err("every run failed: check the error column (a wrong parameter range, or workers that cannot run the FMUs)")
         return EXIT_FAILED
     if args.strict and result.n_failed:
@@ -1445,6 +1490,9 @@ def add_cli(subparsers) -> None:
     s.add_argument("--force", action="store_true", help="replace an existing DIR/results.csv")
     s.add_argument("--strict", action="store_true", help="exit 1 when any run failed (default: only when all did)")
     s.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
+    s.add_argument(
+        "--dry-run", action="store_true", help="check the spec and print the plan (runs, columns) without running"
+    )
     s.set_defaults(func=cmd_sweep)
 
     p = subparsers.add_parser(

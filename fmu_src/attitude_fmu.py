@@ -65,14 +65,17 @@ class AttitudeController(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.declare("rho", 0.2, "parameter", description="time-scale ratio of (30), in (0, 1)")
+        self.declare("rho", 0.2, "parameter", description="time-scale ratio of (30), in (0, 1)", min=0.0, max=1.0)
         self.declare(
             "gain_rule",
             "paper",
             "parameter",
             description="k1 from (31) ('paper') or from a damping ratio ('zeta'): " + ", ".join(GAIN_RULES),
+            allowed=GAIN_RULES,
         )
-        self.declare("zeta", 1.0, "parameter", description="damping ratio of the inner error for gain_rule 'zeta', > 0")
+        self.declare(
+            "zeta", 1.0, "parameter", description="damping ratio of the inner error for gain_rule 'zeta', > 0", min=0.0
+        )
         self.declare(
             "extrapolate",
             False,

@@ -116,6 +116,7 @@ class QuadcopterPlant(Fmi2Slave):
             DEFAULT_PRESET,
             "parameter",
             description="airframe: " + ", ".join(PRESETS) + " (quadmodel.params cites each source)",
+            allowed=tuple(PRESETS),
         )
         for name in _OVERRIDES:
             self.declare(
@@ -124,22 +125,25 @@ class QuadcopterPlant(Fmi2Slave):
                 "parameter",
                 unit=UNITS[name],
                 description=f"{DESCRIPTIONS[name]}; 0 takes the preset's value, otherwise > 0",
+                min=0.0,
             )
-        self.declare("g", 9.81, "parameter", unit="m/s2", description="gravitational acceleration, > 0")
+        self.declare("g", 9.81, "parameter", unit="m/s2", description="gravitational acceleration, > 0", min=0.0)
         for name, value in _INITIAL.items():
             state = name[:-1]
             unit = STATE_UNITS[STATE_NAMES.index(state)]
             self.declare(name, value, "parameter", unit=unit, description=f"initial {_STATE_TEXT[state]}")
-        self.declare("substeps", 1, "parameter", description="RK4 sub-steps per communication step, >= 1")
+        self.declare("substeps", 1, "parameter", description="RK4 sub-steps per communication step, >= 1", min=1)
         self.declare(
             "body",
             "paper",
             "parameter",
             description="attitude dynamics: 'paper' (6) as printed, or 'rigid' (Euler's equations "
             "with the gyroscopic term and Euler rates consistent with (2))",
+            allowed=BODY_MODELS,
         )
         for name, (start, unit, text) in FIDELITY.items():
-            self.declare(name, start, "parameter", unit=unit, description=text)
+            bounds = {} if isinstance(start, bool) or name == "wind_direction" else {"min": type(start)(0)}
+            self.declare(name, start, "parameter", unit=unit, description=text, **bounds)
         for i in range(1, 5):
             self.declare(
                 f"w{i}",

@@ -3,7 +3,7 @@
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
-from quadmodel.gains import AXES, posture_gain_problems, posture_gains
+from quadmodel.gains import AXES, MU_MAX, MU_MIN, posture_gain_problems, posture_gains
 from quadmodel.posture import FEEDFORWARD_MODES, THRUST_ANGLE_MODES, W_MIN, posture_law
 from quadmodel.trajectory import REFERENCE_NAMES, REFERENCE_UNITS
 
@@ -58,18 +58,27 @@ class PostureController(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         for a in AXES:
-            self.declare(f"mu_{a}", 2.0, "parameter", description=f"LQR input weight of axis {a} in R (24), > 0")
+            self.declare(
+                f"mu_{a}",
+                2.0,
+                "parameter",
+                description=f"LQR input weight of axis {a} in R (24), {MU_MIN:g} to {MU_MAX:g}",
+                min=MU_MIN,
+                max=MU_MAX,
+            )
         self.declare(
             "feedforward",
             "state",
             "parameter",
             description="how phi_d', phi_d'' ... are computed: " + ", ".join(FEEDFORWARD_MODES),
+            allowed=FEEDFORWARD_MODES,
         )
         self.declare(
             "thrust_angles",
             "desired",
             "parameter",
             description="angles at which (13) is evaluated: " + ", ".join(THRUST_ANGLE_MODES),
+            allowed=THRUST_ANGLE_MODES,
         )
         params = [f"mu_{a}" for a in AXES]
         for a in AXES:

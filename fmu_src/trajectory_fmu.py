@@ -48,7 +48,7 @@ class Trajectory(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.declare("kind", "paper", "parameter", description=f"trajectory family: {', '.join(KINDS)}")
+        self.declare("kind", "paper", "parameter", description=f"trajectory family: {', '.join(KINDS)}", allowed=KINDS)
         for name, (start, unit, text) in _PARAMETERS.items():
             self.declare(name, start, "parameter", unit=unit, description=text)
         self.declare(
@@ -62,6 +62,7 @@ class Trajectory(Fmi2Slave):
             "fixed",
             "parameter",
             description="psi_d: 'fixed' (the yaw parameter) or 'path' (along the horizontal velocity)",
+            allowed=HEADINGS,
         )
         for name, unit in zip(REFERENCE_NAMES, REFERENCE_UNITS):
             base, order = (name[:-1], int(name[-1])) if name[-1].isdigit() else (name, 0)

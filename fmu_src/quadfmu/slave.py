@@ -68,6 +68,9 @@ class Declaration:
     description: str
     depends_on: tuple[str, ...] | None
     initial_depends_on: tuple[str, ...] | None
+    min: float | int | None = None
+    max: float | int | None = None
+    allowed: tuple[str, ...] | None = None
 
 
 _TYPES = {float: Real, int: Integer, bool: Boolean, str: String}
@@ -152,6 +155,9 @@ class QuadSlave(Fmi2Slave):
         variability: str | None = None,
         depends_on: Sequence[str] | None = None,
         initial_depends_on: Sequence[str] | None = None,
+        min: float | None = None,
+        max: float | None = None,
+        allowed: Sequence[str] | None = None,
     ) -> None:
         """Declare one variable and set its start value as an attribute of the same name.
 
@@ -175,8 +181,23 @@ class QuadSlave(Fmi2Slave):
         initial_depends_on : sequence of str, optional
             Outputs and calculated parameters: the knowns they depend on during initialization
             (ModelStructure/InitialUnknowns). Default: ``depends_on`` plus every parameter.
+        min, max : float or int, optional
+            Real and Integer variables: the inclusive bounds written to modelDescription.xml
+            (FMI 2.0 ``min``/``max``); an open bound (rho in (0, 1)) is the closed one here and
+            the strict test is :meth:`prepare`'s.
+        allowed : sequence of str, optional
+            String variables: the values :meth:`prepare` accepts. FMI 2.0 has no enumeration of
+            strings, so they are named in the description (appended when it does not name them).
         """
         vtype = _TYPES[type(start)]
+        if (min is not None or max is not None) and vtype not in (Real, Integer):
+            raise TypeError(f"{name}: min/max apply to Real and Integer variables only")
+        if allowed is not None:
+            if vtype is not String:
+                raise TypeError(f"{name}: allowed values apply to String variables only")
+            allowed = tuple(allowed)
+            if not all(repr(a) in description or a in description.replace(",", " ").split() for a in allowed):
+                description = f"{description}; one of: {', '.join(allowed)}"
         if variability is None:
             if causality in ("parameter", "calculatedParameter"):
                 variability = "fixed"
@@ -210,6 +231,9 @@ class QuadSlave(Fmi2Slave):
                 description=description,
                 depends_on=tuple(depends_on) if depends_on is not None else None,
                 initial_depends_on=tuple(initial_depends_on) if initial_depends_on is not None else None,
+                min=min,
+                max=max,
+                allowed=allowed,
             )
         )
 
@@ -408,6 +432,10 @@ class QuadSlave(Fmi2Slave):
             if decl.unit and decl.type is Real:
                 node.find("Real").set("unit", decl.unit)
                 units.add(decl.unit)
+            for bound in ("min", "max"):
+                value = getattr(decl, bound)
+                if value is not None:
+                    node.find(decl.type.__name__).set(bound, repr(float(value)) if decl.type is Real else str(int(value)))
         if units:
             ud = Element("UnitDefinitions")
             for u in sorted(units):

@@ -1,0 +1,272 @@
+"""Every problem with a run's parameter values, found before any FMU is instantiated.
+
+``cosim run``, ``cosim check`` and ``cosim sweep`` call :func:`check_values` (through
+:func:`validate_scenario` and the sweep's ``prepare``) after the system is resolved and before
+the master loads a binary, and exit 2 listing every problem, each at the place the value came
+from (``file:line`` of a scenario file, ``--set NAME=VALUE``, the system file, a sweep key).
+
+What is checked, per instance:
+
+- every component (any FMU): the name is a variable of its modelDescription, a parameter or an
+  input, and the value converts to its FMI type (the master's own conversion, ``coerce``);
+- the project's four FMUs (recognised by model name and author): the declared bounds and
+  allowed strings of :meth:`quadfmu.QuadSlave.declare` (the same ``min``/``max`` the FMUs'
+  modelDescription.xml carries), then the model package's own rules, by running the slave's
+  ``prepare`` on the values in this process without an FMU (presets, enumerations, open
+  intervals such as rho in (0, 1), w_min below w_max, waypoints that parse, ...).
+
+:data:`CHECKS` is the one entry point: a list of functions ``(component, library, values) ->
+list[Problem]`` that :func:`check_values` runs for every component. Generic checks of a foreign
+FMU's declared min/max, enumerations and ranges belong there (one more function in the list).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import re
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from .master import coerce
+
+#: The project's FMUs: model name -> slave script in fmu_src/ (build_fmu.builder.SLAVES).
+PROJECT_AUTHOR = "quadcopter-cosim"
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One problem: the instance, the variable it is about (or None) and what is wrong."""
+
+    instance: str
+    name: str | None
+    message: str
+
+    @property
+    def key(self) -> str | None:
+        return f"{self.instance}.{self.name}" if self.name else None
+
+
+class ValidationError(ValueError):
+    """Parameter values that the FMUs would reject; ``problems`` lists every one, located."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = problems
+        super().__init__("; ".join(problems))
+
+
+# -- the project's slaves, without an FMU ---------------------------------------------------------
+
+_SLAVE_CLASSES: dict[str, type] = {}
+
+
+def _slave_class(model: str):
+    """The slave class of one of the project's FMUs, imported from its script (cached)."""
+    if model in _SLAVE_CLASSES:
+        return _SLAVE_CLASSES[model]
+    from build_fmu.builder import FMU_SRC, SLAVES
+
+    script = FMU_SRC / SLAVES[model]
+    # a private module name: the FMUs' own copies of the slave modules never collide with it
+    spec = importlib.util.spec_from_file_location(f"_cosim_validate_{script.stem}", script)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    cls = getattr(module, model)
+    _SLAVE_CLASSES[model] = cls
+    return cls
+
+
+def project_model(library) -> str | None:
+    """The model name if ``library`` (an :class:`~cosim.fmi.FmuLibrary`) is one of the project's FMUs."""
+    from build_fmu.builder import SLAVES
+
+    md = library.model_description
+    if md.modelName in SLAVES and (md.author or "") == PROJECT_AUTHOR:
+        return md.modelName
+    return None
+
+
+def slave_declarations(model: str) -> dict:
+    """``name -> Declaration`` of one of the project's slaves (what its FMU declares)."""
+    return {d.name: d for d in _slave_class(model)(instance_name="validate").decls}
+
+
+def _bound_text(value) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def model_problems(model: str, instance: str, values: dict[str, object]) -> list[Problem]:
+    """Every problem of ``values`` (already of their FMI types) for the project's ``model``.
+
+    The declared bounds and allowed strings first; then the slave's own ``prepare`` on the
+    values that passed them (the others keep their start values, so each problem is named once).
+    """
+    cls = _slave_class(model)
+    slave = cls(instance_name=instance)
+    decls = {d.name: d for d in slave.decls}
+    problems: list[Problem] = []
+    out_of_bounds: dict[str, str] = {}  # name -> the declaration's message, if prepare says nothing
+    for name, value in values.items():
+        d = decls.get(name)
+        if d is None or d.causality != "parameter":
+            continue
+        if d.allowed is not None and value not in d.allowed:
+            # keep the start value: prepare then checks everything else (a bad preset stops it)
+            problems.append(Problem(instance, name, f"{name} = {value!r} must be one of {', '.join(d.allowed)}"))
+            continue
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+            lo, hi = d.min, d.max
+            if (lo is not None and value < lo) or (hi is not None and value > hi):
+                if lo is not None and hi is not None:
+                    rng = f"in [{_bound_text(lo)}, {_bound_text(hi)}]"
+                else:
+                    rng = f">= {_bound_text(lo)}" if lo is not None else f"<= {_bound_text(hi)}"
+                unit = f" {d.unit}" if d.unit else ""
+                out_of_bounds[name] = f"{name} = {value!r}{unit} must be {rng}"
+        setattr(slave, name, value)
+    try:
+        found = slave.prepare()
+    except Exception as e:  # a model function that raises instead of returning its problems
+        found = [f"{type(e).__name__}: {e}"]
+    names = sorted(decls, key=len, reverse=True)
+    mentioned = set()
+    for message in found:
+        about = next((n for n in names if re.match(rf"{re.escape(n)}\b", message)), None)
+        mentioned.add(about)
+        problems.append(Problem(instance, about, message))
+    # the model's own words first (open intervals, what 0 means); the declared bounds otherwise
+    problems += [Problem(instance, n, m) for n, m in out_of_bounds.items() if n not in mentioned]
+    return problems
+
+
+# -- the checks -------------------------------------------------------------------------------
+
+
+def check_names_and_types(component, library, values: dict[str, object]) -> tuple[list[Problem], dict]:
+    """Names that the FMU does not declare as parameters or inputs, values not of their type."""
+    problems = []
+    typed = {}
+    for name, value in values.items():
+        v = library.variables.get(name)
+        if v is None:
+            settable = sorted(n for n, x in library.variables.items() if x.causality == "parameter")
+            problems.append(
+                Problem(component.name, name, f"unknown variable {name}; the parameters are {', '.join(settable)}")
+            )
+        elif v.causality not in ("parameter", "input"):
+            problems.append(Problem(component.name, name, f"{name} is a {v.causality}, not a parameter or input"))
+        else:
+            try:
+                typed[name] = coerce(value, v.type)
+            except ValueError as e:
+                problems.append(Problem(component.name, name, f"{name} = {value!r}: {e} ({name} is {v.type})"))
+    return problems, typed
+
+
+def check_project_model(component, library, values: dict[str, object]) -> list[Problem]:
+    """The model package's rules for the project's FMUs (:func:`model_problems`); others: none."""
+    model = project_model(library)
+    if model is None:
+        return []
+    key = (model, component.name, tuple(sorted((k, type(v).__name__, v) for k, v in values.items())))
+    if key not in _MEMO:  # a sweep checks the same values of an instance for many runs
+        _MEMO[key] = model_problems(model, component.name, values)
+    return list(_MEMO[key])
+
+
+_MEMO: dict[tuple, list[Problem]] = {}
+
+
+#: The checks run on the typed values of every component (module docstring).
+CHECKS: list[Callable] = [check_project_model]
+
+
+def check_values(system, parameters: dict[str, dict[str, object]]) -> list[Problem]:
+    """Every problem of the effective parameter values of a run of ``system``.
+
+    Parameters
+    ----------
+    system : cosim.system.System
+    parameters : dict
+        ``instance -> {variable: value}`` overrides (TOML values or command-line strings); the
+        system file's own values are checked with them.
+
+    Returns
+    -------
+    list of Problem
+        Empty when every value is valid.
+    """
+    from .fmi import FmuError, FmuLibrary
+
+    problems: list[Problem] = [
+        Problem(inst, None, f"unknown instance {inst!r}; the system has {', '.join(system.names)}")
+        for inst in parameters
+        if inst not in system.names
+    ]
+    for c in system.components:
+        values = {**c.parameters, **parameters.get(c.name, {})}
+        if not values:
+            continue
+        try:
+            library = FmuLibrary.load(c.source)
+        except (FmuError, Exception):  # the master reports an unreadable FMU with its own message
+            continue
+        found, typed = check_names_and_types(c, library, values)
+        problems += found
+        for check in CHECKS:
+            problems += check(c, library, typed)
+    return problems
+
+
+# -- located messages -----------------------------------------------------------------------------
+
+
+def _scenario_file_values(scenario) -> tuple[dict[str, object], str | None]:
+    """The parameters written in the scenario's own .toml file, and its text (for lines)."""
+    src = scenario.source
+    if src is None or Path(src).suffix.lower() != ".toml":
+        return {}, None
+    from .scenario import ScenarioError, load_scenario
+
+    try:
+        text = Path(src).read_text()
+        return load_scenario(src).flat_parameters(), text
+    except (OSError, ScenarioError):
+        return {}, None
+
+
+def locate_scenario_problems(scenario, system, problems: list[Problem]) -> list[str]:
+    """``file:line: message`` for values of the scenario file, ``--set NAME=VALUE: message`` for
+    the command line's, ``SYSTEM: message`` for the system file's."""
+    from .scenario import _line_of
+
+    in_file, text = _scenario_file_values(scenario)
+    current = scenario.flat_parameters()
+    system_values = {f"{c.name}.{k}": v for c in system.components for k, v in c.parameters.items()}
+    out = []
+    for p in problems:
+        key = p.key
+        message = f"{p.instance}.{p.message}" if p.name and p.message.startswith(p.name) else f"{p.instance}: {p.message}"
+        if key is not None and key in current:
+            value = current[key]
+            if key in in_file and in_file[key] == value:
+                line = _line_of(text, key)
+                out.append(f"{scenario.source}:{line}: {message}" if line else f"{scenario.source}: {message}")
+            else:
+                out.append(f"--set {key}={value}: {message}")
+        elif key is not None and key in system_values:
+            src = getattr(system, "path", None) or "system file"
+            out.append(f"{src}: {message}")
+        else:
+            out.append(message)
+    return out
+
+
+def validate_scenario(scenario, system) -> None:
+    """Raise :class:`ValidationError` with every located problem of ``scenario`` on ``system``."""
+    problems = check_values(system, scenario.parameters)
+    if problems:
+        raise ValidationError(locate_scenario_problems(scenario, system, problems))
