@@ -88,7 +88,9 @@ def cmd_build(args) -> int:
 def _print_summary(s: dict) -> None:
     print(
         f"scenario {s['scenario']}: {s['stop_time']:g} s simulated in {s['wall_s']:.2f} s "
-        f"(real-time factor {s['real_time_factor']:.1f}, coupling {s['coupling']})"
+        f"(real-time factor {s['real_time_factor']:.1f}, coupling {s['coupling']}"
+        + (f"; {s['viewer_wait_s']:.2f} s waiting for a viewer not counted" if s.get("viewer_wait_s") else "")
+        + ")"
     )
     if s.get("log"):
         print(f"log: {s['log']} ({s.get('log_messages', 0)} messages)")
@@ -176,6 +178,11 @@ def cmd_run(args) -> int:
     summary = result.summary
     if live:
         summary["live"] = live
+        waited = live.get("waited_s") or 0.0
+        if waited > 0:  # the wait for a viewer is not simulation: keep it out of the speed
+            summary["viewer_wait_s"] = waited
+            summary["wall_s"] = max(summary["wall_s"] - waited, 1e-9)
+            summary["real_time_factor"] = summary["stop_time"] / summary["wall_s"]
     if stability is not None:
         summary["stability"] = stability
     if log is not None and not args.no_plot:
@@ -382,7 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--out",
         metavar="FILE.mcap",
         help="log file, never overwritten without --force (default: logs/<scenario>.mcap, replaced by the next "
-        "run of the scenario as written; with --set or --stop-time logs/<scenario>-<hash of them>.mcap)",
+        "run of the scenario; with --set logs/<scenario>-<hash of the overrides>.mcap)",
     )
     r.add_argument(
         "--set",

@@ -594,6 +594,11 @@ def frame_transform(
     }
 
 
+#: Thrust arrows of rotors 1-4: the front rotor's (rotor 3, at +x) red like its disc, the others orange.
+FRONT_RED = (0.85, 0.15, 0.15, 0.9)
+THRUST_COLORS = ((1.0, 0.6, 0.0, 0.9), (1.0, 0.6, 0.0, 0.9), FRONT_RED, (1.0, 0.6, 0.0, 0.9))
+
+
 def airframe_scene(
     t_ns: int,
     arm_length: float,
@@ -680,7 +685,7 @@ def airframe_scene(
         fs = [float(f) for f in thrusts]
         if len(fs) != 4:
             raise ValueError(f"thrusts must have 4 values, got {len(fs)}")
-        for (rx, ry, rz), f in zip(rotors, fs, strict=True):
+        for i, ((rx, ry, rz), f) in enumerate(zip(rotors, fs, strict=True)):
             length = float(thrust_scale) * abs(f)
             arrows.append(
                 _arrow(
@@ -688,7 +693,7 @@ def airframe_scene(
                     _X_TO_Z if f >= 0.0 else _X_TO_MINUS_Z,
                     length,
                     0.05 * arm,
-                    (1.0, 0.6, 0.0, 0.9),
+                    THRUST_COLORS[i],
                 )
             )
     entities = [_entity(t_ns, "airframe", frame_id, arrows=arrows, cubes=cubes, spheres=spheres, cylinders=cylinders)]

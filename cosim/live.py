@@ -241,6 +241,7 @@ class LiveSink:
         self._latest = -1
         self._next_time = 0
         self._waited = False
+        self.waited_s = 0.0
 
     # -- information ----------------------------------------------------------------------------
 
@@ -296,6 +297,7 @@ class LiveSink:
         self._latest = -1
         self._next_time = 0
         self._waited = False
+        self.waited_s = 0.0
 
     def add_metadata(self, name: str, data: dict) -> None:
         """Accepted and ignored: the protocol has no metadata records."""
@@ -325,7 +327,9 @@ class LiveSink:
         if not self._waited:
             self._waited = True
             if self.wait is None or self.wait > 0:
+                t0 = time.perf_counter()
                 self.wait_for_client(self.wait)
+                self.waited_s += time.perf_counter() - t0  # not the run's: cosim run subtracts it
         channel = self._channels[channel_id - 1]
         if channel is None:
             return
@@ -845,7 +849,7 @@ def live_sinks_and_observers(args: argparse.Namespace) -> tuple[list, list[Obser
         report: dict = {}
         if sink is not None:
             sink.close(linger=getattr(args, "live_linger", 1.0))
-            report.update(url=sink.url, messages=sink.messages, clients=sink.clients)
+            report.update(url=sink.url, messages=sink.messages, clients=sink.clients, waited_s=sink.waited_s)
         if pacer is not None:
             report["realtime"] = pacer.report()
             w = pacer.warning()

@@ -25,6 +25,7 @@ import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -41,6 +42,13 @@ ATTITUDE_OUT = "/attitude/outputs"
 
 _DPI = 120
 _DESIRED = {"linestyle": "--", "linewidth": 1.2}
+#: Rotors 1-4 in figure 6: a colour and a line style each, so that overlapping curves stay apart.
+ROTOR_STYLES = (
+    {"color": "tab:red", "linestyle": "-", "linewidth": 1.4},
+    {"color": "tab:blue", "linestyle": "--", "linewidth": 1.4},
+    {"color": "tab:green", "linestyle": ":", "linewidth": 1.8},
+    {"color": "tab:purple", "linestyle": "-.", "linewidth": 1.4},
+)
 _ACTUAL = {"linewidth": 1.2}
 
 _Logs = dict[str, Series]
@@ -107,18 +115,24 @@ def _fig5(logs: _Logs) -> Figure:
 
 def _fig6(logs: _Logs) -> Figure:
     posture, attitude = logs[POSTURE_OUT], logs[ATTITUDE_OUT]
-    fig = _figure((9.0, 8.0))
-    ax_f, ax_tau, ax_w = fig.subplots(3, 1, sharex=True)
+    fig = _figure((9.0, 10.0))
+    ax_f, ax_tau, ax_w, ax_dw = fig.subplots(4, 1, sharex=True)
     ax_f.plot(posture.t, posture["F"], label="F", **_ACTUAL)
     ax_f.set_ylabel("thrust F [N]")
     for name in ("tau_phi", "tau_theta", "tau_psi"):
         ax_tau.plot(attitude.t, attitude[name], label=_greek(name), **_ACTUAL)
     ax_tau.set_ylabel("torque [N m]")
-    for name in ("w1", "w2", "w3", "w4"):
-        ax_w.plot(attitude.t, attitude[name], label=name, **_ACTUAL)
+    # near hover the four speeds lie within a few rad/s of each other: each rotor has its own
+    # colour and line style, and the panel below shows each one's difference from their mean
+    names = ("w1", "w2", "w3", "w4")
+    mean = sum(np.asarray(attitude[n], dtype=float) for n in names) / 4.0
+    for name, style in zip(names, ROTOR_STYLES, strict=True):
+        ax_w.plot(attitude.t, attitude[name], label=name, **style)
+        ax_dw.plot(attitude.t, np.asarray(attitude[name], dtype=float) - mean, label=f"{name} - mean", **style)
     ax_w.set_ylabel("rotor speed [rad/s]")
-    ax_w.set_xlabel("time [s]")
-    for ax in (ax_f, ax_tau, ax_w):
+    ax_dw.set_ylabel("w_i - mean [rad/s]")
+    ax_dw.set_xlabel("time [s]")
+    for ax in (ax_f, ax_tau, ax_w, ax_dw):
         ax.legend(loc="best", fontsize="small", ncol=4)
         ax.grid(True, alpha=0.3)
     fig.suptitle("Fig. 6. Graphics of control inputs")

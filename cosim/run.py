@@ -46,15 +46,17 @@ class RunResult:
 
 
 def override_tag(sets: list[str] | None = None, stop_time: float | None = None) -> str | None:
-    """A short hash of a run's command-line overrides (None without any).
+    """A short hash of a run's ``--set`` overrides (None without any).
 
-    The same overrides in any order give the same tag: ``--set`` items are parsed
-    (:func:`cosim.scenario.parse_set`), sorted by name, and hashed with the stop time.
+    The same overrides in any order give the same tag: the items are parsed
+    (:func:`cosim.scenario.parse_set`), sorted by name, and hashed with the stop time, so that
+    ``--set X`` with and without ``--stop-time`` do not share a log. ``--stop-time`` alone keeps
+    the scenario's own name (a shorter run of the scenario as written).
     """
     from .scenario import parse_set
 
     flat = sorted(f"{i}.{n}={v}" for i, values in parse_set(sets or []).items() for n, v in values.items())
-    if not flat and stop_time is None:
+    if not flat:  # --stop-time alone is the scenario as written, run shorter: its own log name
         return None
     text = "\n".join(flat + ([f"stop_time={float(stop_time)!r}"] if stop_time is not None else []))
     return hashlib.sha256(text.encode()).hexdigest()[:8]

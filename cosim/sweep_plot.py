@@ -151,14 +151,14 @@ def tradeoff_figure(rows: list[dict[str, str]], params: list[str], *, title: str
         else:
             raw = [r.get(param, "") for r in good]
             nums = [_number(v) for v in raw]
-            if all(v is not None for v in nums):
+            if all(v is not None for v in nums) and len(set(nums)) > 1:
                 c = np.array(nums, dtype=float)
                 norm = None
                 if c.min() > 0 and c.max() / c.min() >= 10:
                     norm = mcolors.LogNorm(c.min(), c.max())
                 sc = ax.scatter(x, y, c=c, cmap="viridis", norm=norm, s=28, zorder=2)
                 fig.colorbar(sc, ax=ax, label=param)
-            else:
+            else:  # strings, or a single value (a colour bar of one value says nothing)
                 cats = sorted(set(raw))
                 cmap = [f"C{i % 10}" for i in range(len(cats))]
                 for cat, col in zip(cats, cmap, strict=True):
@@ -169,6 +169,10 @@ def tradeoff_figure(rows: list[dict[str, str]], params: list[str], *, title: str
         for values, setter in ((x, ax.set_xscale), (y, ax.set_yscale)):
             if values.min() > 0 and values.max() / values.min() >= 10:
                 setter("log")
+        for axis in (ax.xaxis, ax.yaxis):  # energies near 6542 J: plain numbers, no "+6.54e3" offset
+            fmt = axis.get_major_formatter()
+            if hasattr(fmt, "set_useOffset"):
+                fmt.set_useOffset(False)
         ax.set_xlabel(LABELS[X_METRIC])
         ax.set_ylabel(LABELS[Y_METRIC])
         ax.grid(True, alpha=0.3)

@@ -112,12 +112,13 @@ def test_bad_input_gets_a_message_and_exit_code_2(tmp_path, fmu_dir, args, words
         assert w in r.stderr, (w, r.stderr)
 
 
-def test_an_invalid_design_fails_with_the_fmus_message(tmp_path, fmu_dir):
+def test_an_invalid_design_is_refused_before_the_run_with_the_models_message(tmp_path, fmu_dir):
     log = tmp_path / "bad.mcap"
     r = cosim("run", "paper", "--set", "posture.mu_z=-1", "--out", log, fmu_dir=fmu_dir)
-    assert r.returncode == 1
+    assert r.returncode == 2  # bad input, found before any FMU is instantiated (issue 17)
     assert "mu_z = -1.0 must be finite and > 0" in r.stderr
     assert "posture" in r.stderr and "Traceback" not in r.stderr
+    assert not log.exists()
 
 
 def test_plot_from_a_log(tmp_path, fmu_dir):

@@ -26,7 +26,9 @@ from cosim.sweep import (  # noqa: E402
 from cosim.sweep_plot import FRONT_LABEL, pareto_front, tradeoff_figure  # noqa: E402
 
 STOP = 2.5
-MUS = [1.0, 2.0, 5.0, -1.0, 10.0, 20.0]
+# mu = 1e-6 passes the checks before the run (it is in the FMU's range) and fails in it: the
+# sampled loop diverges in the first outer step (values out of range are refused up front, exit 2)
+MUS = [1.0, 2.0, 5.0, 1e-6, 10.0, 20.0]
 
 
 def cosim(*argv) -> int:
@@ -44,7 +46,7 @@ def write(path: Path, text: str) -> Path:
 
 @pytest.fixture(scope="module")
 def six_runs(tmp_path_factory, fmu_dir):
-    """The issue's sweep: mu_x over 6 values, one invalid (mu = -1), 2 local workers, with logs."""
+    """The issue's sweep: mu_x over 6 values, one that fails (mu = 1e-6), 2 local workers, with logs."""
     d = tmp_path_factory.mktemp("sweep6")
     spec = write(d / "six.toml", f'scenario = "paper"\nstop_time = {STOP}\n[grid]\n"posture.mu_x" = {MUS}\n')
     code = cosim("sweep", spec, "--out", d / "out", "--workers", 2, "--fmu-dir", fmu_dir, "--logs")
@@ -59,15 +61,15 @@ def test_six_runs_on_two_workers_one_invalid_design(six_runs):
     assert [float(r["posture.mu_x"]) for r in rows] == MUS  # rewritten in run order at the end
     assert [r["status"] for r in rows].count("ok") == 5
     (failed,) = [r for r in rows if r["status"] == "failed"]
-    assert float(failed["posture.mu_x"]) == -1.0
-    assert "mu_x = -1.0 must be finite and > 0" in failed["error"]
+    assert float(failed["posture.mu_x"]) == 1e-6
+    assert "non-finite value" in failed["error"] and "posture" in failed["error"]
     assert failed["rms_position_error_m"] == ""
     assert len({r["worker"] for r in rows}) == 2  # both workers ran
     for r in rows:
         assert (out / r["log"]).stat().st_size > 0  # the failed run's log too, finished
     manifest = json.loads((out / "sweep.json").read_text())
     assert manifest["parameters"] == ["posture.mu_x"]
-    assert manifest["runs"][failed["run_id"]] == ["posture.mu_x=-1.0"]
+    assert manifest["runs"][failed["run_id"]] == ["posture.mu_x=1e-06"]
 
 
 def test_each_ok_row_equals_the_run_done_alone(six_runs, fmu_dir, capsys):

@@ -1,0 +1,193 @@
+"""Every problem before the run (issue 17): declared bounds, the model's rules, located messages.
+
+Each test here failed on the code before issue 17: bad values came back from the first FMU that
+refused them (exit 1, the first problem only), ``cosim check`` dropped an invalid override, a run
+with ``--set`` replaced the scenario's own log, missing extras had different exit codes.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import zipfile
+from xml.etree import ElementTree
+
+import pytest
+
+from cosim.cli import run_cli
+from cosim.extras import EXIT_MISSING_EXTRA
+
+
+@pytest.fixture
+def here(tmp_path, monkeypatch, fmu_dir):
+    """Run the command line in-process in an empty folder, with the session's FMUs."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("COSIM_FMU_DIR", str(fmu_dir))
+    return tmp_path
+
+
+def _lines(err: str) -> list[str]:
+    return [line for line in err.splitlines() if line.startswith("cosim: ")]
+
+
+def test_every_bad_value_is_listed_at_once_with_exit_2(here, capsys):
+    code = run_cli(
+        [
+            "run",
+            "paper",
+            "--set",
+            "attitude.rho=2",
+            "--set",
+            "plant.preset=foo",
+            "--set",
+            "posture.feedforward=bogus",
+            "--set",
+            "plant.substeps=0",
+        ]
+    )
+    err = capsys.readouterr().err
+    assert code == 2
+    lines = _lines(err)
+    assert "cosim: --set attitude.rho=2: attitude.rho = 2.0 must be in the open interval (0, 1)" in lines
+    assert "cosim: --set plant.preset=foo: plant.preset = 'foo' must be one of f450, os4, crazyflie" in lines
+    assert any(line.startswith("cosim: --set posture.feedforward=bogus:") and "state, reduced, none" in line for line in lines)
+    assert any("plant.substeps = 0" in line and ">= 1" in line for line in lines)
+    assert "Traceback" not in err and "fmi2" not in err  # nothing came from an FMU
+    assert not (here / "logs").exists()  # refused before anything was written
+
+
+def test_scenario_file_values_are_named_by_file_and_line(here, capsys):
+    scenario = here / "bad.toml"
+    scenario.write_text('name = "bad"\nstop_time = 1.0\n\n[parameters]\n"attitude.rho" = 1.5\n"plant.body" = "soft"\n')
+    code = run_cli(["run", str(scenario), "--set", "posture.mu_x=-3"])
+    lines = _lines(capsys.readouterr().err)
+    assert code == 2
+    assert f"cosim: {scenario}:5: attitude.rho = 1.5 must be in the open interval (0, 1)" in lines
+    assert f"cosim: {scenario}:6: plant.body = 'soft' must be one of paper, rigid" in lines
+    assert any(line.startswith("cosim: --set posture.mu_x=-3: posture.mu_x = -3.0") for line in lines)
+
+
+def test_check_refuses_the_override_it_used_to_drop(here, capsys):
+    assert run_cli(["check", "--set", "plant.m=-1"]) == 2
+    err = capsys.readouterr().err
+    assert "plant.m = -1.0 kg must be finite and > 0" in err
+    assert run_cli(["check", "--set", "plant.m=0.6", "--json"]) == 0  # a valid override is taken
+
+
+def test_the_fmus_declare_their_bounds(fmu_dir):
+    def variables(model):
+        with zipfile.ZipFile(fmu_dir / f"{model}.fmu") as z:
+            root = ElementTree.fromstring(z.read("modelDescription.xml"))
+        return {v.get("name"): v for v in root.iter("ScalarVariable")}
+
+    att = variables("AttitudeController")
+    assert (att["rho"].find("Real").get("min"), att["rho"].find("Real").get("max")) == ("0.0", "1.0")
+    assert "paper, zeta" in att["gain_rule"].get("description")
+    post = variables("PostureController")
+    assert (post["mu_x"].find("Real").get("min"), post["mu_x"].find("Real").get("max")) == ("1e-06", "1000000.0")
+    plant = variables("QuadcopterPlant")
+    assert plant["substeps"].find("Integer").get("min") == "1"
+    assert plant["m"].find("Real").get("min") == "0.0"
+    assert plant["seed"].find("Integer").get("min") == "0"
+    assert plant["wind_direction"].find("Real").get("min") is None  # any direction
+    assert all(p in plant["preset"].get("description") for p in ("f450", "os4", "crazyflie"))
+
+
+def test_model_problems_without_an_fmu():
+    from cosim.validate import model_problems
+
+    found = model_problems(
+        "QuadcopterPlant", "plant", {"preset": "nope", "m": -1.0, "body": "x", "gust_length": 0.0, "seed": -2}
+    )
+    text = [p.message for p in found]
+    assert len(found) == 5, text
+    assert {p.name for p in found} == {"preset", "m", "body", "gust_length", "seed"}
+    assert model_problems("AttitudeController", "attitude", {"rho": 0.5, "gain_rule": "zeta", "zeta": 0.7}) == []
+    # a cross rule of the model package: w_min must be below the preset's w_max
+    (p,) = model_problems("QuadcopterPlant", "plant", {"rotor_limits": True, "w_min": 1e4})
+    assert p.name == "w_min" and "w_max" in p.message
+
+
+def test_sweep_values_are_checked_before_anything_is_submitted(here, capsys, fmu_dir):
+    spec = here / "bad.toml"
+    spec.write_text('scenario = "paper"\nstop_time = 1.0\n[grid]\n"attitude.rho" = [0.2, 2.0]\n"plant.preset" = ["f450", "x"]\n')
+    code = run_cli(["sweep", str(spec), "--dry-run"])
+    lines = _lines(capsys.readouterr().err)
+    assert code == 2
+    assert f"cosim: {spec}: grid.'attitude.rho': attitude.rho = 2.0 must be in the open interval (0, 1)" in lines
+    assert f"cosim: {spec}: grid.'plant.preset': plant.preset = 'x' must be one of f450, os4, crazyflie" in lines
+    assert len(lines) == 2  # each problem once, not once per run
+
+
+def test_sweep_dry_run_prints_the_plan_and_runs_nothing(here, capsys):
+    spec = here / "ok.toml"
+    spec.write_text('scenario = "paper"\nstop_time = 1.0\n[grid]\n"posture.mu_y,posture.mu_z" = [1.0, 2.0]\n"attitude.rho" = [0.1, 0.2, 0.5]\n')
+    assert run_cli(["sweep", str(spec), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "6 runs of scenario 'paper', 1 s each" in out
+    assert "columns: run_id, posture.mu_y,posture.mu_z, attitude.rho, status, error" in out
+    assert out.count("attitude.rho=") == 6
+    assert not (here / "logs").exists()
+
+
+def test_a_run_with_overrides_keeps_the_scenarios_own_log(here, capsys):
+    assert run_cli(["run", "paper", "--stop-time", "0.2", "--no-plot", "--json"]) == 0
+    plain = json.loads(capsys.readouterr().out)["log"]
+    assert plain == "logs/paper.mcap"
+    before = (here / plain).read_bytes()
+    sets = ["--set", "posture.mu_x=5", "--set", "attitude.rho=0.1"]
+    assert run_cli(["run", "paper", "--stop-time", "0.2", "--no-plot", "--json", *sets]) == 0
+    tagged = json.loads(capsys.readouterr().out)["log"]
+    assert tagged.startswith("logs/paper-") and tagged.endswith(".mcap") and len(tagged) == len("logs/paper-12345678.mcap")
+    assert (here / tagged).exists() and (here / plain).read_bytes() == before
+    reordered = ["--set", "attitude.rho=0.1", "--set", "posture.mu_x=5"]
+    assert run_cli(["run", "paper", "--stop-time", "0.2", "--no-plot", "--json", *reordered]) == 0
+    assert json.loads(capsys.readouterr().out)["log"] == tagged  # same overrides, same log
+    out = here / "mine.mcap"
+    assert run_cli(["run", "paper", "--stop-time", "0.2", "--no-plot", "--out", str(out), *sets]) == 0
+    assert out.exists()  # --out still names the file
+
+
+@pytest.mark.parametrize(
+    "module, argv, extra",
+    [
+        ("distributed", ["sweep", "mu_rho", "--out", "sw"], "sweep"),
+        ("foxglove", ["run", "paper", "--stop-time", "0.1", "--no-log", "--live", "--port", "0"], "live"),
+    ],
+)
+def test_a_missing_extra_is_named_with_one_exit_code(here, capsys, monkeypatch, module, argv, extra):
+    if module == "distributed":
+        for m in [m for m in sys.modules if m == "distributed" or m.startswith("distributed.")]:
+            monkeypatch.delitem(sys.modules, m)
+    monkeypatch.setitem(sys.modules, module, None)  # import raises ImportError
+    code = run_cli(argv)
+    err = capsys.readouterr().err
+    assert code == EXIT_MISSING_EXTRA, err
+    assert f"pip install -e '.[{extra}]'" in err
+
+
+def test_container_without_the_toolbox_names_the_interop_extra(monkeypatch, tmp_path):
+    from build_fmu.container import build_container
+    from cosim.extras import MissingExtra
+
+    monkeypatch.setitem(sys.modules, "fmu_manipulation_toolbox", None)
+    monkeypatch.setitem(sys.modules, "fmu_manipulation_toolbox.assembly", None)
+    with pytest.raises(MissingExtra, match=r"\.\[interop\]"):
+        build_container(tmp_path, tmp_path / "x.fmu")
+
+
+def test_resume_whose_remaining_run_fails_is_not_every_run_failed(here, capsys, monkeypatch):
+    import cosim.sweep as sweep
+
+    def fake_run_sweep(plan, out_dir, **kwargs):
+        r = sweep.SweepResult(out_dir, out_dir / sweep.RESULTS_FILE, len(plan.runs), n_skipped=len(plan.runs) - 1)
+        r.n_failed = 1
+        return r
+
+    spec = here / "two.toml"
+    spec.write_text('scenario = "paper"\nstop_time = 1.0\n[grid]\n"attitude.rho" = [0.1, 0.2]\n')
+    monkeypatch.setattr(sweep, "run_sweep", fake_run_sweep)
+    code = run_cli(["sweep", str(spec), "--resume"])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert "every run failed" not in err and "1 run failed" in err
