@@ -1560,8 +1560,12 @@ def benchmark_sweep(
     repeats: int = 1,
     scenario: str = "paper",
     fmu_dir: str | Path | None = None,
+    progress=None,
 ) -> dict:
     """Time a sweep of ``n_runs`` runs on local clusters of each size, and the same runs bare.
+
+    ``progress(message)``, if given, is called before each measurement (``python -m cosim.sweep``
+    prints it on stderr: the benchmark takes minutes).
 
     The runs vary ``posture.mu_x`` (``n_runs`` values from 1.5). For each worker count the
     cluster is started and its workers warmed up (``setup_s``), then the runs are timed from
@@ -1590,6 +1594,7 @@ def benchmark_sweep(
 
     from .run import run_scenario
 
+    say = progress or (lambda message: None)
     mus = [1.5 + 0.5 * i for i in range(n_runs)]
     spec = spec_from_dict(
         {"name": "benchmark", "scenario": scenario, "stop_time": stop_time, "grid": {"posture.mu_x": mus}},
@@ -1605,6 +1610,7 @@ def benchmark_sweep(
         for k in range(repeats):
             rnd: dict = {}
             for n in worker_counts:
+                say(f"round {k + 1}/{repeats}: {n_runs} runs of {stop_time:g} s on {n} worker(s)")
                 r = run_sweep(plan, Path(tmp) / f"r{k}-w{n}", workers=n)
                 task = sum(float(row["wall_s"]) for row in read_results(r.results)[1]) / n_runs
                 rnd[n] = {
@@ -1616,6 +1622,7 @@ def benchmark_sweep(
                     "task_s": task,
                     "scheduling_per_run_s": r.run_s * n / n_runs - task,
                 }
+            say(f"round {k + 1}/{repeats}: the same runs in {hi} plain processes, then in this one")
             rnd["bare_parallel_s"] = _bare_processes(scenarios, hi, Path(tmp))
             if not warm:
                 run_scenario(scenarios[0], record=False)
@@ -1655,6 +1662,7 @@ def _benchmark_main(argv: list[str] | None = None) -> int:
         worker_counts=tuple(args.workers),
         repeats=args.repeats,
         fmu_dir=args.fmu_dir,
+        progress=lambda message: print(f"cosim.sweep benchmark: {message}", file=sys.stderr, flush=True),
     )
     print(json.dumps(result, indent=2))
     return 0
