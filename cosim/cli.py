@@ -9,7 +9,7 @@
     cosim plot FILE.mcap [--out DIR]
     cosim replay FILE.mcap [--speed X] [--loop] [--host H] [--port P]
     cosim info FILE.mcap [--json]
-    cosim sweep SPEC.toml [--out DIR] [--workers N] [--scheduler ADDRESS] [--logs] [--resume]
+    cosim sweep SPEC.toml [--out DIR] [--workers N] [--scheduler ADDRESS] [--logs] [--resume] [--dry-run]
     cosim sweep-plot DIR
     cosim bench [--json] [--stop-time S] [--repeat N]
     cosim recover FILE.mcap [--out FILE.mcap]

@@ -10,8 +10,11 @@ Command line
 ::
 
     cosim sweep SPEC.toml [--out DIR] [--workers N] [--scheduler ADDRESS] [--logs]
-                          [--resume] [--force] [--strict] [--fmu-dir DIR]
+                          [--resume] [--force] [--strict] [--fmu-dir DIR] [--dry-run]
     cosim sweep-plot DIR [--out FILE.png] [--color PARAM]
+
+``--dry-run`` checks the spec and every run's values and prints the plan (the runs with their
+values, the columns of results.csv) without starting Dask (:func:`format_plan`).
 
 SPEC is a sweep file or a built-in sweep name (``mu_rho``, in ``cosim/sweeps/``); DIR defaults
 to ``logs/<name>-sweep``. Without ``--scheduler`` a local cluster of ``N`` worker processes
@@ -20,7 +23,9 @@ with it, the runs go to an existing cluster. A progress bar shows runs done, fai
 left; the Dask dashboard's address is printed when there is one (bokeh installed). Exit codes:
 0 the sweep ran (failed runs are rows of the table, not a failure of the sweep; ``--strict``
 makes any failed run exit 1); 1 the sweep failed (no scheduler, workers without this project,
-FMUs that do not build, or every run failed); 2 bad input (every problem of the spec listed);
+FMUs that do not build, or every run failed, counting the ok rows a ``--resume`` kept); 2 bad
+input (every problem of the spec listed, also every value a run would be refused for:
+:mod:`cosim.validate`); 3 Dask is not installed (the ``sweep`` extra, :mod:`cosim.extras`);
 130 interrupted (the finished rows are kept; ``--resume`` continues).
 
 Specification (TOML)
