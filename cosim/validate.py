@@ -32,7 +32,8 @@ from pathlib import Path
 
 from .master import coerce
 
-#: The project's FMUs: model name -> slave script in fmu_src/ (build_fmu.builder.SLAVES).
+#: The author the project's slaves write in their modelDescription (with a model name of
+#: build_fmu.builder.SLAVES, that is how an FMU is recognised as one of the project's).
 PROJECT_AUTHOR = "quadcopter-cosim"
 
 
@@ -199,7 +200,7 @@ def check_values(system, parameters: dict[str, dict[str, object]]) -> list[Probl
     list of Problem
         Empty when every value is valid.
     """
-    from .fmi import FmuError, FmuLibrary
+    from .fmi import FmuLibrary
 
     problems: list[Problem] = [
         Problem(inst, None, f"unknown instance {inst!r}; the system has {', '.join(system.names)}")
@@ -212,7 +213,7 @@ def check_values(system, parameters: dict[str, dict[str, object]]) -> list[Probl
             continue
         try:
             library = FmuLibrary.load(c.source)
-        except (FmuError, Exception):  # the master reports an unreadable FMU with its own message
+        except Exception:  # FmuError or fmpy's plain exceptions: the master reports them in its words
             continue
         found, typed = check_names_and_types(c, library, values)
         problems += found
