@@ -261,7 +261,7 @@ def build(
             if container:
                 from .container import ensure_container  # raises ContainerError, a BuildError
 
-                ensure_container(out_dir)
+                ensure_container(out_dir, announce=announce)
             return BuildResult(out_dir, fmus, system_path, False, digest, kind)
         if announce is not None:
             announce(f"building the FMUs into {out_dir} (missing or their sources changed; a few seconds)")
@@ -290,7 +290,7 @@ def build(
         if container:
             from .container import ensure_container
 
-            ensure_container(out_dir, force=True)
+            ensure_container(out_dir, force=True, announce=announce)
     return BuildResult(out_dir, fmus, system_path, True, digest, kind)
 
 

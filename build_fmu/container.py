@@ -275,8 +275,11 @@ def _start_text(value) -> str:
     return repr(value) if isinstance(value, float) else str(value)
 
 
-def ensure_container(out_dir: str | Path, *, force: bool = False) -> Path:
-    """``out_dir / QuadcopterSystem.fmu`` from the quadcopter FMUs in ``out_dir``, rebuilt if older than them."""
+def ensure_container(out_dir: str | Path, *, force: bool = False, announce=None) -> Path:
+    """``out_dir / QuadcopterSystem.fmu`` from the quadcopter FMUs in ``out_dir``, rebuilt if older than them.
+
+    ``announce(message)`` is called before a (re)build, which takes several seconds.
+    """
     from . import quadcopter
 
     out_dir = Path(out_dir)
@@ -284,5 +287,7 @@ def ensure_container(out_dir: str | Path, *, force: bool = False) -> Path:
     path = out_dir / CONTAINER_FILE
     newest = max(Path(c.source).stat().st_mtime for c in system.components)
     if force or not path.exists() or path.stat().st_mtime < newest:
+        if announce is not None:
+            announce(f"building {CONTAINER_FILE} in {out_dir} with fmu-manipulation-toolbox (several seconds)")
         build_container(system, out_dir)
     return path

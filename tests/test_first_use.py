@@ -125,3 +125,13 @@ def test_the_front_rotor_is_red_as_the_readme_says():
     assert reds == [front]
     disc = airframe["cylinders"][front]["color"]
     assert disc["r"] > 0.8 and disc["g"] < 0.3
+
+
+def test_the_container_build_is_announced(fmu_dir, monkeypatch):
+    import build_fmu.container as container
+
+    built = []
+    monkeypatch.setattr(container, "build_container", lambda system, out: built.append(out))
+    said = []
+    container.ensure_container(fmu_dir, force=True, announce=said.append)
+    assert built == [fmu_dir] and len(said) == 1 and "QuadcopterSystem.fmu" in said[0]
