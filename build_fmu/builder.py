@@ -218,7 +218,12 @@ def build_slave(script: str | Path, dest: str | Path, project_files=(), *, bridg
 
 
 def build(
-    out_dir: str | Path | None = None, *, force: bool = False, container: bool = False, bridge_kind: str = "auto"
+    out_dir: str | Path | None = None,
+    *,
+    force: bool = False,
+    container: bool = False,
+    bridge_kind: str = "auto",
+    announce=None,
 ) -> BuildResult:
     """Build, validate and place the four FMUs and ``quadcopter.ssd`` in ``out_dir``.
 
@@ -233,6 +238,9 @@ def build(
         if it is missing or older than the FMUs.
     bridge_kind : {"auto", "native", "pythonfmu"}
         The FMI library in the FMUs' Linux binaries (:func:`choose_bridge`).
+    announce : callable, optional
+        ``announce(message)`` just before the FMUs are (re)built, so that a command line can say
+        why it is busy; not called when they are up to date.
 
     Raises
     ------
@@ -251,8 +259,10 @@ def build(
             if container:
                 from .container import ensure_container  # raises ContainerError, a BuildError
 
-                ensure_container(out_dir)
+                ensure_container(out_dir, announce=announce)
             return BuildResult(out_dir, fmus, system_path, False, digest, kind)
+        if announce is not None:
+            announce(f"building the FMUs into {out_dir} (missing or their sources changed; a few seconds)")
         with tempfile.TemporaryDirectory(prefix="cosim-build-", dir=out_dir) as tmp:
             tmp = Path(tmp)
             problems = []
@@ -278,7 +288,7 @@ def build(
         if container:
             from .container import ensure_container
 
-            ensure_container(out_dir, force=True)
+            ensure_container(out_dir, force=True, announce=announce)
     return BuildResult(out_dir, fmus, system_path, True, digest, kind)
 
 

@@ -166,10 +166,10 @@ def build_container(system: System, dest: str | Path, *, name: str = CONTAINER_F
     try:
         from fmu_manipulation_toolbox.assembly import AssemblyError, AssemblyNode
         from fmu_manipulation_toolbox.container import FMUContainerError
-    except ImportError:
-        raise ContainerError(
-            ["fmu-manipulation-toolbox is not installed: pip install 'fmu-manipulation-toolbox>=2.0'"]
-        ) from None
+    except ImportError as e:
+        from cosim.extras import MissingExtra
+
+        raise MissingExtra("interop", str(e)) from None
 
     from .builder import validate
 
@@ -275,8 +275,11 @@ def _start_text(value) -> str:
     return repr(value) if isinstance(value, float) else str(value)
 
 
-def ensure_container(out_dir: str | Path, *, force: bool = False) -> Path:
-    """``out_dir / QuadcopterSystem.fmu`` from the quadcopter FMUs in ``out_dir``, rebuilt if older than them."""
+def ensure_container(out_dir: str | Path, *, force: bool = False, announce=None) -> Path:
+    """``out_dir / QuadcopterSystem.fmu`` from the quadcopter FMUs in ``out_dir``, rebuilt if older than them.
+
+    ``announce(message)`` is called before a (re)build, which takes several seconds.
+    """
     from . import quadcopter
 
     out_dir = Path(out_dir)
@@ -284,5 +287,7 @@ def ensure_container(out_dir: str | Path, *, force: bool = False) -> Path:
     path = out_dir / CONTAINER_FILE
     newest = max(Path(c.source).stat().st_mtime for c in system.components)
     if force or not path.exists() or path.stat().st_mtime < newest:
+        if announce is not None:
+            announce(f"building {CONTAINER_FILE} in {out_dir} with fmu-manipulation-toolbox (several seconds)")
         build_container(system, out_dir)
     return path

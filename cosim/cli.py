@@ -10,13 +10,15 @@
     cosim plot FILE.mcap [--out DIR]
     cosim replay FILE.mcap [--speed X] [--loop] [--host H] [--port P]
     cosim info FILE.mcap [--json]
-    cosim sweep SPEC.toml [--out DIR] [--workers N] [--scheduler ADDRESS] [--logs] [--resume]
+    cosim sweep SPEC.toml [--out DIR] [--workers N] [--scheduler ADDRESS] [--logs] [--resume] [--dry-run]
     cosim sweep-plot DIR
     cosim bench [--json] [--stop-time S] [--repeat N]
     cosim recover FILE.mcap [--out FILE.mcap]
 
 Exit codes: 0 success; 1 the run failed (an FMU error, a non-finite value); 2 bad input (a
-scenario, parameter, system file or command-line mistake), with a message and no traceback.
+scenario, parameter, system file or command-line mistake: every problem listed before any FMU is
+instantiated), with a message and no traceback; 3 an optional dependency is missing (the message
+names the project's extra to install, :mod:`cosim.extras`).
 Library code never prints; this module does.
 """
 
@@ -60,7 +62,9 @@ def cmd_build(args) -> int:
     from build_fmu import BuildError, build
 
     try:
-        result = build(args.out, force=args.force, container=args.container, bridge_kind=args.bridge)
+        result = build(
+            args.out, force=args.force, container=args.container, bridge_kind=args.bridge, announce=_err
+        )
     except BuildError as e:
         _err(str(e))
         return EXIT_FAILED
@@ -85,7 +89,9 @@ def cmd_build(args) -> int:
 def _print_summary(s: dict) -> None:
     print(
         f"scenario {s['scenario']}: {s['stop_time']:g} s simulated in {s['wall_s']:.2f} s "
-        f"(real-time factor {s['real_time_factor']:.1f}, coupling {s['coupling']})"
+        f"(real-time factor {s['real_time_factor']:.1f}, coupling {s['coupling']}"
+        + (f"; {s['viewer_wait_s']:.2f} s waiting for a viewer not counted" if s.get("viewer_wait_s") else "")
+        + ")"
     )
     if s.get("log"):
         print(f"log: {s['log']} ({s.get('log_messages', 0)} messages)")
@@ -186,7 +192,7 @@ def _check_figures_dir(out_dir: Path) -> str | None:
 
 def cmd_run(args) -> int:
     from . import logfile
-    from .run import default_log_path
+    from .run import default_log_path, override_tag
     from .scenario import ScenarioError, load_scenario, with_overrides
 
     try:
@@ -205,7 +211,12 @@ def cmd_run(args) -> int:
     except ScenarioError as e:
         _scenario_problems(e)
         return EXIT_USAGE
-    log = None if args.no_log else Path(args.out) if args.out else default_log_path(scenario)
+    code = _validate(scenario, args.fmu_dir)
+    if code:
+        return code
+    # a run with overrides gets a log of its own: it never replaces the scenario's own log
+    tag = override_tag(args.set, args.stop_time)
+    log = None if args.no_log else Path(args.out) if args.out else default_log_path(scenario, tag=tag)
     if args.out and log.exists() and not args.force:
         # a file the user named is never overwritten silently; the default logs/<name>.mcap is
         # the project's own output and is replaced by the next run of the same scenario
@@ -329,11 +340,18 @@ def _run_claimed(args, scenario, log, figures, claim) -> int:
         )
     if live:
         summary["live"] = live
+        waited = live.get("waited_s") or 0.0
+        if waited > 0:  # the wait for a viewer is not simulation: keep it out of the speed
+            summary["viewer_wait_s"] = waited
+            summary["wall_s"] = max(summary["wall_s"] - waited, 1e-9)
+            summary["real_time_factor"] = summary["stop_time"] / summary["wall_s"]
     if stability is not None:
         summary["stability"] = stability
     if figures is not None:
         from .plot import plot_log
 
+        if not args.json:
+            _err(f"drawing the figures into {figures} (a few seconds)")
         try:
             summary["figures"] = [str(p) for p in plot_log(log, figures)]
         except OSError as e:
@@ -343,6 +361,30 @@ def _run_claimed(args, scenario, log, figures, claim) -> int:
         print(json.dumps(_json_safe(summary), indent=None))
     else:
         _print_summary(summary)
+    return 0
+
+
+def _validate(scenario, fmu_dir) -> int:
+    """Resolve the system (building the FMUs if needed, said on stderr) and check every value.
+
+    Returns 0 when the run can go ahead, else the exit code after printing every problem.
+    """
+    from build_fmu import BuildError
+
+    from .run import resolve_system
+    from .system import SystemFileError
+    from .validate import ValidationError, validate_scenario
+
+    try:
+        system = resolve_system(scenario, fmu_dir, announce=_err)
+        validate_scenario(scenario, system)
+    except (ValidationError, SystemFileError) as e:
+        for p in getattr(e, "problems", [str(e)]):
+            _err(p)
+        return EXIT_USAGE
+    except BuildError as e:
+        _err(str(e))
+        return EXIT_FAILED
     return 0
 
 
@@ -391,6 +433,9 @@ def cmd_check(args) -> int:
 
     try:
         scenario = with_overrides(load_scenario(args.scenario), sets=args.set)
+        code = _validate(scenario, args.fmu_dir)
+        if code:
+            return code
         st = check_scenario(scenario, args.fmu_dir)
     except ScenarioError as e:
         _scenario_problems(e)
@@ -611,13 +656,17 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_build)
 
     r = sub.add_parser("run", help="co-simulate a scenario and record it to MCAP")
+    from .scenario import builtin_names
+
+    builtins = ", ".join(builtin_names())
     r.add_argument(
-        "scenario", metavar="SCENARIO", help="built-in name (paper), a .toml scenario, or an .ssd/.ssp system"
+        "scenario", metavar="SCENARIO", help=f"a built-in name ({builtins}), a .toml scenario, or an .ssd/.ssp system"
     )
     r.add_argument(
         "--out",
         metavar="FILE.mcap",
-        help="log file, never overwritten without --force (default: logs/<scenario>.mcap, replaced)",
+        help="log file, never overwritten without --force (default: logs/<scenario>.mcap, replaced by the next "
+        "run of the scenario; with --set logs/<scenario>-<hash of the overrides>.mcap)",
     )
     r.add_argument(
         "--set",
@@ -656,7 +705,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="SCENARIO",
         nargs="?",
         default="paper",
-        help="built-in name, .toml scenario or .ssd/.ssp system (default: paper)",
+        help=f"a built-in name ({builtins}), a .toml scenario or an .ssd/.ssp system (default: paper)",
     )
     c.add_argument("--set", metavar="NAME=VALUE", action="append", default=[], help="override a parameter")
     c.add_argument("--json", action="store_true", help="print the result as one JSON object")
@@ -704,6 +753,8 @@ def run_cli(argv: list[str] | None = None) -> int:
     from . import stopping
     from .master import RunInterrupted
 
+    from .extras import EXIT_MISSING_EXTRA, MissingExtra
+
     previous = stopping.install()
     try:
         args = build_parser().parse_args(argv)
@@ -711,6 +762,9 @@ def run_cli(argv: list[str] | None = None) -> int:
             with stopping.cooperative():
                 return args.func(args)
         return args.func(args)
+    except MissingExtra as e:
+        _err(str(e))
+        return EXIT_MISSING_EXTRA
     except RunInterrupted as e:
         _err(f"{e}; the log, if any, is finished and readable")
         return stopping.exit_code(e.reason)

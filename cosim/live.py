@@ -86,14 +86,14 @@ def _stop_requested() -> str | None:
 
 
 def _sdk():
-    """The foxglove module and its ``Capability`` enum, or LiveError naming the package."""
+    """The foxglove module and its ``Capability`` enum, or MissingExtra naming the 'live' extra."""
     try:
         import foxglove
         from foxglove.websocket import Capability, ServerListener
     except ImportError as e:  # pragma: no cover - depends on the environment
-        raise LiveError(
-            f"the live view needs the foxglove-sdk package ({e}); install it with pip install 'foxglove-sdk>=0.30'"
-        ) from None
+        from .extras import MissingExtra
+
+        raise MissingExtra("live", str(e)) from None
     return foxglove, Capability, ServerListener
 
 
@@ -241,6 +241,7 @@ class LiveSink:
         self._latest = -1
         self._next_time = 0
         self._waited = False
+        self.waited_s = 0.0
 
     # -- information ----------------------------------------------------------------------------
 
@@ -296,6 +297,7 @@ class LiveSink:
         self._latest = -1
         self._next_time = 0
         self._waited = False
+        self.waited_s = 0.0
 
     def add_metadata(self, name: str, data: dict) -> None:
         """Accepted and ignored: the protocol has no metadata records."""
@@ -325,7 +327,9 @@ class LiveSink:
         if not self._waited:
             self._waited = True
             if self.wait is None or self.wait > 0:
+                t0 = time.perf_counter()
                 self.wait_for_client(self.wait)
+                self.waited_s += time.perf_counter() - t0  # not the run's: cosim run subtracts it
         channel = self._channels[channel_id - 1]
         if channel is None:
             return
@@ -841,7 +845,7 @@ def live_sinks_and_observers(args: argparse.Namespace) -> tuple[list, list[Obser
         report: dict = {}
         if sink is not None:
             sink.close(linger=getattr(args, "live_linger", 1.0))
-            report.update(url=sink.url, messages=sink.messages, clients=sink.clients)
+            report.update(url=sink.url, messages=sink.messages, clients=sink.clients, waited_s=sink.waited_s)
         if pacer is not None:
             report["realtime"] = pacer.report()
             w = pacer.warning()

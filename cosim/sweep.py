@@ -10,8 +10,11 @@ Command line
 ::
 
     cosim sweep SPEC.toml [--out DIR] [--workers N] [--scheduler ADDRESS] [--logs]
-                          [--resume] [--force] [--strict] [--fmu-dir DIR]
+                          [--resume] [--force] [--strict] [--fmu-dir DIR] [--dry-run]
     cosim sweep-plot DIR [--out FILE.png] [--color PARAM]
+
+``--dry-run`` checks the spec and every run's values and prints the plan (the runs with their
+values, the columns of results.csv) without starting Dask (:func:`format_plan`).
 
 SPEC is a sweep file or a built-in sweep name (``mu_rho``, in ``cosim/sweeps/``); DIR defaults
 to ``logs/<name>-sweep``. Without ``--scheduler`` a local cluster of ``N`` worker processes
@@ -20,7 +23,9 @@ with it, the runs go to an existing cluster. A progress bar shows runs done, fai
 left; the Dask dashboard's address is printed when there is one (bokeh installed). Exit codes:
 0 the sweep ran (failed runs are rows of the table, not a failure of the sweep; ``--strict``
 makes any failed run exit 1); 1 the sweep failed (no scheduler, workers without this project,
-FMUs that do not build, or every run failed); 2 bad input (every problem of the spec listed);
+FMUs that do not build, or every run failed, counting the ok rows a ``--resume`` kept); 2 bad
+input (every problem of the spec listed, also every value a run would be refused for:
+:mod:`cosim.validate`); 3 Dask is not installed (the ``sweep`` extra, :mod:`cosim.extras`);
 130 interrupted (the finished rows are kept; ``--resume`` continues).
 
 Specification (TOML)
@@ -687,7 +692,51 @@ def prepare(spec: SweepSpec, *, fmu_dir: str | Path | None = None) -> SweepPlan:
             scenario = with_overrides(base, sets=sets)
             runs.append(Run(index, f"{index:04d}-{_run_key(scenario)}", values, tuple(sets), scenario))
             index += 1
+    problems = _value_problems(spec, base, system, runs)
+    if problems:
+        raise SweepError(spec.source, problems)
     return SweepPlan(spec, base, tuple(runs), make_bundle(system))
+
+
+def _value_problems(spec: SweepSpec, base: Scenario, system, runs) -> list[str]:
+    """Every value a run would be refused for (:mod:`cosim.validate`), named by its spec key."""
+    from .validate import check_values, locate_scenario_problems
+
+    origin = {n: f"parameters.{n!r}" for n in spec.parameters}
+    for axis in spec.grid:
+        origin.update({n: f"grid.{axis.key!r}" for n in axis.names})
+    for axis in spec.random:
+        origin.update({n: f"random.{axis.key!r}" for n in axis.names})
+    seen: dict[str, None] = {}
+    for run in runs:
+        for p in check_values(system, run.scenario.parameters):
+            if p.key in origin:
+                text = f"{p.instance}.{p.message}" if p.name and p.message.startswith(p.name) else p.message
+                seen[f"{origin[p.key]}: {text}"] = None
+            else:  # a value of the scenario itself
+                for m in locate_scenario_problems(base, system, [p]):
+                    seen[f"scenario {spec.scenario!r}: {m}"] = None
+    return list(seen)
+
+
+def format_plan(plan: SweepPlan, out_dir: Path) -> str:
+    """What ``cosim sweep --dry-run`` prints: the runs, the columns of results.csv, where they go."""
+    spec = plan.spec
+    stop = plan.scenario.stop_time
+    lines = [
+        f"sweep {spec.name}: {len(plan.runs)} runs of scenario {spec.scenario!r}"
+        + (f", {stop:g} s each" if stop is not None else "")
+        + f"; every value checked, nothing run (--dry-run)",
+        f"results: {out_dir / RESULTS_FILE}",
+        "columns: run_id, " + ", ".join(spec.columns) + ", status, error, the summary metrics, "
+        + ", ".join(TAIL_COLUMNS),
+    ]
+    if spec.parameters:
+        lines.append("fixed: " + ", ".join(f"{k}={_set_text(v)}" for k, v in spec.parameters.items()))
+    lines.append("runs:")
+    for run in plan.runs:
+        lines.append(f"  {run.run_id}  " + "  ".join(f"{k}={cell(v)}" for k, v in run.values.items()))
+    return "\n".join(lines)
 
 
 # -- worker side --------------------------------------------------------------------------------
@@ -1391,11 +1440,8 @@ def cmd_sweep(args) -> int:
     """``cosim sweep``: run a sweep; exit 0 done, 1 the sweep failed, 2 bad input."""
     from build_fmu import BuildError
 
-    try:
-        import distributed  # noqa: F401
-    except ImportError:
-        _err("cosim sweep needs Dask's distributed scheduler: pip install 'dask[distributed]>=2024.1'")
-        return EXIT_FAILED
+    from .extras import require
+
     if args.scheduler and args.workers is not None:
         _err("--workers sets the size of the local cluster; with --scheduler the cluster has its own workers")
         return EXIT_USAGE
@@ -1416,6 +1462,10 @@ def cmd_sweep(args) -> int:
         _err(str(e))
         return EXIT_FAILED
     out = Path(args.out) if args.out else Path("logs") / f"{spec.name}-sweep"
+    if args.dry_run:
+        print(format_plan(plan, out))
+        return 0
+    require("distributed", "sweep")  # MissingExtra: the command line names the extra, exit 3
     bar = None
 
     def on_start(s: SweepStart) -> None:
@@ -1482,7 +1532,7 @@ def cmd_sweep(args) -> int:
     if result.n_failed:
         runs = "run" if result.n_failed == 1 else "runs"
         _err(f"{result.n_failed} {runs} failed; the error column of {result.results} says why")
-    if ran and result.n_ok == 0:
+    if ran and result.n_ok == 0 and result.n_skipped == 0:
         _err("every run failed: check the error column (a wrong parameter range, or workers that cannot run the FMUs)")
         return EXIT_FAILED
     if args.strict and result.n_failed:
@@ -1531,6 +1581,9 @@ def add_cli(subparsers) -> None:
     s.add_argument("--force", action="store_true", help="replace an existing DIR/results.csv")
     s.add_argument("--strict", action="store_true", help="exit 1 when any run failed (default: only when all did)")
     s.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
+    s.add_argument(
+        "--dry-run", action="store_true", help="check the spec and print the plan (runs, columns) without running"
+    )
     s.set_defaults(func=cmd_sweep)
 
     p = subparsers.add_parser(
@@ -1612,8 +1665,12 @@ def benchmark_sweep(
     repeats: int = 1,
     scenario: str = "paper",
     fmu_dir: str | Path | None = None,
+    progress=None,
 ) -> dict:
     """Time a sweep of ``n_runs`` runs on local clusters of each size, and the same runs bare.
+
+    ``progress(message)``, if given, is called before each measurement (``python -m cosim.sweep``
+    prints it on stderr: the benchmark takes minutes).
 
     The runs vary ``posture.mu_x`` (``n_runs`` values from 1.5). For each worker count the
     cluster is started and its workers warmed up (``setup_s``), then the runs are timed from
@@ -1642,6 +1699,7 @@ def benchmark_sweep(
     """
     import statistics
 
+    say = progress or (lambda message: None)
     mus = [1.5 + 0.5 * i for i in range(n_runs)]
     spec = spec_from_dict(
         {"name": "benchmark", "scenario": scenario, "stop_time": stop_time, "grid": {"posture.mu_x": mus}},
@@ -1656,6 +1714,7 @@ def benchmark_sweep(
         for k in range(repeats):
             rnd: dict = {}
             for n in worker_counts:
+                say(f"round {k + 1}/{repeats}: {n_runs} runs of {stop_time:g} s on {n} worker(s)")
                 r = run_sweep(plan, Path(tmp) / f"r{k}-w{n}", workers=n)
                 _require_all_ok(r, n_runs, f"round {k}, {n} workers")
                 task = sum(float(row["wall_s"]) for row in read_results(r.results)[1]) / n_runs
@@ -1668,6 +1727,7 @@ def benchmark_sweep(
                     "task_s": task,
                     "scheduling_per_run_s": r.run_s * n / n_runs - task,
                 }
+            say(f"round {k + 1}/{repeats}: the same runs in {hi} plain processes, then in this one")
             rnd["bare_parallel_s"] = _bare_processes(scenarios, hi, Path(tmp))
             rnd["bare_s"] = _bare_processes(scenarios, 1, Path(tmp))
             rounds.append(rnd)
@@ -1701,6 +1761,7 @@ def _benchmark_main(argv: list[str] | None = None) -> int:
         worker_counts=tuple(args.workers),
         repeats=args.repeats,
         fmu_dir=args.fmu_dir,
+        progress=lambda message: print(f"cosim.sweep benchmark: {message}", file=sys.stderr, flush=True),
     )
     print(json.dumps(result, indent=2))
     return 0

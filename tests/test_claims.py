@@ -30,8 +30,15 @@ PLANT_ROWS = {
     "rigid body": (["plant.body=rigid"], "0.00033", "0.245", "0.031", "6542", "7.53"),
     "motor lag, rotor limits": (["plant.motor_tau=0.03", "plant.rotor_limits=true"], "0.00028", "0.241", "0.033", "6542", "7.53"),
     "linear drag": (["plant.drag=0.25"], "1.0", "1.06", "0.034", "6551", "7.51"),
-    "drag, wind, gusts": (["plant.drag=0.25", "plant.wind_speed=2.0", "plant.gust_intensity=0.5"], "8.1", "8.4", "0.147", "6524", "7.55"),
-    "sensor noise": (NOISE, "0.022", "0.245", "0.033", "6542", "7.53"),
+    "drag, wind, gusts": (
+        ["plant.drag=0.25", "plant.wind_speed=2.0", "plant.wind_direction=0.785", "plant.gust_intensity=0.5"],
+        "9.0",
+        "8.2",
+        "0.151",
+        "6523",
+        "7.55",
+    ),
+    "sensor noise": (NOISE, "0.023", "0.244", "0.033", "6542", "7.53"),
 }
 
 
