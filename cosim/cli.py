@@ -62,9 +62,7 @@ def cmd_build(args) -> int:
     from build_fmu import BuildError, build
 
     try:
-        result = build(
-            args.out, force=args.force, container=args.container, bridge_kind=args.bridge, announce=_err
-        )
+        result = build(args.out, force=args.force, container=args.container, bridge_kind=args.bridge, announce=_err)
     except BuildError as e:
         _err(str(e))
         return EXIT_FAILED
@@ -751,9 +749,8 @@ def run_cli(argv: list[str] | None = None) -> int:
     after a second, the log finished first. A second signal stops at once.
     """
     from . import stopping
-    from .master import RunInterrupted
-
     from .extras import EXIT_MISSING_EXTRA, MissingExtra
+    from .master import RunInterrupted
 
     previous = stopping.install()
     try:

@@ -726,9 +726,11 @@ def format_plan(plan: SweepPlan, out_dir: Path) -> str:
     lines = [
         f"sweep {spec.name}: {len(plan.runs)} runs of scenario {spec.scenario!r}"
         + (f", {stop:g} s each" if stop is not None else "")
-        + f"; every value checked, nothing run (--dry-run)",
+        + "; every value checked, nothing run (--dry-run)",
         f"results: {out_dir / RESULTS_FILE}",
-        "columns: run_id, " + ", ".join(spec.columns) + ", status, error, the summary metrics, "
+        "columns: run_id, "
+        + ", ".join(spec.columns)
+        + ", status, error, the summary metrics, "
         + ", ".join(TAIL_COLUMNS),
     ]
     if spec.parameters:

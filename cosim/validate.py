@@ -250,7 +250,9 @@ def locate_scenario_problems(scenario, system, problems: list[Problem]) -> list[
     out = []
     for p in problems:
         key = p.key
-        message = f"{p.instance}.{p.message}" if p.name and p.message.startswith(p.name) else f"{p.instance}: {p.message}"
+        message = (
+            f"{p.instance}.{p.message}" if p.name and p.message.startswith(p.name) else f"{p.instance}: {p.message}"
+        )
         if key is not None and key in current:
             value = current[key]
             if key in in_file and in_file[key] == value:

@@ -167,7 +167,13 @@ class QuadcopterPlant(Fmi2Slave):
             variability = "tunable" if name in TUNABLE_FIDELITY else None
             self.declare(name, start, "parameter", unit=unit, description=text, variability=variability, **bounds)
         for name, (start, unit, text) in FAULTS.items():
-            bounds = {} if isinstance(start, bool) else {"min": 0.0, "max": 1.0} if name.startswith("rotor_health") else {"min": 0.0}
+            bounds = (
+                {}
+                if isinstance(start, bool)
+                else {"min": 0.0, "max": 1.0}
+                if name.startswith("rotor_health")
+                else {"min": 0.0}
+            )
             self.declare(name, start, "parameter", unit=unit, description=text, variability="tunable", **bounds)
         for i in range(1, 5):
             self.declare(

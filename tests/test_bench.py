@@ -62,7 +62,10 @@ def test_bench_discards_a_warm_up_round_and_keeps_the_best_of_the_rest(fmu_dir, 
         calls.append(stop_time)
         log.write_bytes(b"x" * 10)
         w = next(walls)
-        return {k: {"wall_s": w, "final_position_error_m": 0.0, "log_messages": 10, "work": {}} for k in ("logged", "no_log", "direct", "floor")}
+        return {
+            k: {"wall_s": w, "final_position_error_m": 0.0, "log_messages": 10, "work": {}}
+            for k in ("logged", "no_log", "direct", "floor")
+        }
 
     monkeypatch.setattr(bench, "_round", fake_round)
     monkeypatch.setattr(bench, "build_null_fmus", lambda out: tmp_path / "null.ssd")

@@ -28,7 +28,14 @@ NOISE = [
 # max tilt [rad], energy [J], flight time [min], each as printed
 PLANT_ROWS = {
     "rigid body": (["plant.body=rigid"], "0.00033", "0.245", "0.031", "6542", "7.53"),
-    "motor lag, rotor limits": (["plant.motor_tau=0.03", "plant.rotor_limits=true"], "0.00028", "0.241", "0.033", "6542", "7.53"),
+    "motor lag, rotor limits": (
+        ["plant.motor_tau=0.03", "plant.rotor_limits=true"],
+        "0.00028",
+        "0.241",
+        "0.033",
+        "6542",
+        "7.53",
+    ),
     "linear drag": (["plant.drag=0.25"], "1.0", "1.06", "0.034", "6551", "7.51"),
     "drag, wind, gusts": (
         ["plant.drag=0.25", "plant.wind_speed=2.0", "plant.wind_direction=0.785", "plant.gust_intensity=0.5"],

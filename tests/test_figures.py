@@ -89,7 +89,14 @@ def test_fig4_plots_states_and_setpoints_over_time(drawn):
     seen = 0
     for ax in figures["fig4_states.png"].axes:
         lines = _lines_by_label(ax)
-        for name, ref in (("x", traj), ("y", traj), ("z", traj), ("phi", posture), ("theta", posture), ("psi", posture)):
+        for name, ref in (
+            ("x", traj),
+            ("y", traj),
+            ("z", traj),
+            ("phi", posture),
+            ("theta", posture),
+            ("psi", posture),
+        ):
             label = greek.get(name, name)
             if label in lines:
                 t, v = lines[label].get_data()

@@ -46,7 +46,9 @@ def test_the_sweep_benchmark_reports_progress(monkeypatch):
     def fake_run_sweep(plan, out_dir, workers=None, **kwargs):
         out_dir.mkdir(parents=True)
         (out_dir / sweep.RESULTS_FILE).write_text("run_id,wall_s\n" + "".join(f"{r.run_id},0.1\n" for r in plan.runs))
-        return sweep.SweepResult(out_dir, out_dir / sweep.RESULTS_FILE, len(plan.runs), n_ok=len(plan.runs), run_s=1.0, wall_s=1.0)
+        return sweep.SweepResult(
+            out_dir, out_dir / sweep.RESULTS_FILE, len(plan.runs), n_ok=len(plan.runs), run_s=1.0, wall_s=1.0
+        )
 
     monkeypatch.setattr(sweep, "run_sweep", fake_run_sweep)
     monkeypatch.setattr(sweep, "_bare_processes", lambda scenarios, n, tmp: 1.0)
@@ -84,8 +86,13 @@ def test_figure_6_tells_the_four_rotors_apart(short_log):
 
 def _rows(values):
     return [
-        {"run_id": f"{i:04d}-x", "attitude.rho": v, "status": "ok", "rms_position_error_m": str(0.2 + 0.01 * i),
-         "energy_J": str(6541.8 + 0.1 * i)}
+        {
+            "run_id": f"{i:04d}-x",
+            "attitude.rho": v,
+            "status": "ok",
+            "rms_position_error_m": str(0.2 + 0.01 * i),
+            "energy_J": str(6541.8 + 0.1 * i),
+        }
         for i, v in enumerate(values)
     ]
 

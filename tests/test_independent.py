@@ -57,7 +57,9 @@ def _close(a, b, rtol=RTOL, atol=1e-12):
 def test_taylor_series_arithmetic_against_closed_forms():
     t = ind.Jet.of([0.3, 1.0, 0.0, 0.0, 0.0])
     s, c = ind.sin_cos(t * 2.0)
-    _close(s.derivatives(), [math.sin(0.6), 2 * math.cos(0.6), -4 * math.sin(0.6), -8 * math.cos(0.6), 16 * math.sin(0.6)])
+    _close(
+        s.derivatives(), [math.sin(0.6), 2 * math.cos(0.6), -4 * math.sin(0.6), -8 * math.cos(0.6), 16 * math.sin(0.6)]
+    )
     q = (t * t) / (t + 1.0)  # t^2 / (t + 1): derivatives at 0.3 by hand
     u = 1.3
     _close(q.derivatives()[:3], [0.09 / u, 1 - 1 / u**2, 2 / u**3])
@@ -119,7 +121,7 @@ def test_paper_trajectory_equals_the_papers_formulas():
 
 
 def test_mixer_and_its_inverse():
-    for s, rng in _states(1):
+    for _, rng in _states(1):
         w = rng.uniform(300, 900, 4)
         wrench = dynamics.mix(*w, AF.l, AF.k, AF.b)
         _close(wrench, ind.wrench(w, ASYM))
@@ -202,7 +204,9 @@ def test_rk4_step_converges_to_the_reference_flow():
 
 def test_shaft_power_and_hover_speed():
     af = get_preset("f450")
-    assert dynamics.hover_rotor_speed(af) == pytest.approx(math.sqrt(ind.F450.m * ind.F450.g / (4 * ind.F450.k)), rel=RTOL)
+    assert dynamics.hover_rotor_speed(af) == pytest.approx(
+        math.sqrt(ind.F450.m * ind.F450.g / (4 * ind.F450.k)), rel=RTOL
+    )
     w = (600.0, -610.0, 620.0, 630.0)
     assert dynamics.shaft_power(*w, af.b) == pytest.approx(ind.F450.b * sum(abs(v) ** 3 for v in w), rel=RTOL)
 
@@ -218,10 +222,12 @@ def test_posture_law_equals_the_reference(feedforward, thrust_angles):
     g = gains.posture_gains(*mu)
     gt = (g.k1_x, g.k2_x, g.k1_y, g.k2_y, g.k1_z, g.k2_z)
     tr = trajectory.PaperTrajectory()
-    for i, (s, rng) in enumerate(_states(8, 40)):
+    for s, rng in _states(8, 40):
         t = float(rng.uniform(0, 60))
         s[:6] = s[:6] * 0.2  # keep r_z + g well above the guard
-        out = posture.posture_law(*s[0:6], s[6], s[7], s[9], s[10], tr.evaluate(t), gt, AF.m, AF.g, feedforward, thrust_angles)
+        out = posture.posture_law(
+            *s[0:6], s[6], s[7], s[9], s[10], tr.evaluate(t), gt, AF.m, AF.g, feedforward, thrust_angles
+        )
         p = c.posture(s, ind.trajectory(t))
         assert out[13] == 0.0, "a guard fired"
         _close(out[0], p["F"])
@@ -240,7 +246,9 @@ def test_attitude_law_equals_the_reference():
         eta_d = rng.uniform(-0.3, 0.3, 3)
         d1, d2 = rng.uniform(-0.5, 0.5, 3), rng.uniform(-1, 1, 3)
         F = ASYM.m * ASYM.g * rng.uniform(0.8, 1.5)
-        out = attitude.attitude_law(*s[6:12], *eta_d, *d1, *d2, F, ag.k1, ag.k2, AF.Jxx, AF.Jyy, AF.Jzz, AF.l, AF.k, AF.b)
+        out = attitude.attitude_law(
+            *s[6:12], *eta_d, *d1, *d2, F, ag.k1, ag.k2, AF.Jxx, AF.Jyy, AF.Jzz, AF.l, AF.k, AF.b
+        )
         ref = c.attitude(s, F, eta_d, d1, d2)
         _close(out[4:7], ref["tau"])
         _close(out[:4], ref["w"])
@@ -250,7 +258,9 @@ def test_attitude_law_equals_the_reference():
 def test_attitude_law_saturates_negative_squares_and_counts_them():
     af = get_preset("f450")
     # a roll torque demand beyond what a small thrust allows: two rotors would need w^2 < 0
-    out = attitude.attitude_law(0.5, 0, 0, 0, 0, 0, *[0.0] * 9, 0.5, 200.0, 6.92, af.Jxx, af.Jyy, af.Jzz, af.l, af.k, af.b)
+    out = attitude.attitude_law(
+        0.5, 0, 0, 0, 0, 0, *[0.0] * 9, 0.5, 200.0, 6.92, af.Jxx, af.Jyy, af.Jzz, af.l, af.k, af.b
+    )
     c = ind.Controller()
     object.__setattr__(c, "k_att", (200.0, 6.92))
     ref = c.attitude(np.r_[np.zeros(6), 0.5, 0, 0, 0, 0, 0], 0.5, np.zeros(3), np.zeros(3), np.zeros(3))

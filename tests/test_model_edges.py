@@ -111,8 +111,12 @@ def test_gain_dictionaries_carry_every_fmu_name():
 
 def test_induced_power_is_momentum_theory():
     assert environment.induced_power(0.0, 0.12) == 0.0 and environment.induced_power(-1.0, 0.12) == 0.0
-    assert environment.induced_power(2.0, 0.12) == pytest.approx(2.0**1.5 / math.sqrt(2 * 1.225 * math.pi * 0.0144), rel=1e-12)
-    assert environment.induced_power(2.0, 0.12, rho_air=1.0) == pytest.approx(2.0**1.5 / math.sqrt(2 * math.pi * 0.0144), rel=1e-12)
+    assert environment.induced_power(2.0, 0.12) == pytest.approx(
+        2.0**1.5 / math.sqrt(2 * 1.225 * math.pi * 0.0144), rel=1e-12
+    )
+    assert environment.induced_power(2.0, 0.12, rho_air=1.0) == pytest.approx(
+        2.0**1.5 / math.sqrt(2 * math.pi * 0.0144), rel=1e-12
+    )
 
 
 def test_sensor_noise_per_quantity_and_seeded():
@@ -135,7 +139,9 @@ def test_sensor_noise_per_quantity_and_seeded():
 
 
 def test_wind_mean_direction_and_calm_gusts():
-    w = environment.Wind(speed=2.0, direction=math.pi / 2, intensity=0.0, scale_length=8.0, rng=np.random.default_rng(0))
+    w = environment.Wind(
+        speed=2.0, direction=math.pi / 2, intensity=0.0, scale_length=8.0, rng=np.random.default_rng(0)
+    )
     assert w.step(0.001) == pytest.approx((0.0, 2.0, 0.0), abs=1e-12)
     assert w.tau == 4.0 and w.gust == [0.0, 0.0, 0.0]
     slow = environment.Wind(speed=0.5, direction=0.0, intensity=0.3, scale_length=8.0, rng=np.random.default_rng(0))
@@ -179,7 +185,9 @@ def test_trajectory_problems_name_each_bad_parameter():
     from quadmodel import trajectory as tr
 
     assert tr.PaperTrajectory().problems() == []
-    p = tr.PaperTrajectory(radius=math.nan, period=0.0, center_x=math.inf, center_y=-math.inf, climb_height=math.nan, climb_time=-1.0).problems()
+    p = tr.PaperTrajectory(
+        radius=math.nan, period=0.0, center_x=math.inf, center_y=-math.inf, climb_height=math.nan, climb_time=-1.0
+    ).problems()
     assert p == [
         "radius = nan must be finite",
         "center_x = inf must be finite",
@@ -192,7 +200,9 @@ def test_trajectory_problems_name_each_bad_parameter():
     assert tr.Hover().problems() == [] and tr.Hover(climb_time=0.0).problems() != []
     for bad in (dict(x=math.nan), dict(y=math.inf), dict(climb_height=math.nan)):
         assert tr.Hover(**bad).problems() == ["hover: x, y, climb_height must be finite and climb_time > 0"]
-    assert tr.Helix().problems() == [] and tr.Helix(period=-1.0).problems() == ["period = -1.0 s must be finite and > 0"]
+    assert tr.Helix().problems() == [] and tr.Helix(period=-1.0).problems() == [
+        "period = -1.0 s must be finite and > 0"
+    ]
     assert tr.Helix(radius=math.nan).problems() == ["radius = nan must be finite"]
     assert tr.FigureEight().problems() == []
     assert tr.FigureEight(climb_time=0.0).problems() == ["climb_time = 0.0 s must be finite and > 0"]

@@ -28,7 +28,9 @@ def inline_commands() -> list[str]:
     spans = {" ".join(m.split()) for m in re.findall(r"`(cosim [^`]+)`", TEXT)}
     concrete = [s for s in spans if not re.search(r"[\[\]<>]|\.\.\.|SCENARIO|FILE|SPEC|DIR\b|=M\b|ADDR", s)]
     # "cosim run" or "cosim run --live" in a sentence names a command; an example names a scenario
-    return sorted(s for s in concrete if s.split()[1] not in ("run", "sweep") or (len(s.split()) > 2 and s.split()[2][0] != "-"))
+    return sorted(
+        s for s in concrete if s.split()[1] not in ("run", "sweep") or (len(s.split()) > 2 and s.split()[2][0] != "-")
+    )
 
 
 def expected_exit(command: str) -> int:

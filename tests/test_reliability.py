@@ -262,10 +262,14 @@ def test_exit_code_is_the_truth_across_many_runs(tmp_path, fmu_dir):
     # mu_x = 1e-6 is a valid value whose sampled loop diverges in the first step: the run fails
     # (exit 1); mu_x = -1 is refused before the run (exit 2, issue 17)
     codes += [
-        cosim("run", "paper", "--stop-time", "0.05", "--no-log", "--set", "posture.mu_x=1e-6", fmu_dir=fmu_dir).returncode
+        cosim(
+            "run", "paper", "--stop-time", "0.05", "--no-log", "--set", "posture.mu_x=1e-6", fmu_dir=fmu_dir
+        ).returncode
         for _ in range(4)
     ]
-    codes.append(cosim("run", "paper", "--stop-time", "0.05", "--no-log", "--set", "posture.mu_x=-1", fmu_dir=fmu_dir).returncode)
+    codes.append(
+        cosim("run", "paper", "--stop-time", "0.05", "--no-log", "--set", "posture.mu_x=-1", fmu_dir=fmu_dir).returncode
+    )
     assert codes == [0] * 4 + [1] * 4 + [2]
 
 

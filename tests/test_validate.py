@@ -50,7 +50,9 @@ def test_every_bad_value_is_listed_at_once_with_exit_2(here, capsys):
     lines = _lines(err)
     assert "cosim: --set attitude.rho=2: attitude.rho = 2.0 must be in the open interval (0, 1)" in lines
     assert "cosim: --set plant.preset=foo: plant.preset = 'foo' must be one of f450, os4, crazyflie" in lines
-    assert any(line.startswith("cosim: --set posture.feedforward=bogus:") and "state, reduced, none" in line for line in lines)
+    assert any(
+        line.startswith("cosim: --set posture.feedforward=bogus:") and "state, reduced, none" in line for line in lines
+    )
     assert any("plant.substeps = 0" in line and ">= 1" in line for line in lines)
     assert "Traceback" not in err and "fmi2" not in err  # nothing came from an FMU
     assert not (here / "logs").exists()  # refused before anything was written
@@ -110,7 +112,9 @@ def test_model_problems_without_an_fmu():
 
 def test_sweep_values_are_checked_before_anything_is_submitted(here, capsys, fmu_dir):
     spec = here / "bad.toml"
-    spec.write_text('scenario = "paper"\nstop_time = 1.0\n[grid]\n"attitude.rho" = [0.2, 2.0]\n"plant.preset" = ["f450", "x"]\n')
+    spec.write_text(
+        'scenario = "paper"\nstop_time = 1.0\n[grid]\n"attitude.rho" = [0.2, 2.0]\n"plant.preset" = ["f450", "x"]\n'
+    )
     code = run_cli(["sweep", str(spec), "--dry-run"])
     lines = _lines(capsys.readouterr().err)
     assert code == 2
@@ -121,7 +125,9 @@ def test_sweep_values_are_checked_before_anything_is_submitted(here, capsys, fmu
 
 def test_sweep_dry_run_prints_the_plan_and_runs_nothing(here, capsys):
     spec = here / "ok.toml"
-    spec.write_text('scenario = "paper"\nstop_time = 1.0\n[grid]\n"posture.mu_y,posture.mu_z" = [1.0, 2.0]\n"attitude.rho" = [0.1, 0.2, 0.5]\n')
+    spec.write_text(
+        'scenario = "paper"\nstop_time = 1.0\n[grid]\n"posture.mu_y,posture.mu_z" = [1.0, 2.0]\n"attitude.rho" = [0.1, 0.2, 0.5]\n'
+    )
     assert run_cli(["sweep", str(spec), "--dry-run"]) == 0
     out = capsys.readouterr().out
     assert "6 runs of scenario 'paper', 1 s each" in out
@@ -138,7 +144,9 @@ def test_a_run_with_overrides_keeps_the_scenarios_own_log(here, capsys):
     sets = ["--set", "posture.mu_x=5", "--set", "attitude.rho=0.1"]
     assert run_cli(["run", "paper", "--stop-time", "0.2", "--no-plot", "--json", *sets]) == 0
     tagged = json.loads(capsys.readouterr().out)["log"]
-    assert tagged.startswith("logs/paper-") and tagged.endswith(".mcap") and len(tagged) == len("logs/paper-12345678.mcap")
+    assert (
+        tagged.startswith("logs/paper-") and tagged.endswith(".mcap") and len(tagged) == len("logs/paper-12345678.mcap")
+    )
     assert (here / tagged).exists() and (here / plain).read_bytes() == before
     reordered = ["--set", "attitude.rho=0.1", "--set", "posture.mu_x=5"]
     assert run_cli(["run", "paper", "--stop-time", "0.2", "--no-plot", "--json", *reordered]) == 0

@@ -446,7 +446,9 @@ class QuadSlave(Fmi2Slave):
             for bound in ("min", "max"):
                 value = getattr(decl, bound)
                 if value is not None:
-                    node.find(decl.type.__name__).set(bound, repr(float(value)) if decl.type is Real else str(int(value)))
+                    node.find(decl.type.__name__).set(
+                        bound, repr(float(value)) if decl.type is Real else str(int(value))
+                    )
         if units:
             ud = Element("UnitDefinitions")
             for u in sorted(units):
