@@ -24,7 +24,7 @@ numbers; the paper gives none.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -425,22 +425,40 @@ def initial_state(psi0: float = math.pi / 4) -> np.ndarray:
     return s
 
 
-def closed_loop(t_end: float = 60.0, *, controller: Controller | None = None, rtol=1e-10, atol=1e-11, **plant):
+def closed_loop(
+    t_end: float = 60.0, *, controller: Controller | None = None, rtol=1e-10, atol=1e-11, faults=(), **plant
+):
     """Dense continuous-time solution of the closed loop: a callable t -> (13, len(t)).
 
     Rows 0-11 the state, row 12 the rotor shaft energy sum b w_i^3 integrated [J]. The
-    trajectory's acceleration jumps at 30 s, so the integration restarts there.
+    trajectory's acceleration jumps at 30 s, so the integration restarts there. ``faults``:
+    (time, payload [kg], rotor health (h1..h4)) from that time on, unknown to the controller:
+    the body's mass is m + payload, rotor i gives h_i of its thrust k w^2 and drag torque b w^2.
     """
     c = controller or Controller()
     af = c.af
+    schedule = sorted(faults)
+
+    def fault(t):
+        payload, health = 0.0, np.ones(4)
+        for t0, p, h in schedule:
+            if t >= t0:
+                payload, health = p, np.asarray(h, float)
+        return payload, health
 
     def rhs(t, y):
         w = c.rotor_speeds(t, y[:12])
-        return np.concatenate([plant_rhs(y[:12], w, af, **plant), [af.b * float(np.sum(np.abs(w) ** 3))]])
+        payload, health = fault(t)
+        body = replace(af, m=af.m + payload) if payload else af
+        # a rotor at h_i of its thrust and drag torque acts as one spinning sqrt(h_i) as fast
+        w_eff = w * np.sqrt(health)
+        power = af.b * float(np.sum(health * np.abs(w) ** 3))
+        return np.concatenate([plant_rhs(y[:12], w_eff, body, **plant), [power]])
 
     y0 = np.concatenate([initial_state(), [0.0]])
     pieces, t0 = [], 0.0
-    for t1 in sorted({min(30.0, t_end), t_end}):
+    breaks = {min(30.0, t_end), t_end} | {t for t, _, _ in schedule if 0 < t < t_end}
+    for t1 in sorted(breaks):
         if t1 <= t0:
             continue
         sol = solve_ivp(rhs, (t0, t1), y0, method="DOP853", rtol=rtol, atol=atol, dense_output=True)

@@ -309,3 +309,38 @@ def test_a_libcosim_scenario_file_is_read_with_override_bias_and_reset(fmu_dir, 
         "events[0]: an override needs a value",
         "events[1]: action 'scale' must be one of override, bias, reset",
     ]
+
+
+@pytest.mark.slow
+def test_the_fault_scenarios_follow_an_independent_continuous_solution_of_the_faulted_loop(fmu_dir):
+    """tests/independent.py (no code shared with quadmodel) with the same faults in its plant.
+
+    Payload drop, 60 s: max deviation 5.71 mm (at 2.6 s, in the 3 m sag), final 0.33 mm; the
+    paper run's is 3.15 mm, the larger transient costs the sampled loop more. Motor fault: the
+    roll-over of the continuous loop within 2 % up to 1 s after the fault.
+    (Measured with this test's own runs; bounds about 1.3 times.)
+    """
+    import numpy as np
+
+    from .independent import closed_loop
+
+    intact = (1.0, 1.0, 1.0, 1.0)
+    ref = closed_loop(60.0, faults=[(0.0, 0.1, intact), (30.0, 0.0, intact)])
+    c = SampleCollector(["plant"])
+    run_scenario(load_scenario("paper-payload-drop"), record=False, fmu_dir=fmu_dir, extra_observers=[c])
+    t, x = c.series("plant", "x")
+    _, y = c.series("plant", "y")
+    _, z = c.series("plant", "z")
+    r = ref(t)
+    dev = np.sqrt((x - r[0]) ** 2 + (y - r[1]) ** 2 + (z - r[2]) ** 2)
+    assert dev.max() < 7.4e-3 and dev[-1] < 4.3e-4, (dev.max(), dev[-1])
+
+    ref = closed_loop(31.0, faults=[(30.0, 0.0, (0.6, 1.0, 1.0, 1.0))])
+    c = SampleCollector(["plant"])
+    scenario = with_overrides(load_scenario("paper-motor-fault"), stop_time=31.0)
+    run_scenario(scenario, record=False, fmu_dir=fmu_dir, extra_observers=[c])
+    t, phi = c.series("plant", "phi")
+    r = ref(t)
+    late = t > 30.2
+    assert np.max(np.abs(phi[late] - r[6][late]) / np.abs(r[6][late])) < 0.02
+    assert np.abs(r[6][-1]) > 3.0  # the continuous loop rolls over too
