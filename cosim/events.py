@@ -24,7 +24,8 @@ scenario files are not read.
 
 Rules, checked before the run with every problem listed (:func:`check_events`): an event sets a
 tunable parameter or an input that no connection drives, with a value of the variable's type; a
-ramp sets Real variables only. Events act between communication points, at the first tick at or
+ramp sets Real variables only. An event at or after the stop time is a warning
+(:func:`late_events`), not an error: a shortened run of a scenario with events is legitimate. Events act between communication points, at the first tick at or
 after their time, in the order given; a ramp then moves the value linearly from what it was at
 that tick to the target, at every tick, reaching it at time + ramp. Each applied change is
 reported to the :class:`EventManipulator`'s listeners (the recorder's ``/events`` channel and
@@ -232,12 +233,7 @@ def check_events(events: list[Event], ex: Execution) -> list[str]:
     problems = []
     driven = {(k.end_element, k.end_connector) for k in ex.system.connections}
     by_name = {s.name: s for s in ex.slots}
-    stop = ex.stop_time
     for e in events:
-        if e.time >= stop:
-            problems.append(
-                f"{e.where}: time = {e.time:g} s is not before the stop time {stop:g} s (it would never act)"
-            )
         for key, value in e.values.items():
             instance, _, name = key.partition(".")
             slot = by_name.get(instance)
@@ -270,6 +266,16 @@ def check_events(events: list[Event], ex: Execution) -> list[str]:
             if e.ramp > 0 and var.type != "Real":
                 problems.append(f"{e.where}: ramp applies to Real variables only; {key} is {var.type}")
     return problems
+
+
+def late_events(events: list[Event], stop_time: float) -> list[str]:
+    """Warnings for events that never act because the run ends first (a shortened run of a
+    scenario with events, say): not errors, the run is still what was asked for."""
+    return [
+        f"{e.where}: time = {e.time:g} s is not before the stop time {stop_time:g} s: it will not act"
+        for e in events
+        if e.time >= stop_time
+    ]
 
 
 @dataclass

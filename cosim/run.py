@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -173,12 +174,14 @@ def run_scenario(
         manipulators=manipulators,
     )
     if events is not None:
-        from .events import check_events
+        from .events import check_events, late_events
 
         problems = check_events(events.events, ex)
         if problems:
             ex.close()
             raise ConfigurationError(problems)
+        for warning in late_events(events.events, ex.stop_time):
+            print(f"cosim: warning: {warning}", file=sys.stderr)
     try:
         ex.run()
         gains = _read_gains(ex)

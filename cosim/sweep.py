@@ -621,8 +621,8 @@ def prepare(spec: SweepSpec, *, fmu_dir: str | Path | None = None) -> SweepPlan:
         return lookup(target, where)
 
     def convert(name: str, v, value: object, where: str):
-        try:  # declared bounds, the int32 range and enumeration items checked before any run
-            return coerce(value, v.type, variable=v)
+        try:  # the type here; bounds, enumeration items and model rules: cosim.validate, all at once
+            return coerce(value, v.type)
         except ValueError as e:
             problems.append(f"{where}: {name} = {value!r}: {e} ({name} is {v.type})")
             return None

@@ -161,7 +161,10 @@ def check_names_and_types(component, library, values: dict[str, object]) -> tupl
             problems.append(Problem(component.name, name, f"{name} is a {v.causality}, not a parameter or input"))
         else:
             try:
-                typed[name] = coerce(value, v.type)
+                # a foreign FMU's declared bounds and enumeration items; the project's own FMUs
+                # say it better by their model rules (check_project_model), so only the type here
+                own = project_model(library) is not None
+                typed[name] = coerce(value, v.type, variable=None if own else v)
             except ValueError as e:
                 problems.append(Problem(component.name, name, f"{name} = {value!r}: {e} ({name} is {v.type})"))
     return problems, typed

@@ -110,7 +110,7 @@ def test_bad_events_are_listed_together_before_the_run(fmu_dir, tmp_path):
     with pytest.raises(ConfigurationError) as info:
         run_scenario(scenario, log=tmp_path / "bad.mcap", fmu_dir=fmu_dir)
     text = "\n".join(info.value.problems)
-    assert len(info.value.problems) == 7, text
+    assert len(info.value.problems) == 6, text
     for words in (
         "plant.m is a fixed parameter",
         "plant.w1 is driven by a connection",
@@ -118,9 +118,13 @@ def test_bad_events_are_listed_together_before_the_run(fmu_dir, tmp_path):
         "no instance 'drone'",
         "plant.sensor_freeze = 'maybe': expected a Boolean",
         "ramp applies to Real variables only; plant.sensor_freeze is Boolean",
-        "time = 2 s is not before the stop time 1 s",
     ):
         assert words in text, (words, text)
+    from cosim.events import late_events
+
+    assert late_events(list(scenario.events), 1.0) == [
+        "--event '2.0:plant.rotor_health_2=0.5': time = 2 s is not before the stop time 1 s: it will not act"
+    ]
 
 
 def test_scenario_file_events_name_their_lines(tmp_path):

@@ -130,15 +130,17 @@ def test_fig5_plots_the_errors_the_controllers_saw(drawn):
 def test_fig6_plots_thrust_torques_and_rotor_speeds(drawn):
     figures, log = drawn
     pout, aout = log["/posture/outputs"], log["/attitude/outputs"]
-    ax_f, ax_tau, ax_w = figures["fig6_inputs.png"].axes
+    ax_f, ax_tau, ax_w, ax_dw = figures["fig6_inputs.png"].axes
     t, v = _lines_by_label(ax_f)["F"].get_data()
     _same(t, pout["t"]), _same(v, pout["F"])
     taus = _lines_by_label(ax_tau)
     for name, label in (("tau_phi", "τ_φ"), ("tau_theta", "τ_θ"), ("tau_psi", "τ_ψ")):
         _same(taus[label].get_data()[1], aout[name])
-    ws = _lines_by_label(ax_w)
+    ws, dws = _lines_by_label(ax_w), _lines_by_label(ax_dw)
+    mean = np.mean([aout[n] for n in ("w1", "w2", "w3", "w4")], axis=0)
     for name in ("w1", "w2", "w3", "w4"):
         t, v = ws[name].get_data()
         _same(t, aout["t"]), _same(v, aout[name])
+        _same(dws[f"{name} - mean"].get_data()[1], np.asarray(aout[name]) - mean)
     # the paper's Fig. 6: the rotor speeds settle near hover (620.6 rad/s for the f450 preset)
     assert np.abs(aout["w1"][-1] - 620.6) < 20

@@ -80,7 +80,7 @@ def test_every_readme_command_runs_as_written(command, fmu_dir, tmp_path, monkey
 
 
 def readme_sweep_spec() -> str:
-    (block,) = re.findall(r"```toml\n(.*?)```", TEXT, re.S)
+    (block,) = [b for b in re.findall(r"```toml\n(.*?)```", TEXT, re.S) if "[grid" in b]  # not the events one
     return block
 
 

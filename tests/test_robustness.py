@@ -481,7 +481,7 @@ def test_a_run_leaves_no_temporary_files(tmp_path, fmu_dir, system):
     env = _env(fmu_dir, TMPDIR=tmp)
     r = _run(["run", fmu_dir / system, "--stop-time", "0.1", "--no-log"], env=env)
     assert r.returncode == 0, r.stderr
-    r = _run(["run", fmu_dir / system, "--stop-time", "0.1", "--no-log", "--set", "posture.mu_x=-1"], env=env)
+    r = _run(["run", fmu_dir / system, "--stop-time", "0.1", "--no-log", "--set", "posture.mu_x=1e-6"], env=env)
     assert r.returncode == 1, r.stderr  # after a failed run too
     assert list(tmp.iterdir()) == []
 

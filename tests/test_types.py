@@ -555,9 +555,10 @@ def test_cli_lists_every_range_problem_and_exits_2(typed_fmus, tmp_path):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert lines == [
-        "cosim: src.i0 = '4294967297': outside the fmi2Integer range -2147483648 to 2147483647 (i0 is Integer)",
-        "cosim: src.level = 'max': expected one of low (1), mid (2), high (3) (level is Enumeration)",
-        "cosim: src.gain = '-1': outside the declared range [0, 10] of gain (gain is Real)",
+        "cosim: --set src.i0=4294967297: src.i0 = '4294967297': outside the fmi2Integer range -2147483648 to "
+        "2147483647 (i0 is Integer)",
+        "cosim: --set src.level=max: src.level = 'max': expected one of low (1), mid (2), high (3) (level is Enumeration)",
+        "cosim: --set src.gain=-1: src.gain = '-1': outside the declared range [0, 10] of gain (gain is Real)",
     ]
 
 
