@@ -536,7 +536,9 @@ def test_the_local_cluster_admits_only_its_own_clients(tmp_path):
         ):
             with pytest.raises((OSError, TimeoutError, TypeError)):
                 Client(address, timeout="3s", set_as_default=False, **intruder).close()
-        with pytest.raises((OSError, TimeoutError)):
+        # distributed sometimes fails this second refused client with an AssertionError of its
+        # loop runner (state left by the refused clients above) instead of a connection error
+        with pytest.raises((OSError, TimeoutError, AssertionError)):
             Client(address.replace("tls://", "tcp://"), timeout="3s", set_as_default=False).close()
     finally:
         client.close()
