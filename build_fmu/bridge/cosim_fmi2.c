@@ -1060,13 +1060,13 @@ EXPORT fmi2Status fmi2SetReal(fmi2Component component, const fmi2ValueReference 
     GUARD(c, ALLOW_SET_PARAM, "fmi2SetReal");
     CHECK_ARRAY(c, "fmi2SetReal", vr, nvr, value);
     if (c->fast) {
-        if (!check_vrs(c, "fmi2SetReal", vr, nvr, K_REAL)) return fmi2Error;
         if (all_direct(c, vr, nvr, K_REAL)) {
             double *r = c->reals;
             for (size_t i = 0; i < nvr; i++) r[vr[i]] = value[i];
             c->flags[0] = 1;
             return fmi2OK;
         }
+        if (!check_vrs(c, "fmi2SetReal", vr, nvr, K_REAL)) return fmi2Error; /* which one misfits */
     }
     return set_slow(c, "fmi2SetReal", "set_real", vr, nvr, K_REAL, value);
 }
@@ -1077,12 +1077,12 @@ EXPORT fmi2Status fmi2SetInteger(fmi2Component component, const fmi2ValueReferen
     GUARD(c, ALLOW_SET_PARAM, "fmi2SetInteger");
     CHECK_ARRAY(c, "fmi2SetInteger", vr, nvr, value);
     if (c->fast) {
-        if (!check_vrs(c, "fmi2SetInteger", vr, nvr, K_INTEGER)) return fmi2Error;
         if (all_direct(c, vr, nvr, K_INTEGER)) {
             for (size_t i = 0; i < nvr; i++) c->ints[vr[i]] = value[i];
             c->flags[0] = 1;
             return fmi2OK;
         }
+        if (!check_vrs(c, "fmi2SetInteger", vr, nvr, K_INTEGER)) return fmi2Error; /* which one misfits */
     }
     return set_slow(c, "fmi2SetInteger", "set_integer", vr, nvr, K_INTEGER, value);
 }
@@ -1093,12 +1093,12 @@ EXPORT fmi2Status fmi2SetBoolean(fmi2Component component, const fmi2ValueReferen
     GUARD(c, ALLOW_SET_PARAM, "fmi2SetBoolean");
     CHECK_ARRAY(c, "fmi2SetBoolean", vr, nvr, value);
     if (c->fast) {
-        if (!check_vrs(c, "fmi2SetBoolean", vr, nvr, K_BOOLEAN)) return fmi2Error;
         if (all_direct(c, vr, nvr, K_BOOLEAN)) {
             for (size_t i = 0; i < nvr; i++) c->ints[vr[i]] = value[i] != fmi2False;
             c->flags[0] = 1;
             return fmi2OK;
         }
+        if (!check_vrs(c, "fmi2SetBoolean", vr, nvr, K_BOOLEAN)) return fmi2Error; /* which one misfits */
     }
     return set_slow(c, "fmi2SetBoolean", "set_boolean", vr, nvr, K_BOOLEAN, value);
 }
