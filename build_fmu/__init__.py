@@ -1,5 +1,6 @@
 """Build and validate the project's FMUs and write the system files (``cosim build``)."""
 
-from .builder import BuildError, BuildResult, build, build_slave, default_out_dir, source_hash, validate
+from .builder import BuildResult, build, build_slave, default_out_dir, source_hash
+from .validation import BuildError, validate
 
 __all__ = ["BuildError", "BuildResult", "build", "build_slave", "default_out_dir", "source_hash", "validate"]

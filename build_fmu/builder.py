@@ -38,6 +38,7 @@ from pathlib import Path
 from pythonfmu.builder import FmuBuilder  # import early: loaded FMUs put their own copy first on sys.path
 
 from . import bridge, native, quadcopter
+from .validation import BuildError, validate
 
 FMU_SRC = Path(__file__).resolve().parent.parent / "fmu_src"
 SLAVES = {
@@ -52,10 +53,6 @@ ARCHIVE_FILE = "quadcopter.ssp"
 STAMP_FILE = "build-stamp.json"
 
 log = logging.getLogger(__name__)
-
-
-class BuildError(RuntimeError):
-    """An FMU could not be built or did not validate."""
 
 
 @dataclass(frozen=True)
@@ -109,13 +106,6 @@ def source_hash(bridge_kind: str = "native") -> str:
         h.update(f.relative_to(FMU_SRC.parent).as_posix().encode() + b"\0")
         h.update(f.read_bytes())
     return h.hexdigest()
-
-
-def validate(fmu: Path) -> list[str]:
-    """fmpy's validation of one FMU (schema, variable names, ModelStructure, start values, units)."""
-    from fmpy.validation import validate_fmu
-
-    return list(validate_fmu(str(fmu)))
 
 
 def _build_one(model: str, script: str, dest: Path) -> Path:

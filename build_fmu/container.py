@@ -45,7 +45,7 @@ from pathlib import Path
 
 from cosim.system import System
 
-from .builder import BuildError
+from .validation import BuildError
 
 CONTAINER_FILE = "QuadcopterSystem.fmu"
 TOOLBOX_LOGGER = "fmu_manipulation_toolbox"
@@ -171,7 +171,7 @@ def build_container(system: System, dest: str | Path, *, name: str = CONTAINER_F
 
         raise MissingExtra("interop", str(e)) from None
 
-    from .builder import validate
+    from .validation import validate
 
     dest = Path(dest)
     step = container_step(system)

@@ -40,6 +40,7 @@ def test_the_first_build_and_the_plotting_say_what_takes_the_time(here, capsys):
 
 def test_the_sweep_benchmark_reports_progress(monkeypatch):
     import cosim.sweep as sweep
+    from cosim.sweep import bench
 
     said = []
 
@@ -50,10 +51,10 @@ def test_the_sweep_benchmark_reports_progress(monkeypatch):
             out_dir, out_dir / sweep.RESULTS_FILE, len(plan.runs), n_ok=len(plan.runs), run_s=1.0, wall_s=1.0
         )
 
-    monkeypatch.setattr(sweep, "run_sweep", fake_run_sweep)
-    monkeypatch.setattr(sweep, "_bare_processes", lambda scenarios, n, tmp: 1.0)
+    monkeypatch.setattr(bench, "run_sweep", fake_run_sweep)
+    monkeypatch.setattr(bench, "_bare_processes", lambda scenarios, n, tmp: 1.0)
     monkeypatch.setattr("cosim.run.run_scenario", lambda *a, **k: None)
-    sweep.benchmark_sweep(n_runs=2, stop_time=0.1, worker_counts=(2, 1), progress=said.append)
+    bench.benchmark_sweep(n_runs=2, stop_time=0.1, worker_counts=(2, 1), progress=said.append)
     assert said[0] == "round 1/1: 2 runs of 0.1 s on 2 worker(s)"
     assert len(said) == 3 and "plain processes" in said[-1]
 
@@ -100,7 +101,7 @@ def _rows(values):
 def test_sweep_plot_one_value_has_no_colour_bar_and_energy_has_no_offset():
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    from cosim.sweep_plot import tradeoff_figure
+    from cosim.sweep.plot import tradeoff_figure
 
     fig = tradeoff_figure(_rows(["0.2", "0.2", "0.2"]), ["attitude.rho"])
     FigureCanvasAgg(fig).draw()

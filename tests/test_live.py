@@ -32,7 +32,8 @@ ws_client = require("websockets.sync.client", "the tests' WebSocket client needs
 from websockets.exceptions import ConnectionClosed, InvalidHandshake  # noqa: E402
 
 from cosim import foxglove as fx  # noqa: E402
-from cosim.live import LiveSink, RealtimePacer, add_cli, replay  # noqa: E402
+from cosim.commands.replay import register as add_cli  # noqa: E402
+from cosim.live import LiveSink, RealtimePacer, replay  # noqa: E402
 from cosim.logread import read_topics, summary_info  # noqa: E402
 
 LAYOUT_PATH = Path(__file__).resolve().parents[1] / "cosim" / "layouts" / "quadcopter.json"
@@ -516,7 +517,8 @@ def test_scene_has_thrust_arrows_and_desired_attitude(short_log):
 
 
 def test_live_options_parse():
-    from cosim.live import add_run_options, live_sinks_and_observers
+    from cosim.commands.replay import add_live_options as add_run_options
+    from cosim.commands.replay import live_sinks_and_observers
 
     p = argparse.ArgumentParser()
     add_run_options(p)

@@ -261,7 +261,7 @@ def test_plot_and_readers_keep_every_intact_chunk_and_warn(tmp_path, damaged, sm
 
 
 def test_replay_reads_every_intact_chunk(damaged):
-    from cosim.live import _messages, _open_log
+    from cosim.live.replay import _messages, _open_log
 
     path, lost, total, _ = damaged
     f, summary, *_ = _open_log(path)
@@ -523,7 +523,7 @@ def test_the_local_cluster_admits_only_its_own_clients(tmp_path):
     from distributed import Client
     from distributed.security import Security
 
-    from cosim.sweep import _start_local
+    from cosim.sweep.cluster import _start_local
 
     cluster, client = _start_local(1)
     try:
@@ -603,7 +603,7 @@ def test_a_cut_off_last_row_of_results_is_run_again(tmp_path, fmu_dir):
 
 
 def test_a_very_long_run_says_how_large_its_log_will_be(tmp_path, capsys):
-    from cosim.cli import _log_size_note
+    from cosim.commands.run import _log_size_note
 
     _log_size_note(tmp_path / "x.mcap", 1e6)
     err = capsys.readouterr().err
@@ -615,7 +615,7 @@ def test_scheduler_option_takes_the_clusters_own_security_settings():
     from distributed import LocalCluster
     from distributed.security import Security
 
-    from cosim.sweep import SweepRunError, _connect
+    from cosim.sweep.cluster import SweepRunError, _connect
 
     sec = Security.temporary()
     with LocalCluster(

@@ -15,17 +15,18 @@ from .helpers import require  # noqa: E402
 
 require("distributed", "sweeps need dask[distributed]: pip install -e '.[test]'")
 
+from cosim.commands import sweep as sweep_command  # noqa: E402
+from cosim.commands import sweep_plot as sweep_plot_command  # noqa: E402
 from cosim.sweep import (  # noqa: E402
     RESULTS_FILE,
     SweepError,
-    add_cli,
     load_spec,
     prepare,
     read_results,
     run_sweep,
     spec_from_dict,
 )
-from cosim.sweep_plot import FRONT_LABEL, pareto_front, tradeoff_figure  # noqa: E402
+from cosim.sweep.plot import FRONT_LABEL, pareto_front, tradeoff_figure  # noqa: E402
 
 STOP = 2.5
 # mu = 1e-6 passes the checks before the run (it is in the FMU's range) and fails in it: the
@@ -36,7 +37,9 @@ MUS = [1.0, 2.0, 5.0, 1e-6, 10.0, 20.0]
 def cosim(*argv) -> int:
     """The sweep subcommands as the owner wires them into ``cosim``, run in-process."""
     p = argparse.ArgumentParser(prog="cosim")
-    add_cli(p.add_subparsers(dest="command", required=True))
+    sub = p.add_subparsers(dest="command", required=True)
+    sweep_command.register(sub)
+    sweep_plot_command.register(sub)
     args = p.parse_args([str(a) for a in argv])
     return args.func(args)
 
@@ -271,7 +274,7 @@ def _table(tmp_path: Path) -> Path:
 
 
 def test_sweep_plot_writes_a_png_with_the_front_marked(tmp_path, capsys):
-    from cosim.sweep_plot import load_sweep
+    from cosim.sweep.plot import load_sweep
 
     d = _table(tmp_path)
     assert cosim("sweep-plot", d) == 0
@@ -295,7 +298,7 @@ def test_sweep_plot_writes_a_png_with_the_front_marked(tmp_path, capsys):
 
 @pytest.mark.parametrize("scenario", ["paper", "quadcopter.ssp"])
 def test_the_bundle_is_self_contained(scenario, fmu_dir, tmp_path, monkeypatch):
-    import cosim.sweep as sweep
+    from cosim.sweep import worker as sweep
     from cosim.system import load_system
 
     monkeypatch.setattr(sweep, "cache_root", lambda: tmp_path / "cache")
@@ -315,7 +318,7 @@ def test_the_bundle_is_self_contained(scenario, fmu_dir, tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_sweep_benchmark_runs_and_measures_its_baseline_like_the_parallel_one(fmu_dir, monkeypatch):
     """Every run ok, and bare_s and bare_parallel_s both from plain processes (_bare_processes)."""
-    from cosim import sweep
+    from cosim.sweep import bench as sweep
 
     calls = []
     real = sweep._bare_processes
@@ -332,7 +335,7 @@ def test_sweep_benchmark_runs_and_measures_its_baseline_like_the_parallel_one(fm
 def test_sweep_benchmark_refuses_a_sweep_with_a_failed_run(tmp_path):
     from types import SimpleNamespace
 
-    from cosim import sweep
+    from cosim.sweep import bench as sweep
 
     results = tmp_path / "results.csv"
     results.write_text("run_id,status,error\n0,ok,\n1,failed,FmuError: mu_x = -1\n")

@@ -1,6 +1,6 @@
 """The trade-off of a sweep: rotor energy against RMS tracking error, Pareto front marked.
 
-Reads only a sweep's output folder (``results.csv`` and ``sweep.json``, :mod:`cosim.sweep`), never
+Reads only a sweep's output folder (``results.csv`` and ``sweep.json``, :mod:`cosim.sweep.results`), never
 the master. One panel per varied parameter, each point a run that finished ``ok``, coloured by
 that parameter (a colour bar for numbers, logarithmic when they span a decade or more; a legend
 for names). The Pareto front, the runs that no other run beats in both energy and error, is
@@ -74,7 +74,7 @@ def _number(text: str) -> float | None:
 
 def load_sweep(folder: str | Path) -> tuple[str, list[str], list[dict[str, str]]]:
     """A sweep folder's name, varied-parameter columns and rows (strings, as in results.csv)."""
-    from .sweep import MANIFEST_FILE, RESULTS_FILE, read_results
+    from .results import MANIFEST_FILE, RESULTS_FILE, read_results
 
     folder = Path(folder)
     header, rows = read_results(folder / RESULTS_FILE)

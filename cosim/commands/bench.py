@@ -1,0 +1,28 @@
+"""``cosim bench [--json] [--stop-time S] [--repeat N] [--fmu-dir DIR]``: the speed benchmark."""
+
+from __future__ import annotations
+
+import json
+import math
+
+from .common import EXIT_USAGE, err
+
+
+def register(subparsers) -> None:
+    be = subparsers.add_parser("bench", help="speed: co-simulation with and without logging, direct calls, floor")
+    be.add_argument("--stop-time", type=float, default=10.0, metavar="S", help="simulated seconds per run (10)")
+    be.add_argument("--repeat", type=int, default=2, help="repetitions, the best counts (2)")
+    be.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    be.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
+    be.set_defaults(func=main)
+
+
+def main(args) -> int:
+    from ..bench import format_bench, run_bench
+
+    if not (args.stop_time > 0 and math.isfinite(args.stop_time)):
+        err(f"--stop-time {args.stop_time!r} must be a number of seconds > 0")
+        return EXIT_USAGE
+    result = run_bench(args.stop_time, repeat=args.repeat, fmu_dir=args.fmu_dir)
+    print(json.dumps(result) if args.json else format_bench(result))
+    return 0

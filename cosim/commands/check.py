@@ -1,0 +1,84 @@
+"""``cosim check [SCENARIO] [--set NAME=VALUE ...] [--json] [--fmu-dir DIR]``: stability of a design.
+
+Also :func:`validate`, the check of every value before a run, which ``cosim run`` shares.
+"""
+
+from __future__ import annotations
+
+import json
+
+from .common import EXIT_FAILED, EXIT_USAGE, err, json_safe, scenario_problems
+
+
+def register(subparsers) -> None:
+    from ..scenario import builtin_names
+
+    c = subparsers.add_parser("check", help="stability of a design: the closed loop linearized about hover")
+    c.add_argument(
+        "scenario",
+        metavar="SCENARIO",
+        nargs="?",
+        default="paper",
+        help=f"a built-in name ({', '.join(builtin_names())}), a .toml scenario or an .ssd/.ssp system "
+        "(default: paper)",
+    )
+    c.add_argument("--set", metavar="NAME=VALUE", action="append", default=[], help="override a parameter")
+    c.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    c.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
+    c.set_defaults(func=main)
+
+
+def main(args) -> int:
+    from ..analysis import InvalidDesign, NotApplicable, check_scenario, format_report
+    from ..fmi import FmuError
+    from ..scenario import ScenarioError, load_scenario, with_overrides
+    from ..system import SystemFileError
+
+    try:
+        scenario = with_overrides(load_scenario(args.scenario), sets=args.set)
+        code = validate(scenario, args.fmu_dir)
+        if code:
+            return code
+        st = check_scenario(scenario, args.fmu_dir)
+    except ScenarioError as e:
+        scenario_problems(e)
+        return EXIT_USAGE
+    except InvalidDesign as e:
+        for p in e.problems:
+            err(f"invalid design: {p}")
+        return EXIT_USAGE
+    except (NotApplicable, SystemFileError, FmuError) as e:
+        err(str(e))
+        return EXIT_USAGE
+    except (ValueError, KeyError) as e:
+        err(f"invalid design: {e}")
+        return EXIT_USAGE
+    if args.json:
+        print(json.dumps(json_safe(st.as_dict())))
+    else:
+        print(format_report(st))
+    return 0
+
+
+def validate(scenario, fmu_dir) -> int:
+    """Resolve the system (building the FMUs if needed, said on stderr) and check every value.
+
+    Returns 0 when the run can go ahead, else the exit code after printing every problem.
+    """
+    from build_fmu import BuildError
+
+    from ..run import resolve_system
+    from ..system import SystemFileError
+    from ..validate import ValidationError, validate_scenario
+
+    try:
+        system = resolve_system(scenario, fmu_dir, announce=err)
+        validate_scenario(scenario, system)
+    except (ValidationError, SystemFileError) as e:
+        for p in getattr(e, "problems", [str(e)]):
+            err(p)
+        return EXIT_USAGE
+    except BuildError as e:
+        err(str(e))
+        return EXIT_FAILED
+    return 0

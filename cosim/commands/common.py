@@ -1,0 +1,106 @@
+"""What every command shares: exit codes, the message format, small checks of paths.
+
+Every command module imports this one; nothing imports the command line (:mod:`cosim.cli`).
+
+Exit codes (**contract**, ARCHITECTURE "Command line"): 0 success; 1 the run failed (an FMU
+error, a non-finite value); 2 bad input (a scenario, parameter, system file or command-line
+mistake: every problem listed before any FMU is instantiated), with a message and no traceback;
+3 an optional dependency is missing (:mod:`cosim.extras`); 130 and 143 stopped by SIGINT and
+SIGTERM (:mod:`cosim.stopping`).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import sys
+from pathlib import Path
+
+from ..extras import EXIT_MISSING_EXTRA
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+
+__all__ = [
+    "EXIT_FAILED",
+    "EXIT_MISSING_EXTRA",
+    "EXIT_OK",
+    "EXIT_USAGE",
+    "check_figures_dir",
+    "err",
+    "json_safe",
+    "not_a_log",
+    "print_warnings",
+    "readable_log",
+    "scenario_problems",
+]
+
+
+def err(msg: str) -> None:
+    """Print one message of the command line on stderr, as ``cosim: message``."""
+    print(f"cosim: {msg}", file=sys.stderr)
+
+
+def scenario_problems(e) -> None:
+    """Print a ScenarioError's problems as ``file:line: message`` (compiler style)."""
+    for p in e.problems:
+        m = re.match(r"line (\d+): (.*)", p, re.S)
+        err(f"{e.source}:{m.group(1)}: {m.group(2)}" if m else f"{e.source}: {p}")
+
+
+def print_warnings(caught) -> None:
+    """Print caught :class:`warnings.WarningMessage` objects as ``cosim: warning: ...``."""
+    for w in caught:
+        err(f"warning: {w.message}")
+
+
+def json_safe(obj):
+    """``obj`` with every non-finite float replaced by None (JSON has no NaN)."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
+
+
+def check_figures_dir(out_dir: Path) -> str | None:
+    """Why the figures cannot go to ``out_dir``, or None."""
+    if out_dir.exists() and not out_dir.is_dir():
+        return f"cannot write {out_dir}: it exists and is not a folder (the figures go there; use --no-plot)"
+    return None
+
+
+def readable_log(path: Path) -> str | None:
+    """Why ``path`` cannot be read as a log, or None (a missing log hints at its .partial file)."""
+    from ..logfile import partial_path
+
+    if path.is_file():
+        return None
+    if path.exists() and path.is_dir():
+        return f"{path} is a folder, not an MCAP log"
+    if path.exists():  # a FIFO, a device: read like a file
+        return None
+    partial = partial_path(path)
+    if partial.exists():
+        return f"no such file {path}; a run that was killed left {partial}: 'cosim recover {partial}' indexes it"
+    return f"no such file {path}"
+
+
+def not_a_log(path: Path, e: Exception) -> str:
+    """The message for a file that is not MCAP; an empty one is a run stopped before its header."""
+    from ..logread import MCAP_MAGIC
+
+    try:
+        head = path.read_bytes()[: len(MCAP_MAGIC)] if path.is_file() and path.stat().st_size < 64 else None
+    except OSError:
+        head = None
+    if head is not None and len(head) < len(MCAP_MAGIC) and MCAP_MAGIC.startswith(head):
+        size = len(head)
+        return (
+            f"{path}: empty or nearly empty ({size} bytes): the run that wrote it was stopped before it "
+            "wrote its first records; there is nothing to recover"
+        )
+    return str(e)

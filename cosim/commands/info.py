@@ -1,0 +1,55 @@
+"""``cosim info FILE.mcap [--json]``: topics, message counts, time range and completeness of a log."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .common import EXIT_USAGE, err, not_a_log, readable_log
+
+
+def register(subparsers) -> None:
+    i = subparsers.add_parser("info", help="topics, message counts, time range and completeness of a log")
+    i.add_argument("file", metavar="FILE.mcap")
+    i.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    i.set_defaults(func=main)
+
+
+def main(args) -> int:
+    from ..logfile import reason
+    from ..logread import summary_info
+
+    path = Path(args.file)
+    problem = readable_log(path)
+    if problem:
+        err(problem)
+        return EXIT_USAGE
+    try:
+        info = summary_info(path)
+    except ValueError as e:
+        err(not_a_log(path, e))
+        return EXIT_USAGE
+    except OSError as e:
+        err(f"cannot read {path}: {reason(e)}")
+        return EXIT_USAGE
+    if args.json:
+        print(json.dumps(info))
+        return 0
+    state = (
+        "complete (summary and index present)"
+        if info["complete"]
+        else ("NOT finished (no summary: the run was killed or crashed); 'cosim recover' writes an indexed copy")
+    )
+    if info["damaged"]:
+        state = (
+            f"DAMAGED: {info['damaged']} of {info['chunks']} chunks fail their CRC check or do not decompress; "
+            f"'cosim recover' writes a copy with every intact chunk (the file is "
+            + ("otherwise complete)" if info["complete"] else "also NOT finished)")
+        )
+    print(f"{path}: {state}")
+    if info["start_ns"] is not None:
+        print(f"time range: {info['start_ns'] / 1e9:.6g} s to {info['end_ns'] / 1e9:.6g} s (simulation time)")
+    print(f"{sum(info['topics'].values())} messages on {len(info['topics'])} topics:")
+    for topic, n in info["topics"].items():
+        print(f"  {topic:<24} {n:>8}  {info['schemas'].get(topic, '')}")
+    return 0

@@ -1,0 +1,378 @@
+"""``cosim run SCENARIO``: co-simulate a scenario, record it to MCAP, draw its figures, print its summary.
+
+::
+
+    cosim run SCENARIO [--out FILE.mcap] [--set NAME=VALUE ...] [--event T:NAME=VALUE ...]
+                       [--scenario-events FILE.json] [--stop-time S] [--json] [--force] [--no-log]
+                       [--no-plot] [--fmu-dir DIR] [--live [--realtime] [--host H] [--port P] ...]
+
+Exit codes as every command's (:mod:`cosim.commands.common`). Before anything is instantiated:
+every value is checked (:func:`cosim.commands.check.validate`), the design's stability is
+checked (a warning, not an error), and the log is claimed (a second writer of the same log
+stops at once).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from .check import validate
+from .common import EXIT_FAILED, EXIT_USAGE, check_figures_dir, err, json_safe, scenario_problems
+from .replay import add_live_options, live_sinks_and_observers
+
+
+def register(subparsers) -> None:
+    from ..scenario import builtin_names
+
+    r = subparsers.add_parser("run", help="co-simulate a scenario and record it to MCAP")
+    r.add_argument(
+        "scenario",
+        metavar="SCENARIO",
+        help=f"a built-in name ({', '.join(builtin_names())}), a .toml scenario, or an .ssd/.ssp system",
+    )
+    r.add_argument(
+        "--out",
+        metavar="FILE.mcap",
+        help="log file, never overwritten without --force (default: logs/<scenario>.mcap, replaced by the next "
+        "run of the scenario; with --set logs/<scenario>-<hash of the overrides>.mcap)",
+    )
+    r.add_argument(
+        "--set",
+        metavar="NAME=VALUE",
+        action="append",
+        default=[],
+        help="override a parameter, e.g. --set posture.mu_x=5 (repeatable)",
+    )
+    r.add_argument(
+        "--event",
+        metavar="TIME[+RAMP]:NAME=VALUE[,...]",
+        action="append",
+        default=[],
+        help="a timed change during the run, e.g. --event 30:plant.rotor_health_1=0.6 or "
+        "--event 40+2:plant.wind_speed=3 (ramp over 2 s); repeatable, after the scenario's [[events]]",
+    )
+    r.add_argument(
+        "--scenario-events",
+        metavar="FILE.json",
+        help="also apply the events of a libcosim scenario file (override, bias, reset; JSON)",
+    )
+    r.add_argument("--stop-time", type=float, metavar="S", help="simulated seconds")
+    r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    r.add_argument("--force", action="store_true", help="overwrite an existing log")
+    r.add_argument("--no-log", action="store_true", help="do not write an MCAP log (nor figures)")
+    r.add_argument("--no-plot", action="store_true", help="do not draw the figures after the run")
+    r.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
+    r.set_defaults(func=main)
+    add_live_options(r)
+
+
+def main(args) -> int:
+    from .. import logfile
+    from ..run import default_log_path, override_tag
+    from ..scenario import ScenarioError, load_scenario, with_overrides
+
+    try:
+        scenario = with_overrides(
+            load_scenario(args.scenario), sets=args.set, stop_time=args.stop_time, events=args.event
+        )
+        if args.scenario_events:
+            from dataclasses import replace
+
+            from ..events import load_libcosim
+
+            extra, problems = load_libcosim(args.scenario_events)
+            if problems:
+                raise ScenarioError(args.scenario_events, problems)
+            scenario = replace(scenario, events=tuple(scenario.events) + tuple(extra))
+    except ScenarioError as e:
+        scenario_problems(e)
+        return EXIT_USAGE
+    code = validate(scenario, args.fmu_dir)
+    if code:
+        return code
+    # a run with overrides gets a log of its own: it never replaces the scenario's own log
+    tag = override_tag(args.set, args.stop_time)
+    log = None if args.no_log else Path(args.out) if args.out else default_log_path(scenario, tag=tag)
+    if args.out and log.exists() and not args.force:
+        # a file the user named is never overwritten silently; the default logs/<name>.mcap is
+        # the project's own output and is replaced by the next run of the same scenario
+        err(f"{log} exists; use --force to overwrite it, or another --out")
+        return EXIT_USAGE
+    if args.out and not args.force and _holds_chunks(logfile.partial_path(log)):
+        partial = logfile.partial_path(log)
+        err(
+            f"{partial} holds what a killed run left ('cosim recover {partial}' indexes it); "
+            "use --force to overwrite it, or another --out"
+        )
+        return EXIT_USAGE
+    figures = None if log is None or args.no_plot else log.parent / f"{log.stem}_figures"
+    problem = check_figures_dir(figures) if figures is not None else None
+    if problem:
+        err(problem)
+        return EXIT_USAGE
+    claim = None
+    try:
+        if log is not None:
+            # claimed before anything loads: a second writer of the same log fails at once
+            claim = logfile.claim(log)
+            _log_size_note(log, scenario.stop_time)
+        return _run_claimed(args, scenario, log, figures, claim)
+    except logfile.CannotWrite as e:  # the log cannot be claimed: a bad path or a busy log
+        err(str(e))
+        return EXIT_USAGE
+    finally:
+        logfile.release_all()
+
+
+def _run_claimed(args, scenario, log, figures, claim) -> int:
+    from build_fmu import BuildError
+
+    from .. import logfile, stopping
+    from ..analysis import InvalidDesign
+    from ..fmi import FmuError
+    from ..master import ConfigurationError, NonFiniteError
+    from ..recorder import RecorderError
+    from ..run import run_scenario
+    from ..scenario import ScenarioError
+    from ..system import SystemFileError
+
+    try:
+        stability = _stability_warnings(scenario, args.fmu_dir)
+    except InvalidDesign as e:
+        for p in e.problems:
+            err(f"invalid design: {p}")
+        return EXIT_USAGE
+    except (SystemFileError, FmuError) as e:
+        for p in getattr(e, "problems", [str(e)]):
+            err(p)
+        return EXIT_USAGE
+    from ..live import LiveError
+
+    try:
+        sinks, live_observers, close_live = live_sinks_and_observers(args)
+    except LiveError as e:
+        err(str(e))
+        return EXIT_USAGE
+    live = None
+
+    def failed_log_note() -> None:
+        if claim is None:
+            return
+        if claim.committed:
+            err(f"the log {log} is finished and holds everything up to the failure")
+        elif claim.written and claim.partial.exists():
+            err(
+                f"the log could not be finished; what was written is in {claim.partial} "
+                f"('cosim recover {claim.partial}' indexes it)"
+            )
+
+    try:
+        with stopping.cooperative():  # FMU code runs here: a signal stops the run at its next tick
+            result = run_scenario(
+                scenario,
+                log=log,
+                record=log is not None,
+                fmu_dir=args.fmu_dir,
+                progress=not args.json and sys.stderr.isatty(),
+                sinks=sinks,
+                extra_observers=live_observers,
+            )
+    except (ScenarioError, SystemFileError, ConfigurationError) as e:
+        problems = getattr(e, "problems", [str(e)])
+        for p in problems:
+            err(p)
+        return EXIT_USAGE
+    except BuildError as e:
+        err(str(e))
+        return EXIT_FAILED
+    except FmuError as e:
+        if e.call == "load":  # not a readable FMU: bad input
+            err(str(e))
+            return EXIT_USAGE
+        err(f"run failed: {e}")
+        failed_log_note()
+        return EXIT_FAILED
+    except (NonFiniteError, RecorderError) as e:
+        err(f"run failed: {e}")
+        failed_log_note()
+        return EXIT_FAILED
+    except logfile.CannotWrite as e:
+        err(f"run failed: {e}")
+        failed_log_note()
+        return EXIT_FAILED
+    except OSError as e:  # the log's file system failed under the recorder (disk full, I/O error)
+        where = log if log is not None else (e.filename or "an output")
+        err(f"run failed: cannot write {where}: {logfile.reason(e)}")
+        failed_log_note()
+        return EXIT_FAILED
+    finally:
+        live = close_live()
+    summary = result.summary
+    if summary.get("terminated"):
+        term = summary["terminated"]
+        err(
+            f"the run ended at t = {term['time']:g} s, before the stop time {summary['stop_time']:g} s, because "
+            f"instance {term['instance']!r} asked to terminate the simulation: {term['message']}"
+        )
+    if live:
+        summary["live"] = live
+        waited = live.get("waited_s") or 0.0
+        if waited > 0:  # the wait for a viewer is not simulation: keep it out of the speed
+            summary["viewer_wait_s"] = waited
+            summary["wall_s"] = max(summary["wall_s"] - waited, 1e-9)
+            summary["real_time_factor"] = summary["stop_time"] / summary["wall_s"]
+    if stability is not None:
+        summary["stability"] = stability
+    if figures is not None:
+        from ..plot import plot_log
+
+        if not args.json:
+            err(f"drawing the figures into {figures} (a few seconds)")
+        try:
+            summary["figures"] = [str(p) for p in plot_log(log, figures)]
+        except OSError as e:
+            err(f"cannot write {e.filename or figures}: {logfile.reason(e)} (the log {log} is finished)")
+            return EXIT_FAILED
+    if args.json:
+        print(json.dumps(json_safe(summary), indent=None))
+    else:
+        _print_summary(summary)
+    return 0
+
+
+def _stability_warnings(scenario, fmu_dir) -> dict | None:
+    """Check the design before flying it; print a warning when a loop is unstable.
+
+    Raises InvalidDesign for values out of range (the run would fail on them too), and
+    SystemFileError or FmuError (call ``load``) for a system or FMU file that cannot be read.
+    """
+    from ..analysis import InvalidDesign, NotApplicable, TooCostly, check_scenario
+    from ..system import SystemFileError
+
+    try:
+        st = check_scenario(scenario, fmu_dir)
+    except TooCostly as e:
+        err(f"note: {e}")
+        return None
+    except NotApplicable:
+        return None
+    except (InvalidDesign, SystemFileError):
+        raise
+    except (ValueError, KeyError) as e:  # other invalid designs are reported by the run itself
+        return {"error": str(e)}
+    for w in st.warnings():
+        err(f"warning: {w} (see 'cosim check')")
+    d = st.as_dict()
+    return {
+        k: d[k]
+        for k in (
+            "stable",
+            "sampled_stable",
+            "spectral_radius",
+            "slowest_inner",
+            "slowest_outer",
+            "inner_outer_ratio",
+            "warnings",
+        )
+    }
+
+
+def _print_summary(s: dict) -> None:
+    print(
+        f"scenario {s['scenario']}: {s['stop_time']:g} s simulated in {s['wall_s']:.2f} s "
+        f"(real-time factor {s['real_time_factor']:.1f}, coupling {s['coupling']}"
+        + (f"; {s['viewer_wait_s']:.2f} s waiting for a viewer not counted" if s.get("viewer_wait_s") else "")
+        + ")"
+    )
+    if s.get("log"):
+        print(f"log: {s['log']} ({s.get('log_messages', 0)} messages)")
+    if s.get("figures"):
+        print("figures: " + ", ".join(s["figures"]))
+    g = s.get("gains") or {}
+    if g:
+        print("gains:")
+        for keys in (
+            ("k1_x", "k2_x", "t_ss_x", "zeta_x"),
+            ("k1_y", "k2_y", "t_ss_y", "zeta_y"),
+            ("k1_z", "k2_z", "t_ss_z", "zeta_z"),
+            ("k1_phi", "k2_phi"),
+            ("k1_theta", "k2_theta"),
+            ("k1_psi", "k2_psi"),
+        ):
+            print("  " + "  ".join(f"{k} = {g[k]:.6g}" for k in keys if k in g))
+    if s.get("events"):
+        print("events:")
+        for e in s["events"]:
+            ramp = f" (ramp over {e['ramp']:g} s)" if e["ramp"] else ""
+            print(f"  t = {e['time']:<8g} {e['variable']} = {e['value']}{ramp}")
+    m = s.get("metrics") or {}
+    if m:
+        print("metrics:")
+        for k, v in m.items():
+            print(f"  {k:<32} {v:.6g}" if isinstance(v, float) else f"  {k:<32} {v}")
+
+
+#: Bytes of MCAP per simulated second of the paper's system with full logging (README, Speed).
+LOG_BYTES_PER_S = 462_000
+
+
+#: Above this estimated size a run says how large its log will be.
+LOG_SIZE_NOTE = 5_000_000_000
+
+
+def _log_size_note(log: Path, stop_time: float | None) -> None:
+    """Say how large the log will be when that is large, and whether the disk has room."""
+    import shutil
+
+    if stop_time is None:
+        return
+    estimate = stop_time * LOG_BYTES_PER_S
+    try:
+        free = shutil.disk_usage(log.parent if log.parent.exists() else Path.cwd()).free
+    except OSError:
+        free = None
+    if estimate >= LOG_SIZE_NOTE or (free is not None and estimate > free):
+        room = f"; {free / 1e9:.1f} GB are free there" if free is not None else ""
+        tight = " (NOT enough: the run will stop when the disk is full)" if free is not None and estimate > free else ""
+        err(
+            f"note: the log {log} will take about {estimate / 1e9:.3g} GB "
+            f"({LOG_BYTES_PER_S / 1e3:.0f} kB per simulated second){room}{tight}; --no-log writes none"
+        )
+
+
+def _holds_chunks(partial: Path) -> bool:
+    """Whether a killed run's ``.partial`` file holds at least one chunk (something to recover).
+
+    A file another process is writing is left to :func:`cosim.logfile.claim`, which names it.
+    """
+    if not partial.is_file() or _locked(partial):
+        return False
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    try:
+        with open(partial, "rb") as f:
+            for record in StreamReader(f, emit_chunks=True).records:
+                if isinstance(record, Chunk):
+                    return True
+    except Exception:  # a truncated or foreign file: a chunk is what counts
+        return False
+    return False
+
+
+def _locked(path: Path) -> bool:
+    """Whether another process holds the write lock of ``path`` (then claiming it says who)."""
+    import fcntl
+
+    try:
+        with open(path, "rb") as f:
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return True
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+    except OSError:
+        return False
+    return False

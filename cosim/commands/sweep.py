@@ -1,0 +1,156 @@
+"""``cosim sweep SPEC.toml``: many co-simulations of one scenario on Dask, one row of results per run.
+
+::
+
+    cosim sweep SPEC.toml [--out DIR] [--workers N] [--scheduler ADDRESS] [--logs]
+                          [--resume] [--force] [--strict] [--fmu-dir DIR] [--dry-run]
+
+What a sweep is, its files and exit codes: :mod:`cosim.sweep`.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ..sweep import (
+    RESULTS_FILE,
+    SweepError,
+    SweepResult,
+    SweepRunError,
+    SweepStart,
+    builtin_sweeps,
+    format_plan,
+    load_spec,
+    prepare,
+    run_sweep,
+)
+from .common import EXIT_FAILED, EXIT_USAGE, err
+
+
+def register(subparsers) -> None:
+    s = subparsers.add_parser(
+        "sweep",
+        help="run many co-simulations of a scenario on Dask, results to a CSV table",
+        description="Expand SPEC (grid and seeded random draws over FMU parameters) into runs, co-simulate them on "
+        "a local Dask cluster (or an existing one) and write DIR/results.csv as they finish.",
+    )
+    s.add_argument(
+        "spec", metavar="SPEC.toml", help=f"a sweep file, or a built-in sweep ({', '.join(builtin_sweeps())})"
+    )
+    s.add_argument("--out", metavar="DIR", help="output folder (default: logs/<name>-sweep)")
+    s.add_argument("--workers", type=int, metavar="N", help="worker processes of the local cluster (default: cores)")
+    s.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask cluster, e.g. tcp://10.0.0.5:8786")
+    s.add_argument("--logs", action="store_true", help="write an MCAP log per run to DIR/logs/<run_id>.mcap")
+    s.add_argument("--resume", action="store_true", help="keep the ok rows of DIR/results.csv, run the rest")
+    s.add_argument("--force", action="store_true", help="replace an existing DIR/results.csv")
+    s.add_argument("--strict", action="store_true", help="exit 1 when any run failed (default: only when all did)")
+    s.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
+    s.add_argument(
+        "--dry-run", action="store_true", help="check the spec and print the plan (runs, columns) without running"
+    )
+    s.set_defaults(func=main)
+
+
+def main(args) -> int:
+    """``cosim sweep``: run a sweep; exit 0 done, 1 the sweep failed, 2 bad input."""
+    from build_fmu import BuildError
+
+    from ..extras import require
+
+    if args.scheduler and args.workers is not None:
+        err("--workers sets the size of the local cluster; with --scheduler the cluster has its own workers")
+        return EXIT_USAGE
+    if args.workers is not None and args.workers < 1:
+        err(f"--workers {args.workers} must be >= 1")
+        return EXIT_USAGE
+    if args.resume and args.force:
+        err("--resume continues a sweep, --force replaces it: give one")
+        return EXIT_USAGE
+    try:
+        spec = load_spec(args.spec)
+        plan = prepare(spec, fmu_dir=args.fmu_dir)
+    except SweepError as e:
+        for p in e.problems:
+            err(f"{e.source}: {p}")
+        return EXIT_USAGE
+    except BuildError as e:
+        err(str(e))
+        return EXIT_FAILED
+    out = Path(args.out) if args.out else Path("logs") / f"{spec.name}-sweep"
+    if args.dry_run:
+        print(format_plan(plan, out))
+        return 0
+    require("distributed", "sweep")  # MissingExtra: the command line names the extra, exit 3
+    bar = None
+
+    def on_start(s: SweepStart) -> None:
+        nonlocal bar
+        skipped = f", {s.n_skipped} already done" if s.n_skipped else ""
+        err(f"sweep {spec.name}: {s.n_todo} runs{skipped} on {s.where}; FMUs shipped to the workers through Dask")
+        for w in s.warnings:
+            err(w)
+        if s.dashboard:
+            err(f"Dask dashboard: {s.dashboard}")
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=s.n_todo,
+            desc="sweep",
+            unit="run",
+            file=sys.stderr,
+            dynamic_ncols=True,
+            disable=None,
+            postfix="0 failed",
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} runs{postfix} "
+            "[{elapsed} elapsed, {remaining} left]",
+        )
+
+    def on_result(row: dict, r: SweepResult) -> None:
+        if bar is not None:
+            bar.set_postfix_str(f"{r.n_failed} failed", refresh=False)
+            bar.update(1)
+
+    try:
+        result = run_sweep(
+            plan,
+            out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            logs=args.logs,
+            resume=args.resume,
+            force=args.force,
+            on_start=on_start,
+            on_result=on_result,
+        )
+    except SweepError as e:
+        for p in e.problems:
+            err(f"{e.source}: {p}")
+        return EXIT_USAGE
+    except SweepRunError as e:
+        err(f"sweep failed: {e}")
+        return EXIT_FAILED
+    except KeyboardInterrupt as e:
+        if bar is not None:
+            bar.close()
+        reason = getattr(e, "reason", "SIGINT")
+        err(f"stopped by {reason}; the finished runs are in {out / RESULTS_FILE}; --resume continues")
+        return 143 if reason == "SIGTERM" else 130
+    finally:
+        if bar is not None:
+            bar.close()
+    ran = result.n_ok + result.n_failed
+    skipped = f", {result.n_skipped} skipped (already ok)" if result.n_skipped else ""
+    print(
+        f"sweep {spec.name}: {ran} runs, {result.n_ok} ok, {result.n_failed} failed{skipped} "
+        f"in {result.wall_s:.1f} s; results: {result.results}"
+    )
+    if result.n_failed:
+        runs = "run" if result.n_failed == 1 else "runs"
+        err(f"{result.n_failed} {runs} failed; the error column of {result.results} says why")
+    if ran and result.n_ok == 0 and result.n_skipped == 0:
+        err("every run failed: check the error column (a wrong parameter range, or workers that cannot run the FMUs)")
+        return EXIT_FAILED
+    if args.strict and result.n_failed:
+        return EXIT_FAILED
+    return 0

@@ -1,0 +1,276 @@
+"""Sweep specifications: the TOML file (package docstring), checked, every problem at once."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+BUILTIN_DIR = Path(__file__).resolve().parent.parent / "sweeps"
+
+
+SPEC_KEYS = ("name", "description", "scenario", "stop_time", "parameters", "grid", "random")
+
+
+class SweepError(ValueError):
+    """A sweep specification or its output folder is invalid; ``problems`` lists every problem."""
+
+    def __init__(self, source: str, problems: list[str]):
+        self.source = source
+        self.problems = problems
+        super().__init__(f"{source}: " + "; ".join(problems))
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One key of ``[grid]`` or ``[random]``.
+
+    Parameters
+    ----------
+    key : str
+        The key as written (the column of results.csv).
+    names : tuple of str
+        The ``instance.variable`` names it sets (several for tied parameters).
+    values : tuple
+        Grid values (empty for a random axis).
+    low, high : float or int, optional
+        Bounds of a random axis.
+    """
+
+    key: str
+    names: tuple[str, ...]
+    values: tuple = ()
+    low: float | int | None = None
+    high: float | int | None = None
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A sweep specification whose structure is valid (names are checked by :func:`prepare`)."""
+
+    name: str
+    scenario: str
+    description: str = ""
+    stop_time: float | None = None
+    parameters: dict[str, object] = field(default_factory=dict)
+    grid: tuple[Axis, ...] = ()
+    random: tuple[Axis, ...] = ()
+    n_random: int = 0
+    seed: int = 0
+    base: Path | None = None
+    source: str = "sweep"
+
+    @property
+    def columns(self) -> list[str]:
+        """The varied-parameter columns of results.csv: grid keys, then random keys."""
+        return [a.key for a in self.grid + self.random]
+
+    @property
+    def n_runs(self) -> int:
+        """How many runs the spec expands to."""
+        n = math.prod(len(a.values) for a in self.grid) if self.grid else 1
+        return n * (self.n_random if self.random else 1)
+
+
+def builtin_sweeps() -> list[str]:
+    """Names of the built-in sweeps (``cosim/sweeps/*.toml``)."""
+    return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
+
+
+def _is_scalar(v) -> bool:
+    return isinstance(v, (bool, int, float, str)) and not (isinstance(v, float) and not math.isfinite(v))
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _flatten(table: dict, where: str, problems: list[str], *, skip: tuple[str, ...] = ()) -> list[tuple[str, object]]:
+    """``(key, value)`` pairs of a table; unquoted dotted keys (TOML nested tables) are joined."""
+    out = []
+    for key, value in table.items():
+        if key in skip:
+            continue
+        if isinstance(value, dict):
+            for var, v in value.items():
+                if isinstance(v, dict):
+                    problems.append(f'{where}: {key}.{var} is nested too deeply; write "instance.variable"')
+                else:
+                    out.append((f"{key}.{var}", v))
+        else:
+            out.append((key, value))
+    return out
+
+
+def _split_key(key: str, where: str, problems: list[str]) -> tuple[str, ...] | None:
+    names = tuple(part.strip() for part in key.split(","))
+    bad = False
+    for n in names:
+        instance, dot, var = n.partition(".")
+        if not dot or not instance or not var:
+            problems.append(f"{where}: {n!r} in key {key!r} must be instance.variable, e.g. posture.mu_x")
+            bad = True
+    if len(set(names)) != len(names):
+        problems.append(f"{where}: key {key!r} names a parameter twice")
+        bad = True
+    return None if bad else names
+
+
+def spec_from_dict(
+    data: dict, *, source: str = "sweep", base: Path | None = None, default_name: str = "sweep"
+) -> SweepSpec:
+    """Validate the structure of a parsed sweep table (module docstring); every problem at once.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed TOML.
+    source : str
+        Where it came from (for messages).
+    base : path, optional
+        Folder that a relative ``scenario`` path is resolved against.
+    default_name : str
+        Name when the table has none.
+
+    Raises
+    ------
+    SweepError
+        With every structural problem (unknown keys, lists that are not lists, bad ranges, a
+        parameter named twice, nothing to vary).
+    """
+    problems: list[str] = []
+    for key in data:
+        if key not in SPEC_KEYS:
+            problems.append(f"unknown key {key!r}; allowed: {', '.join(SPEC_KEYS)}")
+    name = data.get("name", default_name)
+    if not isinstance(name, str) or not name or "/" in name or "\\" in name:
+        problems.append(f"name = {name!r} must be a non-empty string without '/'")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        problems.append("description must be a string")
+    scenario = data.get("scenario")
+    if not isinstance(scenario, str) or not scenario:
+        problems.append('scenario must name a scenario: a built-in name ("paper") or a file')
+    stop = data.get("stop_time")
+    if stop is not None and (not _is_number(stop) or stop <= 0):
+        problems.append(f"stop_time = {stop!r} must be a number of seconds > 0")
+
+    seen: dict[str, str] = {}
+
+    def claim(names: tuple[str, ...], where: str) -> None:
+        for n in names:
+            if n in seen:
+                problems.append(f"{where}: {n} is already set by {seen[n]}")
+            else:
+                seen[n] = where
+
+    fixed: dict[str, object] = {}
+    params = data.get("parameters", {})
+    if not isinstance(params, dict):
+        problems.append('[parameters] must be a table of "instance.variable" = value')
+    else:
+        for key, value in _flatten(params, "parameters", problems):
+            names = _split_key(key, "parameters", problems)
+            if names is None:
+                continue
+            if not _is_scalar(value):
+                problems.append(f"parameters.{key} = {value!r} must be a finite number, a boolean or a string")
+                continue
+            claim(names, f"parameters.{key!r}")
+            for n in names:
+                fixed[n] = value
+
+    grid: list[Axis] = []
+    table = data.get("grid", {})
+    if not isinstance(table, dict):
+        problems.append('[grid] must be a table of "instance.variable" = [values]')
+    else:
+        for key, values in _flatten(table, "grid", problems):
+            names = _split_key(key, "grid", problems)
+            if names is None:
+                continue
+            if not isinstance(values, list) or not values:
+                problems.append(f"grid.{key!r} = {values!r} must be a non-empty list of values")
+                continue
+            bad = [v for v in values if not _is_scalar(v)]
+            if bad:
+                problems.append(f"grid.{key!r}: {bad[0]!r} is not a finite number, a boolean or a string")
+                continue
+            if len({json.dumps(v) for v in values}) != len(values):
+                problems.append(f"grid.{key!r}: a value is listed twice (two identical runs)")
+                continue
+            claim(names, f"grid.{key!r}")
+            grid.append(Axis(key, names, tuple(values)))
+
+    random_axes: list[Axis] = []
+    n_random, seed = 0, 0
+    table = data.get("random")
+    if table is not None and not isinstance(table, dict):
+        problems.append('[random] must be a table with n, seed and "instance.variable" = [low, high]')
+    elif table is not None:
+        n_random = table.get("n")
+        if isinstance(n_random, bool) or not isinstance(n_random, int) or n_random < 1:
+            problems.append(f"random.n = {n_random!r} must be an integer >= 1 (the number of draws)")
+            n_random = 0
+        seed = table.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            problems.append(f"random.seed = {seed!r} must be an integer >= 0")
+            seed = 0
+        for key, bounds in _flatten(table, "random", problems, skip=("n", "seed")):
+            names = _split_key(key, "random", problems)
+            if names is None:
+                continue
+            if not (isinstance(bounds, list) and len(bounds) == 2 and all(_is_number(b) for b in bounds)):
+                problems.append(f"random.{key!r} = {bounds!r} must be [low, high], two finite numbers")
+                continue
+            low, high = bounds
+            if low > high:
+                problems.append(f"random.{key!r} = {bounds!r}: low must be <= high")
+                continue
+            claim(names, f"random.{key!r}")
+            random_axes.append(Axis(key, names, (), low, high))
+        if not random_axes:
+            problems.append('[random] has no parameter to draw; add "instance.variable" = [low, high]')
+    if not grid and not random_axes and not problems:
+        problems.append("nothing to vary: give a [grid] or a [random] table")
+    if problems:
+        raise SweepError(source, problems)
+    return SweepSpec(
+        name=name,
+        scenario=scenario,
+        description=description,
+        stop_time=float(stop) if stop is not None else None,
+        parameters=fixed,
+        grid=tuple(grid),
+        random=tuple(random_axes),
+        n_random=n_random if random_axes else 0,
+        seed=seed,
+        base=base,
+        source=source,
+    )
+
+
+def load_spec(name_or_path: str | Path) -> SweepSpec:
+    """A sweep file, or a built-in sweep by name (:func:`builtin_sweeps`).
+
+    Raises
+    ------
+    SweepError
+        If the file is missing, not TOML, or its structure is invalid.
+    """
+    import tomllib
+
+    text = str(name_or_path)
+    path = Path(text)
+    if not path.exists() and path.suffix.lower() != ".toml" and (BUILTIN_DIR / f"{text}.toml").exists():
+        path = BUILTIN_DIR / f"{text}.toml"
+    if not path.exists():
+        raise SweepError(text, [f"no such sweep file (built-in sweeps: {', '.join(builtin_sweeps()) or 'none'})"])
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise SweepError(str(path), [f"not valid TOML: {e}"]) from None
+    except OSError as e:
+        raise SweepError(str(path), [f"cannot read: {e}"]) from None
+    return spec_from_dict(data, source=str(path), base=path.resolve().parent, default_name=path.stem)
