@@ -1,0 +1,165 @@
+"""The project's module graph from its source: imports, cycles, the largest modules and functions.
+
+Every import counts, also one inside a function (it runs when the function does) and a relative
+one; only ``if TYPE_CHECKING:`` blocks are left out (they never run). Importing ``a.b.c`` is an
+edge to the module ``a.b.c`` (not to the packages above it); ``from a.b import c`` is an edge to
+``a.b.c`` when that is a module, else to ``a.b``.
+
+``python -m tests.structure`` prints the cycles, the largest modules and the longest functions.
+"""
+
+from __future__ import annotations
+
+import ast
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+#: import name -> folder, as pyproject.toml maps them
+PACKAGES = {"cosim": "cosim", "build_fmu": "build_fmu", "quadmodel": "fmu_src/quadmodel", "quadfmu": "fmu_src/quadfmu"}
+
+
+def modules(root: Path = ROOT, packages: dict[str, str] = PACKAGES) -> dict[str, Path]:
+    """Every module of the packages: dotted name -> file."""
+    found = {}
+    for name, folder in packages.items():
+        base = root / folder
+        for f in sorted(base.rglob("*.py")):
+            parts = [name, *f.relative_to(base).with_suffix("").parts]
+            if parts[-1] == "__init__":
+                parts.pop()
+            found[".".join(parts)] = f
+    return found
+
+
+def _is_type_checking(node: ast.If) -> bool:
+    t = node.test
+    return (isinstance(t, ast.Name) and t.id == "TYPE_CHECKING") or (
+        isinstance(t, ast.Attribute) and t.attr == "TYPE_CHECKING"
+    )
+
+
+def _imports(tree: ast.AST):
+    """Import nodes that can run (``if TYPE_CHECKING:`` bodies skipped)."""
+    stack = [tree]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            yield node
+        children = list(ast.iter_child_nodes(node))
+        if isinstance(node, ast.If) and _is_type_checking(node):
+            children = node.orelse
+        stack.extend(children)
+
+
+def graph(mods: dict[str, Path]) -> dict[str, set[str]]:
+    """module -> the project's modules it imports."""
+
+    def resolve(name: str) -> str | None:
+        while name and name not in mods:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    edges: dict[str, set[str]] = {}
+    for mod, path in mods.items():
+        package = mod.split(".") if path.name == "__init__.py" else mod.split(".")[:-1]
+        out = set()
+        for node in _imports(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            else:
+                base = node.module or ""
+                if node.level:
+                    up = package[: len(package) - (node.level - 1)]
+                    base = ".".join([*up, base] if base else up)
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in mods else base for a in node.names]
+            out |= {t for t in map(resolve, targets) if t is not None and t != mod}
+        edges[mod] = out
+    return edges
+
+
+def cycles(edges: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one module (Tarjan), sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(edges.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    limit = sys.getrecursionlimit()
+    sys.setrecursionlimit(max(limit, 10 * len(edges) + 100))
+    try:
+        for v in sorted(edges):
+            if v not in index:
+                visit(v)
+    finally:
+        sys.setrecursionlimit(limit)
+    return sorted(found)
+
+
+def importers(edges: dict[str, set[str]], target: str) -> set[str]:
+    """The modules that import ``target``."""
+    return {m for m, out in edges.items() if target in out}
+
+
+def largest_modules(mods: dict[str, Path], n: int = 10) -> list[tuple[int, str]]:
+    """(lines, module) of the ``n`` longest modules."""
+    return sorted(((len(p.read_text().splitlines()), m) for m, p in mods.items()), reverse=True)[:n]
+
+
+def longest_functions(mods: dict[str, Path], n: int = 10) -> list[tuple[int, str]]:
+    """(lines, module:qualified name) of the ``n`` longest functions and methods."""
+    found = []
+    for m, p in mods.items():
+        tree = ast.parse(p.read_text())
+
+        def walk(node, prefix=""):
+            for child in ast.iter_child_nodes(node):
+                if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    found.append((child.end_lineno - child.lineno + 1, f"{m}:{prefix}{child.name}"))
+                    walk(child, f"{prefix}{child.name}.")
+                elif isinstance(child, ast.ClassDef):
+                    found.append((child.end_lineno - child.lineno + 1, f"{m}:{prefix}{child.name} (class)"))
+                    walk(child, f"{prefix}{child.name}.")
+
+        walk(tree)
+    functions = [f for f in found if not f[1].endswith("(class)")]
+    return sorted(functions, reverse=True)[:n]
+
+
+def main() -> int:
+    mods = modules()
+    edges = graph(mods)
+    print("import cycles:", cycles(edges) or "none")
+    print("largest modules (lines):")
+    for lines, m in largest_modules(mods):
+        print(f"  {lines:5d}  {m}")
+    print("longest functions (lines):")
+    for lines, f in longest_functions(mods):
+        print(f"  {lines:5d}  {f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,64 @@
+"""The house: no import cycle between the project's modules, nothing imports the command line."""
+
+from __future__ import annotations
+
+import textwrap
+
+from tests import structure
+
+
+def test_the_project_has_no_import_cycle():
+    mods = structure.modules()
+    assert {"cosim.cli", "cosim.master", "cosim.sweep.driver", "cosim.live.server", "quadmodel.gains"} <= set(mods)
+    edges = structure.graph(mods)
+    assert "cosim.fmi" in edges["cosim.master"]  # the graph sees the master's imports at all
+    assert structure.cycles(edges) == []
+
+
+def test_no_module_imports_the_command_line():
+    edges = structure.graph(structure.modules())
+    assert structure.importers(edges, "cosim.cli") == set()
+    # the command modules are assembled by the CLI alone, and import only shared helpers of theirs
+    assert structure.importers(edges, "cosim.commands") == {"cosim.cli"}
+    for m, out in edges.items():
+        if m != "cosim.cli" and not m.startswith("cosim.commands"):
+            assert not {t for t in out if t.startswith("cosim.commands")}, m
+
+
+def _package(tmp_path, files: dict[str, str]):
+    for name, text in files.items():
+        path = tmp_path / "pkg" / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(textwrap.dedent(text))
+    return structure.modules(tmp_path, {"pkg": "pkg"})
+
+
+def test_a_cycle_through_a_deferred_relative_import_is_found(tmp_path):
+    mods = _package(
+        tmp_path,
+        {
+            "__init__.py": "",
+            "a.py": "from .b import f\n",
+            "b.py": "def f():\n    from .sub import c\n",
+            "sub/__init__.py": "",
+            "sub/c.py": "from .. import a\n",
+            "d.py": "import pkg.a\n",
+        },
+    )
+    edges = structure.graph(mods)
+    assert edges["pkg.b"] == {"pkg.sub.c"} and edges["pkg.sub.c"] == {"pkg.a"} and edges["pkg.d"] == {"pkg.a"}
+    assert structure.cycles(edges) == [["pkg.a", "pkg.b", "pkg.sub.c"]]
+
+
+def test_type_checking_imports_are_no_cycle(tmp_path):
+    mods = _package(
+        tmp_path,
+        {
+            "__init__.py": "",
+            "a.py": "from typing import TYPE_CHECKING\nfrom . import b\nif TYPE_CHECKING:\n    from .b import X\n",
+            "b.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .a import Y\nelse:\n    pass\n",
+        },
+    )
+    edges = structure.graph(mods)
+    assert edges == {"pkg": set(), "pkg.a": {"pkg.b"}, "pkg.b": set()}
+    assert structure.cycles(edges) == []
