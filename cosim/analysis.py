@@ -30,8 +30,8 @@ import numpy as np
 from quadmodel import attitude, dynamics, gains, posture
 from quadmodel.params import get_preset
 
-from .master import coerce
 from .system import System
+from .wiring import coerce
 
 #: Instances and FMUs the check understands (the project's quadcopter system).
 REQUIRED = {"posture": "PostureController", "attitude": "AttitudeController", "plant": "QuadcopterPlant"}

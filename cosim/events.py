@@ -38,7 +38,8 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from .master import NS, Execution, Manipulator, coerce
+from .master import NS, Execution, Manipulator
+from .wiring import coerce
 
 
 @dataclass(frozen=True)

@@ -47,9 +47,9 @@ fmi2Integer) and Boolean on int32 buses, String as ``str`` objects. A connection
 variables of the same type (an Enumeration may feed an Integer and the reverse); an SSP
 ``ssc:LinearTransformation`` is applied on Real connections, and a transformation the master
 cannot apply is a configuration error. Parameter and start values (scenario, ``--set``, SSP
-bindings) are converted by :func:`coerce` and checked against the declared ``min``/``max``,
+bindings) are converted by :func:`~cosim.wiring.coerce` and checked against the declared ``min``/``max``,
 the int32 range and an Enumeration's items; every problem of a system is listed at once
-(:class:`ConfigurationError`).
+before any instance exists (:mod:`cosim.wiring`, :class:`ConfigurationError`).
 
 Discard and termination
 -----------------------
@@ -75,10 +75,35 @@ from pathlib import Path
 
 import numpy as np
 
-from .fmi import INT32_MAX, INT32_MIN, Batch, FmuError, FmuInstance, FmuLibrary, StepDiscarded, Variable
+from .fmi import Batch, FmuError, FmuInstance, StepDiscarded
 from .system import System
+from .wiring import (
+    NS,
+    OTHER_TYPES,
+    TYPES,
+    ConfigurationError,
+    Wiring,
+    check_request,
+    coerce,
+    evaluation_order,
+    load_libraries,
+    wire,
+)
 
-NS = 1_000_000_000
+__all__ = [
+    "NS",
+    "ConfigurationError",
+    "Coupling",
+    "Execution",
+    "Manipulator",
+    "NonFiniteError",
+    "Observer",
+    "Port",
+    "RunInterrupted",
+    "Slot",
+    "coerce",
+    "run_system",
+]
 
 
 class Coupling(str, enum.Enum):
@@ -86,14 +111,6 @@ class Coupling(str, enum.Enum):
 
     GAUSS_SEIDEL = "gauss-seidel"
     JACOBI = "jacobi"
-
-
-class ConfigurationError(ValueError):
-    """The system cannot be run as described; ``problems`` lists every problem."""
-
-    def __init__(self, problems: list[str]):
-        self.problems = problems
-        super().__init__("; ".join(problems))
 
 
 class NonFiniteError(RuntimeError):
@@ -104,98 +121,6 @@ class NonFiniteError(RuntimeError):
         super().__init__(
             f"non-finite value {value!r} of {instance}.{signal} (produced by instance {instance!r}) at t = {time:.6g} s"
         )
-
-
-def system_label(system: System) -> str:
-    """How messages name a system: its file name, else its name."""
-    return system.path.name if system.path is not None else f"system {system.name!r}"
-
-
-def seconds_to_ns(value: float, what: str) -> int:
-    """Nanoseconds of a time in seconds (ValueError when not a whole number of nanoseconds)."""
-    if not math.isfinite(value):
-        raise ValueError(f"{what} = {value!r} s is not finite")
-    ns = round(value * NS)
-    if abs(ns - value * NS) > 1e-9 * abs(value * NS) + 1e-6:
-        raise ValueError(f"{what} = {value!r} s is not a whole number of nanoseconds")
-    return ns
-
-
-def coerce(value: object, fmi_type: str, *, variable: Variable | None = None) -> object:
-    """``value`` (a TOML value, an SSP binding or a command-line string) as a value of FMI type ``fmi_type``.
-
-    Accepted: Real, a number (not a Boolean); Integer, a whole number (also ``5.0`` and ``"5"``)
-    in the fmi2Integer range (int32: 4294967297 is an error, never 1); Boolean, true/false or
-    1/0 (also as strings); String, anything (turned into text); Enumeration, an item's name or
-    its value. With ``variable`` (the :class:`~cosim.fmi.Variable` the value is for), the
-    declared ``min``/``max`` are checked too, and an Enumeration value must be one of its items.
-    ValueError names what is wrong and what would be right.
-    """
-    if fmi_type == "String":
-        return str(value)
-    if fmi_type == "Boolean":
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, int) and value in (0, 1):
-            return bool(value)
-        if isinstance(value, str) and value.strip().lower() in ("true", "false", "1", "0"):
-            return value.strip().lower() in ("true", "1")
-        raise ValueError("expected a Boolean (true, false, 1 or 0)")
-    if fmi_type == "Enumeration" and variable is not None and variable.items and isinstance(value, str):
-        by_name = dict(variable.items)
-        if value.strip() in by_name:
-            return by_name[value.strip()]
-    if fmi_type in ("Integer", "Enumeration"):
-        out = None
-        if isinstance(value, bool):
-            pass
-        elif isinstance(value, int):
-            out = value
-        elif isinstance(value, float) and value.is_integer():
-            out = int(value)
-        elif isinstance(value, str):
-            try:
-                out = int(value.strip())
-            except ValueError:
-                pass
-        if out is None:
-            if fmi_type == "Enumeration" and variable is not None and variable.items:
-                raise ValueError(f"expected one of {_items_text(variable)}")
-            raise ValueError("expected an Integer (a whole number)")
-        if not INT32_MIN <= out <= INT32_MAX:
-            raise ValueError(f"outside the fmi2Integer range {INT32_MIN} to {INT32_MAX}")
-        if fmi_type == "Enumeration" and variable is not None and variable.items:
-            if out not in {v for _, v in variable.items}:
-                raise ValueError(
-                    f"not an item of {variable.declared_type or 'the enumeration'}: expected one of "
-                    f"{_items_text(variable)}"
-                )
-        _check_bounds(out, variable)
-        return out
-    if isinstance(value, bool):
-        raise ValueError("expected a Real number")
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise ValueError("expected a Real number") from None
-    if variable is not None and not math.isfinite(out):
-        raise ValueError("expected a finite Real number")
-    _check_bounds(out, variable)
-    return out
-
-
-def _items_text(variable: Variable) -> str:
-    return ", ".join(f"{n} ({v})" for n, v in variable.items)
-
-
-def _check_bounds(value: float | int, variable: Variable | None) -> None:
-    if variable is None:
-        return
-    lo, hi = variable.min, variable.max
-    if (lo is not None and value < lo) or (hi is not None and value > hi):
-        lo_text = "-inf" if lo is None else f"{lo:g}"
-        hi_text = "inf" if hi is None else f"{hi:g}"
-        raise ValueError(f"outside the declared range [{lo_text}, {hi_text}] of {variable.name}")
 
 
 class RunInterrupted(Exception):
@@ -249,10 +174,6 @@ class Manipulator:
 
     def before_tick(self, ex: Execution, n: int, t_ns: int) -> None:
         """Called before tick ``n`` at time ``t_ns``; may call :meth:`Execution.set_input`."""
-
-
-#: The FMI 2 transfer types other than Real, in the order their batches are handled.
-OTHER_TYPES = ("Integer", "Boolean", "String")
 
 
 @dataclass
@@ -374,358 +295,132 @@ class Execution:
         self.error: BaseException | None = None
         self.terminated: StepDiscarded | None = None  # set when an FMU asked to end the run (fmi2Terminated)
         self.time_ns = 0
-        problems: list[str] = []
 
+        # Check and lay out everything before any instance exists (cosim.wiring).
         stop = stop_time if stop_time is not None else system.stop_time
-        if stop is None:
-            problems.append("no stop time: give one (--stop-time) or put it in the system's DefaultExperiment")
-        elif not (isinstance(stop, (int, float)) and math.isfinite(stop) and stop > 0):
-            problems.append(f"stop time = {stop!r} s must be a finite number > 0")
         step_sizes = dict(step_sizes or {})
         parameters = {k: dict(v) for k, v in (parameters or {}).items()}
-        for name in list(step_sizes) + list(parameters):
-            if name not in system.names:
-                problems.append(f"unknown instance {name!r}; the system has {', '.join(system.names)}")
-        if problems:
-            raise ConfigurationError(problems)
+        check_request(system, stop, step_sizes, parameters)
+        libraries = load_libraries(system)
+        w = wire(
+            system,
+            libraries,
+            stop=stop,
+            step_sizes=step_sizes,
+            parameters=parameters,
+            record_outputs=record_outputs,
+        )
+        self.start_ns, self.stop_ns, self.base_ns = w.start_ns, w.stop_ns, w.base_ns
+        self._component_params = w.parameters
+        order = evaluation_order(w, system.names)
 
-        # Load FMUs and instantiate (instances are freed by close() whatever happens next).
-        self.start_ns = seconds_to_ns(system.start_time, "start time")
-        self.stop_ns = seconds_to_ns(float(stop), "stop time")  # absolute, as FMI's stopTime
-        if self.stop_ns <= self.start_ns:
-            raise ConfigurationError([f"stop time {stop!r} s must be after the start time {system.start_time!r} s"])
-        libraries = {}
-        for c in system.components:
-            try:
-                libraries[c.name] = FmuLibrary.load(c.source)
-            except FmuError as e:
-                problems.append(f"component {c.name!r}: {e}")
-            except Exception as e:  # fmpy raises plain exceptions for unreadable files
-                problems.append(f"component {c.name!r}: cannot read FMU {c.source}: {e}")
-        if problems:
-            raise ConfigurationError(problems)
-
-        steps_ns = {}
-        for c in system.components:
-            h = step_sizes.get(c.name, c.step_size)
-            if h is None:
-                h = libraries[c.name].default_step or system.base_step
-            if h is None:
-                problems.append(
-                    f"instance {c.name!r}: no step size (StepSizeHint, FMU default experiment or base step)"
-                )
-                continue
-            try:
-                if not (math.isfinite(h) and h > 0):
-                    raise ValueError(f"step size of {c.name!r} = {h!r} s must be > 0")
-                steps_ns[c.name] = seconds_to_ns(float(h), f"step size of {c.name!r}")
-            except (ValueError, TypeError) as e:
-                problems.append(str(e))
-        if problems:
-            raise ConfigurationError(problems)
-        if system.base_step is not None and not step_sizes:
-            base = seconds_to_ns(system.base_step, "base step")
-        else:
-            base = 0
-            for h in steps_ns.values():
-                base = math.gcd(base, h)
-        for name, h in steps_ns.items():
-            if h % base:
-                problems.append(
-                    f"step size of {name!r} ({h / NS!r} s) is not a multiple of the base step {base / NS!r} s"
-                )
-        total = self.stop_ns - self.start_ns
-        for name, h in steps_ns.items():
-            if total % h:
-                problems.append(
-                    f"stop time {total / NS!r} s is not a multiple of the step size of {name!r} ({h / NS!r} s)"
-                )
-        self.base_ns = base
-
-        # Connections: resolve variables, check types, causalities, connectors, transformations.
-        problems += self._connector_problems(system, libraries)
-        incoming: dict[str, list[tuple[str, Variable, Variable]]] = {c.name: [] for c in system.components}
-        linear: dict[tuple[str, str], tuple[float, float]] = {}  # (end element, input) -> (factor, offset)
-        sources_used: dict[str, list[str]] = {c.name: [] for c in system.components}
-        for k in system.connections:
-            try:
-                src = libraries[k.start_element].variables[k.start_connector]
-            except KeyError:
-                problems.append(f"connection {k}: {k.start_element!r} has no variable {k.start_connector!r}")
-                continue
-            try:
-                dst = libraries[k.end_element].variables[k.end_connector]
-            except KeyError:
-                problems.append(f"connection {k}: {k.end_element!r} has no variable {k.end_connector!r}")
-                continue
-            if src.causality != "output":
-                problems.append(f"connection {k}: the start {src.name!r} is a {src.causality}, not an output")
-            if dst.causality != "input":
-                problems.append(f"connection {k}: the end {dst.name!r} is a {dst.causality}, not an input")
-            if src.transfer_type != dst.transfer_type:
-                problems.append(
-                    f"connection {k}: types differ ({src.type} -> {dst.type}); connect variables of the same FMI "
-                    "type (Enumeration and Integer both travel as fmi2Integer)"
-                )
-            elif src.transfer_type not in ("Real", *OTHER_TYPES):
-                problems.append(f"connection {k}: variables of type {src.type} cannot be connected")
-            elif (
-                src.type == dst.type == "Enumeration"
-                and src.declared_type != dst.declared_type
-                and set(src.items) != set(dst.items)
-            ):
-                problems.append(
-                    f"connection {k}: enumerations differ ({src.declared_type} -> {dst.declared_type}) "
-                    "and their items are not the same"
-                )
-            tr = k.transformation
-            if tr is not None:
-                if tr.kind != "Linear":
-                    problems.append(
-                        f"connection {k}: ssc:{tr.kind}Transformation is not supported "
-                        "(only ssc:LinearTransformation, on Real connections)"
-                    )
-                elif src.type != "Real" or dst.type != "Real":
-                    problems.append(
-                        f"connection {k}: ssc:LinearTransformation applies to Real connections only, "
-                        f"not {src.type} -> {dst.type}"
-                    )
-                elif (tr.factor, tr.offset) != (1.0, 0.0):
-                    linear[(k.end_element, dst.name)] = (tr.factor, tr.offset)
-            if any(d.name == dst.name for _, _, d in incoming[k.end_element]):
-                problems.append(f"connection {k}: input {k.end_element}.{dst.name} is connected twice")
-            incoming[k.end_element].append((k.start_element, src, dst))
-            sources_used[k.start_element].append(src.name)
-        for name, values in parameters.items():
-            problems += self._coerce_parameters(name, libraries[name], values, "")
-        component_params = {}
-        for c in system.components:
-            # a binding overridden by the scenario or --set is never used, so never checked
-            bound = {k: v for k, v in c.parameters.items() if k not in parameters.get(c.name, {})}
-            problems += self._coerce_parameters(c.name, libraries[c.name], bound, f"{system_label(system)}: ")
-            component_params[c.name] = bound
-        if problems:
-            raise ConfigurationError(problems)
-
-        # The buses: every instance's outputs of interest, one contiguous array per FMI type
-        # (float64 Real, int32 Integer and Boolean, str objects String).
-        order_out: dict[str, dict[str, list[str]]] = {}
-        for c in system.components:
-            lib = libraries[c.name]
-            per_type = {t: [] for t in ("Real", *OTHER_TYPES)}
-            for v in lib.outputs():
-                if v.transfer_type in per_type:
-                    per_type[v.transfer_type].append(v.name)
-            if record_outputs is not None:
-                wanted = set(record_outputs.get(c.name, ())) | set(sources_used[c.name])
-                per_type = {t: [n for n in names if n in wanted] for t, names in per_type.items()}
-            order_out[c.name] = per_type
-        offsets: dict[str, dict[str, int]] = {t: {} for t in ("Real", *OTHER_TYPES)}
-        sizes = dict.fromkeys(offsets, 0)
-        for c in system.components:
-            for t in offsets:
-                offsets[t][c.name] = sizes[t]
-                sizes[t] += len(order_out[c.name][t])
-        self.bus = np.zeros(sizes["Real"])
+        # The buses: every instance's outputs of interest, one contiguous array per FMI type.
+        self.bus = np.zeros(w.sizes["Real"])
         self.buses = {
             "Real": self.bus,
-            "Integer": np.zeros(sizes["Integer"], dtype=np.int32),
-            "Boolean": np.zeros(sizes["Boolean"], dtype=np.int32),
-            "String": np.full(sizes["String"], "", dtype=object),
+            "Integer": np.zeros(w.sizes["Integer"], dtype=np.int32),
+            "Boolean": np.zeros(w.sizes["Boolean"], dtype=np.int32),
+            "String": np.full(w.sizes["String"], "", dtype=object),
         }
-
-        feedthrough = self._feedthrough(libraries, incoming)
-        self._component_params = {
-            c.name: {**component_params[c.name], **parameters.get(c.name, {})} for c in system.components
-        }
-        try:
+        try:  # instances are freed by close() whatever happens next
             for i, c in enumerate(system.components):
-                lib = libraries[c.name]
-                inst = FmuInstance(lib, c.name, logging_on=fmu_logging)
-                out_names = order_out[c.name]["Real"]
-                out_batch = inst.batch(out_names)
-                n_out = len(out_names)
-                off = offsets["Real"][c.name]
-                # point the output batch's values at the bus (no copy between get and observers)
-                out_batch.values = (
-                    (ctypes.c_double * n_out).from_buffer(self.bus, off * 8) if n_out else out_batch.values
-                )
-                real_in = [(s, src, d) for s, src, d in incoming[c.name] if d.transfer_type == "Real"]
-                in_names = [d.name for _, _, d in real_in]
-                in_batch = inst.batch(in_names)
-                gather = np.array(
-                    [offsets["Real"][s] + order_out[s]["Real"].index(src.name) for s, src, _ in real_in], dtype=np.intp
-                )
-                transform = None
-                scaled = [(j, linear[(c.name, n)]) for j, n in enumerate(in_names) if (c.name, n) in linear]
-                if scaled:
-                    transform = (
-                        np.array([j for j, _ in scaled], dtype=np.intp),
-                        np.array([f for _, (f, _) in scaled]),
-                        np.array([o for _, (_, o) in scaled]),
-                    )
-                h = steps_ns[c.name]
-                slot = Slot(
-                    index=i,
-                    name=c.name,
-                    instance=inst,
-                    step_ns=h,
-                    decimation=h // base,
-                    feedthrough=feedthrough[c.name],
-                    input_names=in_names,
-                    output_names=out_names,
-                    inputs=np.frombuffer(in_batch.values, dtype=np.float64) if in_names else np.zeros(0),
-                    outputs=self.bus[off : off + n_out],
-                    in_batch=in_batch,
-                    out_batch=out_batch,
-                    gather=gather,
-                    transform=transform,
-                )
-                for t in OTHER_TYPES:
-                    names = order_out[c.name][t]
-                    if names:
-                        b = inst.batch(names)
-                        o = offsets[t][c.name]
-                        view = self.buses[t][o : o + len(names)]
-                        if t != "String":
-                            b.values = (ctypes.c_int * len(names)).from_buffer(self.buses[t], o * 4)
-                        slot.other_outputs.append(Port(t, names, view, b))
-                    conns = [(s, src, d) for s, src, d in incoming[c.name] if d.transfer_type == t]
-                    if conns:
-                        b = inst.batch([d.name for _, _, d in conns])
-                        g = np.array(
-                            [offsets[t][s] + order_out[s][t].index(src.name) for s, src, _ in conns], dtype=np.intp
-                        )
-                        if t == "String":
-                            values = np.full(len(conns), "", dtype=object)
-                        else:
-                            values = np.frombuffer(b.values, dtype=np.int32)
-                        slot.other_inputs.append(Port(t, [d.name for _, _, d in conns], values, b, gather=g))
-                self.slots.append(slot)
+                inst = FmuInstance(libraries[c.name], c.name, logging_on=fmu_logging)
+                self.slots.append(self._make_slot(i, c.name, inst, w))
         except BaseException:
             self.close()
             raise
-        by_name = {s.name: s for s in self.slots}
+        self._by_name = {s.name: s for s in self.slots}
         for s in self.slots:
-            by_type: dict[str, dict[int, tuple[list[int], list[int]]]] = {}
-            counters = dict.fromkeys(("Real", *OTHER_TYPES), 0)
-            for src_name, _, dst in incoming[s.name]:
-                t = dst.transfer_type
-                j = counters[t]
-                counters[t] += 1
-                src = by_name[src_name]
-                L = s.decimation * src.decimation // math.gcd(s.decimation, src.decimation)
-                gather = s.gather if t == "Real" else next(p.gather for p in s.other_inputs if p.type == t)
-                dst_idx, src_idx = by_type.setdefault(t, {}).setdefault(L, ([], []))
-                dst_idx.append(j)
-                src_idx.append(int(gather[j]))
-            groups = []
-            for L, (d, b) in by_type.get("Real", {}).items():
-                scale = None
-                if s.transform is not None:
-                    pos = {int(j): k for k, j in enumerate(s.transform[0])}
-                    if any(j in pos for j in d):
-                        f = np.array([s.transform[1][pos[j]] if j in pos else 1.0 for j in d])
-                        o = np.array([s.transform[2][pos[j]] if j in pos else 0.0 for j in d])
-                        scale = (f, o)
-                groups.append((L, np.array(d, dtype=np.intp), np.array(b, dtype=np.intp), scale))
-            s.groups = groups
-            for p in s.other_inputs:
-                p.groups = [
-                    (L, np.array(d, dtype=np.intp), np.array(b, dtype=np.intp))
-                    for L, (d, b) in by_type.get(p.type, {}).items()
-                ]
-        self.order = self._evaluation_order(by_name, incoming)
-        self._by_name = by_name
+            self._group_transfers(s, w.incoming[s.name])
+        self.order = [self._by_name[n] for n in order]
 
-    @staticmethod
-    def _connector_problems(system: System, libraries) -> list[str]:
-        """Connectors the system file declares, checked against the FMUs (kind and ssc: type)."""
-        problems = []
-        kinds = {
-            "input": "input",
-            "output": "output",
-            "parameter": "parameter",
-            "calculatedParameter": "calculatedParameter",
-            "inout": None,
-        }
-        for c in system.components:
-            variables = libraries[c.name].variables
-            for k in c.connectors:
-                v = variables.get(k.name)
-                if v is None:
-                    problems.append(f"component {c.name!r}: connector {k.name!r} is not a variable of its FMU")
-                    continue
-                if kinds.get(k.kind, v.causality) not in (None, v.causality):
-                    problems.append(
-                        f"component {c.name!r}: connector {k.name!r} has kind {k.kind!r}, its FMU variable is a "
-                        f"{v.causality}"
-                    )
-                if k.type is not None and k.type != v.type:
-                    problems.append(
-                        f"component {c.name!r}: connector {k.name!r} is declared ssc:{k.type}, its FMU variable is "
-                        f"{v.type}"
-                    )
-        return problems
+    def _make_slot(self, index: int, name: str, inst: FmuInstance, w: Wiring) -> Slot:
+        """An instance's slot: its batches pointed at the buses, its inputs' sources, its transformation."""
+        out_names = w.outputs[name]["Real"]
+        out_batch = inst.batch(out_names)
+        n_out = len(out_names)
+        off = w.offsets["Real"][name]
+        if n_out:  # the output batch's values are the bus itself: no copy between get and observers
+            out_batch.values = (ctypes.c_double * n_out).from_buffer(self.bus, off * 8)
+        real_in = [(src, s, d) for src, s, d in w.incoming[name] if d.transfer_type == "Real"]
+        in_names = [d.name for _, _, d in real_in]
+        in_batch = inst.batch(in_names)
+        scaled = [(j, w.linear[(name, n)]) for j, n in enumerate(in_names) if (name, n) in w.linear]
+        transform = None
+        if scaled:
+            transform = (
+                np.array([j for j, _ in scaled], dtype=np.intp),
+                np.array([f for _, (f, _) in scaled]),
+                np.array([o for _, (_, o) in scaled]),
+            )
+        h = w.steps_ns[name]
+        slot = Slot(
+            index=index,
+            name=name,
+            instance=inst,
+            step_ns=h,
+            decimation=h // w.base_ns,
+            feedthrough=w.feedthrough[name],
+            input_names=in_names,
+            output_names=out_names,
+            inputs=np.frombuffer(in_batch.values, dtype=np.float64) if in_names else np.zeros(0),
+            outputs=self.bus[off : off + n_out],
+            in_batch=in_batch,
+            out_batch=out_batch,
+            gather=np.array([w.bus_index("Real", src, s.name) for src, s, _ in real_in], dtype=np.intp),
+            transform=transform,
+        )
+        for t in OTHER_TYPES:
+            self._add_ports(slot, name, t, w)
+        return slot
 
-    @staticmethod
-    def _coerce_parameters(instance: str, lib: FmuLibrary, values: dict, where: str) -> list[str]:
-        """Convert and range-check ``values`` in place; return every problem."""
-        problems = []
-        for var, value in values.items():
-            v = lib.variables.get(var)
-            if v is None:
-                settable = sorted(n for n, x in lib.variables.items() if x.causality == "parameter")
-                problems.append(
-                    f"{where}unknown variable {instance}.{var}; the parameters of {instance!r} are {', '.join(settable)}"
-                )
-            elif v.causality not in ("parameter", "input"):
-                problems.append(f"{where}{instance}.{var} is a {v.causality}, not a parameter or input")
-            else:
-                try:
-                    values[var] = coerce(value, v.type, variable=v)
-                except ValueError as e:
-                    problems.append(f"{where}{instance}.{var} = {value!r}: {e} ({var} is {v.type})")
-        return problems
+    def _add_ports(self, slot: Slot, name: str, t: str, w: Wiring) -> None:
+        """The slot's outputs and connected inputs of FMI type ``t`` (not Real), if it has any."""
+        inst = slot.instance
+        names = w.outputs[name][t]
+        if names:
+            b = inst.batch(names)
+            o = w.offsets[t][name]
+            if t != "String":
+                b.values = (ctypes.c_int * len(names)).from_buffer(self.buses[t], o * 4)
+            slot.other_outputs.append(Port(t, names, self.buses[t][o : o + len(names)], b))
+        conns = [(src, s, d) for src, s, d in w.incoming[name] if d.transfer_type == t]
+        if conns:
+            b = inst.batch([d.name for _, _, d in conns])
+            gather = np.array([w.bus_index(t, src, s.name) for src, s, _ in conns], dtype=np.intp)
+            values = np.full(len(conns), "", dtype=object) if t == "String" else np.frombuffer(b.values, dtype=np.int32)
+            slot.other_inputs.append(Port(t, [d.name for _, _, d in conns], values, b, gather=gather))
 
-    # -- structure ------------------------------------------------------------------------------
-
-    @staticmethod
-    def _feedthrough(libraries, incoming) -> dict[str, bool]:
-        """Whether an instance's connected outputs depend directly on its connected inputs."""
-        out = {}
-        for name, lib in libraries.items():
-            md = lib.model_description
-            connected = {d.name for _, _, d in incoming[name]}
-            ft = False
-            for u in md.outputs:
-                deps = u.dependencies
-                if deps is None:  # not declared: depends on every input (FMI 2.0 default)
-                    ft = ft or bool(connected)
-                else:
-                    ft = ft or any(d.name in connected for d in deps)
-            out[name] = ft
-        return out
-
-    def _evaluation_order(self, by_name, incoming) -> list[Slot]:
-        """Feedthrough instances in dependency order (file order breaks ties)."""
-        ft = [s for s in self.slots if s.feedthrough]
-        ft_names = {s.name for s in ft}
-        deps = {s.name: {src for src, _, _ in incoming[s.name] if src in ft_names and src != s.name} for s in ft}
-        order, done = [], set()
-        while len(order) < len(ft):
-            ready = [s for s in ft if s.name not in done and deps[s.name] <= done]
-            if not ready:
-                loop = sorted(n for n in ft_names if n not in done)
-                raise ConfigurationError(
-                    [
-                        f"algebraic loop through the direct feedthrough of {', '.join(loop)}: "
-                        "declare output dependencies in the FMUs, or use coupling = 'jacobi'"
-                    ]
-                )
-            order.append(ready[0])
-            done.add(ready[0].name)
-        return order
+    def _group_transfers(self, s: Slot, incoming) -> None:
+        """Jacobi: the slot's inputs grouped by the tick period (lcm of decimations) of their transfer."""
+        by_type: dict[str, dict[int, tuple[list[int], list[int]]]] = {}
+        counters = dict.fromkeys(TYPES, 0)
+        for src_name, _, dst in incoming:
+            t = dst.transfer_type
+            j = counters[t]
+            counters[t] += 1
+            src = self._by_name[src_name]
+            period = math.lcm(s.decimation, src.decimation)
+            gather = s.gather if t == "Real" else next(p.gather for p in s.other_inputs if p.type == t)
+            dst_idx, src_idx = by_type.setdefault(t, {}).setdefault(period, ([], []))
+            dst_idx.append(j)
+            src_idx.append(int(gather[j]))
+        groups = []
+        for period, (d, b) in by_type.get("Real", {}).items():
+            scale = None
+            if s.transform is not None:
+                pos = {int(j): k for k, j in enumerate(s.transform[0])}
+                if any(j in pos for j in d):
+                    f = np.array([s.transform[1][pos[j]] if j in pos else 1.0 for j in d])
+                    o = np.array([s.transform[2][pos[j]] if j in pos else 0.0 for j in d])
+                    scale = (f, o)
+            groups.append((period, np.array(d, dtype=np.intp), np.array(b, dtype=np.intp), scale))
+        s.groups = groups
+        for p in s.other_inputs:
+            p.groups = [
+                (period, np.array(d, dtype=np.intp), np.array(b, dtype=np.intp))
+                for period, (d, b) in by_type.get(p.type, {}).items()
+            ]
 
     # -- life cycle -------------------------------------------------------------------------------
 

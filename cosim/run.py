@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import hashlib
 import math
-import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -103,6 +103,7 @@ def run_scenario(
     progress: bool = False,
     extra_observers: list[Observer] | None = None,
     sinks: list | None = None,
+    announce=None,
 ) -> RunResult:
     """Co-simulate ``scenario`` and return its summary.
 
@@ -122,6 +123,9 @@ def run_scenario(
     sinks : list, optional
         Writers with mcap's ``Writer`` interface that receive every message the log gets (the
         live view); they work with or without ``record``.
+    announce : callable, optional
+        ``announce(message)`` for warnings found before the run starts (an event after the stop
+        time); without it they are :class:`UserWarning` warnings.
 
     Raises
     ------
@@ -181,7 +185,10 @@ def run_scenario(
             ex.close()
             raise ConfigurationError(problems)
         for warning in late_events(events.events, ex.stop_time):
-            print(f"cosim: warning: {warning}", file=sys.stderr)
+            if announce is not None:
+                announce(f"warning: {warning}")
+            else:
+                warnings.warn(warning, UserWarning, stacklevel=2)
     try:
         ex.run()
         gains = _read_gains(ex)

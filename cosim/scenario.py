@@ -22,7 +22,7 @@ A scenario is a TOML file::
 Built-in scenarios live in ``cosim/scenarios/`` and are named without the extension
 (``paper``). ``--set instance.variable=value`` and ``--stop-time`` override a scenario; a value
 given on the command line is converted to the variable's FMI type when the FMUs are loaded
-(:func:`cosim.master.coerce`: Booleans as true/false/1/0, Enumerations by item name or value,
+(:func:`cosim.wiring.coerce`: Booleans as true/false/1/0, Enumerations by item name or value,
 Integers within int32 and every value within its declared min/max; every problem listed).
 """
 

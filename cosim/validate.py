@@ -30,7 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from .master import coerce
+from .wiring import coerce
 
 #: The author the project's slaves write in their modelDescription (with a model name of
 #: build_fmu.builder.SLAVES, that is how an FMU is recognised as one of the project's).

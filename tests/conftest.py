@@ -30,12 +30,21 @@ if os.environ.get("MUTANT_UNDER_TEST") is not None or Path.cwd().name == "mutant
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory):
-    """A folder with the four FMUs and quadcopter.ssd, freshly built from fmu_src/."""
+    """A folder with the four FMUs and quadcopter.ssd, freshly built from fmu_src/ for this session.
+
+    With pytest-xdist the workers share one folder: the first builds it, under the builder's
+    file lock, and the others find it up to date (their ``rebuilt`` is False).
+    """
     from build_fmu import build
 
-    out = tmp_path_factory.mktemp("fmus")
-    result = build(out, force=True)
-    assert result.rebuilt
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        out = tmp_path_factory.getbasetemp().parent / "fmus"
+        result = build(out)
+        assert result.rebuilt or (out / ".build.lock").exists()
+    else:
+        out = tmp_path_factory.mktemp("fmus")
+        result = build(out, force=True)
+        assert result.rebuilt
     return out
 
 

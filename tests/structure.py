@@ -18,6 +18,30 @@ ROOT = Path(__file__).resolve().parent.parent
 #: import name -> folder, as pyproject.toml maps them
 PACKAGES = {"cosim": "cosim", "build_fmu": "build_fmu", "quadmodel": "fmu_src/quadmodel", "quadfmu": "fmu_src/quadfmu"}
 
+#: The layers, lowest first (README, "How it is built"): a module imports only from its own layer
+#: and the ones below. A name stands for the module and every module under it.
+LAYERS = (
+    ("quadmodel",),
+    ("quadfmu",),
+    ("cosim.extras", "cosim.scratch"),
+    ("cosim.fmi", "cosim.system"),
+    ("build_fmu",),
+    ("cosim.wiring",),
+    ("cosim.master",),
+    ("cosim.events",),
+    ("cosim.scenario",),
+    ("cosim.recorder", "cosim.foxglove", "cosim.logfile", "cosim.logread"),
+    ("cosim.stopping", "cosim.metrics", "cosim.progress", "cosim.validate"),
+    ("cosim.run", "cosim.plot"),
+    ("cosim.analysis",),
+    ("cosim.live",),
+    ("cosim.sweep",),
+    ("cosim.bench", "cosim.fmi_bench"),
+    ("cosim.commands",),
+    ("cosim.cli",),
+    ("cosim",),
+)
+
 
 def modules(root: Path = ROOT, packages: dict[str, str] = PACKAGES) -> dict[str, Path]:
     """Every module of the packages: dotted name -> file."""
@@ -118,6 +142,27 @@ def cycles(edges: dict[str, set[str]]) -> list[list[str]]:
     return sorted(found)
 
 
+def layer(module: str, layers=LAYERS) -> int | None:
+    """The index of the layer ``module`` belongs to (its longest matching name), or None."""
+    best = None
+    for i, names in enumerate(layers):
+        for name in names:
+            if (module == name or module.startswith(name + ".")) and (best is None or len(name) > best[1]):
+                best = (i, len(name))
+    return best[0] if best else None
+
+
+def upward_imports(edges: dict[str, set[str]], layers=LAYERS) -> list[str]:
+    """Every import of a module from a higher layer (or of or by a module in no layer), as text."""
+    found = []
+    for m, out in sorted(edges.items()):
+        for t in sorted(out):
+            lm, lt = layer(m, layers), layer(t, layers)
+            if lm is None or lt is None or lt > lm:
+                found.append(f"{m} (layer {lm}) imports {t} (layer {lt})")
+    return found
+
+
 def importers(edges: dict[str, set[str]], target: str) -> set[str]:
     """The modules that import ``target``."""
     return {m for m, out in edges.items() if target in out}
@@ -152,6 +197,7 @@ def main() -> int:
     mods = modules()
     edges = graph(mods)
     print("import cycles:", cycles(edges) or "none")
+    print("imports from a higher layer:", upward_imports(edges) or "none")
     print("largest modules (lines):")
     for lines, m in largest_modules(mods):
         print(f"  {lines:5d}  {m}")

@@ -127,6 +127,20 @@ def test_bad_events_are_listed_together_before_the_run(fmu_dir, tmp_path):
     ]
 
 
+def test_an_event_after_the_stop_time_is_a_warning_of_the_command_line_not_a_print(fmu_dir, tmp_path, capsys):
+    from cosim.cli import run_cli
+
+    late = "5:plant.rotor_health_2=0.5"
+    scenario = with_overrides(load_scenario("paper"), stop_time=0.1, events=[late])
+    with pytest.warns(UserWarning, match="time = 5 s is not before the stop time 0.1 s"):
+        run_scenario(scenario, record=False, fmu_dir=fmu_dir)
+    assert capsys.readouterr().err == ""  # the library prints nothing
+    code = run_cli(["run", "paper", "--stop-time", "0.1", "--no-log", "--event", late, "--fmu-dir", str(fmu_dir)])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert f"cosim: warning: --event '{late}': time = 5 s is not before the stop time 0.1 s: it will not act" in err
+
+
 def test_scenario_file_events_name_their_lines(tmp_path):
     path = tmp_path / "s.toml"
     path.write_text(

@@ -15,6 +15,14 @@ def test_the_project_has_no_import_cycle():
     assert structure.cycles(edges) == []
 
 
+def test_every_module_imports_only_from_its_layer_and_below():
+    edges = structure.graph(structure.modules())
+    assert structure.upward_imports(edges) == []
+    # the check itself: the master importing the recorder would be an upward import
+    planted = {**edges, "cosim.master": edges["cosim.master"] | {"cosim.recorder"}}
+    assert structure.upward_imports(planted) == ["cosim.master (layer 6) imports cosim.recorder (layer 9)"]
+
+
 def test_no_module_imports_the_command_line():
     edges = structure.graph(structure.modules())
     assert structure.importers(edges, "cosim.cli") == set()

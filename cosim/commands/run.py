@@ -127,15 +127,11 @@ def main(args) -> int:
 
 
 def _run_claimed(args, scenario, log, figures, claim) -> int:
-    from build_fmu import BuildError
-
-    from .. import logfile, stopping
+    """Check the design, start the live view, fly, then draw the figures and print the summary."""
+    from .. import logfile
     from ..analysis import InvalidDesign
     from ..fmi import FmuError
-    from ..master import ConfigurationError, NonFiniteError
-    from ..recorder import RecorderError
-    from ..run import run_scenario
-    from ..scenario import ScenarioError
+    from ..live import LiveError
     from ..system import SystemFileError
 
     try:
@@ -148,83 +144,20 @@ def _run_claimed(args, scenario, log, figures, claim) -> int:
         for p in getattr(e, "problems", [str(e)]):
             err(p)
         return EXIT_USAGE
-    from ..live import LiveError
-
     try:
         sinks, live_observers, close_live = live_sinks_and_observers(args)
     except LiveError as e:
         err(str(e))
         return EXIT_USAGE
     live = None
-
-    def failed_log_note() -> None:
-        if claim is None:
-            return
-        if claim.committed:
-            err(f"the log {log} is finished and holds everything up to the failure")
-        elif claim.written and claim.partial.exists():
-            err(
-                f"the log could not be finished; what was written is in {claim.partial} "
-                f"('cosim recover {claim.partial}' indexes it)"
-            )
-
     try:
-        with stopping.cooperative():  # FMU code runs here: a signal stops the run at its next tick
-            result = run_scenario(
-                scenario,
-                log=log,
-                record=log is not None,
-                fmu_dir=args.fmu_dir,
-                progress=not args.json and sys.stderr.isatty(),
-                sinks=sinks,
-                extra_observers=live_observers,
-            )
-    except (ScenarioError, SystemFileError, ConfigurationError) as e:
-        problems = getattr(e, "problems", [str(e)])
-        for p in problems:
-            err(p)
-        return EXIT_USAGE
-    except BuildError as e:
-        err(str(e))
-        return EXIT_FAILED
-    except FmuError as e:
-        if e.call == "load":  # not a readable FMU: bad input
-            err(str(e))
-            return EXIT_USAGE
-        err(f"run failed: {e}")
-        failed_log_note()
-        return EXIT_FAILED
-    except (NonFiniteError, RecorderError) as e:
-        err(f"run failed: {e}")
-        failed_log_note()
-        return EXIT_FAILED
-    except logfile.CannotWrite as e:
-        err(f"run failed: {e}")
-        failed_log_note()
-        return EXIT_FAILED
-    except OSError as e:  # the log's file system failed under the recorder (disk full, I/O error)
-        where = log if log is not None else (e.filename or "an output")
-        err(f"run failed: cannot write {where}: {logfile.reason(e)}")
-        failed_log_note()
-        return EXIT_FAILED
+        result = _fly(args, scenario, log, claim, sinks, live_observers)
     finally:
         live = close_live()
+    if isinstance(result, int):
+        return result
     summary = result.summary
-    if summary.get("terminated"):
-        term = summary["terminated"]
-        err(
-            f"the run ended at t = {term['time']:g} s, before the stop time {summary['stop_time']:g} s, because "
-            f"instance {term['instance']!r} asked to terminate the simulation: {term['message']}"
-        )
-    if live:
-        summary["live"] = live
-        waited = live.get("waited_s") or 0.0
-        if waited > 0:  # the wait for a viewer is not simulation: keep it out of the speed
-            summary["viewer_wait_s"] = waited
-            summary["wall_s"] = max(summary["wall_s"] - waited, 1e-9)
-            summary["real_time_factor"] = summary["stop_time"] / summary["wall_s"]
-    if stability is not None:
-        summary["stability"] = stability
+    _complete_summary(summary, live, stability)
     if figures is not None:
         from ..plot import plot_log
 
@@ -240,6 +173,79 @@ def _run_claimed(args, scenario, log, figures, claim) -> int:
     else:
         _print_summary(summary)
     return 0
+
+
+def _fly(args, scenario, log, claim, sinks, observers):
+    """The run itself: its result, or the exit code after saying why it failed and what the log holds."""
+    from build_fmu import BuildError
+
+    from .. import logfile, stopping
+    from ..fmi import FmuError
+    from ..master import ConfigurationError, NonFiniteError
+    from ..recorder import RecorderError
+    from ..run import run_scenario
+    from ..scenario import ScenarioError
+    from ..system import SystemFileError
+
+    def failed(message: str) -> int:
+        err(f"run failed: {message}")
+        if claim is not None and claim.committed:
+            err(f"the log {log} is finished and holds everything up to the failure")
+        elif claim is not None and claim.written and claim.partial.exists():
+            err(
+                f"the log could not be finished; what was written is in {claim.partial} "
+                f"('cosim recover {claim.partial}' indexes it)"
+            )
+        return EXIT_FAILED
+
+    try:
+        with stopping.cooperative():  # FMU code runs here: a signal stops the run at its next tick
+            return run_scenario(
+                scenario,
+                log=log,
+                record=log is not None,
+                fmu_dir=args.fmu_dir,
+                progress=not args.json and sys.stderr.isatty(),
+                sinks=sinks,
+                extra_observers=observers,
+                announce=err,
+            )
+    except (ScenarioError, SystemFileError, ConfigurationError) as e:
+        for p in getattr(e, "problems", [str(e)]):
+            err(p)
+        return EXIT_USAGE
+    except BuildError as e:
+        err(str(e))
+        return EXIT_FAILED
+    except FmuError as e:
+        if e.call == "load":  # not a readable FMU: bad input
+            err(str(e))
+            return EXIT_USAGE
+        return failed(str(e))
+    except (NonFiniteError, RecorderError, logfile.CannotWrite) as e:
+        return failed(str(e))
+    except OSError as e:  # the log's file system failed under the recorder (disk full, I/O error)
+        where = log if log is not None else (e.filename or "an output")
+        return failed(f"cannot write {where}: {logfile.reason(e)}")
+
+
+def _complete_summary(summary: dict, live: dict | None, stability: dict | None) -> None:
+    """Add the live view's report and the stability check; say why a run ended early."""
+    if summary.get("terminated"):
+        term = summary["terminated"]
+        err(
+            f"the run ended at t = {term['time']:g} s, before the stop time {summary['stop_time']:g} s, because "
+            f"instance {term['instance']!r} asked to terminate the simulation: {term['message']}"
+        )
+    if live:
+        summary["live"] = live
+        waited = live.get("waited_s") or 0.0
+        if waited > 0:  # the wait for a viewer is not simulation: keep it out of the speed
+            summary["viewer_wait_s"] = waited
+            summary["wall_s"] = max(summary["wall_s"] - waited, 1e-9)
+            summary["real_time_factor"] = summary["stop_time"] / summary["wall_s"]
+    if stability is not None:
+        summary["stability"] = stability
 
 
 def _stability_warnings(scenario, fmu_dir) -> dict | None:

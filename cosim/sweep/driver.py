@@ -130,133 +130,44 @@ def run_sweep(
     """
     wall0 = time.perf_counter()
     out_dir = Path(out_dir)
-    results = out_dir / RESULTS_FILE
-    manifest = out_dir / MANIFEST_FILE
     if sum(x is not None for x in (workers, scheduler, client)) > 1:
         raise SweepError("run_sweep", ["give at most one of workers, scheduler and client"])
     if workers is not None and workers < 1:
         raise SweepError("--workers", [f"{workers} must be >= 1"])
-    kept: list[dict[str, str]] = []
-    if results.exists():
-        if resume:
-            kept = _resume_rows(results, manifest, plan)
-        elif not force:
-            raise SweepError(
-                str(results), ["exists; use --resume to continue that sweep, --force to replace it, or another --out"]
-            )
+    kept = _kept_rows(out_dir, plan, resume=resume, force=force)
     done = {r["run_id"].partition("-")[2] for r in kept if r.get("status") == STATUS_OK}
     todo = [r for r in plan.runs if r.key not in done]
-    spec = plan.spec
-    summary = SweepResult(out_dir, results, len(plan.runs), n_skipped=len(plan.runs) - len(todo))
-    cluster = own_client = None
-    table = None
-    futures = []
-
-    def open_table() -> ResultsTable:
-        # only once the workers are ready: a sweep that cannot start leaves no files behind
-        out_dir.mkdir(parents=True, exist_ok=True)
-        if logs:
-            (out_dir / LOGS_DIR).mkdir(exist_ok=True)
-        _write_json(
-            manifest,
-            {
-                "name": spec.name,
-                "description": spec.description,
-                "spec": spec.source,
-                "scenario": spec.scenario,
-                "stop_time": plan.scenario.stop_time,
-                "parameters": spec.columns,
-                "fixed": spec.parameters,
-                "random": {"n": spec.n_random, "seed": spec.seed} if spec.random else None,
-                "runs": {r.run_id: list(r.sets) for r in plan.runs},
-                "fmu_digest": plan.bundle.digest,
-                "cosim_version": _project_version(),
-            },
-        )
-        return ResultsTable(results, spec.columns, kept)
-
+    summary = SweepResult(out_dir, out_dir / RESULTS_FILE, len(plan.runs), n_skipped=len(plan.runs) - len(todo))
+    cluster = own_client = table = None
+    futures: list = []
     try:
         if not todo:
-            table = open_table()
+            table = _open_table(out_dir, plan, kept, logs)
             table.sort()
             return summary
-        if client is None:
-            if scheduler is not None:
-                client = own_client = _connect(scheduler)
-                where = f"scheduler {scheduler}"
-            else:
-                n = max(1, min(workers or os.cpu_count() or 1, len(todo)))
-                cluster, client = _start_local(n)
-                own_client = client
-                where = f"local cluster on 127.0.0.1 ({n} worker processes)"
-        else:
-            where = "the given client"
+        client, own_client, cluster, where = _cluster_for(client, scheduler, workers, len(todo))
         infos = _check_workers(client)
-        n_workers = len(infos)
         token = hashlib.sha256(f"{time.time_ns()}-{os.getpid()}".encode()).hexdigest()[:8]
         bundle_ref = client.scatter(plan.bundle, broadcast=True)
         warnings = _warm_up_workers(client, list(infos), bundle_ref, plan.scenario, token)
-        dashboard = None
-        try:
-            if "dashboard" in client.scheduler_info().get("services", {}):
-                dashboard = client.dashboard_link
-        except Exception:  # a scheduler without the dashboard, or an old one
-            dashboard = None
-        summary.workers, summary.dashboard = n_workers, dashboard
-        table = open_table()
+        summary.workers, summary.dashboard = len(infos), _dashboard(client)
+        # the files only once the workers are ready: a sweep that cannot start leaves none behind
+        table = _open_table(out_dir, plan, kept, logs)
         summary.setup_s = time.perf_counter() - wall0
         if on_start is not None:
-            on_start(
-                SweepStart(len(plan.runs), summary.n_skipped, len(todo), n_workers, where, dashboard, tuple(warnings))
-            )
+            n = (len(plan.runs), summary.n_skipped, len(todo), summary.workers)
+            on_start(SweepStart(*n, where, summary.dashboard, tuple(warnings)))
+        t_run = time.perf_counter()
+        # on the local cluster the workers share this filesystem and write the logs themselves
+        direct = logs and cluster is not None
+        futures, by_key = _submit(client, bundle_ref, todo, out_dir if direct else None, logs=logs, token=token)
         from distributed import as_completed
 
-        direct_logs = logs and cluster is not None  # same filesystem: workers write the logs
-        t_run = time.perf_counter()
-        by_key = {}
-        for run in todo:
-            log_path = str((out_dir / LOGS_DIR / f"{run.run_id}.mcap").resolve()) if direct_logs else None
-            fut = client.submit(
-                execute_run,
-                bundle_ref,
-                run.scenario,
-                logs=logs,
-                log_path=log_path,
-                key=f"cosim-run-{run.run_id}-{token}",
-                pure=False,
-                retries=0,
-            )
-            futures.append(fut)
-            by_key[fut.key] = run
         for fut in as_completed(futures, loop=client.loop):
             run = by_key[fut.key]
-            try:
-                out = fut.result()
-            except Exception as e:  # the worker died (KilledWorker), or the task could not start
-                out = {
-                    "status": STATUS_FAILED,
-                    "error": f"the task failed on the cluster: {describe_error(e)}",
-                    "metrics": {},
-                }
-            fut.release()
-            row = {
-                "run_id": run.run_id,
-                **{k: cell(v) for k, v in run.values.items()},
-                "status": out["status"],
-                "error": out.get("error", ""),
-            }
-            row.update({k: cell(v) for k, v in out.get("metrics", {}).items()})
-            row["wall_s"] = cell(out.get("wall_s"))
-            row["worker"] = out.get("worker", "")
-            if logs:
-                log = out_dir / LOGS_DIR / f"{run.run_id}.mcap"
-                if "log_bytes" in out:  # written beside and moved into place: never half a log
-                    partial = log.with_name(log.name + ".partial")
-                    partial.write_bytes(out["log_bytes"])
-                    os.replace(partial, log)
-                row["log"] = f"{LOGS_DIR}/{log.name}" if log.exists() else ""
+            row = _row(run, _outcome(fut), out_dir, logs)
             table.append(row)
-            if out["status"] == STATUS_OK:
+            if row["status"] == STATUS_OK:
                 summary.n_ok += 1
             else:
                 summary.n_failed += 1
@@ -269,16 +180,133 @@ def run_sweep(
             _kill_local_workers(cluster)  # a graceful close waits for the runs in progress
         raise
     finally:
-        if table is not None:
-            table.close()
-        if futures and client is not None and cluster is None:
-            try:
-                client.cancel([f for f in futures if not f.done()])
-            except Exception:
-                pass
-        if own_client is not None:
-            own_client.close(timeout=5 if cluster is None else 2)
-        if cluster is not None:
-            cluster.close(timeout=5)
+        _shut_down(table, futures, client, own_client, cluster)
         summary.wall_s = time.perf_counter() - wall0
     return summary
+
+
+def _kept_rows(out_dir: Path, plan: SweepPlan, *, resume: bool, force: bool) -> list[dict[str, str]]:
+    """The rows of an existing results.csv that ``--resume`` keeps (none for a new sweep or ``--force``)."""
+    results = out_dir / RESULTS_FILE
+    if not results.exists():
+        return []
+    if resume:
+        return _resume_rows(results, out_dir / MANIFEST_FILE, plan)
+    if not force:
+        raise SweepError(
+            str(results), ["exists; use --resume to continue that sweep, --force to replace it, or another --out"]
+        )
+    return []
+
+
+def _open_table(out_dir: Path, plan: SweepPlan, kept: list[dict[str, str]], logs: bool) -> ResultsTable:
+    """Create the output folder, write sweep.json and open results.csv with the kept rows."""
+    spec = plan.spec
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if logs:
+        (out_dir / LOGS_DIR).mkdir(exist_ok=True)
+    _write_json(
+        out_dir / MANIFEST_FILE,
+        {
+            "name": spec.name,
+            "description": spec.description,
+            "spec": spec.source,
+            "scenario": spec.scenario,
+            "stop_time": plan.scenario.stop_time,
+            "parameters": spec.columns,
+            "fixed": spec.parameters,
+            "random": {"n": spec.n_random, "seed": spec.seed} if spec.random else None,
+            "runs": {r.run_id: list(r.sets) for r in plan.runs},
+            "fmu_digest": plan.bundle.digest,
+            "cosim_version": _project_version(),
+        },
+    )
+    return ResultsTable(out_dir / RESULTS_FILE, spec.columns, kept)
+
+
+def _cluster_for(client, scheduler: str | None, workers: int | None, n_todo: int):
+    """``(client, own client or None, local cluster or None, where)``: the given client, or one of ours."""
+    if client is not None:
+        return client, None, None, "the given client"
+    if scheduler is not None:
+        client = _connect(scheduler)
+        return client, client, None, f"scheduler {scheduler}"
+    n = max(1, min(workers or os.cpu_count() or 1, n_todo))
+    cluster, client = _start_local(n)
+    return client, client, cluster, f"local cluster on 127.0.0.1 ({n} worker processes)"
+
+
+def _dashboard(client) -> str | None:
+    """The Dask dashboard's address, if the scheduler has one."""
+    try:
+        if "dashboard" in client.scheduler_info().get("services", {}):
+            return client.dashboard_link
+    except Exception:  # a scheduler without the dashboard, or an old one
+        pass
+    return None
+
+
+def _submit(client, bundle_ref, todo: list, log_dir: Path | None, *, logs: bool, token: str):
+    """One task per run (``log_dir``: where the workers write the logs themselves); futures and run by key."""
+    futures, by_key = [], {}
+    for run in todo:
+        log_path = str((log_dir / LOGS_DIR / f"{run.run_id}.mcap").resolve()) if log_dir is not None else None
+        fut = client.submit(
+            execute_run,
+            bundle_ref,
+            run.scenario,
+            logs=logs,
+            log_path=log_path,
+            key=f"cosim-run-{run.run_id}-{token}",
+            pure=False,
+            retries=0,
+        )
+        futures.append(fut)
+        by_key[fut.key] = run
+    return futures, by_key
+
+
+def _outcome(fut) -> dict:
+    """A finished task's result (:func:`execute_run`), or a failed run when the task itself failed."""
+    try:
+        out = fut.result()
+    except Exception as e:  # the worker died (KilledWorker), or the task could not start
+        out = {"status": STATUS_FAILED, "error": f"the task failed on the cluster: {describe_error(e)}", "metrics": {}}
+    fut.release()
+    return out
+
+
+def _row(run, out: dict, out_dir: Path, logs: bool) -> dict[str, str]:
+    """The results.csv row of one run; a log that came back as bytes is written into place first."""
+    row = {
+        "run_id": run.run_id,
+        **{k: cell(v) for k, v in run.values.items()},
+        "status": out["status"],
+        "error": out.get("error", ""),
+    }
+    row.update({k: cell(v) for k, v in out.get("metrics", {}).items()})
+    row["wall_s"] = cell(out.get("wall_s"))
+    row["worker"] = out.get("worker", "")
+    if logs:
+        log = out_dir / LOGS_DIR / f"{run.run_id}.mcap"
+        if "log_bytes" in out:  # written beside and moved into place: never half a log
+            partial = log.with_name(log.name + ".partial")
+            partial.write_bytes(out["log_bytes"])
+            os.replace(partial, log)
+        row["log"] = f"{LOGS_DIR}/{log.name}" if log.exists() else ""
+    return row
+
+
+def _shut_down(table, futures: list, client, own_client, cluster) -> None:
+    """Close the table, cancel what an existing cluster still runs, close our client and cluster."""
+    if table is not None:
+        table.close()
+    if futures and client is not None and cluster is None:
+        try:
+            client.cancel([f for f in futures if not f.done()])
+        except Exception:
+            pass
+    if own_client is not None:
+        own_client.close(timeout=5 if cluster is None else 2)
+    if cluster is not None:
+        cluster.close(timeout=5)

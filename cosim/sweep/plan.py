@@ -153,8 +153,6 @@ def prepare(spec: SweepSpec, *, fmu_dir: str | Path | None = None) -> SweepPlan:
     build_fmu.BuildError
         If the FMUs cannot be built.
     """
-    from ..fmi import FmuError, FmuLibrary
-    from ..master import coerce
     from ..run import resolve_system
     from ..system import SystemFileError
 
@@ -167,110 +165,26 @@ def prepare(spec: SweepSpec, *, fmu_dir: str | Path | None = None) -> SweepPlan:
         system = resolve_system(base, fmu_dir)
     except SystemFileError as e:
         raise SweepError(spec.source, [f"scenario {spec.scenario!r}: {p}" for p in e.problems]) from None
-    problems: list[str] = []
+    names = _Names(base, system)
     if base.stop_time is None and system.stop_time is None:
-        problems.append(f"no stop time: scenario {spec.scenario!r} has none; add stop_time to the sweep")
-    variables = {}
-    for c in system.components:
-        try:
-            variables[c.name] = FmuLibrary.load(c.source).variables
-        except FmuError as e:
-            problems.append(f"component {c.name!r}: {e}")
-        except Exception as e:  # fmpy raises plain exceptions for unreadable files
-            problems.append(f"component {c.name!r}: cannot read FMU {c.source}: {e}")
-    if problems:
-        raise SweepError(spec.source, problems)
-
-    def lookup(name: str, where: str):
-        if name.startswith("events."):  # a field of the scenario's events (cosim.events.override)
-            return event_field(name, where)
-        instance, _, var = name.partition(".")
-        if instance not in variables:
-            problems.append(
-                f"{where}: unknown instance {instance!r} in {name}; the system has {', '.join(system.names)}"
-            )
-            return None
-        v = variables[instance].get(var)
-        if v is None or v.causality not in ("parameter", "input"):
-            settable = ", ".join(sorted(n for n, x in variables[instance].items() if x.causality == "parameter"))
-            what = f"unknown variable {name}" if v is None else f"{name} is a {v.causality}, not a parameter"
-            problems.append(f"{where}: {what}; the parameters of {instance!r} are {settable}")
-            return None
-        return v
-
-    def event_field(name: str, where: str):
-        from ..events import override
-
-        _, problems_here = override(base.events, {name[len("events.") :]: 0.0})
-        if problems_here:
-            problems.extend(f"{where}: {p}" for p in problems_here)
-            return None
-        target = name.split(".", 3)[3] if name.split(".")[2] == "set" else None
-        if target is None:
-            return _EVENT_TIME
-        return lookup(target, where)
-
-    def convert(name: str, v, value: object, where: str):
-        try:  # the type here; bounds, enumeration items and model rules: cosim.validate, all at once
-            return coerce(value, v.type)
-        except ValueError as e:
-            problems.append(f"{where}: {name} = {value!r}: {e} ({name} is {v.type})")
-            return None
-
+        names.problems.append(f"no stop time: scenario {spec.scenario!r} has none; add stop_time to the sweep")
+    if names.problems:
+        raise SweepError(spec.source, names.problems)
     fixed_sets = []
     for name, value in spec.parameters.items():
-        v = lookup(name, f"parameters.{name!r}")
-        if v is not None:
-            c = convert(name, v, value, f"parameters.{name!r}")
-            if c is not None:
-                fixed_sets.append(f"{name}={_set_text(c)}")
-    grid_texts: list[list[list[str]]] = []  # per axis, per value: the --set strings
+        where = f"parameters.{name!r}"
+        fixed_sets += names.sets(names.find([name], where), value, where)
+    grid_texts = []  # per grid axis, per value: its --set strings
     for axis in spec.grid:
         where = f"grid.{axis.key!r}"
-        found = [(n, lookup(n, where)) for n in axis.names]
-        per_value = []
-        for value in axis.values:
-            texts = []
-            for n, v in found:
-                if v is not None:
-                    c = convert(n, v, value, where)
-                    if c is not None:
-                        texts.append(f"{n}={_set_text(c)}")
-            per_value.append(texts)
-        grid_texts.append(per_value)
-    random_types = []
-    for axis in spec.random:
-        where = f"random.{axis.key!r}"
-        types = {v.type for v in (lookup(n, where) for n in axis.names) if v is not None}
-        if len(types) > 1:
-            problems.append(f"{where}: tied parameters must have one type, not {', '.join(sorted(types))}")
-        t = types.pop() if len(types) == 1 else None
-        if t is not None and t not in ("Real", "Integer"):
-            problems.append(f"{where}: a random draw needs a Real or Integer variable, not {t}")
-        if t == "Integer" and not all(isinstance(b, int) for b in (axis.low, axis.high)):
-            problems.append(f"{where}: the variables are Integer, so low and high must be integers")
-        random_types.append(t)
-    if problems:
-        raise SweepError(spec.source, problems)
-
-    draws: list[list[object]] = [[]]
-    if spec.random:
-        import numpy as np
-
-        rng = np.random.default_rng(spec.seed)
-        draws = []
-        for _ in range(spec.n_random):
-            draw = []
-            for axis, t in zip(spec.random, random_types, strict=True):
-                if t == "Integer":
-                    draw.append(int(rng.integers(axis.low, axis.high, endpoint=True)))
-                else:
-                    draw.append(float(rng.uniform(axis.low, axis.high)))
-            draws.append(draw)
+        found = names.find(axis.names, where)
+        grid_texts.append([names.sets(found, value, where) for value in axis.values])
+    random_types = [names.random_type(a) for a in spec.random]
+    if names.problems:
+        raise SweepError(spec.source, names.problems)
+    draws = _draws(spec, random_types)
     runs = []
-    index = 0
-    grid_indices = itertools.product(*(range(len(a.values)) for a in spec.grid))
-    for point in grid_indices:
+    for point in itertools.product(*(range(len(a.values)) for a in spec.grid)):
         for draw in draws:
             values = {a.key: a.values[i] for a, i in zip(spec.grid, point, strict=True)}
             sets = list(fixed_sets)
@@ -280,12 +194,109 @@ def prepare(spec: SweepSpec, *, fmu_dir: str | Path | None = None) -> SweepPlan:
                 values[axis.key] = value
                 sets += [f"{n}={_set_text(value)}" for n in axis.names]
             scenario = with_overrides(base, sets=sets)
+            index = len(runs)
             runs.append(Run(index, f"{index:04d}-{_run_key(scenario)}", values, tuple(sets), scenario))
-            index += 1
     problems = _value_problems(spec, base, system, runs)
     if problems:
         raise SweepError(spec.source, problems)
     return SweepPlan(spec, base, tuple(runs), make_bundle(system))
+
+
+class _Names:
+    """The spec's keys looked up in the FMUs and its values converted; ``problems`` collects what is wrong."""
+
+    def __init__(self, base: Scenario, system):
+        from ..fmi import FmuError, FmuLibrary
+
+        self.base, self.system = base, system
+        self.problems: list[str] = []
+        self.variables = {}
+        for c in system.components:
+            try:
+                self.variables[c.name] = FmuLibrary.load(c.source).variables
+            except FmuError as e:
+                self.problems.append(f"component {c.name!r}: {e}")
+            except Exception as e:  # fmpy raises plain exceptions for unreadable files
+                self.problems.append(f"component {c.name!r}: cannot read FMU {c.source}: {e}")
+
+    def lookup(self, name: str, where: str):
+        """The variable (or event field) ``name`` sets, or None with the problem noted."""
+        if name.startswith("events."):  # a field of the scenario's events (cosim.events.override)
+            return self._event_field(name, where)
+        instance, _, var = name.partition(".")
+        if instance not in self.variables:
+            self.problems.append(
+                f"{where}: unknown instance {instance!r} in {name}; the system has {', '.join(self.system.names)}"
+            )
+            return None
+        variables = self.variables[instance]
+        v = variables.get(var)
+        if v is None or v.causality not in ("parameter", "input"):
+            settable = ", ".join(sorted(n for n, x in variables.items() if x.causality == "parameter"))
+            what = f"unknown variable {name}" if v is None else f"{name} is a {v.causality}, not a parameter"
+            self.problems.append(f"{where}: {what}; the parameters of {instance!r} are {settable}")
+            return None
+        return v
+
+    def _event_field(self, name: str, where: str):
+        from ..events import override
+
+        _, problems_here = override(self.base.events, {name[len("events.") :]: 0.0})
+        if problems_here:
+            self.problems.extend(f"{where}: {p}" for p in problems_here)
+            return None
+        target = name.split(".", 3)[3] if name.split(".")[2] == "set" else None
+        if target is None:
+            return _EVENT_TIME
+        return self.lookup(target, where)
+
+    def find(self, names: list[str], where: str) -> list[tuple[str, object]]:
+        """``(name, variable)`` of each of ``names`` that is found (the others noted as problems)."""
+        return [(n, v) for n in names if (v := self.lookup(n, where)) is not None]
+
+    def sets(self, found: list[tuple[str, object]], value: object, where: str) -> list[str]:
+        """The ``--set`` strings that give every variable of ``found`` the value ``value``, converted."""
+        from ..wiring import coerce
+
+        texts = []
+        for name, v in found:
+            try:  # the type here; bounds, enumeration items and model rules: cosim.validate, all at once
+                texts.append(f"{name}={_set_text(coerce(value, v.type))}")
+            except ValueError as e:
+                self.problems.append(f"{where}: {name} = {value!r}: {e} ({name} is {v.type})")
+        return texts
+
+    def random_type(self, axis) -> str | None:
+        """The FMI type a random axis draws (Real or Integer), or None with the problem noted."""
+        where = f"random.{axis.key!r}"
+        types = {v.type for v in (self.lookup(n, where) for n in axis.names) if v is not None}
+        if len(types) > 1:
+            self.problems.append(f"{where}: tied parameters must have one type, not {', '.join(sorted(types))}")
+        t = types.pop() if len(types) == 1 else None
+        if t is not None and t not in ("Real", "Integer"):
+            self.problems.append(f"{where}: a random draw needs a Real or Integer variable, not {t}")
+        if t == "Integer" and not all(isinstance(b, int) for b in (axis.low, axis.high)):
+            self.problems.append(f"{where}: the variables are Integer, so low and high must be integers")
+        return t
+
+
+def _draws(spec: SweepSpec, random_types: list[str | None]) -> list[list[object]]:
+    """The seeded random draws (one empty draw without a random table), the same for every grid point."""
+    if not spec.random:
+        return [[]]
+    import numpy as np
+
+    rng = np.random.default_rng(spec.seed)
+    draws = []
+    for _ in range(spec.n_random):
+        draw = []
+        for axis, t in zip(spec.random, random_types, strict=True):
+            if t == "Integer":
+                draw.append(int(rng.integers(axis.low, axis.high, endpoint=True)))
+            else:
+                draw.append(float(rng.uniform(axis.low, axis.high)))
+        draws.append(draw)
+    return draws
 
 
 def _value_problems(spec: SweepSpec, base: Scenario, system, runs) -> list[str]:
