@@ -173,8 +173,18 @@ def largest_modules(mods: dict[str, Path], n: int = 10) -> list[tuple[int, str]]
     return sorted(((len(p.read_text().splitlines()), m) for m, p in mods.items()), reverse=True)[:n]
 
 
+def _code_lines(node: ast.AST) -> int:
+    """Lines of a function without its docstring."""
+    lines = node.end_lineno - node.lineno + 1
+    body = getattr(node, "body", [])
+    if body and isinstance(body[0], ast.Expr) and isinstance(getattr(body[0], "value", None), ast.Constant):
+        if isinstance(body[0].value.value, str):
+            lines -= body[0].end_lineno - body[0].lineno + 1
+    return lines
+
+
 def longest_functions(mods: dict[str, Path], n: int = 10) -> list[tuple[int, str]]:
-    """(lines, module:qualified name) of the ``n`` longest functions and methods."""
+    """(lines without the docstring, module:qualified name) of the ``n`` longest functions and methods."""
     found = []
     for m, p in mods.items():
         tree = ast.parse(p.read_text())
@@ -182,7 +192,7 @@ def longest_functions(mods: dict[str, Path], n: int = 10) -> list[tuple[int, str
         def walk(node, prefix=""):
             for child in ast.iter_child_nodes(node):
                 if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
-                    found.append((child.end_lineno - child.lineno + 1, f"{m}:{prefix}{child.name}"))
+                    found.append((_code_lines(child), f"{m}:{prefix}{child.name}"))
                     walk(child, f"{prefix}{child.name}.")
                 elif isinstance(child, ast.ClassDef):
                     found.append((child.end_lineno - child.lineno + 1, f"{m}:{prefix}{child.name} (class)"))
@@ -201,7 +211,7 @@ def main() -> int:
     print("largest modules (lines):")
     for lines, m in largest_modules(mods):
         print(f"  {lines:5d}  {m}")
-    print("longest functions (lines):")
+    print("longest functions (lines without the docstring):")
     for lines, f in longest_functions(mods):
         print(f"  {lines:5d}  {f}")
     return 0

@@ -82,19 +82,53 @@ def main(args) -> int:
         print(format_plan(plan, out))
         return 0
     require("distributed", "sweep")  # MissingExtra: the command line names the extra, exit 3
-    bar = None
+    progress = _Progress(spec.name)
+    try:
+        result = run_sweep(
+            plan,
+            out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            logs=args.logs,
+            resume=args.resume,
+            force=args.force,
+            on_start=progress.start,
+            on_result=progress.result,
+        )
+    except SweepError as e:
+        for p in e.problems:
+            err(f"{e.source}: {p}")
+        return EXIT_USAGE
+    except SweepRunError as e:
+        err(f"sweep failed: {e}")
+        return EXIT_FAILED
+    except KeyboardInterrupt as e:
+        progress.close()
+        reason = getattr(e, "reason", "SIGINT")
+        err(f"stopped by {reason}; the finished runs are in {out / RESULTS_FILE}; --resume continues")
+        return 143 if reason == "SIGTERM" else 130
+    finally:
+        progress.close()
+    return _report(spec.name, result, strict=args.strict)
 
-    def on_start(s: SweepStart) -> None:
-        nonlocal bar
+
+class _Progress:
+    """What the sweep says when its workers are ready, and a progress bar of runs done and failed."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self.bar = None
+
+    def start(self, s: SweepStart) -> None:
         skipped = f", {s.n_skipped} already done" if s.n_skipped else ""
-        err(f"sweep {spec.name}: {s.n_todo} runs{skipped} on {s.where}; FMUs shipped to the workers through Dask")
+        err(f"sweep {self.name}: {s.n_todo} runs{skipped} on {s.where}; FMUs shipped to the workers through Dask")
         for w in s.warnings:
             err(w)
         if s.dashboard:
             err(f"Dask dashboard: {s.dashboard}")
         from tqdm import tqdm
 
-        bar = tqdm(
+        self.bar = tqdm(
             total=s.n_todo,
             desc="sweep",
             unit="run",
@@ -106,43 +140,22 @@ def main(args) -> int:
             "[{elapsed} elapsed, {remaining} left]",
         )
 
-    def on_result(row: dict, r: SweepResult) -> None:
-        if bar is not None:
-            bar.set_postfix_str(f"{r.n_failed} failed", refresh=False)
-            bar.update(1)
+    def result(self, row: dict, r: SweepResult) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"{r.n_failed} failed", refresh=False)
+            self.bar.update(1)
 
-    try:
-        result = run_sweep(
-            plan,
-            out,
-            workers=args.workers,
-            scheduler=args.scheduler,
-            logs=args.logs,
-            resume=args.resume,
-            force=args.force,
-            on_start=on_start,
-            on_result=on_result,
-        )
-    except SweepError as e:
-        for p in e.problems:
-            err(f"{e.source}: {p}")
-        return EXIT_USAGE
-    except SweepRunError as e:
-        err(f"sweep failed: {e}")
-        return EXIT_FAILED
-    except KeyboardInterrupt as e:
-        if bar is not None:
-            bar.close()
-        reason = getattr(e, "reason", "SIGINT")
-        err(f"stopped by {reason}; the finished runs are in {out / RESULTS_FILE}; --resume continues")
-        return 143 if reason == "SIGTERM" else 130
-    finally:
-        if bar is not None:
-            bar.close()
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _report(name: str, result: SweepResult, *, strict: bool) -> int:
+    """Print what the sweep did; exit 1 when every run failed (or any, with ``--strict``)."""
     ran = result.n_ok + result.n_failed
     skipped = f", {result.n_skipped} skipped (already ok)" if result.n_skipped else ""
     print(
-        f"sweep {spec.name}: {ran} runs, {result.n_ok} ok, {result.n_failed} failed{skipped} "
+        f"sweep {name}: {ran} runs, {result.n_ok} ok, {result.n_failed} failed{skipped} "
         f"in {result.wall_s:.1f} s; results: {result.results}"
     )
     if result.n_failed:
@@ -151,6 +164,6 @@ def main(args) -> int:
     if ran and result.n_ok == 0 and result.n_skipped == 0:
         err("every run failed: check the error column (a wrong parameter range, or workers that cannot run the FMUs)")
         return EXIT_FAILED
-    if args.strict and result.n_failed:
+    if strict and result.n_failed:
         return EXIT_FAILED
     return 0

@@ -139,103 +139,18 @@ def spec_from_dict(
         With every structural problem (unknown keys, lists that are not lists, bad ranges, a
         parameter named twice, nothing to vary).
     """
-    problems: list[str] = []
+    r = _SpecReader()
     for key in data:
         if key not in SPEC_KEYS:
-            problems.append(f"unknown key {key!r}; allowed: {', '.join(SPEC_KEYS)}")
-    name = data.get("name", default_name)
-    if not isinstance(name, str) or not name or "/" in name or "\\" in name:
-        problems.append(f"name = {name!r} must be a non-empty string without '/'")
-    description = data.get("description", "")
-    if not isinstance(description, str):
-        problems.append("description must be a string")
-    scenario = data.get("scenario")
-    if not isinstance(scenario, str) or not scenario:
-        problems.append('scenario must name a scenario: a built-in name ("paper") or a file')
-    stop = data.get("stop_time")
-    if stop is not None and (not _is_number(stop) or stop <= 0):
-        problems.append(f"stop_time = {stop!r} must be a number of seconds > 0")
-
-    seen: dict[str, str] = {}
-
-    def claim(names: tuple[str, ...], where: str) -> None:
-        for n in names:
-            if n in seen:
-                problems.append(f"{where}: {n} is already set by {seen[n]}")
-            else:
-                seen[n] = where
-
-    fixed: dict[str, object] = {}
-    params = data.get("parameters", {})
-    if not isinstance(params, dict):
-        problems.append('[parameters] must be a table of "instance.variable" = value')
-    else:
-        for key, value in _flatten(params, "parameters", problems):
-            names = _split_key(key, "parameters", problems)
-            if names is None:
-                continue
-            if not _is_scalar(value):
-                problems.append(f"parameters.{key} = {value!r} must be a finite number, a boolean or a string")
-                continue
-            claim(names, f"parameters.{key!r}")
-            for n in names:
-                fixed[n] = value
-
-    grid: list[Axis] = []
-    table = data.get("grid", {})
-    if not isinstance(table, dict):
-        problems.append('[grid] must be a table of "instance.variable" = [values]')
-    else:
-        for key, values in _flatten(table, "grid", problems):
-            names = _split_key(key, "grid", problems)
-            if names is None:
-                continue
-            if not isinstance(values, list) or not values:
-                problems.append(f"grid.{key!r} = {values!r} must be a non-empty list of values")
-                continue
-            bad = [v for v in values if not _is_scalar(v)]
-            if bad:
-                problems.append(f"grid.{key!r}: {bad[0]!r} is not a finite number, a boolean or a string")
-                continue
-            if len({json.dumps(v) for v in values}) != len(values):
-                problems.append(f"grid.{key!r}: a value is listed twice (two identical runs)")
-                continue
-            claim(names, f"grid.{key!r}")
-            grid.append(Axis(key, names, tuple(values)))
-
-    random_axes: list[Axis] = []
-    n_random, seed = 0, 0
-    table = data.get("random")
-    if table is not None and not isinstance(table, dict):
-        problems.append('[random] must be a table with n, seed and "instance.variable" = [low, high]')
-    elif table is not None:
-        n_random = table.get("n")
-        if isinstance(n_random, bool) or not isinstance(n_random, int) or n_random < 1:
-            problems.append(f"random.n = {n_random!r} must be an integer >= 1 (the number of draws)")
-            n_random = 0
-        seed = table.get("seed", 0)
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            problems.append(f"random.seed = {seed!r} must be an integer >= 0")
-            seed = 0
-        for key, bounds in _flatten(table, "random", problems, skip=("n", "seed")):
-            names = _split_key(key, "random", problems)
-            if names is None:
-                continue
-            if not (isinstance(bounds, list) and len(bounds) == 2 and all(_is_number(b) for b in bounds)):
-                problems.append(f"random.{key!r} = {bounds!r} must be [low, high], two finite numbers")
-                continue
-            low, high = bounds
-            if low > high:
-                problems.append(f"random.{key!r} = {bounds!r}: low must be <= high")
-                continue
-            claim(names, f"random.{key!r}")
-            random_axes.append(Axis(key, names, (), low, high))
-        if not random_axes:
-            problems.append('[random] has no parameter to draw; add "instance.variable" = [low, high]')
-    if not grid and not random_axes and not problems:
-        problems.append("nothing to vary: give a [grid] or a [random] table")
-    if problems:
-        raise SweepError(source, problems)
+            r.problems.append(f"unknown key {key!r}; allowed: {', '.join(SPEC_KEYS)}")
+    name, description, scenario, stop = r.header(data, default_name)
+    fixed = r.parameters(data.get("parameters", {}))
+    grid = r.grid(data.get("grid", {}))
+    random_axes, n_random, seed = r.random(data.get("random"))
+    if not grid and not random_axes and not r.problems:
+        r.problems.append("nothing to vary: give a [grid] or a [random] table")
+    if r.problems:
+        raise SweepError(source, r.problems)
     return SweepSpec(
         name=name,
         scenario=scenario,
@@ -249,6 +164,114 @@ def spec_from_dict(
         base=base,
         source=source,
     )
+
+
+class _SpecReader:
+    """Reads the tables of a sweep spec; ``problems`` collects every problem, ``seen`` who set a name."""
+
+    def __init__(self):
+        self.problems: list[str] = []
+        self.seen: dict[str, str] = {}
+
+    def claim(self, names: tuple[str, ...], where: str) -> None:
+        """Note that ``where`` sets ``names``; a name set twice is a problem."""
+        for n in names:
+            if n in self.seen:
+                self.problems.append(f"{where}: {n} is already set by {self.seen[n]}")
+            else:
+                self.seen[n] = where
+
+    def header(self, data: dict, default_name: str):
+        """``name, description, scenario, stop_time``."""
+        problems = self.problems
+        name = data.get("name", default_name)
+        if not isinstance(name, str) or not name or "/" in name or "\\" in name:
+            problems.append(f"name = {name!r} must be a non-empty string without '/'")
+        description = data.get("description", "")
+        if not isinstance(description, str):
+            problems.append("description must be a string")
+        scenario = data.get("scenario")
+        if not isinstance(scenario, str) or not scenario:
+            problems.append('scenario must name a scenario: a built-in name ("paper") or a file')
+        stop = data.get("stop_time")
+        if stop is not None and (not _is_number(stop) or stop <= 0):
+            problems.append(f"stop_time = {stop!r} must be a number of seconds > 0")
+        return name, description, scenario, stop
+
+    def parameters(self, params) -> dict[str, object]:
+        """``[parameters]``: name -> value, tied keys expanded."""
+        fixed: dict[str, object] = {}
+        if not isinstance(params, dict):
+            self.problems.append('[parameters] must be a table of "instance.variable" = value')
+            return fixed
+        for key, value in _flatten(params, "parameters", self.problems):
+            names = _split_key(key, "parameters", self.problems)
+            if names is None:
+                continue
+            if not _is_scalar(value):
+                self.problems.append(f"parameters.{key} = {value!r} must be a finite number, a boolean or a string")
+                continue
+            self.claim(names, f"parameters.{key!r}")
+            for n in names:
+                fixed[n] = value
+        return fixed
+
+    def grid(self, table) -> list[Axis]:
+        """``[grid]``: one axis per key, its values distinct scalars."""
+        grid: list[Axis] = []
+        if not isinstance(table, dict):
+            self.problems.append('[grid] must be a table of "instance.variable" = [values]')
+            return grid
+        for key, values in _flatten(table, "grid", self.problems):
+            names = _split_key(key, "grid", self.problems)
+            if names is None:
+                continue
+            if not isinstance(values, list) or not values:
+                self.problems.append(f"grid.{key!r} = {values!r} must be a non-empty list of values")
+                continue
+            bad = [v for v in values if not _is_scalar(v)]
+            if bad:
+                self.problems.append(f"grid.{key!r}: {bad[0]!r} is not a finite number, a boolean or a string")
+                continue
+            if len({json.dumps(v) for v in values}) != len(values):
+                self.problems.append(f"grid.{key!r}: a value is listed twice (two identical runs)")
+                continue
+            self.claim(names, f"grid.{key!r}")
+            grid.append(Axis(key, names, tuple(values)))
+        return grid
+
+    def random(self, table) -> tuple[list[Axis], int, int]:
+        """``[random]``: its axes (uniform in [low, high]), the number of draws and the seed."""
+        axes: list[Axis] = []
+        if table is None:
+            return axes, 0, 0
+        if not isinstance(table, dict):
+            self.problems.append('[random] must be a table with n, seed and "instance.variable" = [low, high]')
+            return axes, 0, 0
+        n_random = table.get("n")
+        if isinstance(n_random, bool) or not isinstance(n_random, int) or n_random < 1:
+            self.problems.append(f"random.n = {n_random!r} must be an integer >= 1 (the number of draws)")
+            n_random = 0
+        seed = table.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            self.problems.append(f"random.seed = {seed!r} must be an integer >= 0")
+            seed = 0
+        for key, bounds in _flatten(table, "random", self.problems, skip=("n", "seed")):
+            names = _split_key(key, "random", self.problems)
+            if names is None:
+                continue
+            if not (isinstance(bounds, list) and len(bounds) == 2 and all(_is_number(b) for b in bounds)):
+                self.problems.append(f"random.{key!r} = {bounds!r} must be [low, high], two finite numbers")
+                continue
+            low, high = bounds
+            if low > high:
+                self.problems.append(f"random.{key!r} = {bounds!r}: low must be <= high")
+                continue
+            self.claim(names, f"random.{key!r}")
+            axes.append(Axis(key, names, (), low, high))
+        if not axes:
+            self.problems.append('[random] has no parameter to draw; add "instance.variable" = [low, high]')
+        return axes, n_random, seed
 
 
 def load_spec(name_or_path: str | Path) -> SweepSpec:
