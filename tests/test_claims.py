@@ -8,6 +8,7 @@ Wall-clock claims (the bench and sweep timings) are reported by their commands, 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -16,37 +17,7 @@ from cosim.scenario import load_scenario, with_overrides
 
 pytestmark = pytest.mark.slow
 
-NOISE = [
-    "plant.noise_position=0.01",
-    "plant.noise_velocity=0.02",
-    "plant.noise_angle=0.002",
-    "plant.noise_rate=0.01",
-    "plant.seed=1",
-]
-
-# README "Energy, flight time and a less ideal plant": final error [m], RMS error [m],
-# max tilt [rad], energy [J], flight time [min], each as printed
-PLANT_ROWS = {
-    "rigid body": (["plant.body=rigid"], "0.00033", "0.245", "0.031", "6542", "7.53"),
-    "motor lag, rotor limits": (
-        ["plant.motor_tau=0.03", "plant.rotor_limits=true"],
-        "0.00028",
-        "0.241",
-        "0.033",
-        "6542",
-        "7.53",
-    ),
-    "linear drag": (["plant.drag=0.25"], "1.0", "1.06", "0.034", "6551", "7.51"),
-    "drag, wind, gusts": (
-        ["plant.drag=0.25", "plant.wind_speed=2.0", "plant.wind_direction=0.785", "plant.gust_intensity=0.5"],
-        "9.0",
-        "8.2",
-        "0.151",
-        "6523",
-        "7.55",
-    ),
-    "sensor noise": (NOISE, "0.023", "0.245", "0.033", "6542", "7.53"),
-}
+README = (Path(__file__).resolve().parent.parent / "README.md").read_text()
 
 
 def _agrees(measured: float, printed: str) -> bool:
@@ -60,31 +31,8 @@ def _metrics(fmu_dir, sets, scenario="paper", stop_time=None):
     return run_scenario(sc, record=False, fmu_dir=fmu_dir).summary["metrics"]
 
 
-def _check_row(m, printed):
-    final, rms, tilt, energy, flight = printed
-    got = (
-        m["final_position_error_m"],
-        m["rms_position_error_m"],
-        m["max_tilt_rad"],
-        m["energy_J"],
-        m["flight_time_min"],
-    )
-    bad = [(p, g) for p, g in zip(printed, got) if not _agrees(g, p)]
-    assert not bad, f"printed vs measured: {bad}"
-
-
-def test_paper_row_of_the_plant_table(paper_run):
-    _check_row(paper_run[0]["metrics"], ("0.00033", "0.245", "0.033", "6542", "7.53"))
-
-
-@pytest.mark.parametrize("row", list(PLANT_ROWS))
-def test_plant_table_row(fmu_dir, row):
-    sets, *printed = PLANT_ROWS[row]
-    _check_row(_metrics(fmu_dir, sets), printed)
-
-
-def test_paper_realistic_row(fmu_dir):
-    _check_row(_metrics(fmu_dir, [], scenario="paper-realistic"), ("7.0", "7.2", "0.136", "6813", "7.23"))
+# The effects table's rows, paper-realistic included, are run from the README's own commands:
+# tests/test_readme.py::test_table_rows_reproduce_from_their_commands.
 
 
 def test_realistic_run_without_feedforward_ends_072_m_off(fmu_dir):
@@ -128,17 +76,14 @@ def test_tilt_compensated_thrust_converges_too(paper_run, fmu_dir):
     assert m["rms_position_error_m"] != f450["rms_position_error_m"]  # a different law, not the same run
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="README claim not reproduced: the mu = 1 run at rho = 0.2 has an RMS error of 0.221 m, not 0.19 m "
-    "(measured 2026-12-16); which rho of the sweep the sentence means is to be settled",
-)
 def test_sweep_example_end_points(fmu_dir):
-    """README (sweeps): RMS error 0.19 m at mu = 1 and 0.53 m at mu = 50; energy 6542.1 J and 6541.8 J."""
+    """README (sweeps), at rho = 0.2: RMS error from 0.221 m (mu = 1) to 0.464 m (mu = 50), energy from
+    6542.03 J to 6541.83 J."""
     lo = _metrics(fmu_dir, [f"posture.mu_{a}=1.0" for a in "xyz"])
     hi = _metrics(fmu_dir, [f"posture.mu_{a}=50.0" for a in "xyz"])
-    assert _agrees(lo["rms_position_error_m"], "0.19") and _agrees(hi["rms_position_error_m"], "0.53")
-    assert _agrees(lo["energy_J"], "6542.1") and _agrees(hi["energy_J"], "6541.8")
+    assert _agrees(lo["rms_position_error_m"], "0.221") and _agrees(hi["rms_position_error_m"], "0.464")
+    assert _agrees(lo["energy_J"], "6542.03") and _agrees(hi["energy_J"], "6541.83")
+    assert "from 0.221 m (mu = 1) to 0.464 m (mu = 50)" in " ".join(README.split())
 
 
 def test_log_rate_and_size_per_simulated_second(paper_run):

@@ -135,13 +135,18 @@ def _close(cell: str, value: float) -> bool:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("row", [0, 4], ids=["paper", "wind"])  # the wind row lacked its seed and direction
-def test_table_rows_reproduce_from_their_commands(row, fmu_dir, tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("row", range(len(ROWS)), ids=[r[0][0][:24] for r in ROWS])
+def test_table_rows_reproduce_from_their_commands(row, paper_run, fmu_dir, tmp_path, monkeypatch, capsys):
+    """Every row of the effects table, run from its command as the README writes it (tests/test_claims.py
+    has the other measured sentences of that section)."""
     cells, argv = ROWS[row]
-    monkeypatch.setenv("COSIM_FMU_DIR", str(fmu_dir))
-    monkeypatch.chdir(tmp_path)
-    assert run_cli(["run", *argv, "--json", "--no-log"]) == 0
-    m = json.loads(capsys.readouterr().out)["metrics"]
+    if argv == ["paper"]:  # the paper's own run: the session's
+        m = paper_run[0]["metrics"]
+    else:
+        monkeypatch.setenv("COSIM_FMU_DIR", str(fmu_dir))
+        monkeypatch.chdir(tmp_path)
+        assert run_cli(["run", *argv, "--json", "--no-log"]) == 0
+        m = json.loads(capsys.readouterr().out)["metrics"]
     keys = ["final_position_error_m", "rms_position_error_m", "max_tilt_rad", "energy_J", "flight_time_min"]
     for cell, key in zip(cells[1:], keys, strict=True):
         assert _close(cell, m[key]), (cells[0], key, cell, m[key])
@@ -149,6 +154,5 @@ def test_table_rows_reproduce_from_their_commands(row, fmu_dir, tmp_path, monkey
         from quadmodel.params import PRESETS
 
         p = PRESETS["f450"]
-        assert f"{m['mean_power_W']:.2f} W" in " ".join(TEXT.split()) or "109.03 W" in TEXT
-        assert round(m["mean_power_W"], 2) == 109.03
+        assert round(m["mean_power_W"], 2) == 109.03 and "109.03 W" in " ".join(TEXT.split())
         assert round(4 * p.b * p.hover_speed**3, 2) == 109.00
