@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 
-from .common import EXIT_FAILED, EXIT_USAGE, err, json_safe, scenario_problems
+from .common import EXIT_FAILED, EXIT_USAGE, err, json_safe, problems, scenario_problems
 
 
 def register(subparsers) -> None:
@@ -75,8 +75,7 @@ def validate(scenario, fmu_dir) -> int:
         system = resolve_system(scenario, fmu_dir, announce=err)
         validate_scenario(scenario, system)
     except (ValidationError, SystemFileError) as e:
-        for p in getattr(e, "problems", [str(e)]):
-            err(p)
+        problems(e)
         return EXIT_USAGE
     except BuildError as e:
         err(str(e))

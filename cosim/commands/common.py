@@ -32,6 +32,7 @@ __all__ = [
     "json_safe",
     "not_a_log",
     "print_warnings",
+    "problems",
     "readable_log",
     "scenario_problems",
 ]
@@ -40,6 +41,12 @@ __all__ = [
 def err(msg: str) -> None:
     """Print one message of the command line on stderr, as ``cosim: message``."""
     print(f"cosim: {msg}", file=sys.stderr)
+
+
+def problems(e: BaseException) -> None:
+    """Print every problem an error lists (its ``problems``), else its message."""
+    for p in getattr(e, "problems", None) or [str(e)]:
+        err(p)
 
 
 def scenario_problems(e) -> None:

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from .check import validate
-from .common import EXIT_FAILED, EXIT_USAGE, check_figures_dir, err, json_safe, scenario_problems
+from .common import EXIT_FAILED, EXIT_USAGE, check_figures_dir, err, json_safe, problems, scenario_problems
 from .replay import add_live_options, live_sinks_and_observers
 
 
@@ -82,9 +82,9 @@ def main(args) -> int:
 
             from ..events import load_libcosim
 
-            extra, problems = load_libcosim(args.scenario_events)
-            if problems:
-                raise ScenarioError(args.scenario_events, problems)
+            extra, bad = load_libcosim(args.scenario_events)
+            if bad:
+                raise ScenarioError(args.scenario_events, bad)
             scenario = replace(scenario, events=tuple(scenario.events) + tuple(extra))
     except ScenarioError as e:
         scenario_problems(e)
@@ -141,8 +141,7 @@ def _run_claimed(args, scenario, log, figures, claim) -> int:
             err(f"invalid design: {p}")
         return EXIT_USAGE
     except (SystemFileError, FmuError) as e:
-        for p in getattr(e, "problems", [str(e)]):
-            err(p)
+        problems(e)
         return EXIT_USAGE
     try:
         sinks, live_observers, close_live = live_sinks_and_observers(args)
@@ -211,8 +210,7 @@ def _fly(args, scenario, log, claim, sinks, observers):
                 announce=err,
             )
     except (ScenarioError, SystemFileError, ConfigurationError) as e:
-        for p in getattr(e, "problems", [str(e)]):
-            err(p)
+        problems(e)
         return EXIT_USAGE
     except BuildError as e:
         err(str(e))
