@@ -68,6 +68,7 @@ class TrackingMetrics(Observer):
         self.saturations = 0
         self.err_at = {}
         self.energy = math.nan
+        self._seen_vehicle = False
 
     def sample(self, ex: Execution, slot: Slot, t_ns: int) -> None:
         if not self.active:
@@ -91,26 +92,38 @@ class TrackingMetrics(Observer):
             self.max_tilt = max(self.max_tilt, tilt)
             self.max_phi = max(self.max_phi, abs(phi))
             self.max_theta = max(self.max_theta, abs(theta))
-            if self._energy is not None:
-                self.energy = float(vo[self._energy])
-            for key, j in (
-                ("energy_induced", self._energy_induced),
-                ("usable", self._usable),
-                ("efficiency", self._efficiency),
-                ("rotor_saturations", self._saturation),
-            ):
-                if j is not None:
-                    self._extra[key] = float(vo[j])
+            self._seen_vehicle = True
         elif slot is self._c and self._wi is not None:
             co = slot.outputs
             self.max_w = max(self.max_w, max(co[i] for i in self._wi))
             if self._sat is not None and co[self._sat] > 0:
                 self.saturations += 1
 
+    def _read_totals(self) -> None:
+        """The vehicle's running totals (energy, saturations, airframe figures) as of its last sample.
+
+        They are outputs the plant accumulates itself, so the last communication point holds them:
+        read once here, not at every sample (the bus keeps the last values after the run).
+        """
+        if not self._seen_vehicle:
+            return
+        vo = self._v.outputs
+        if self._energy is not None:
+            self.energy = float(vo[self._energy])
+        for key, j in (
+            ("energy_induced", self._energy_induced),
+            ("usable", self._usable),
+            ("efficiency", self._efficiency),
+            ("rotor_saturations", self._saturation),
+        ):
+            if j is not None:
+                self._extra[key] = float(vo[j])
+
     def result(self, stop_time: float) -> dict[str, float]:
         """The metrics by their summary names (empty if the system has no vehicle and reference)."""
         if not self.active:
             return {}
+        self._read_totals()
         out = {
             "final_position_error_m": float(self.final_err),
             "rms_position_error_m": math.sqrt(self.sum_sq / self.n) if self.n else math.nan,
