@@ -45,7 +45,7 @@ try:  # zstandard is what the recorder compresses with; a truncated chunk fails 
 except ImportError:  # pragma: no cover - mcap itself then refuses zstd chunks
     _ZstdError = McapError
 
-__all__ = ["DamagedLogWarning", "Series", "read_topics", "recover", "summary_info"]
+__all__ = ["DamagedLogWarning", "Series", "iter_batches", "read_topics", "recover", "summary_info"]
 
 #: The 8 bytes every MCAP file starts and (when finished) ends with.
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -55,6 +55,9 @@ IO_TOPIC = re.compile(r"^/[^/]+/(outputs|inputs)$")
 
 #: Messages decoded per ``json.loads`` call; bounds the memory taken by decoded dicts.
 _DECODE_BATCH = 20_000
+
+#: Messages per topic that :func:`iter_batches` holds before it decodes and yields them.
+STREAM_BATCH = 4096
 
 
 class DamagedLogWarning(UserWarning):
@@ -185,6 +188,137 @@ def read_topics(path: str | os.PathLike[str], topics: Iterable[str] | str | None
                 raise
         del times, chunks
     return result
+
+
+def iter_batches(
+    path: str | os.PathLike[str],
+    topics: dict[str, Iterable[str] | None],
+    *,
+    batch: int = STREAM_BATCH,
+    errors: dict[str, str] | None = None,
+) -> Iterator[tuple[str, np.ndarray, dict[str, np.ndarray]]]:
+    """Stream numeric JSON channels of an MCAP log in batches, in memory independent of its length.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The MCAP file, finished or not (read as :func:`read_topics` reads it: every intact chunk).
+    topics : dict of str to iterable of str or None
+        The fields wanted per topic; None: every field of its messages except those its JSON
+        Schema types ``string``. A wanted field missing from a message is NaN there.
+    batch : int
+        Messages of one topic decoded and yielded at a time (the memory held is about ``batch``
+        messages per topic).
+    errors : dict, optional
+        Given, a topic that cannot be decoded is not raised but put here (topic: the message of
+        the ValueError) and skipped from then on; the other topics go on.
+
+    Yields
+    ------
+    (topic, t_ns, fields)
+        ``t_ns`` the messages' ``log_time`` (int64 ns) in file order, ``fields`` one float64 array
+        per field (Booleans 1.0 / 0.0), each as long as ``t_ns``. A topic whose channel is not JSON
+        or whose messages are not flat objects of numbers raises ValueError naming it, when its
+        first batch is decoded.
+
+    Notes
+    -----
+    Batches are decoded with orjson (``b"[" + b",".join(messages) + b"]"``), about three times
+    faster than ``json.loads``; text that orjson refuses (``NaN`` written by other tools) falls
+    back to ``json.loads``. A :class:`DamagedLogWarning` is issued at the end if chunks were
+    skipped.
+    """
+    wanted = {t: (None if f is None else list(f)) for t, f in topics.items()}
+    damage: list[str] = []
+    schemas: dict[int, Schema] = {}
+    targets: dict[int, str] = {}
+    strings: dict[str, tuple[str, ...]] = {}
+    buffers: dict[str, tuple[list[int], list[bytes]]] = {t: ([], []) for t in wanted}
+    with open(path, "rb") as f:
+        _check_magic(f, path)
+        for record in _records(f, damage):
+            if isinstance(record, Message):
+                topic = targets.get(record.channel_id)
+                if topic is None:
+                    continue
+                times, datas = buffers[topic]
+                times.append(record.log_time)
+                datas.append(record.data)
+                if len(datas) >= batch:
+                    columns = _decode_or_note(topic, datas, wanted[topic], strings[topic], errors)
+                    if columns is None:
+                        targets = {k: v for k, v in targets.items() if v != topic}
+                    else:
+                        yield topic, np.asarray(times, dtype=np.int64), columns
+                    times.clear()
+                    datas.clear()
+            elif isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel) and record.topic in wanted and record.id not in targets:
+                if record.message_encoding != "json":
+                    problem = f"topic {record.topic!r} has message encoding {record.message_encoding!r}, not 'json'"
+                    if errors is None:
+                        raise ValueError(problem)
+                    errors[record.topic] = problem
+                    continue
+                targets[record.id] = record.topic
+                types = schema_field_types(schemas.get(record.schema_id)) or {}
+                strings[record.topic] = tuple(k for k, v in types.items() if v == "string")
+    for topic, (times, datas) in buffers.items():
+        if datas:
+            columns = _decode_or_note(topic, datas, wanted[topic], strings[topic], errors)
+            if columns is not None:
+                yield topic, np.asarray(times, dtype=np.int64), columns
+    if damage:
+        import warnings
+
+        warnings.warn(_damage_text(path, damage), DamagedLogWarning, stacklevel=2)
+
+
+def _decode_or_note(topic, datas, wanted, strings, errors: dict[str, str] | None) -> dict[str, np.ndarray] | None:
+    try:
+        return _decode(topic, datas, wanted, strings)
+    except ValueError as e:
+        if errors is None:
+            raise
+        errors[topic] = str(e)
+        return None
+
+
+def _decode(
+    topic: str, datas: list[bytes], wanted: list[str] | None, strings: tuple[str, ...]
+) -> dict[str, np.ndarray]:
+    """One batch of JSON messages as float64 columns (the wanted fields, or every numeric one)."""
+    import orjson
+
+    joined = b"[" + b",".join(datas) + b"]"
+    try:
+        decoded = orjson.loads(joined)
+    except orjson.JSONDecodeError:
+        try:
+            decoded = json.loads(joined)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"topic {topic!r}: a message is not valid JSON ({exc})") from None
+    del joined
+    for m in decoded:
+        if type(m) is not dict:
+            raise ValueError(f"topic {topic!r}: a message is not a JSON object")
+    if wanted is None:
+        names = decoded[0].keys()
+        if not all(m.keys() == names for m in decoded):
+            names = dict.fromkeys(k for m in decoded for k in m)
+        wanted = [n for n in names if n not in strings]
+    nan = float("nan")
+    out = {}
+    for name in wanted:
+        arr = np.asarray([m.get(name, nan) for m in decoded])
+        if arr.ndim != 1 or arr.dtype.kind not in "biuf":
+            raise ValueError(
+                f"topic {topic!r}: field {name!r} is not a number in every message "
+                "(expected a flat JSON object of numbers)"
+            )
+        out[name] = arr.astype(np.float64, copy=False)
+    return out
 
 
 def summary_info(path: str | os.PathLike[str]) -> dict[str, Any]:

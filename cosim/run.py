@@ -44,6 +44,9 @@ class RunResult:
     execution: Execution | None = None
     log: Path | None = None
     observers: list[Observer] = field(default_factory=list)
+    #: The figures' data collected during the run (``run_scenario(..., figures=True)``), for
+    #: :func:`cosim.plot.plot_data`; None otherwise.
+    figures: object | None = None
 
 
 def override_tag(sets: list[str] | None = None, stop_time: float | None = None) -> str | None:
@@ -103,6 +106,7 @@ def run_scenario(
     progress: bool = False,
     extra_observers: list[Observer] | None = None,
     sinks: list | None = None,
+    figures: bool = False,
 ) -> RunResult:
     """Co-simulate ``scenario`` and return its summary.
 
@@ -122,6 +126,11 @@ def run_scenario(
     sinks : list, optional
         Writers with mcap's ``Writer`` interface that receive every message the log gets (the
         live view); they work with or without ``record``.
+    figures : bool
+        Also collect what the figures draw while the run goes (:class:`cosim.plot.FigureObserver`,
+        memory independent of the run's length) into ``RunResult.figures``, for
+        :func:`cosim.plot.plot_data`: the same figures as :func:`cosim.plot.plot_log` on the log,
+        without reading the log back.
 
     Raises
     ------
@@ -149,6 +158,12 @@ def run_scenario(
             },
         )
         observers.append(recorder)
+    figure_observer = None
+    if figures:
+        from .plot import FigureObserver
+
+        figure_observer = FigureObserver()
+        observers.append(figure_observer)
     if progress:
         from .progress import ProgressBar
 
@@ -162,6 +177,8 @@ def run_scenario(
         events = EventManipulator(list(scenario.events))
         if recorder is not None:
             events.listeners.append(recorder.event)
+        if figure_observer is not None:
+            events.listeners.append(figure_observer.event)
         manipulators.append(events)
     wall0 = time.perf_counter()
     ex = Execution(
@@ -212,4 +229,10 @@ def run_scenario(
             "last_successful_time": e.last_successful_time,
             "message": str(e),
         }
-    return RunResult(summary=summary, execution=ex, log=log_path, observers=observers)
+    return RunResult(
+        summary=summary,
+        execution=ex,
+        log=log_path,
+        observers=observers,
+        figures=figure_observer.data() if figure_observer is not None else None,
+    )
