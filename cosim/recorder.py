@@ -39,7 +39,6 @@ import json
 import math
 import threading
 import weakref
-from collections import deque
 from pathlib import Path
 
 import orjson
@@ -278,8 +277,9 @@ class McapRecorder(Observer):
             self._next_scene = self._next_path = self._next_point = ex.start_ns
             # the paths keep their last PATH_POINTS points (every 0.1 s): memory and message
             # size stay flat on long runs, and 200 s of path is more than a viewer shows
-            self._flown: deque[tuple[float, float, float]] = deque(maxlen=PATH_POINTS)
-            self._desired: deque[tuple[float, float, float]] = deque(maxlen=PATH_POINTS)
+            # (each point encoded once: the cost of a path message does not grow as it fills)
+            self._flown = foxglove.PathEncoder(PATH_POINTS)
+            self._desired = foxglove.PathEncoder(PATH_POINTS)
         for s in ex.slots:
             s.instance.on_log = self._on_fmu_log
         self._ex = ex
@@ -427,11 +427,11 @@ class McapRecorder(Observer):
         rel = t_ns - self._start_ns
         if t_ns >= self._next_point:
             self._next_point += self.point_ns
-            self._flown.append(tuple(float(out[j]) for j in sc["pose"][:3]))
+            self._flown.append(*(float(out[j]) for j in sc["pose"][:3]))
             if sc["ref"] is not None:
                 ref_slot, idx = sc["ref"]
                 r = ex.slots[ref_slot].outputs
-                self._desired.append(tuple(float(r[j]) for j in idx))
+                self._desired.append(*(float(r[j]) for j in idx))
         if t_ns >= self._next_scene:
             self._next_scene += self.scene_ns
             x, y, z, phi, theta, psi = (float(out[j]) for j in sc["pose"])
@@ -452,9 +452,9 @@ class McapRecorder(Observer):
             self._write(self._scene_ch, t_ns, foxglove.dumps(scene))
         if t_ns >= self._next_path or t_ns >= ex.stop_ns:
             self._next_path += self.path_ns
-            self._write(self._flown_ch, t_ns, foxglove.dumps(foxglove.path_message(rel, self._flown)))
+            self._write(self._flown_ch, t_ns, self._flown.encode(rel))
             if self._desired:
-                self._write(self._desired_ch, t_ns, foxglove.dumps(foxglove.path_message(rel, self._desired)))
+                self._write(self._desired_ch, t_ns, self._desired.encode(rel))
 
     def _on_fmu_log(self, instance: str, status: str, category: str, message: str) -> None:
         if self._writer is not None and not self.finished:
