@@ -194,7 +194,7 @@ def iter_batches(
     path: str | os.PathLike[str],
     topics: dict[str, Iterable[str] | None],
     *,
-    batch: int = STREAM_BATCH,
+    batch: int | None = None,
     errors: dict[str, str] | None = None,
 ) -> Iterator[tuple[str, np.ndarray, dict[str, np.ndarray]]]:
     """Stream numeric JSON channels of an MCAP log in batches, in memory independent of its length.
@@ -206,9 +206,9 @@ def iter_batches(
     topics : dict of str to iterable of str or None
         The fields wanted per topic; None: every field of its messages except those its JSON
         Schema types ``string``. A wanted field missing from a message is NaN there.
-    batch : int
+    batch : int, optional
         Messages of one topic decoded and yielded at a time (the memory held is about ``batch``
-        messages per topic).
+        messages per topic); default :data:`STREAM_BATCH`.
     errors : dict, optional
         Given, a topic that cannot be decoded is not raised but put here (topic: the message of
         the ValueError) and skipped from then on; the other topics go on.
@@ -229,6 +229,7 @@ def iter_batches(
     skipped.
     """
     wanted = {t: (None if f is None else list(f)) for t, f in topics.items()}
+    batch = batch or STREAM_BATCH
     damage: list[str] = []
     schemas: dict[int, Schema] = {}
     targets: dict[int, str] = {}

@@ -71,10 +71,10 @@ def test_the_live_speed_does_not_count_the_wait_for_a_viewer(here, capsys):
 
 def test_figure_6_tells_the_four_rotors_apart(short_log):
     from cosim.logread import read_topics
-    from cosim.plot import FIGURES
+    from cosim.plot import FIGURES, collect_series
 
     ((_, draw, needs),) = [f for f in FIGURES if f[0] == "fig6_inputs.png"]
-    fig = draw(read_topics(short_log, list(needs)))
+    fig = draw(collect_series(read_topics(short_log, list(needs))))
     rotor_axes = [ax for ax in fig.axes if any(line.get_label() == "w1" for line in ax.get_lines())]
     (ax,) = rotor_axes
     lines = [line for line in ax.get_lines() if line.get_label() in ("w1", "w2", "w3", "w4")]

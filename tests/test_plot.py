@@ -345,3 +345,40 @@ def test_plot_does_not_import_pyplot():
     code = "import sys, cosim.plot\nassert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'\n"
     root = Path(__file__).resolve().parents[1]
     subprocess.run([sys.executable, "-c", code], check=True, cwd=root)
+
+
+def _figure_pass_peak(path: Path, columns: int):
+    """(peak bytes traced during collect_log, its FigureData)."""
+    import tracemalloc
+
+    from cosim.plot import collect_log
+
+    tracemalloc.start()
+    try:
+        data = collect_log(path, columns=columns)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    return peak, data
+
+
+def test_the_figure_pass_holds_the_same_whatever_the_length_of_the_log(tmp_path, monkeypatch):
+    """Memory of the figure pass does not grow with the log: counted, and measured by tracemalloc."""
+    from cosim import logread
+
+    monkeypatch.setattr(logread, "STREAM_BATCH", 256)  # steady state reached in the short log too
+    cols = 64
+    short, long = tmp_path / "short.mcap", tmp_path / "long.mcap"
+    _write_complete(short, seconds=3.0, extra_channels=False)
+    _write_complete(long, seconds=12.0, extra_channels=False)
+    (peak_short, a), (peak_long, b) = _figure_pass_peak(short, cols), _figure_pass_peak(long, cols)
+    assert b.counts["/plant/outputs"] == 4 * a.counts["/plant/outputs"] == 12_000
+    # counted: no trace keeps more than its criteria times the columns, in the short and the long log
+    for data in (a, b):
+        assert data.paper and set(data.traces) and data.held > 0
+        for (topic, key), (t, v) in data.traces.items():
+            assert len(t) <= (2 + 2 * v.shape[1]) * cols, (topic, key)
+    bound = sum((2 + 2 * v.shape[1]) * cols for _, v in b.traces.values())
+    assert a.held <= bound and b.held <= bound
+    # measured: four times the messages, not four times the memory (decoding all at once: ~4x)
+    assert peak_long < 1.3 * peak_short, (peak_short, peak_long)
