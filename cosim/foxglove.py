@@ -1,4 +1,4 @@
-"""Foxglove message builders and JSON Schemas for the MCAP log (standard library only).
+"""Foxglove message builders and JSON Schemas for the MCAP log (standard library and orjson).
 
 The messages are plain ``dict`` objects that follow the Foxglove schemas
 (https://github.com/foxglove/foxglove-sdk, ``schemas/jsonschema/``) and are written to MCAP with
@@ -13,7 +13,29 @@ The body-to-earth rotation is ``R = Rx(phi) @ Ry(theta) @ Rz(psi)`` (see
 :func:`quaternion_from_euler`).
 
 Times are integer nanoseconds of simulation time; :func:`dumps` refuses NaN and Infinity, which
-viewers cannot decode.
+viewers cannot decode. :func:`dumps` encodes with orjson (shortest round-trip floats, as
+``float.__repr__``, though spelt differently: ``1e-05`` is ``0.00001``; non-ASCII text as UTF-8,
+not ``\\u`` escapes: the same JSON values); :class:`PathEncoder` keeps a path's points encoded.
+
+Why not foxglove-sdk's message classes (issue 15; foxglove-sdk 0.30.3, the ``live`` extra).
+``foxglove.messages.FrameTransform`` and the others have exactly two methods: ``get_schema()``,
+a ``Schema`` with ``encoding="protobuf"`` and a protobuf FileDescriptorSet as data, and
+``encode()``, protobuf bytes; their fields cannot be read back and the package holds no JSON
+Schema of them (the only JSON Schema in its binary is its own ``foxglove.SystemInfo``; Foxglove's
+documentation says to copy the JSON Schema files from the repository). So the SDK gives neither
+the JSON Schemas nor JSON messages: using it for ``/tf``, ``/scene``, ``/path/*`` and ``/log``
+would make those channels protobuf, which changes the log (``message_encoding``, what
+``cosim info --json`` reports, every reader of the JSON) rather than producing today's, and it
+would make foxglove-sdk a dependency of every run instead of the live view's. Nor is it faster,
+measured per message (the builders timed in a loop, best of 5, on the project's loaded 2-core
+machine, in microseconds): FrameTransform 13 build + 4 orjson here against 19 for the SDK's objects
+and ``encode()``; Log 2 + 1 against 4; PosesInFrame of 2000 points 7700 + 2000 against 9200, and
+0.5 ms with :class:`PathEncoder`; the old ``json.dumps`` of these dicts took 51, 18 and 34 000.
+The SDK's definitions are still the reference: tests/test_foxglove.py decodes its
+FileDescriptorSets and checks that :data:`SCHEMAS` have the same fields, recursively, with the
+JSON types of their protobuf types and the ranges of their enumerations. Protobuf would write
+about a third of the bytes (FrameTransform 92 against 244, PosesInFrame 84 kB against 244 kB);
+an option for that belongs with the recorder's encodings.
 """
 
 from __future__ import annotations

@@ -291,6 +291,167 @@ def test_dumps():
         fx.dumps(fx.frame_transform(0, math.nan, 0, 0, 0, 0, 0))
 
 
+def test_dumps_writes_null_only_for_none():
+    # orjson writes NaN as null: dumps checks whenever "null" appears, and lets None and text pass
+    assert fx.dumps({"a": None, "m": "null is text"}) == b'{"a":null,"m":"null is text"}'
+    with pytest.raises(ValueError):
+        fx.dumps({"m": "null", "v": [1.0, math.nan]})
+    assert json.loads(fx.dumps({"v": 1e-5, "w": 2.5e-7, "x": 0.1})) == {"v": 1e-5, "w": 2.5e-7, "x": 0.1}
+
+
+def test_path_encoder_gives_the_path_message_of_its_last_points():
+    rng = random.Random(3)
+    points = [(rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(0, 3)) for _ in range(40)]
+    enc = fx.PathEncoder(25)
+    assert json.loads(enc.encode(0)) == fx.path_message(0, [])
+    for i, p in enumerate(points):
+        enc.append(*p)
+        t_ns = 1_000_000_000 * i + 123
+        assert json.loads(enc.encode(t_ns)) == fx.path_message(t_ns, points[max(0, i - 24) : i + 1])
+    assert len(enc) == 25
+    jsonschema = require("jsonschema")
+    jsonschema.validate(json.loads(enc.encode(5)), fx.SCHEMAS["foxglove.PosesInFrame"], cls=jsonschema.Draft7Validator)
+    with pytest.raises(ValueError):
+        enc.append(0.0, math.nan, 0.0)
+    assert len(enc) == 25
+
+
+# ------------------------------------------------------------------------------------------------
+# The schemas against foxglove-sdk's definitions of the same messages
+# ------------------------------------------------------------------------------------------------
+
+
+def _varint(b: bytes, i: int) -> tuple[int, int]:
+    shift = value = 0
+    while True:
+        byte = b[i]
+        i += 1
+        value |= (byte & 0x7F) << shift
+        if byte < 0x80:
+            return value, i
+        shift += 7
+
+
+def _pb_fields(b: bytes):
+    """(field number, value) of a protobuf message's bytes (varints as int, the rest as bytes)."""
+    i = 0
+    while i < len(b):
+        key, i = _varint(b, i)
+        number, wire = key >> 3, key & 7
+        if wire == 0:
+            value, i = _varint(b, i)
+        elif wire == 2:
+            n, i = _varint(b, i)
+            value, i = b[i : i + n], i + n
+        elif wire in (1, 5):
+            n = 8 if wire == 1 else 4
+            value, i = b[i : i + n], i + n
+        else:
+            raise ValueError(f"wire type {wire}")
+        yield number, value
+
+
+def _sdk_types(descriptor_set: bytes) -> tuple[dict, dict]:
+    """Messages ``{".pkg.Name": [(field, type, label, type_name)]}`` and enums ``{".pkg.Name": [numbers]}``
+    of a protobuf FileDescriptorSet (descriptor.proto's field numbers)."""
+    messages, enums = {}, {}
+
+    def enum(data, prefix):
+        name = next(v.decode() for n, v in _pb_fields(data) if n == 1)
+        values = [dict(_pb_fields(v)).get(2, 0) for n, v in _pb_fields(data) if n == 2]
+        enums[f"{prefix}.{name}"] = values
+
+    def message(data, prefix):
+        name = next(v.decode() for n, v in _pb_fields(data) if n == 1)
+        full = f"{prefix}.{name}"
+        fields = []
+        for n, v in _pb_fields(data):
+            if n == 2:
+                f = dict(_pb_fields(v))
+                fields.append((f[1].decode(), f.get(5), f.get(4), f.get(6, b"").decode()))
+            elif n == 3:
+                message(v, full)
+            elif n == 4:
+                enum(v, full)
+        messages[full] = fields
+
+    for n, file in _pb_fields(descriptor_set):
+        if n == 1:
+            parts = list(_pb_fields(file))
+            package = "." + next((v.decode() for k, v in parts if k == 2), "")
+            for k, v in parts:
+                if k == 4:
+                    message(v, package)
+                elif k == 5:
+                    enum(v, package)
+    return messages, enums
+
+
+_PB_NUMBER, _PB_BOOL, _PB_STRING, _PB_MESSAGE, _PB_BYTES, _PB_ENUM, _PB_REPEATED = {1, 2}, 8, 9, 11, 12, 14, 3
+_PB_TIMES = (".google.protobuf.Timestamp", ".google.protobuf.Duration")
+
+
+def _compare(schema: dict, type_name: str, messages: dict, enums: dict, where: str) -> list[str]:
+    """Where the JSON Schema of an object differs from the SDK's protobuf message ``type_name``."""
+    problems = []
+    props = schema["properties"]
+    if type_name in _PB_TIMES:  # JSON has sec / nsec where protobuf has seconds / nanos
+        if set(props) != {"sec", "nsec"} or any(p["type"] != "integer" for p in props.values()):
+            problems.append(f"{where}: a time is {{sec, nsec}} integers")
+        return problems
+    sdk = {name: (kind, label, ref) for name, kind, label, ref in messages[type_name]}
+    if set(props) != set(sdk):
+        problems.append(f"{where}: fields {sorted(props)} != SDK {sorted(sdk)}")
+    for name in sorted(set(props) & set(sdk)):
+        kind, label, ref = sdk[name]
+        prop, at = props[name], f"{where}.{name}"
+        if label == _PB_REPEATED:
+            if prop.get("type") != "array":
+                problems.append(f"{at}: repeated in the SDK, not an array")
+                continue
+            prop = prop["items"]
+        expected = (
+            "number"
+            if kind in _PB_NUMBER
+            else "boolean"
+            if kind == _PB_BOOL
+            else "string"
+            if kind in (_PB_STRING, _PB_BYTES)
+            else "object"
+            if kind == _PB_MESSAGE
+            else "integer"
+        )
+        if prop.get("type") != expected:
+            problems.append(f"{at}: {prop.get('type')} where the SDK's type {kind} is {expected}")
+        elif kind == _PB_BYTES and prop.get("contentEncoding") != "base64":
+            problems.append(f"{at}: bytes are base64 text")
+        elif kind == _PB_ENUM and (prop.get("minimum"), prop.get("maximum")) != (min(enums[ref]), max(enums[ref])):
+            problems.append(f"{at}: range {prop.get('minimum')}..{prop.get('maximum')} != SDK enum {enums[ref]}")
+        elif kind == _PB_MESSAGE:
+            problems += _compare(prop, ref, messages, enums, at)
+    return problems
+
+
+@pytest.mark.parametrize(
+    "name", ["foxglove.FrameTransform", "foxglove.SceneUpdate", "foxglove.PosesInFrame", "foxglove.Log"]
+)
+def test_schemas_have_the_fields_of_foxglove_sdk_messages(name):
+    """Our JSON Schemas against the protobuf definitions foxglove-sdk ships for the same names.
+
+    foxglove-sdk's Python package gives each message class only ``get_schema()`` (a protobuf
+    FileDescriptorSet) and ``encode()`` (protobuf bytes): no JSON Schema and no JSON (cosim.foxglove
+    docstring). Its definitions are still the reference: same field names, JSON types matching
+    the protobuf types, enumerations with the SDK's range, recursively.
+    """
+    messages_mod = require("foxglove.messages", "foxglove-sdk (the 'live' extra)")
+    cls = getattr(messages_mod, name.split(".", 1)[1])
+    sdk_schema = cls.get_schema()
+    assert (sdk_schema.name, sdk_schema.encoding) == (name, "protobuf")
+    messages, enums = _sdk_types(sdk_schema.data)
+    assert f".{name}" in messages
+    assert _compare(fx.SCHEMAS[name], f".{name}", messages, enums, name) == []
+
+
 # ------------------------------------------------------------------------------------------------
 # Geometry
 # ------------------------------------------------------------------------------------------------
