@@ -73,6 +73,9 @@ class Envelope:
             order = np.argsort(t, kind="stable")
             t, v = t[order], v[order]
         t = np.maximum(t, 0)
+        if self.count == m:  # nothing kept yet: the width the first samples need, without merging
+            while int(t[-1]) >> self.shift >= self.columns:
+                self.shift += 1
         while int(t[-1]) >> self.shift >= self.columns:
             self._merge()
         b = t >> self.shift

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from typing import IO, Any
 
 import numpy as np
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, McapRecord, Message, Schema
@@ -223,6 +224,9 @@ def iter_batches(
 
     Notes
     -----
+    Chunks are taken apart here, not by mcap's ``breakup_chunk``: only the messages of the wanted
+    channels are cut out of the decompressed chunk (after mcap's own decompression and CRC check),
+    with no record object per message, which made mcap's parser two thirds of the pass.
     Batches are decoded with orjson (``b"[" + b",".join(messages) + b"]"``), about three times
     faster than ``json.loads``; text that orjson refuses (``NaN`` written by other tools) falls
     back to ``json.loads``. A :class:`DamagedLogWarning` is issued at the end if chunks were
@@ -237,14 +241,14 @@ def iter_batches(
     buffers: dict[str, tuple[list[int], list[bytes]]] = {t: ([], []) for t in wanted}
     with open(path, "rb") as f:
         _check_magic(f, path)
-        for record in _records(f, damage):
-            if isinstance(record, Message):
-                topic = targets.get(record.channel_id)
+        for record in _wanted_records(f, set(wanted), damage):
+            if type(record) is tuple:  # (channel id, log_time, data) of a wanted channel's message
+                topic = targets.get(record[0])
                 if topic is None:
                     continue
                 times, datas = buffers[topic]
-                times.append(record.log_time)
-                datas.append(record.data)
+                times.append(record[1])
+                datas.append(record[2])
                 if len(datas) >= batch:
                     columns = _decode_or_note(topic, datas, wanted[topic], strings[topic], errors)
                     if columns is None:
@@ -309,9 +313,20 @@ def _decode(
         if not all(m.keys() == names for m in decoded):
             names = dict.fromkeys(k for m in decoded for k in m)
         wanted = [n for n in names if n not in strings]
+    if len(wanted) > 1:  # every field in every message, all numbers: one array for the batch
+        import operator
+
+        pick = operator.itemgetter(*wanted)
+        try:
+            table = np.array([pick(m) for m in decoded])
+        except (KeyError, ValueError, TypeError):
+            table = None
+        if table is not None and table.ndim == 2 and table.dtype.kind in "biuf":
+            table = table.astype(np.float64, copy=False)
+            return {name: table[:, j] for j, name in enumerate(wanted)}
     nan = float("nan")
     out = {}
-    for name in wanted:
+    for name in wanted:  # a field missing somewhere (NaN there), or not a number: field by field
         arr = np.asarray([m.get(name, nan) for m in decoded])
         if arr.ndim != 1 or arr.dtype.kind not in "biuf":
             raise ValueError(
@@ -511,6 +526,95 @@ def _records(f: IO[bytes], damage: list[str] | None = None) -> Iterator[McapReco
         for r in inner:
             if isinstance(r, Message):
                 yield r
+
+
+_MESSAGE, _CHANNEL, _SCHEMA = 0x05, 0x04, 0x03
+_U64 = struct.Struct("<Q")
+_U16 = struct.Struct("<H")
+
+
+def _chunk_items(chunk: Chunk, topics: set[str], ids: set[int]) -> list:
+    """The wanted messages of a chunk as (channel id, log_time, data), and its schemas and channels.
+
+    Decompressed and CRC-checked by mcap (``get_chunk_data_stream``); the records are cut out by
+    their opcode and length (MCAP spec: a Message is channel_id u16, sequence u32, log_time u64,
+    publish_time u64, data). A channel of ``topics`` adds its id to ``ids`` as it is met, so a
+    chunk that opens a channel delivers that channel's messages. Raises McapError when a record
+    runs past the chunk's end.
+    """
+    stream, n = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(n) if n else b""
+    items: list = []
+    u64, u16 = _U64.unpack_from, _U16.unpack_from
+    i = 0
+    while i < n:
+        op = data[i]
+        start = i + 9
+        end = start + u64(data, i + 1)[0]
+        if end > n:
+            raise McapError(f"a record of length {end - start} runs past the end of its chunk")
+        if op == _MESSAGE:
+            cid = u16(data, start)[0]
+            if cid in ids:
+                items.append((cid, u64(data, start + 6)[0], data[start + 22 : end]))
+        elif op in (_CHANNEL, _SCHEMA):
+            sub = ReadDataStream(io.BytesIO(data[start:end]))
+            record = Channel.read(sub) if op == _CHANNEL else Schema.read(sub)
+            if op == _CHANNEL and record.topic in topics:
+                ids.add(record.id)
+            items.append(record)
+        i = end
+    return items
+
+
+def _wanted_records(f: IO[bytes], topics: set[str], damage: list[str] | None = None) -> Iterator:
+    """Schemas, channels, and (channel id, log_time, data) of the messages on ``topics``.
+
+    The same chunks as :func:`_records` (through the chunk index of a finished file, else by
+    streaming; damaged chunks skipped and described in ``damage``), in file order.
+    """
+    ids: set[int] = set()
+    summary = _indexed_summary(f)
+    if summary is not None and summary.chunk_indexes:
+        yield from summary.schemas.values()
+        for channel in summary.channels.values():
+            if channel.topic in topics:
+                ids.add(channel.id)
+            yield channel
+        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            try:
+                items = _chunk_items(_read_chunk_at(f, ci.chunk_start_offset), topics, ids)
+            except (*_READ_ERRORS, StopIteration, MemoryError) as e:
+                if damage is not None:
+                    damage.append(f"chunk at byte {ci.chunk_start_offset}: {_describe(e)}")
+                continue
+            yield from (item for item in items if type(item) is tuple)
+        return
+    f.seek(0)
+    records = StreamReader(f, emit_chunks=True).records
+    intact = 0
+    while True:
+        try:
+            record = next(records)
+        except (StopIteration, *_READ_ERRORS):
+            return
+        if isinstance(record, Chunk):
+            try:
+                items = _chunk_items(record, topics, ids)
+            except (*_READ_ERRORS, MemoryError) as e:
+                if damage is not None:
+                    damage.append(f"chunk {len(damage) + intact} from the start: {_describe(e)}")
+                continue
+            intact += 1
+            yield from items
+        elif isinstance(record, Channel):
+            if record.topic in topics:
+                ids.add(record.id)
+            yield record
+        elif isinstance(record, Schema):
+            yield record
+        elif isinstance(record, Message) and record.channel_id in ids:
+            yield (record.channel_id, record.log_time, record.data)
 
 
 def _count_streaming(

@@ -326,7 +326,7 @@ def collect_log(path: str | os.PathLike[str], *, columns: int = COLUMNS) -> Figu
     Raises ValueError if `path` is not MCAP, or a topic a paper figure needs is not a JSON
     channel of flat numbers.
     """
-    info = summary_info(path)
+    info = _topics(path)
     catalog = {}
     for topic, count in info["topics"].items():
         types = info["fields"].get(topic)
@@ -341,6 +341,31 @@ def collect_log(path: str | os.PathLike[str], *, columns: int = COLUMNS) -> Figu
         for t, label in _events(path):
             collector.event(t, label)
     return collector.result()
+
+
+def _topics(path) -> dict:
+    """``topics`` (message count per topic) and ``fields`` (JSON types per topic) of a log.
+
+    From the summary of a finished log (:func:`cosim.logread.summary_info` would also decompress
+    every chunk to check it, which the streaming pass does anyway); else by summary_info.
+    """
+    from cosim.logread import _check_magic, _indexed_summary, schema_field_types
+
+    with open(path, "rb") as f:
+        _check_magic(f, path)
+        summary = _indexed_summary(f)
+    if summary is None or summary.statistics is None:
+        return summary_info(path)
+    topics: dict[str, int] = {}
+    fields: dict[str, dict[str, str]] = {}
+    for channel in summary.channels.values():
+        topics.setdefault(channel.topic, 0)
+        types = schema_field_types(summary.schemas.get(channel.schema_id))
+        if types is not None:
+            fields.setdefault(channel.topic, types)
+    for channel_id, count in summary.statistics.channel_message_counts.items():
+        topics[summary.channels[channel_id].topic] += count
+    return {"topics": topics, "fields": fields}
 
 
 def collect_series(logs: Mapping[str, Series], *, columns: int = COLUMNS) -> FigureData:
