@@ -231,6 +231,7 @@ class FigureCollector:
         self.errors: dict[str, str] = {}
         self.events: list[tuple[float, str]] = []
         self._held = 0
+        self._topic_held: dict[str, int] = {}
         instances = {t.split("/")[1] for t in self.catalog if IO_TOPIC.match(t)}
         predicted = [name for name, _, needs in FIGURES if self._predicted(needs)]
         self.paper = bool(predicted) or bool(instances and instances <= PAPER_INSTANCES)
@@ -285,7 +286,8 @@ class FigureCollector:
         for trace, env in traces.values():
             if all(f in columns for f in trace.fields):
                 env.add(t_ns, trace.values(columns))
-        self._held = max(self._held, sum(env.held() for ts in self._envelopes.values() for _, env in ts.values()))
+        self._topic_held[topic] = sum(env.held() for _, env in traces.values())
+        self._held = max(self._held, sum(self._topic_held.values()))
 
     def event(self, time: float, label: str) -> None:
         self.events.append((float(time), label))
@@ -408,7 +410,7 @@ class FigureObserver:
         self.collector = FigureCollector(catalog, self.columns)
         wanted = self.collector.wanted
         self._start_ns = ex.start_ns
-        self._taps = [[] for _ in ex.slots]
+        self._taps: list[list[_Tap]] = [[] for _ in ex.slots]
         for s in ex.slots:
             for kind in ("outputs", "inputs"):
                 topic = f"/{s.name}/{kind}"
@@ -416,45 +418,27 @@ class FigureObserver:
                     continue
                 signals = {n: (t, values, j) for n, t, values, j in s.signals(kind)}
                 names = [n for n in (wanted[topic] or signals) if n in signals and signals[n][0] != "String"]
-                real = [n for n in names if signals[n][0] == "Real"]
-                other = [n for n in names if signals[n][0] != "Real"]
-                if not names:
-                    continue
-                source = s.inputs if kind == "inputs" else s.outputs
-                # the Real fields with one np.take per sample, then Integer and Boolean one by one
-                self._taps[s.index].append(
-                    [
-                        topic,
-                        real + other,
-                        source,
-                        np.asarray([signals[n][2] for n in real], dtype=np.intp),
-                        [(len(real) + k, signals[n][1], signals[n][2]) for k, n in enumerate(other)],
-                        np.empty((self.BLOCK, len(names))),
-                        np.empty(self.BLOCK, np.int64),
-                        0,
-                    ]
-                )
+                if names:
+                    self._taps[s.index].append(_Tap(topic, names, signals, s.inputs if kind == "inputs" else s.outputs))
 
     def sample(self, ex, slot, t_ns: int) -> None:
         for tap in self._taps[slot.index]:
-            i = tap[7]
-            row = tap[5][i]
-            nreal = len(tap[3])
-            if nreal:
-                np.take(tap[2], tap[3], out=row[:nreal])
-            for col, values, j in tap[4]:
-                row[col] = values[j]
-            tap[6][i] = t_ns - self._start_ns
-            tap[7] = i + 1
-            if i + 1 == self.BLOCK:
+            i = tap.i
+            tap.block[i, : tap.n_real] = tap.source  # the whole Real array: one copy, columns picked later
+            for col, values, j in tap.others:
+                tap.block[i, col] = values[j]
+            tap.times[i] = t_ns
+            tap.i = i + 1
+            if i + 1 == _Tap.BLOCK:
                 self._flush(tap)
 
-    def _flush(self, tap) -> None:
-        n = tap[7]
+    def _flush(self, tap: _Tap) -> None:
+        n = tap.i
         if n:
-            block = tap[5][:n]
-            self.collector.add(tap[0], tap[6][:n].copy(), {name: block[:, c] for c, name in enumerate(tap[1])})
-            tap[7] = 0
+            block = tap.block[:n]
+            columns = {name: block[:, c] for name, c in tap.columns.items()}
+            self.collector.add(tap.topic, tap.times[:n] - self._start_ns, columns)
+            tap.i = 0
 
     def advanced(self, ex, t_ns: int) -> None:
         pass
@@ -474,6 +458,23 @@ class FigureObserver:
             for tap in taps:
                 self._flush(tap)
         return self.collector.result()
+
+
+class _Tap:
+    """One ``/<instance>/<kind>`` the figures need: a block of rows, one per sample, of its values."""
+
+    BLOCK = 4096
+    __slots__ = ("topic", "source", "n_real", "others", "columns", "block", "times", "i")
+
+    def __init__(self, topic: str, names: list[str], signals: dict, source: np.ndarray):
+        self.topic, self.source, self.n_real = topic, source, len(source)
+        other = [n for n in names if signals[n][0] != "Real"]
+        # block columns: every Real value of the instance (by index), then the wanted others
+        self.others = [(self.n_real + k, signals[n][1], signals[n][2]) for k, n in enumerate(other)]
+        self.columns = {n: (signals[n][2] if signals[n][0] == "Real" else self.n_real + other.index(n)) for n in names}
+        self.block = np.empty((self.BLOCK, self.n_real + len(other)))
+        self.times = np.empty(self.BLOCK, np.int64)
+        self.i = 0
 
 
 def _event_label(variable: str, value: object) -> str:
