@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from typing import IO, Any
 
 import numpy as np
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, McapRecord, Message, Schema
@@ -45,7 +46,7 @@ try:  # zstandard is what the recorder compresses with; a truncated chunk fails 
 except ImportError:  # pragma: no cover - mcap itself then refuses zstd chunks
     _ZstdError = McapError
 
-__all__ = ["DamagedLogWarning", "Series", "read_topics", "recover", "summary_info"]
+__all__ = ["DamagedLogWarning", "Series", "iter_batches", "read_topics", "recover", "summary_info"]
 
 #: The 8 bytes every MCAP file starts and (when finished) ends with.
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -55,6 +56,9 @@ IO_TOPIC = re.compile(r"^/[^/]+/(outputs|inputs)$")
 
 #: Messages decoded per ``json.loads`` call; bounds the memory taken by decoded dicts.
 _DECODE_BATCH = 20_000
+
+#: Messages per topic that :func:`iter_batches` holds before it decodes and yields them.
+STREAM_BATCH = 4096
 
 
 class DamagedLogWarning(UserWarning):
@@ -185,6 +189,152 @@ def read_topics(path: str | os.PathLike[str], topics: Iterable[str] | str | None
                 raise
         del times, chunks
     return result
+
+
+def iter_batches(
+    path: str | os.PathLike[str],
+    topics: dict[str, Iterable[str] | None],
+    *,
+    batch: int | None = None,
+    errors: dict[str, str] | None = None,
+) -> Iterator[tuple[str, np.ndarray, dict[str, np.ndarray]]]:
+    """Stream numeric JSON channels of an MCAP log in batches, in memory independent of its length.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The MCAP file, finished or not (read as :func:`read_topics` reads it: every intact chunk).
+    topics : dict of str to iterable of str or None
+        The fields wanted per topic; None: every field of its messages except those its JSON
+        Schema types ``string``. A wanted field missing from a message is NaN there.
+    batch : int, optional
+        Messages of one topic decoded and yielded at a time (the memory held is about ``batch``
+        messages per topic); default :data:`STREAM_BATCH`.
+    errors : dict, optional
+        Given, a topic that cannot be decoded is not raised but put here (topic: the message of
+        the ValueError) and skipped from then on; the other topics go on.
+
+    Yields
+    ------
+    (topic, t_ns, fields)
+        ``t_ns`` the messages' ``log_time`` (int64 ns) in file order, ``fields`` one float64 array
+        per field (Booleans 1.0 / 0.0), each as long as ``t_ns``. A topic whose channel is not JSON
+        or whose messages are not flat objects of numbers raises ValueError naming it, when its
+        first batch is decoded.
+
+    Notes
+    -----
+    Chunks are taken apart here, not by mcap's ``breakup_chunk``: only the messages of the wanted
+    channels are cut out of the decompressed chunk (after mcap's own decompression and CRC check),
+    with no record object per message, which made mcap's parser two thirds of the pass.
+    Batches are decoded with orjson (``b"[" + b",".join(messages) + b"]"``), about three times
+    faster than ``json.loads``; text that orjson refuses (``NaN`` written by other tools) falls
+    back to ``json.loads``. A :class:`DamagedLogWarning` is issued at the end if chunks were
+    skipped.
+    """
+    wanted = {t: (None if f is None else list(f)) for t, f in topics.items()}
+    batch = batch or STREAM_BATCH
+    damage: list[str] = []
+    schemas: dict[int, Schema] = {}
+    targets: dict[int, str] = {}
+    strings: dict[str, tuple[str, ...]] = {}
+    buffers: dict[str, tuple[list[int], list[bytes]]] = {t: ([], []) for t in wanted}
+    with open(path, "rb") as f:
+        _check_magic(f, path)
+        for record in _wanted_records(f, set(wanted), damage):
+            if type(record) is tuple:  # (channel id, log_time, data) of a wanted channel's message
+                topic = targets.get(record[0])
+                if topic is None:
+                    continue
+                times, datas = buffers[topic]
+                times.append(record[1])
+                datas.append(record[2])
+                if len(datas) >= batch:
+                    columns = _decode_or_note(topic, datas, wanted[topic], strings[topic], errors)
+                    if columns is None:
+                        targets = {k: v for k, v in targets.items() if v != topic}
+                    else:
+                        yield topic, np.asarray(times, dtype=np.int64), columns
+                    times.clear()
+                    datas.clear()
+            elif isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel) and record.topic in wanted and record.id not in targets:
+                if record.message_encoding != "json":
+                    problem = f"topic {record.topic!r} has message encoding {record.message_encoding!r}, not 'json'"
+                    if errors is None:
+                        raise ValueError(problem)
+                    errors[record.topic] = problem
+                    continue
+                targets[record.id] = record.topic
+                types = schema_field_types(schemas.get(record.schema_id)) or {}
+                strings[record.topic] = tuple(k for k, v in types.items() if v == "string")
+    for topic, (times, datas) in buffers.items():
+        if datas:
+            columns = _decode_or_note(topic, datas, wanted[topic], strings[topic], errors)
+            if columns is not None:
+                yield topic, np.asarray(times, dtype=np.int64), columns
+    if damage:
+        import warnings
+
+        warnings.warn(_damage_text(path, damage), DamagedLogWarning, stacklevel=2)
+
+
+def _decode_or_note(topic, datas, wanted, strings, errors: dict[str, str] | None) -> dict[str, np.ndarray] | None:
+    try:
+        return _decode(topic, datas, wanted, strings)
+    except ValueError as e:
+        if errors is None:
+            raise
+        errors[topic] = str(e)
+        return None
+
+
+def _decode(
+    topic: str, datas: list[bytes], wanted: list[str] | None, strings: tuple[str, ...]
+) -> dict[str, np.ndarray]:
+    """One batch of JSON messages as float64 columns (the wanted fields, or every numeric one)."""
+    import orjson
+
+    joined = b"[" + b",".join(datas) + b"]"
+    try:
+        decoded = orjson.loads(joined)
+    except orjson.JSONDecodeError:
+        try:
+            decoded = json.loads(joined)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"topic {topic!r}: a message is not valid JSON ({exc})") from None
+    del joined
+    for m in decoded:
+        if type(m) is not dict:
+            raise ValueError(f"topic {topic!r}: a message is not a JSON object")
+    if wanted is None:
+        names = decoded[0].keys()
+        if not all(m.keys() == names for m in decoded):
+            names = dict.fromkeys(k for m in decoded for k in m)
+        wanted = [n for n in names if n not in strings]
+    if len(wanted) > 1:  # every field in every message, all numbers: one array for the batch
+        import operator
+
+        pick = operator.itemgetter(*wanted)
+        try:
+            table = np.array([pick(m) for m in decoded])
+        except (KeyError, ValueError, TypeError):
+            table = None
+        if table is not None and table.ndim == 2 and table.dtype.kind in "biuf":
+            table = table.astype(np.float64, copy=False)
+            return {name: table[:, j] for j, name in enumerate(wanted)}
+    nan = float("nan")
+    out = {}
+    for name in wanted:  # a field missing somewhere (NaN there), or not a number: field by field
+        arr = np.asarray([m.get(name, nan) for m in decoded])
+        if arr.ndim != 1 or arr.dtype.kind not in "biuf":
+            raise ValueError(
+                f"topic {topic!r}: field {name!r} is not a number in every message "
+                "(expected a flat JSON object of numbers)"
+            )
+        out[name] = arr.astype(np.float64, copy=False)
+    return out
 
 
 def summary_info(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -376,6 +526,95 @@ def _records(f: IO[bytes], damage: list[str] | None = None) -> Iterator[McapReco
         for r in inner:
             if isinstance(r, Message):
                 yield r
+
+
+_MESSAGE, _CHANNEL, _SCHEMA = 0x05, 0x04, 0x03
+_U64 = struct.Struct("<Q")
+_U16 = struct.Struct("<H")
+
+
+def _chunk_items(chunk: Chunk, topics: set[str], ids: set[int]) -> list:
+    """The wanted messages of a chunk as (channel id, log_time, data), and its schemas and channels.
+
+    Decompressed and CRC-checked by mcap (``get_chunk_data_stream``); the records are cut out by
+    their opcode and length (MCAP spec: a Message is channel_id u16, sequence u32, log_time u64,
+    publish_time u64, data). A channel of ``topics`` adds its id to ``ids`` as it is met, so a
+    chunk that opens a channel delivers that channel's messages. Raises McapError when a record
+    runs past the chunk's end.
+    """
+    stream, n = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(n) if n else b""
+    items: list = []
+    u64, u16 = _U64.unpack_from, _U16.unpack_from
+    i = 0
+    while i < n:
+        op = data[i]
+        start = i + 9
+        end = start + u64(data, i + 1)[0]
+        if end > n:
+            raise McapError(f"a record of length {end - start} runs past the end of its chunk")
+        if op == _MESSAGE:
+            cid = u16(data, start)[0]
+            if cid in ids:
+                items.append((cid, u64(data, start + 6)[0], data[start + 22 : end]))
+        elif op in (_CHANNEL, _SCHEMA):
+            sub = ReadDataStream(io.BytesIO(data[start:end]))
+            record = Channel.read(sub) if op == _CHANNEL else Schema.read(sub)
+            if op == _CHANNEL and record.topic in topics:
+                ids.add(record.id)
+            items.append(record)
+        i = end
+    return items
+
+
+def _wanted_records(f: IO[bytes], topics: set[str], damage: list[str] | None = None) -> Iterator:
+    """Schemas, channels, and (channel id, log_time, data) of the messages on ``topics``.
+
+    The same chunks as :func:`_records` (through the chunk index of a finished file, else by
+    streaming; damaged chunks skipped and described in ``damage``), in file order.
+    """
+    ids: set[int] = set()
+    summary = _indexed_summary(f)
+    if summary is not None and summary.chunk_indexes:
+        yield from summary.schemas.values()
+        for channel in summary.channels.values():
+            if channel.topic in topics:
+                ids.add(channel.id)
+            yield channel
+        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            try:
+                items = _chunk_items(_read_chunk_at(f, ci.chunk_start_offset), topics, ids)
+            except (*_READ_ERRORS, StopIteration, MemoryError) as e:
+                if damage is not None:
+                    damage.append(f"chunk at byte {ci.chunk_start_offset}: {_describe(e)}")
+                continue
+            yield from (item for item in items if type(item) is tuple)
+        return
+    f.seek(0)
+    records = StreamReader(f, emit_chunks=True).records
+    intact = 0
+    while True:
+        try:
+            record = next(records)
+        except (StopIteration, *_READ_ERRORS):
+            return
+        if isinstance(record, Chunk):
+            try:
+                items = _chunk_items(record, topics, ids)
+            except (*_READ_ERRORS, MemoryError) as e:
+                if damage is not None:
+                    damage.append(f"chunk {len(damage) + intact} from the start: {_describe(e)}")
+                continue
+            intact += 1
+            yield from items
+        elif isinstance(record, Channel):
+            if record.topic in topics:
+                ids.add(record.id)
+            yield record
+        elif isinstance(record, Schema):
+            yield record
+        elif isinstance(record, Message) and record.channel_id in ids:
+            yield (record.channel_id, record.log_time, record.data)
 
 
 def _count_streaming(

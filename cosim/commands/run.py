@@ -150,7 +150,7 @@ def _run_claimed(args, scenario, log, figures, claim) -> int:
         return EXIT_USAGE
     live = None
     try:
-        result = _fly(args, scenario, log, claim, sinks, live_observers)
+        result = _fly(args, scenario, log, claim, sinks, live_observers, figures=figures is not None)
     finally:
         live = close_live()
     if isinstance(result, int):
@@ -158,12 +158,12 @@ def _run_claimed(args, scenario, log, figures, claim) -> int:
     summary = result.summary
     _complete_summary(summary, live, stability)
     if figures is not None:
-        from ..plot import plot_log
+        from ..plot import plot_data
 
         if not args.json:
             err(f"drawing the figures into {figures} (a few seconds)")
         try:
-            summary["figures"] = [str(p) for p in plot_log(log, figures)]
+            summary["figures"] = [str(p) for p in plot_data(result.figures, figures).written]
         except OSError as e:
             err(f"cannot write {e.filename or figures}: {logfile.reason(e)} (the log {log} is finished)")
             return EXIT_FAILED
@@ -174,7 +174,7 @@ def _run_claimed(args, scenario, log, figures, claim) -> int:
     return 0
 
 
-def _fly(args, scenario, log, claim, sinks, observers):
+def _fly(args, scenario, log, claim, sinks, observers, *, figures: bool):
     """The run itself: its result, or the exit code after saying why it failed and what the log holds."""
     from build_fmu import BuildError
 
@@ -208,6 +208,7 @@ def _fly(args, scenario, log, claim, sinks, observers):
                 sinks=sinks,
                 extra_observers=observers,
                 announce=err,
+                figures=figures,
             )
     except (ScenarioError, SystemFileError, ConfigurationError) as e:
         problems(e)
