@@ -158,6 +158,22 @@ class LogClaim:
         self.committed = True
         self._close()
 
+    def commit_copy(self, path: str | os.PathLike) -> None:
+        """Move ``path`` (a finished copy of the partial file, fsynced) onto the target instead of
+        the partial file, which is removed; then unlock."""
+        if self.file is None or self.committed:
+            return
+        try:
+            os.replace(path, self.target)
+        except OSError as e:
+            raise CannotWrite(self.target, reason(e), e.errno) from None
+        try:
+            os.unlink(self.partial)
+        except OSError:
+            pass
+        self.committed = True
+        self._close()
+
     def release(self) -> None:
         """Give the claim up without committing: keep the partial file if anything was written."""
         if self.file is None:

@@ -35,17 +35,28 @@ lock released). A second writer of the same path fails in ``start`` with
 
 from __future__ import annotations
 
-import json
 import math
+import os
 import threading
 import weakref
-from collections import deque
 from pathlib import Path
 
-import orjson
+import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from . import foxglove, logfile
+from . import logfile
+from .logwriter import (  # noqa: F401 (EVENT_SCHEMA, JSON_TYPES, PATH_POINTS: names of this module's API)
+    EVENT_SCHEMA,
+    JSON_TYPES,
+    PATH_POINTS,
+    Encoder,
+    LogWriterDied,
+    RecorderError,
+    WriterProcess,
+    plan_of,
+    record_layout,
+    salvage,
+)
 from .master import NS, Execution, Observer, RunInterrupted, Slot
 
 VEHICLE_POSE = ("x", "y", "z", "phi", "theta", "psi")
@@ -53,8 +64,11 @@ REFERENCE_POSITION = ("x_d", "y_d", "z_d")
 DESIRED_ATTITUDE = ("phi_d", "theta_d", "psi_d")
 ROTORS = ("w1", "w2", "w3", "w4")
 
-PATH_POINTS = 2000
 LOG_LEVELS = {"OK": 2, "Warning": 3, "Discard": 3, "Error": 4, "Fatal": 5, "Pending": 2}
+
+#: Where encoding and writing run: "process" (beside the simulation) or "inline" (in its loop).
+WRITER_MODES = ("process", "inline")
+WRITER_ENV = "COSIM_LOG_WRITER"
 
 
 #: Recorders between start and finish (the stop watchdog finishes them when a step hangs).
@@ -63,46 +77,6 @@ _active: weakref.WeakSet = weakref.WeakSet()
 
 def active_recorders() -> list:
     return list(_active)
-
-
-class RecorderError(RuntimeError):
-    """A value cannot be written (non-finite) or the file cannot be written."""
-
-
-EVENT_SCHEMA = json.dumps(
-    {
-        "title": "/events",
-        "type": "object",
-        "properties": {
-            "time": {"type": "number", "description": "when it took effect [s]"},
-            "scheduled": {"type": "number", "description": "when the scenario asked for it [s]"},
-            "variable": {"type": "string", "description": "instance.variable"},
-            "value": {"type": "number", "description": "the value set (Booleans 0/1)"},
-            "value_text": {"type": "string", "description": "the value set, as text"},
-            "ramp": {"type": "number", "description": "ramp duration [s] (0: a step)"},
-        },
-    }
-).encode()
-
-
-#: JSON Schema type of each FMI 2 type (Enumeration values are their integers).
-JSON_TYPES = {
-    "Real": "number",
-    "Integer": "integer",
-    "Enumeration": "integer",
-    "Boolean": "boolean",
-    "String": "string",
-}
-
-
-def _signal_schema(title: str, names: list[str], types: list[str] | None = None) -> bytes:
-    types = types or ["Real"] * len(names)
-    schema = {
-        "title": title,
-        "type": "object",
-        "properties": {n: {"type": JSON_TYPES[t]} for n, t in zip(names, types)},
-    }
-    return json.dumps(schema).encode()
 
 
 class _Tee:
@@ -159,20 +133,6 @@ class _Tee:
             raise errors[0]
 
 
-class _Channel:
-    """A per-instance JSON channel (encoding, not writing, is the cost of MCAP: PITFALLS 6)."""
-
-    __slots__ = ("id", "names", "topic")
-
-    def __init__(self, writer: Writer, topic: str, names: list[str], types: list[str] | None = None):
-        self.topic = topic
-        self.names = names
-        sid = writer.register_schema(
-            name=f"cosim{topic.replace('/', '.')}", encoding="jsonschema", data=_signal_schema(topic, names, types)
-        )
-        self.id = writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
-
-
 class McapRecorder(Observer):
     """Observer that writes a run to an MCAP file (channels and life cycle in the module docstring).
 
@@ -192,6 +152,24 @@ class McapRecorder(Observer):
         Written as an MCAP metadata record named ``cosim`` (scenario, parameters).
     sinks : list, optional
         More writers with mcap's ``Writer`` interface that get every message too (live view).
+        With sinks, messages are encoded in the simulation's loop (``writer="inline"``): the
+        sinks live in this process.
+    writer : "process", "inline" or None
+        Where encoding, compression and writing run: ``"process"``, a writer process beside the
+        simulation fed through shared memory (:mod:`cosim.logwriter`); ``"inline"``, in the
+        simulation's loop (the file is the same). None: ``$COSIM_LOG_WRITER``, else
+        ``"process"``. A run with String signals or sinks is written inline.
+    buffer_bytes : int
+        Size of the shared ring of the writer process; when it is full the simulation waits.
+
+    Attributes
+    ----------
+    messages : int
+        Messages written (with the writer process: known once finished).
+    writer_stats : dict
+        ``mode`` ("process" or "inline"); with the writer process also ``buffer_bytes``,
+        ``max_backlog_bytes`` (most of the ring in use at a hand-over), ``waits`` (times the
+        simulation waited for the writer) and ``wait_s`` (the time it waited).
     """
 
     def __init__(
@@ -204,6 +182,8 @@ class McapRecorder(Observer):
         chunk_size: int = 4 * 1024 * 1024,
         metadata: dict[str, str] | None = None,
         sinks: list | None = None,
+        writer: str | None = None,
+        buffer_bytes: int = 8 * 1024 * 1024,
     ):
         self.path = Path(path) if path is not None else None
         self.sinks = list(sinks or [])
@@ -213,73 +193,62 @@ class McapRecorder(Observer):
         self.point_ns = NS // 10
         self.chunk_size = chunk_size
         self.metadata = metadata or {}
+        mode = writer if writer is not None else (os.environ.get(WRITER_ENV) or "process")
+        if mode not in WRITER_MODES:
+            raise ValueError(f"log writer {mode!r}: expected one of {', '.join(WRITER_MODES)}")
         self._claim = None
-        self._writer: Writer | None = None
+        self._writer = None
+        self._enc: Encoder | None = None
+        self._rw: WriterProcess | None = None
+        if mode == "process" and self.path is not None and not self.sinks:
+            # started now, so that its imports overlap the loading of the FMUs
+            self._rw = WriterProcess(buffer_bytes)
+            weakref.finalize(self, WriterProcess.close, self._rw)
         self.messages = 0
         self.finished = False
+        self._started = False
         self._stepping = -1  # the instance last sampled: the one stepping now (a hung step is named)
         self._finish_lock = threading.Lock()
+
+    @property
+    def mode(self) -> str:
+        return "process" if self._rw is not None else "inline"
+
+    @property
+    def writer_stats(self) -> dict:
+        if self._rw is not None:
+            return self._rw.stats()
+        return {"mode": "inline"}
 
     # -- life cycle -----------------------------------------------------------------------------
 
     def start(self, ex: Execution) -> None:
-        writers = list(self.sinks)
+        if self._rw is not None and any(p.type == "String" for s in ex.slots for p in s.other_outputs + s.other_inputs):
+            self._rw.close()  # Strings are Python objects: they are encoded where they are
+            self._rw = None
         if self.path is not None:
             # written as <path>.partial under an exclusive lock, renamed onto <path> by finish()
             self._claim = logfile.claim(self.path)
             self._claim.written = True
-            writers.insert(0, Writer(self._claim.file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD))
-        w = self._writer = writers[0] if len(writers) == 1 else _Tee(writers)
-        w.start(profile="", library="quadcopter-cosim")
-        if self.metadata:
-            w.add_metadata("cosim", {k: str(v) for k, v in self.metadata.items()})
-        if self._claim is not None:  # header and metadata on disk at once: a killed run's file is MCAP
-            self._claim.file.flush()
+        self._started = True
         _active.add(self)
         self._start_ns = ex.start_ns
-        self._next_flush = ex.start_ns + self.flush_ns
-        self._out: dict[int, _Channel] = {}
-        self._in: dict[int, _Channel] = {}
-        # per instance and channel: the Real values and the other types' (values, is Boolean);
-        # the fields of a message are the Real ones first, then Integer, Boolean, String
-        others = {}
-        for s in ex.slots:
-            for kind, store, ports in (("outputs", self._out, s.other_outputs), ("inputs", self._in, s.other_inputs)):
-                signals = s.signals(kind)
-                if signals:
-                    names = [n for n, _, _, _ in signals]
-                    store[s.index] = _Channel(w, f"/{s.name}/{kind}", names, [t for _, t, _, _ in signals])
-                others[(s.index, kind)] = tuple((p.values, p.type == "Boolean") for p in ports)
-        fx = {}
-        for name in ("foxglove.FrameTransform", "foxglove.SceneUpdate", "foxglove.PosesInFrame", "foxglove.Log"):
-            fx[name] = w.register_schema(
-                name=name, encoding="jsonschema", data=json.dumps(foxglove.SCHEMAS[name]).encode()
-            )
-        self._log_ch = w.register_channel("/log", "json", fx["foxglove.Log"])
-        # per instance, the channels it feeds and the buffers they read (views on the master's arrays)
-        self._by_slot = [
-            [
-                (ch, buf, others[(s.index, kind)])
-                for ch, buf, kind in (
-                    (self._out.get(s.index), s.outputs, "outputs"),
-                    (self._in.get(s.index), s.inputs, "inputs"),
-                )
-                if ch
-            ]
-            for s in ex.slots
-        ]
         self._scene = self._find_scene_sources(ex)
         self._vehicle = self._scene["vehicle"] if self._scene is not None else -1
-        if self._scene is not None:
-            self._tf_ch = w.register_channel("/tf", "json", fx["foxglove.FrameTransform"])
-            self._scene_ch = w.register_channel("/scene", "json", fx["foxglove.SceneUpdate"])
-            self._flown_ch = w.register_channel("/path/flown", "json", fx["foxglove.PosesInFrame"])
-            self._desired_ch = w.register_channel("/path/desired", "json", fx["foxglove.PosesInFrame"])
-            self._next_scene = self._next_path = self._next_point = ex.start_ns
-            # the paths keep their last PATH_POINTS points (every 0.1 s): memory and message
-            # size stay flat on long runs, and 200 s of path is more than a viewer shows
-            self._flown: deque[tuple[float, float, float]] = deque(maxlen=PATH_POINTS)
-            self._desired: deque[tuple[float, float, float]] = deque(maxlen=PATH_POINTS)
+        plan = plan_of(
+            ex,
+            self._scene,
+            flush_ns=self.flush_ns,
+            scene_ns=self.scene_ns,
+            path_ns=self.path_ns,
+            metadata=self.metadata,
+        )
+        plan["point_ns"] = self.point_ns
+        plan["chunk_size"] = self.chunk_size
+        if self._rw is None:
+            self._start_inline(ex, plan)
+        else:
+            self._start_process(ex, plan)
         for s in ex.slots:
             s.instance.on_log = self._on_fmu_log
         self._ex = ex
@@ -289,6 +258,50 @@ class McapRecorder(Observer):
             "cosim",
             f"run started: {len(ex.slots)} instances, coupling {ex.coupling.value}, stop time {ex.stop_time:g} s",
         )
+
+    def _start_inline(self, ex: Execution, plan: dict) -> None:
+        writers = list(self.sinks)
+        if self._claim is not None:
+            writers.insert(0, Writer(self._claim.file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD))
+        w = self._writer = writers[0] if len(writers) == 1 else _Tee(writers)
+        arrays = [
+            (s.outputs, s.inputs, [p.values for p in s.other_outputs], [p.values for p in s.other_inputs])
+            for s in ex.slots
+        ]
+        sc = self._scene
+        ref = att = None
+        if sc is not None:
+            if sc["ref"] is not None:
+                ref = (ex.slots[sc["ref"][0]].outputs, sc["ref"][1])
+            if sc["att"] is not None:
+                att = (ex.slots[sc["att"][0]].outputs, sc["att"][1])
+        self._enc = Encoder(w, plan, arrays, ref, att)
+        # header and metadata on disk at once: a killed run's file is MCAP
+        self._enc.open(after_header=self._claim.file.flush if self._claim is not None else None)
+
+    def _start_process(self, ex: Execution, plan: dict) -> None:
+        rw = self._rw
+        rw.open(plan, self._claim.file)
+        # per instance: record length, the copies (target view, start, stop, source) and the scene's
+        layout = record_layout(plan)
+        self._records = []
+        for s, (n, parts, aux) in zip(ex.slots, layout):
+            sources = [s.outputs, s.inputs] + [p.values for p in s.other_outputs] + [p.values for p in s.other_inputs]
+            ops = tuple(
+                (rw.i64 if is_int else rw.f64, a, b, src) for (a, b, is_int), src in zip(parts, sources) if b > a
+            )
+            self._records.append((n, ops, aux))
+        sc = self._scene
+        self._aux_ref = self._aux_att = None
+        if sc is not None:
+            if sc["ref"] is not None:
+                self._aux_ref = (ex.slots[sc["ref"][0]].outputs, np.array(sc["ref"][1], dtype=np.intp))
+            if sc["att"] is not None:
+                self._aux_att = (ex.slots[sc["att"][0]].outputs, np.array(sc["att"][1], dtype=np.intp))
+            # the Encoder reads the reference at its path points and the attitude at its scene
+            # times: the same schedule here says when to hand them over with the vehicle's record
+            self._next_point = self._next_scene = ex.start_ns
+        self.sample = self._sample_process  # the instance's own: no dispatch in the hot path
 
     def _find_scene_sources(self, ex: Execution):
         """The vehicle (an instance with x..psi outputs) and, if present, reference and rotors."""
@@ -319,44 +332,50 @@ class McapRecorder(Observer):
             "l": l,
         }
 
+    def _final_message(self, ex: Execution, error: BaseException | None, message: str | None) -> tuple[int, str]:
+        t = ex.time_ns
+        if message is not None:
+            return 4, message
+        if error is not None:
+            interrupted = isinstance(error, (KeyboardInterrupt, RunInterrupted))
+            return (
+                3 if interrupted else 5,
+                f"run stopped at t = {(t - ex.start_ns) / NS:g} s: {type(error).__name__}: {error}",
+            )
+        if getattr(ex, "terminated", None) is not None:
+            e = ex.terminated
+            return (
+                3,
+                f"run finished at t = {(t - ex.start_ns) / NS:g} s, before the stop time "
+                f"{ex.stop_time:g} s: instance {e.instance!r} asked to terminate the simulation "
+                "(fmi2DoStep returned Discard, fmi2GetBooleanStatus(fmi2Terminated) is true)",
+            )
+        return 2, f"run finished at t = {(t - ex.start_ns) / NS:g} s"
+
     def finish(self, ex: Execution, error: BaseException | None, *, message: str | None = None) -> None:
         """Write the last ``/log`` message and the summary, and move the file into place.
 
         ``message`` replaces the default last message (the watchdog that abandons a hung step
         says so). If the file cannot be written to the end, the ``.partial`` file keeps what was
-        written and the OSError is raised as :class:`~cosim.logfile.CannotWrite`.
+        written and the OSError is raised as :class:`~cosim.logfile.CannotWrite`. With the
+        writer process, an error the writer reported after the run's last hand-over is raised
+        here, after the log is finished; a writer that died is replaced by :func:`salvage`.
         """
         with self._finish_lock:
-            if self._writer is None or self.finished:
+            if not self._started or self.finished:
                 return
             self.finished = True
             _active.discard(self)
+            pending = None
             try:
-                t = ex.time_ns
+                level, text = self._final_message(ex, error, message)
                 try:
-                    if message is not None:
-                        self.log(t, 4, "cosim", message)
-                    elif error is not None:
-                        interrupted = isinstance(error, (KeyboardInterrupt, RunInterrupted))
-                        self.log(
-                            t,
-                            3 if interrupted else 5,
-                            "cosim",
-                            f"run stopped at t = {(t - ex.start_ns) / NS:g} s: {type(error).__name__}: {error}",
-                        )
-                    elif getattr(ex, "terminated", None) is not None:
-                        e = ex.terminated
-                        self.log(
-                            t,
-                            3,
-                            "cosim",
-                            f"run finished at t = {(t - ex.start_ns) / NS:g} s, before the stop time "
-                            f"{ex.stop_time:g} s: instance {e.instance!r} asked to terminate the simulation "
-                            "(fmi2DoStep returned Discard, fmi2GetBooleanStatus(fmi2Terminated) is true)",
-                        )
+                    if self._rw is None:
+                        self.log(ex.time_ns, level, "cosim", text)
+                        self._writer.finish()
+                        self.messages = self._enc.messages
                     else:
-                        self.log(t, 2, "cosim", f"run finished at t = {(t - ex.start_ns) / NS:g} s")
-                    self._writer.finish()
+                        pending = self._finish_process(ex, level, text, error)
                 except OSError as e:
                     if self._claim is not None:
                         raise logfile.CannotWrite(self.path, logfile.reason(e), e.errno) from None
@@ -366,8 +385,31 @@ class McapRecorder(Observer):
             finally:
                 for s in ex.slots:
                     s.instance.on_log = None
+                if self._rw is not None:
+                    self._rw.close()
                 if self._claim is not None:
                     self._claim.release()  # after a failure: unlocked, the partial file kept
+            if pending is not None:
+                raise pending
+
+    def _finish_process(self, ex: Execution, level: int, text: str, error: BaseException | None):
+        rw = self._rw
+        try:
+            rw.call("log", ex.time_ns, level, "cosim", text)
+            self.messages, pending = rw.finish()
+            return pending
+        except LogWriterDied as died:
+            # the writer's file ends with its last complete chunk: a finished copy of that
+            # replaces it, with a last /log message that says so
+            claim = self._claim
+            copy = claim.partial.with_name(claim.partial.name + ".salvage")
+            note = f"{text}; {died}: the log holds what it had written, finished by the recorder"
+            try:
+                self.messages = salvage(claim.partial, copy, (ex.time_ns - ex.start_ns, 5, "cosim", note))
+                claim.commit_copy(copy)
+            finally:
+                copy.unlink(missing_ok=True)
+            return None if isinstance(error, LogWriterDied) else died  # the run's error, or a new one
 
     @property
     def committed(self) -> bool:
@@ -380,93 +422,51 @@ class McapRecorder(Observer):
 
     # -- messages -------------------------------------------------------------------------------
 
-    def _write(self, channel_id: int, t_ns: int, data: bytes) -> None:
-        rel = t_ns - self._start_ns
-        self._writer.add_message(channel_id, rel, data, rel)
-        self.messages += 1
-
-    def _encode(self, ch: _Channel, values, t_ns: int) -> bytes:
-        vals = values.tolist()  # the Real fields (the first len(values) names)
-        if not math.isfinite(sum(vals)):  # orjson would write null for NaN: refuse instead
-            bad = [n for n, v in zip(ch.names, vals) if not math.isfinite(v)]
-            if bad:
-                raise RecorderError(
-                    f"non-finite value of {ch.topic} field {bad[0]} at t = {(t_ns - self._start_ns) / NS:g} s"
-                )
-        # orjson writes the shortest representation that round-trips every double exactly,
-        # six times faster than float.__repr__ on 60 fields
-        return orjson.dumps(dict(zip(ch.names, vals)))
-
     def sample(self, ex: Execution, slot: Slot, t_ns: int) -> None:
-        # the hot path of logging: one or two messages per communication point of every instance
-        channels = self._by_slot[slot.index]
         self._stepping = slot.index
-        rel = t_ns - self._start_ns
-        add = self._writer.add_message
-        for ch, values, others in channels:
-            vals = values.tolist()
-            if not math.isfinite(sum(vals)):  # orjson would write null for NaN: refuse instead
-                self._encode(ch, values, t_ns)  # raises, naming the field
-            if others:  # Integer, Boolean (JSON true/false), String fields after the Real ones
-                for arr, is_bool in others:
-                    vals += (arr != 0).tolist() if is_bool else arr.tolist()
-            # orjson writes the shortest representation that round-trips every double exactly,
-            # six times faster than float.__repr__ on 60 fields
-            add(ch.id, rel, orjson.dumps(dict(zip(ch.names, vals))), rel)
-        self.messages += len(channels)
-        if slot.index == self._vehicle:
-            self._scene_sample(ex, slot, t_ns)
-        if t_ns >= self._next_flush:
-            self._writer.flush()
-            while self._next_flush <= t_ns:
-                self._next_flush += self.flush_ns
+        self._enc.sample(slot.index, t_ns)
 
-    def _scene_sample(self, ex: Execution, vehicle: Slot, t_ns: int) -> None:
-        sc = self._scene
-        out = vehicle.outputs
-        rel = t_ns - self._start_ns
-        if t_ns >= self._next_point:
-            self._next_point += self.point_ns
-            self._flown.append(tuple(float(out[j]) for j in sc["pose"][:3]))
-            if sc["ref"] is not None:
-                ref_slot, idx = sc["ref"]
-                r = ex.slots[ref_slot].outputs
-                self._desired.append(tuple(float(r[j]) for j in idx))
-        if t_ns >= self._next_scene:
-            self._next_scene += self.scene_ns
-            x, y, z, phi, theta, psi = (float(out[j]) for j in sc["pose"])
-            self._write(self._tf_ch, t_ns, foxglove.dumps(foxglove.frame_transform(rel, x, y, z, phi, theta, psi)))
-            thrusts = None
-            if sc["thrusts"] is not None:  # the thrust the plant applies (after limits and lag)
-                thrusts = [float(out[j]) for j in sc["thrusts"]]
-            elif sc["rotors"] is not None and sc["k"] is not None:
-                k = float(out[sc["k"]])
-                thrusts = [k * float(vehicle.inputs[j]) ** 2 for j in sc["rotors"]]
-            arm = float(out[sc["l"]]) if sc["l"] is not None else 0.225
-            desired = None
-            if sc["att"] is not None:
-                att_slot, idx = sc["att"]
-                a = ex.slots[att_slot].outputs
-                desired = tuple(float(a[j]) for j in idx)
-            scene = foxglove.airframe_scene(rel, arm, thrusts, desired=desired, actual=(phi, theta, psi))
-            self._write(self._scene_ch, t_ns, foxglove.dumps(scene))
-        if t_ns >= self._next_path or t_ns >= ex.stop_ns:
-            self._next_path += self.path_ns
-            self._write(self._flown_ch, t_ns, foxglove.dumps(foxglove.path_message(rel, self._flown)))
-            if self._desired:
-                self._write(self._desired_ch, t_ns, foxglove.dumps(foxglove.path_message(rel, self._desired)))
+    def _sample_process(self, ex: Execution, slot: Slot, t_ns: int) -> None:
+        # the hot path with the writer process: the instance's values copied into one record
+        i = slot.index
+        self._stepping = i
+        rw = self._rw
+        n, ops, aux = self._records[i]
+        p = rw.reserve(n)
+        i64 = rw.i64
+        i64[p] = t_ns
+        i64[p + 1] = i
+        for dst, a, b, src in ops:
+            dst[p + a : p + b] = src
+        if aux >= 0:
+            due = False
+            if t_ns >= self._next_point:
+                self._next_point += self.point_ns
+                due = True
+            if t_ns >= self._next_scene:
+                self._next_scene += self.scene_ns
+                due = True
+            if due:
+                f64 = rw.f64
+                if self._aux_ref is not None:
+                    src, idx = self._aux_ref
+                    f64[p + aux : p + aux + 3] = src[idx]
+                if self._aux_att is not None:
+                    src, idx = self._aux_att
+                    f64[p + aux + 3 : p + aux + 6] = src[idx]
+        rw.commit(n)
 
     def _on_fmu_log(self, instance: str, status: str, category: str, message: str) -> None:
-        if self._writer is not None and not self.finished:
-            self.log(self._ex.time_ns, LOG_LEVELS.get(status, 2), instance, message)
+        if self._started and not self.finished:
+            try:
+                self.log(self._ex.time_ns, LOG_LEVELS.get(status, 2), instance, message)
+            except RecorderError:
+                pass  # the writer's error stops the run at its next hand-over
 
     def event(self, applied) -> None:
         """Record one applied scenario event (a cosim.events.Applied) on ``/events`` and ``/log``."""
-        if self._writer is None or self.finished:
+        if not self._started or self.finished:
             return
-        if not hasattr(self, "_events_ch"):
-            sid = self._writer.register_schema(name="cosim.events", encoding="jsonschema", data=EVENT_SCHEMA)
-            self._events_ch = self._writer.register_channel("/events", "json", sid)
         v = applied.value
         number = float(v) if isinstance(v, (bool, int, float)) else 0.0
         message = {
@@ -478,7 +478,10 @@ class McapRecorder(Observer):
             "ramp": applied.ramp,
         }
         t_ns = self._ex.time_ns
-        self._write(self._events_ch, t_ns, json.dumps(message).encode())
+        if self._rw is None:
+            self._enc.event(t_ns, message)
+        else:
+            self._rw.call("event", t_ns, message)
         ramp = f", ramp over {applied.ramp:g} s" if applied.ramp else ""
         self.log(
             t_ns,
@@ -490,5 +493,7 @@ class McapRecorder(Observer):
 
     def log(self, t_ns: int, level: int, name: str, message: str) -> None:
         """Write one ``foxglove.Log`` message at simulation time ``t_ns`` (absolute ns)."""
-        rel = t_ns - self._start_ns
-        self._write(self._log_ch, t_ns, foxglove.dumps(foxglove.log_message(rel, level, name, message)))
+        if self._rw is None:
+            self._enc.log(t_ns, level, name, message)
+        else:
+            self._rw.call("log", t_ns, level, name, message)

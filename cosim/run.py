@@ -204,6 +204,8 @@ def run_scenario(
         summary["events"] = [a.as_dict() for a in events.applied]
     if recorder is not None:
         summary["log_messages"] = recorder.messages
+        # where the log was encoded and how long the simulation waited for its writer
+        summary["log_writer"] = recorder.writer_stats
     if ex.terminated is not None:  # an FMU asked to end the run early (fmi2Discard + fmi2Terminated)
         e = ex.terminated
         summary["terminated"] = {

@@ -1,0 +1,812 @@
+"""The MCAP log's messages, and the process that encodes and writes them beside the simulation.
+
+Two parts:
+
+:class:`Encoder`
+    Turns the values of a run into the log's messages (channels, schemas, JSON encoding, scene,
+    paths, ``/log``, ``/events``, a chunk per ``flush_interval`` of simulated time: the channels
+    of :mod:`cosim.recorder`) and hands them to an mcap ``Writer``. It reads the values from
+    arrays it was given once; whoever fills those arrays decides where the work runs.
+
+:class:`WriterProcess` (the default path of :class:`cosim.recorder.McapRecorder`)
+    A second process (``python -m cosim.logwriter``) runs the Encoder and the mcap Writer with
+    its zstd compression. The simulation hands each communication point over in bulk: the
+    recorder copies the instance's buffers (float64 Reals, int64 for the other numeric types)
+    with a few numpy slice assignments into one record of a ring in shared memory (no Python
+    object per value, nothing encoded), and tells the writer how far the ring is filled every
+    ``publish_bytes``. The writer copies each record into the arrays its Encoder reads and
+    encodes it exactly as the recorder would in the simulation's own process, so the file is
+    the same, byte for byte (tests/test_logwriter.py). Rare calls (``/log`` messages, events,
+    finish) go through the same ring as pickled records, in order with the samples.
+
+Why a process and not a thread (measured on the 2-core machine this was built on, paper
+scenario, 5 s simulated, cProfile of the synchronous recorder): of the 4.9 s the recorder
+cost, the zstd compression (the only part that releases the GIL) took 0.27 s (6 %); mcap's
+``Writer.add_message`` 2.5 s, the JSON encoding and the dictionaries 1.2 s, the scene and
+path messages (``json.dumps``) 0.3 s, all holding the GIL. A writer thread would have taken at
+most the 6 % off the simulation's path and made the two threads take turns for the rest; a
+process takes all of it, and the simulation's share became the record copy (about 1 us per
+communication point against about 15 us of encoding and writing). The numbers of ``cosim bench``
+before and after are in the README (Speed).
+
+Backpressure: the ring holds ``buffer_bytes`` (default 8 MiB, about ten simulated seconds of the
+paper's signals); when it is full the simulation waits for the writer (counted: ``waits``,
+``wait_s``), so nothing is dropped and the memory is bounded by the ring.
+
+Failures: an error inside the writer (a non-finite value, a full disk) is reported back; the
+simulation stops at its next hand-over with that error, and the writer finishes the log with
+what it had encoded before. A writer that dies (killed) is noticed at the next hand-over
+(:class:`LogWriterDied`); the recorder then finishes the log itself from the complete chunks
+the writer had written (:func:`salvage`). If the simulation's process dies instead, the
+writer sees its socket close, closes the chunk in progress and leaves the ``.partial`` file
+unfinished, as a killed run always did (``cosim recover`` indexes it).
+
+Channel to the writer: a Unix socket pair (positions of the ring one way, acknowledgements and
+errors the other, the log's file descriptor passed once with ``SCM_RIGHTS``), so a dead peer
+is an end of file on either side, and each hand-over is a system call, which orders the
+memory of the ring between the two processes on every architecture.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import mmap
+import os
+import pickle
+import select
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import orjson
+
+from . import foxglove
+
+NS = 1_000_000_000
+PATH_POINTS = 2000
+DEFAULT_BUFFER = 8 * 1024 * 1024
+MIN_BUFFER = 64 * 1024
+PUBLISH_BYTES = 64 * 1024
+
+#: Record tags (the second int64 word of a record; >= 0: a sample of that instance).
+WRAP = -1
+CALL = -2  # CALL - n: a pickled call of n bytes follows the header
+
+_Q = struct.Struct("<q")
+
+
+class RecorderError(RuntimeError):
+    """A value cannot be written (non-finite) or the file cannot be written."""
+
+
+class LogWriterDied(RecorderError):
+    """The log writer's process ended before the log was finished."""
+
+
+EVENT_SCHEMA = json.dumps(
+    {
+        "title": "/events",
+        "type": "object",
+        "properties": {
+            "time": {"type": "number", "description": "when it took effect [s]"},
+            "scheduled": {"type": "number", "description": "when the scenario asked for it [s]"},
+            "variable": {"type": "string", "description": "instance.variable"},
+            "value": {"type": "number", "description": "the value set (Booleans 0/1)"},
+            "value_text": {"type": "string", "description": "the value set, as text"},
+            "ramp": {"type": "number", "description": "ramp duration [s] (0: a step)"},
+        },
+    }
+).encode()
+
+
+#: JSON Schema type of each FMI 2 type (Enumeration values are their integers).
+JSON_TYPES = {
+    "Real": "number",
+    "Integer": "integer",
+    "Enumeration": "integer",
+    "Boolean": "boolean",
+    "String": "string",
+}
+
+FOXGLOVE_SCHEMAS = ("foxglove.FrameTransform", "foxglove.SceneUpdate", "foxglove.PosesInFrame", "foxglove.Log")
+
+
+def _signal_schema(title: str, names: list[str], types: list[str] | None = None) -> bytes:
+    types = types or ["Real"] * len(names)
+    schema = {
+        "title": title,
+        "type": "object",
+        "properties": {n: {"type": JSON_TYPES[t]} for n, t in zip(names, types)},
+    }
+    return json.dumps(schema).encode()
+
+
+class _Channel:
+    """A per-instance JSON channel (encoding, not writing, is the cost of MCAP: PITFALLS 6)."""
+
+    __slots__ = ("id", "names", "topic")
+
+    def __init__(self, writer, topic: str, names: list[str], types: list[str] | None = None):
+        self.topic = topic
+        self.names = names
+        sid = writer.register_schema(
+            name=f"cosim{topic.replace('/', '.')}", encoding="jsonschema", data=_signal_schema(topic, names, types)
+        )
+        self.id = writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+
+
+def plan_of(ex, scene: dict | None, *, flush_ns: int, scene_ns: int, path_ns: int, metadata: dict) -> dict:
+    """What the Encoder needs to know of an execution, as plain data (it crosses to the writer).
+
+    ``slots[i]``: the instance's name, its number of Real outputs and inputs, its other ports
+    (FMI type, size) and per kind the channel's field names and types (None: no channel).
+    """
+    slots = []
+    for s in ex.slots:
+        entry = {"name": s.name, "n_out": int(s.outputs.size), "n_in": int(s.inputs.size)}
+        for kind, ports in (("outputs", s.other_outputs), ("inputs", s.other_inputs)):
+            entry[f"{kind}_ports"] = [(p.type, len(p.names)) for p in ports]
+            signals = s.signals(kind)
+            entry[kind] = ([n for n, _, _, _ in signals], [t for _, t, _, _ in signals]) if signals else None
+        slots.append(entry)
+    return {
+        "start_ns": ex.start_ns,
+        "stop_ns": ex.stop_ns,
+        "flush_ns": flush_ns,
+        "scene_ns": scene_ns,
+        "path_ns": path_ns,
+        "point_ns": NS // 10,
+        "metadata": {k: str(v) for k, v in metadata.items()},
+        "slots": slots,
+        "scene": scene,
+    }
+
+
+class Encoder:
+    """The log's messages from the values in ``arrays`` (module docstring).
+
+    Parameters
+    ----------
+    writer
+        An mcap ``Writer`` or anything with its interface (:class:`cosim.recorder._Tee`).
+    plan : dict
+        From :func:`plan_of`.
+    arrays : list
+        Per instance ``(outputs, inputs, other_outputs, other_inputs)``: the Real arrays and a
+        list of arrays per other port, read at each :meth:`sample` of that instance.
+    ref, att : (array, indices) or None
+        Where the scene reads the reference position and the desired attitude when the vehicle
+        is sampled.
+    """
+
+    def __init__(self, writer, plan: dict, arrays: list, ref=None, att=None):
+        self.w = writer
+        self.plan = plan
+        self.arrays = arrays
+        self.start_ns = plan["start_ns"]
+        self.stop_ns = plan["stop_ns"]
+        self.flush_ns = plan["flush_ns"]
+        self.scene_ns = plan["scene_ns"]
+        self.path_ns = plan["path_ns"]
+        self.point_ns = plan["point_ns"]
+        self._ref = ref
+        self._att = att
+        self.messages = 0
+
+    def open(self, after_header=None) -> None:
+        """Start the file: header, metadata (then ``after_header()``), schemas and channels."""
+        w = self.w
+        plan = self.plan
+        w.start(profile="", library="quadcopter-cosim")
+        if plan["metadata"]:
+            w.add_metadata("cosim", plan["metadata"])
+        if after_header is not None:
+            after_header()
+        self._next_flush = self.start_ns + self.flush_ns
+        # per instance, the channels it feeds and the arrays they read; the fields of a message
+        # are the Real ones first, then Integer, Boolean, String
+        self._by_slot = []
+        for spec, (outputs, inputs, other_out, other_in) in zip(plan["slots"], self.arrays):
+            channels = []
+            for kind, values, others in (("outputs", outputs, other_out), ("inputs", inputs, other_in)):
+                fields = spec[kind]
+                if fields:
+                    ch = _Channel(w, f"/{spec['name']}/{kind}", fields[0], fields[1])
+                    ports = spec[f"{kind}_ports"]
+                    channels.append((ch, values, tuple((a, t == "Boolean") for a, (t, _) in zip(others, ports))))
+            self._by_slot.append(channels)
+        fx = {}
+        for name in FOXGLOVE_SCHEMAS:
+            fx[name] = w.register_schema(
+                name=name, encoding="jsonschema", data=json.dumps(foxglove.SCHEMAS[name]).encode()
+            )
+        self._log_ch = w.register_channel("/log", "json", fx["foxglove.Log"])
+        sc = self._scene = plan["scene"]
+        self._vehicle = sc["vehicle"] if sc is not None else -1
+        if sc is not None:
+            self._veh_out, self._veh_in = self.arrays[self._vehicle][:2]
+            self._tf_ch = w.register_channel("/tf", "json", fx["foxglove.FrameTransform"])
+            self._scene_ch = w.register_channel("/scene", "json", fx["foxglove.SceneUpdate"])
+            self._flown_ch = w.register_channel("/path/flown", "json", fx["foxglove.PosesInFrame"])
+            self._desired_ch = w.register_channel("/path/desired", "json", fx["foxglove.PosesInFrame"])
+            self._next_scene = self._next_path = self._next_point = self.start_ns
+            # the paths keep their last PATH_POINTS points (every 0.1 s): memory and message
+            # size stay flat on long runs, and 200 s of path is more than a viewer shows
+            self._flown: deque[tuple[float, float, float]] = deque(maxlen=PATH_POINTS)
+            self._desired: deque[tuple[float, float, float]] = deque(maxlen=PATH_POINTS)
+        self._events_ch = None
+
+    # -- messages -------------------------------------------------------------------------------
+
+    def _write(self, channel_id: int, t_ns: int, data: bytes) -> None:
+        rel = t_ns - self.start_ns
+        self.w.add_message(channel_id, rel, data, rel)
+        self.messages += 1
+
+    def _non_finite(self, ch: _Channel, vals: list, t_ns: int) -> None:
+        bad = [n for n, v in zip(ch.names, vals) if not math.isfinite(v)]
+        if bad:
+            raise RecorderError(
+                f"non-finite value of {ch.topic} field {bad[0]} at t = {(t_ns - self.start_ns) / NS:g} s"
+            )
+
+    def sample(self, index: int, t_ns: int) -> None:
+        """The messages of instance ``index`` at ``t_ns`` from its arrays (the hot path of logging)."""
+        channels = self._by_slot[index]
+        rel = t_ns - self.start_ns
+        add = self.w.add_message
+        for ch, values, others in channels:
+            vals = values.tolist()
+            if not math.isfinite(sum(vals)):  # orjson would write null for NaN: refuse instead
+                self._non_finite(ch, vals, t_ns)
+            if others:  # Integer, Boolean (JSON true/false), String fields after the Real ones
+                for arr, is_bool in others:
+                    vals += (arr != 0).tolist() if is_bool else arr.tolist()
+            # orjson writes the shortest representation that round-trips every double exactly,
+            # six times faster than float.__repr__ on 60 fields
+            add(ch.id, rel, orjson.dumps(dict(zip(ch.names, vals))), rel)
+        self.messages += len(channels)
+        if index == self._vehicle:
+            self._scene_sample(t_ns)
+        if t_ns >= self._next_flush:
+            self.w.flush()
+            while self._next_flush <= t_ns:
+                self._next_flush += self.flush_ns
+
+    def _scene_sample(self, t_ns: int) -> None:
+        sc = self._scene
+        out = self._veh_out
+        rel = t_ns - self.start_ns
+        if t_ns >= self._next_point:
+            self._next_point += self.point_ns
+            self._flown.append(tuple(float(out[j]) for j in sc["pose"][:3]))
+            if self._ref is not None:
+                r, idx = self._ref
+                self._desired.append(tuple(float(r[j]) for j in idx))
+        if t_ns >= self._next_scene:
+            self._next_scene += self.scene_ns
+            x, y, z, phi, theta, psi = (float(out[j]) for j in sc["pose"])
+            self._write(self._tf_ch, t_ns, foxglove.dumps(foxglove.frame_transform(rel, x, y, z, phi, theta, psi)))
+            thrusts = None
+            if sc["thrusts"] is not None:  # the thrust the plant applies (after limits and lag)
+                thrusts = [float(out[j]) for j in sc["thrusts"]]
+            elif sc["rotors"] is not None and sc["k"] is not None:
+                k = float(out[sc["k"]])
+                thrusts = [k * float(self._veh_in[j]) ** 2 for j in sc["rotors"]]
+            arm = float(out[sc["l"]]) if sc["l"] is not None else 0.225
+            desired = None
+            if self._att is not None:
+                a, idx = self._att
+                desired = tuple(float(a[j]) for j in idx)
+            scene = foxglove.airframe_scene(rel, arm, thrusts, desired=desired, actual=(phi, theta, psi))
+            self._write(self._scene_ch, t_ns, foxglove.dumps(scene))
+        if t_ns >= self._next_path or t_ns >= self.stop_ns:
+            self._next_path += self.path_ns
+            self._write(self._flown_ch, t_ns, foxglove.dumps(foxglove.path_message(rel, self._flown)))
+            if self._desired:
+                self._write(self._desired_ch, t_ns, foxglove.dumps(foxglove.path_message(rel, self._desired)))
+
+    def event(self, t_ns: int, message: dict) -> None:
+        """One applied scenario event on ``/events`` (the ``/log`` line is the recorder's)."""
+        if self._events_ch is None:
+            sid = self.w.register_schema(name="cosim.events", encoding="jsonschema", data=EVENT_SCHEMA)
+            self._events_ch = self.w.register_channel("/events", "json", sid)
+        self._write(self._events_ch, t_ns, json.dumps(message).encode())
+
+    def log(self, t_ns: int, level: int, name: str, message: str) -> None:
+        """One ``foxglove.Log`` message at simulation time ``t_ns`` (absolute ns)."""
+        rel = t_ns - self.start_ns
+        self._write(self._log_ch, t_ns, foxglove.dumps(foxglove.log_message(rel, level, name, message)))
+
+    def finish(self) -> None:
+        self.w.finish()
+
+
+# -- the simulation's side ----------------------------------------------------------------------
+
+
+def record_layout(plan: dict) -> list[tuple[int, list, int]]:
+    """Per instance: the record's length in 8-byte words, the (start, stop, is_int) of its parts
+    after the two header words (Real outputs, Real inputs, other output ports, other input
+    ports), and where the vehicle's scene values start (-1: none). Lengths are even (16 bytes)."""
+    sc = plan["scene"]
+    out = []
+    for i, spec in enumerate(plan["slots"]):
+        parts = []
+        k = 2
+        for n in (spec["n_out"], spec["n_in"]):
+            parts.append((k, k + n, False))
+            k += n
+        for kind in ("outputs", "inputs"):
+            for _, n in spec[f"{kind}_ports"]:
+                parts.append((k, k + n, True))
+                k += n
+        aux = -1
+        if sc is not None and i == sc["vehicle"]:
+            aux = k
+            k += 6  # reference position (3), desired attitude (3), as the vehicle is sampled
+        out.append((k + (k & 1), parts, aux))
+    return out
+
+
+def _ring_fd(size: int) -> int:
+    if hasattr(os, "memfd_create"):
+        fd = os.memfd_create("cosim-log-ring", os.MFD_CLOEXEC)
+    else:  # pragma: no cover - not Linux
+        f = tempfile.TemporaryFile(prefix="cosim-log-ring-")
+        fd = os.dup(f.fileno())
+        f.close()
+    os.ftruncate(fd, size)
+    return fd
+
+
+def _describe_exit(code: int | None) -> str:
+    if code is None:
+        return "still running"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit status {code}"
+
+
+class WriterProcess:
+    """The simulation's end of the log writer (module docstring): the ring and the socket.
+
+    The process starts in the constructor (its imports overlap the loading of the FMUs) and
+    waits for :meth:`open`. The hot path is the caller's: :meth:`reserve` a record, fill the
+    views ``f64``/``i64`` at the returned word offset, :meth:`commit` it.
+    """
+
+    def __init__(self, buffer_bytes: int = DEFAULT_BUFFER, publish_bytes: int = PUBLISH_BYTES):
+        size = max(MIN_BUFFER, int(buffer_bytes)) // 16 * 16
+        self.buffer_bytes = size
+        self.words = size // 8
+        self.publish_words = max(2, min(publish_bytes, size // 4) // 8)
+        fd = _ring_fd(size)
+        try:
+            self._map = mmap.mmap(fd, size)
+            ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+            try:
+                env = dict(os.environ)
+                root = str(Path(__file__).resolve().parent.parent)  # so that the child imports this cosim
+                env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+                self.proc = subprocess.Popen(
+                    [sys.executable, "-m", "cosim.logwriter", str(theirs.fileno()), str(fd), str(size)],
+                    pass_fds=(theirs.fileno(), fd),
+                    stdin=subprocess.DEVNULL,
+                    env=env,
+                )
+            finally:
+                theirs.close()
+        finally:
+            os.close(fd)
+        self.sock = ours
+        self.f64 = np.frombuffer(self._map, dtype=np.float64)
+        self.i64 = np.frombuffer(self._map, dtype=np.int64)
+        self.u8 = np.frombuffer(self._map, dtype=np.uint8)
+        self.W = 0  # words written (monotonic; position W % words)
+        self.R = 0  # words the writer has acknowledged
+        self.published = 0
+        self.waits = 0
+        self.wait_s = 0.0
+        self.max_backlog = 0
+        self.error: BaseException | None = None  # the writer's, raised once at a hand-over
+        self._raised = False
+        self.finished_messages: int | None = None
+        self.dead = False
+        self._inbox = b""
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def stats(self) -> dict:
+        return {
+            "mode": "process",
+            "buffer_bytes": self.buffer_bytes,
+            "max_backlog_bytes": self.max_backlog * 8,
+            "waits": self.waits,
+            "wait_s": self.wait_s,
+        }
+
+    # -- hand-over ------------------------------------------------------------------------------
+
+    def open(self, plan: dict, file) -> None:
+        """Send the plan and the log's file descriptor; the writer starts the file."""
+        data = pickle.dumps(plan, protocol=pickle.HIGHEST_PROTOCOL)
+        try:
+            socket.send_fds(self.sock, [_Q.pack(len(data))], [file.fileno()])
+            self.sock.sendall(data)
+        except OSError:
+            self._died()
+
+    def reserve(self, n: int) -> int:
+        """Word offset of a free record of ``n`` words (waits while the ring is full)."""
+        W = self.W
+        loc = W % self.words
+        if loc + n > self.words:  # no room before the end: a wrap marker, then from the start
+            skip = self.words - loc
+            if W + skip + n - self.R > self.words:
+                self._wait_for(W + skip + n)
+            self.i64[loc + 1] = WRAP
+            self.W = W = W + skip
+            loc = 0
+        elif W + n - self.R > self.words:
+            self._wait_for(W + n)
+        return loc
+
+    def commit(self, n: int) -> None:
+        self.W += n
+        if self.W - self.published >= self.publish_words:
+            self.publish()
+
+    def call(self, *call) -> None:
+        """A rare call for the Encoder (``("log", t, level, name, text)``, ...), in order."""
+        data = pickle.dumps(call, protocol=pickle.HIGHEST_PROTOCOL)
+        n = 2 + (len(data) + 7) // 8
+        n += n & 1
+        p = self.reserve(n)
+        self.i64[p + 1] = CALL - len(data)
+        self.u8[(p + 2) * 8 : (p + 2) * 8 + len(data)] = np.frombuffer(data, dtype=np.uint8)
+        self.commit(n)
+
+    def publish(self) -> None:
+        """Tell the writer how far the ring is filled; take its acknowledgements; raise its error."""
+        backlog = self.W - self.R
+        if backlog > self.max_backlog:
+            self.max_backlog = backlog
+        try:
+            self.sock.send(_Q.pack(self.W))
+        except OSError:
+            self._died()
+        self.published = self.W
+        self._receive(block=False)
+        self._check()
+
+    def _check(self) -> None:
+        if self.error is not None and not self._raised:
+            self._raised = True
+            raise self.error
+
+    def _wait_for(self, end: int) -> None:
+        """Backpressure: the simulation waits until the writer has freed the ring up to ``end``."""
+        self.publish()
+        if end - self.R <= self.words:
+            return
+        self.waits += 1
+        t0 = time.perf_counter()
+        try:
+            while end - self.R > self.words:
+                self._receive(block=True)
+                self._check()
+        finally:
+            self.wait_s += time.perf_counter() - t0
+
+    def finish(self) -> tuple[int, BaseException | None]:
+        """Ask the writer to finish the file and wait for it.
+
+        Returns the number of messages written and the writer's error that was not raised yet
+        (the run's last hand-over came before it); an error while finishing is raised.
+        """
+        pending = self.error if not self._raised else None
+        self.error, self._raised = None, False
+        self.call("finish")
+        self.publish()
+        while self.finished_messages is None:
+            self._receive(block=True)
+            self._check()
+        return self.finished_messages, pending
+
+    def _receive(self, block: bool) -> None:
+        if self.dead:
+            self._died()
+        try:
+            if block:
+                select.select([self.sock], [], [])
+            data = self.sock.recv(65536, 0 if block else socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            return
+        except OSError:
+            data = b""
+        if not data:
+            self._died()
+        buf = self._inbox + data
+        k = 0
+        while len(buf) - k >= 9:
+            kind = buf[k : k + 1]
+            (value,) = _Q.unpack_from(buf, k + 1)
+            if kind == b"R":
+                self.R = value
+                k += 9
+            elif kind == b"F":
+                self.finished_messages = value
+                k += 9
+            elif kind == b"E":
+                if len(buf) - k - 9 < value:
+                    break
+                self.error = _rebuild_error(pickle.loads(buf[k + 9 : k + 9 + value]))
+                k += 9 + value
+            else:  # pragma: no cover - a protocol error
+                raise RecorderError(f"the log writer sent {kind!r}")
+        self._inbox = buf[k:]
+
+    def _died(self):
+        self.dead = True
+        try:
+            code = self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            code = None
+        self.error = LogWriterDied(f"the log writer (process {self.proc.pid}) ended: {_describe_exit(code)}")
+        self._raised = True
+        raise self.error
+
+    def close(self) -> None:
+        """Close the socket (the writer leaves) and reap the process."""
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+        try:
+            self.proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:  # pragma: no cover - a writer that hangs
+            self.proc.kill()
+            self.proc.wait()
+        self.f64 = self.i64 = self.u8 = None
+        try:
+            self._map.close()
+        except BufferError:  # pragma: no cover - a view still held somewhere
+            pass
+
+
+def _rebuild_error(err: tuple) -> BaseException:
+    kind, args = err
+    if kind == "RecorderError":
+        return RecorderError(*args)
+    if kind == "OSError":
+        return OSError(*args)
+    return RecorderError(f"the log writer failed: {kind}: {args[0] if args else ''}")
+
+
+# -- salvage: a dead writer's file, finished by the recorder --------------------------------------
+
+
+def salvage(partial: Path, dest: Path, note: tuple[int, int, str, str] | None = None) -> int:
+    """Copy every complete chunk of ``partial`` (an unfinished MCAP file) into a finished ``dest``.
+
+    Header, metadata, schemas, channels and messages are copied in file order; a chunk cut short
+    is left out. ``note`` ``(log_time, level, name, message)`` is appended on ``/log``. Returns
+    the number of messages in ``dest``.
+    """
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Header, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+    from mcap.writer import CompressionType, Writer
+
+    n = 0
+    with open(partial, "rb") as src, open(dest, "wb") as out:
+        w = Writer(out, compression=CompressionType.ZSTD)
+        started = False
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        log_channel = None
+        last = 0
+        try:
+            for r in StreamReader(src, validate_crcs=True).records:
+                if isinstance(r, Header):
+                    w.start(profile=r.profile, library=r.library)
+                    started = True
+                elif not started:
+                    continue
+                elif isinstance(r, Metadata):
+                    w.add_metadata(r.name, r.metadata)
+                elif isinstance(r, Schema) and r.id not in schemas:
+                    schemas[r.id] = w.register_schema(r.name, r.encoding, r.data)
+                elif isinstance(r, Channel) and r.id not in channels:
+                    channels[r.id] = w.register_channel(r.topic, r.message_encoding, schemas.get(r.schema_id, 0))
+                    if r.topic == "/log":
+                        log_channel = channels[r.id]
+                elif isinstance(r, Message) and r.channel_id in channels:
+                    w.add_message(channels[r.channel_id], r.log_time, r.data, r.publish_time, r.sequence)
+                    last = max(last, r.log_time)
+                    n += 1
+        except (McapError, EOFError, struct.error, ValueError):
+            pass  # the end of what was written: a chunk cut short
+        if not started:
+            w.start(profile="", library="quadcopter-cosim")
+        if note is not None and log_channel is not None:
+            t, level, name, text = note
+            t = max(t, last)
+            w.add_message(log_channel, t, foxglove.dumps(foxglove.log_message(t, level, name, text)), t)
+            n += 1
+        w.finish()
+        out.flush()
+        os.fsync(out.fileno())
+    return n
+
+
+# -- the writer's side ----------------------------------------------------------------------------
+
+
+def _send(sock: socket.socket, kind: bytes, value: int, payload: bytes = b"") -> None:
+    sock.sendall(kind + _Q.pack(value) + payload)
+
+
+def _error_tuple(e: BaseException) -> tuple:
+    if isinstance(e, RecorderError):
+        return ("RecorderError", (str(e),))
+    if isinstance(e, OSError):
+        return ("OSError", (e.errno, e.strerror or str(e)))
+    return (type(e).__name__, (str(e),))
+
+
+def _receive_plan(sock: socket.socket):
+    head, fds, _, _ = socket.recv_fds(sock, 8, 1)
+    if not head:
+        return None, None
+    while len(head) < 8:
+        more = sock.recv(8 - len(head))
+        if not more:
+            return None, None
+        head += more
+    (size,) = _Q.unpack(head)
+    data = bytearray()
+    while len(data) < size:
+        more = sock.recv(min(1 << 20, size - len(data)))
+        if not more:
+            return None, None
+        data += more
+    return pickle.loads(bytes(data)), fds[0]
+
+
+def serve(sock: socket.socket, ring: mmap.mmap) -> int:
+    """The writer's loop: records from the ring into the Encoder until ``finish`` or the end."""
+    from mcap.writer import CompressionType, Writer
+
+    plan, fd = _receive_plan(sock)
+    if plan is None:
+        return 0  # the recorder never started
+    f64 = np.frombuffer(ring, dtype=np.float64)
+    i64 = np.frombuffer(ring, dtype=np.int64)
+    u8 = memoryview(ring)
+    words = f64.size
+    layout = record_layout(plan)
+    # per instance, its own copy of the last record and the arrays the Encoder reads in it
+    local = []
+    arrays = []
+    for (n, parts, _), spec in zip(layout, plan["slots"]):
+        buf = np.zeros(n, dtype=np.float64)
+        ints = buf.view(np.int64)
+        views = [ints[a:b] if is_int else buf[a:b] for a, b, is_int in parts]
+        k = 2 + len(spec["outputs_ports"])
+        local.append(buf)
+        arrays.append((views[0], views[1], views[2:k], views[k:]))
+    ref = att = None
+    sc = plan["scene"]
+    if sc is not None:
+        aux = layout[sc["vehicle"]][2]
+        vbuf = local[sc["vehicle"]]
+        if sc["ref"] is not None:
+            ref = (vbuf[aux : aux + 3], [0, 1, 2])
+        if sc["att"] is not None:
+            att = (vbuf[aux + 3 : aux + 6], [0, 1, 2])
+    file = os.fdopen(fd, "wb")
+    writer = Writer(file, chunk_size=plan.get("chunk_size", 4 * 1024 * 1024), compression=CompressionType.ZSTD)
+    enc = Encoder(writer, plan, arrays, ref, att)
+    failed = False
+    try:
+        enc.open(after_header=file.flush)
+    except Exception as e:
+        failed = True
+        _send_error(sock, e)
+    lengths = [n for n, _, _ in layout]
+    R = 0
+    inbox = b""
+    while True:
+        data = sock.recv(65536)
+        if not data:  # the simulation's process went away without finishing: keep what is complete
+            if not failed:
+                try:
+                    writer.flush()
+                except Exception:
+                    pass
+            return 1
+        inbox += data
+        k = len(inbox) // 8 * 8
+        if k == 0:
+            continue
+        (W,) = _Q.unpack_from(inbox, k - 8)
+        inbox = inbox[k:]
+        while R < W:
+            loc = R % words
+            tag = int(i64[loc + 1])
+            if tag >= 0:
+                n = lengths[tag]
+                if not failed:
+                    local[tag][:] = f64[loc : loc + n]
+                    try:
+                        enc.sample(tag, int(i64[loc]))
+                    except Exception as e:
+                        failed = True  # later samples are dropped; calls still go in
+                        _send_error(sock, e)
+                R += n
+            elif tag == WRAP:
+                R += words - loc
+            else:
+                size = CALL - tag
+                call = pickle.loads(u8[(loc + 2) * 8 : (loc + 2) * 8 + size])
+                n = 2 + (size + 7) // 8
+                R += n + (n & 1)
+                if call[0] == "finish":
+                    try:
+                        enc.finish()
+                        file.flush()
+                    except Exception as e:
+                        _send_error(sock, e)
+                        return 1
+                    _send(sock, b"F", enc.messages)
+                    return 0
+                try:
+                    getattr(enc, call[0])(*call[1:])
+                except Exception as e:
+                    if not failed:
+                        failed = True
+                        _send_error(sock, e)
+        _send(sock, b"R", R)
+
+
+def _send_error(sock: socket.socket, e: BaseException) -> None:
+    data = pickle.dumps(_error_tuple(e))
+    try:
+        _send(sock, b"E", len(data), data)
+    except OSError:
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    sock_fd, ring_fd, size = (int(a) for a in argv)
+    # a Ctrl-C or a termination of the process group is the simulation's to handle (it finishes
+    # the log through this process); this process ends when the simulation's socket closes
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_IGN)
+    sock = socket.socket(fileno=sock_fd)
+    ring = mmap.mmap(ring_fd, size)
+    os.close(ring_fd)
+    try:
+        return serve(sock, ring)
+    except (BrokenPipeError, ConnectionResetError):
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
