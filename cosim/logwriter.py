@@ -364,7 +364,11 @@ def _ring_fd(size: int) -> int:
         f = tempfile.TemporaryFile(prefix="cosim-log-ring-")
         fd = os.dup(f.fileno())
         f.close()
-    os.ftruncate(fd, size)
+    try:
+        os.ftruncate(fd, size)  # EFBIG under a file size limit below the ring's size
+    except OSError:
+        os.close(fd)
+        raise
     return fd
 
 
@@ -406,6 +410,10 @@ class WriterProcess:
                     stdin=subprocess.DEVNULL,
                     env=env,
                 )
+            except BaseException:
+                ours.close()
+                self._map.close()
+                raise
             finally:
                 theirs.close()
         finally:

@@ -158,7 +158,8 @@ class McapRecorder(Observer):
         Where encoding, compression and writing run: ``"process"``, a writer process beside the
         simulation fed through shared memory (:mod:`cosim.logwriter`); ``"inline"``, in the
         simulation's loop (the file is the same). None: ``$COSIM_LOG_WRITER``, else
-        ``"process"``. A run with String signals or sinks is written inline.
+        ``"process"``. A run with String signals or sinks is written inline, and so is one
+        where the ring or the process cannot be created (``writer_stats["fallback"]`` says why).
     buffer_bytes : int
         Size of the shared ring of the writer process; when it is full the simulation waits.
 
@@ -200,10 +201,15 @@ class McapRecorder(Observer):
         self._writer = None
         self._enc: Encoder | None = None
         self._rw: WriterProcess | None = None
+        self._fallback = None
         if mode == "process" and self.path is not None and not self.sinks:
             # started now, so that its imports overlap the loading of the FMUs
-            self._rw = WriterProcess(buffer_bytes)
-            weakref.finalize(self, WriterProcess.close, self._rw)
+            try:
+                self._rw = WriterProcess(buffer_bytes)
+            except OSError as e:  # no shared memory or no process to be had (a file size limit)
+                self._fallback = f"no writer process: {logfile.reason(e)}"
+            else:
+                weakref.finalize(self, WriterProcess.close, self._rw)
         self.messages = 0
         self.finished = False
         self._started = False
@@ -218,7 +224,7 @@ class McapRecorder(Observer):
     def writer_stats(self) -> dict:
         if self._rw is not None:
             return self._rw.stats()
-        return {"mode": "inline"}
+        return {"mode": "inline"} if self._fallback is None else {"mode": "inline", "fallback": self._fallback}
 
     # -- life cycle -----------------------------------------------------------------------------
 

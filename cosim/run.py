@@ -103,6 +103,8 @@ def run_scenario(
     progress: bool = False,
     extra_observers: list[Observer] | None = None,
     sinks: list | None = None,
+    log_writer: str | None = None,
+    log_buffer: int | None = None,
 ) -> RunResult:
     """Co-simulate ``scenario`` and return its summary.
 
@@ -122,6 +124,11 @@ def run_scenario(
     sinks : list, optional
         Writers with mcap's ``Writer`` interface that receive every message the log gets (the
         live view); they work with or without ``record``.
+    log_writer : "process", "inline" or None
+        Where the log is encoded and written (:class:`~cosim.recorder.McapRecorder`'s ``writer``;
+        the file is the same); None: ``$COSIM_LOG_WRITER``, else beside the simulation.
+    log_buffer : int, optional
+        Bytes of the ring between the simulation and the writer process (default 8 MiB).
 
     Raises
     ------
@@ -139,9 +146,12 @@ def run_scenario(
 
         if record:
             log_path = Path(log) if log is not None else default_log_path(scenario)
+        more = {"buffer_bytes": log_buffer} if log_buffer is not None else {}
         recorder = McapRecorder(
             log_path,
             sinks=sinks,
+            writer=log_writer,
+            **more,
             metadata={
                 "scenario": scenario.name,
                 "parameters": repr(scenario.flat_parameters()),
