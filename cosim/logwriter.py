@@ -74,7 +74,8 @@ NS = 1_000_000_000
 PATH_POINTS = 2000
 DEFAULT_BUFFER = 8 * 1024 * 1024
 MIN_BUFFER = 64 * 1024
-PUBLISH_BYTES = 64 * 1024
+PUBLISH_BYTES = 256 * 1024  # the ring is handed over at least this often, and every PUBLISH_NS
+PUBLISH_NS = NS // 4  # of simulated time (a small system's records are few bytes)
 
 #: Record tags (the second int64 word of a record; >= 0: a sample of that instance).
 WRAP = -1
@@ -431,6 +432,7 @@ class WriterProcess:
         self.error: BaseException | None = None  # the writer's, raised once at a hand-over
         self._raised = False
         self.finished_messages: int | None = None
+        self.failed_finish: BaseException | None = None
         self.dead = False
         self._inbox = b""
 
@@ -520,20 +522,36 @@ class WriterProcess:
         finally:
             self.wait_s += time.perf_counter() - t0
 
-    def finish(self) -> tuple[int, BaseException | None]:
-        """Ask the writer to finish the file and wait for it.
+    def settle(self) -> BaseException | None:
+        """Wait until the writer has taken every record handed over; return its error that was
+        not raised yet (the run's last hand-over came before it), if any."""
+        pending = None
+        while True:
+            try:
+                if self.published < self.W:
+                    self.publish()
+                while self.R < self.W:
+                    self._receive(block=True)
+                    self._check()
+                return pending
+            except LogWriterDied:
+                raise
+            except Exception as e:  # the writer's error: it goes on taking records
+                pending = pending or e
 
-        Returns the number of messages written and the writer's error that was not raised yet
-        (the run's last hand-over came before it); an error while finishing is raised.
+    def finish(self) -> int:
+        """Ask the writer to finish the file, wait for it, return the number of messages in it.
+
+        Raises the writer's error if the file could not be finished (OSError: the disk).
         """
-        pending = self.error if not self._raised else None
         self.error, self._raised = None, False
         self.call("finish")
         self.publish()
         while self.finished_messages is None:
             self._receive(block=True)
-            self._check()
-        return self.finished_messages, pending
+            if self.failed_finish is not None:
+                raise self.failed_finish
+        return self.finished_messages
 
     def _receive(self, block: bool) -> None:
         if self.dead:
@@ -559,10 +577,14 @@ class WriterProcess:
             elif kind == b"F":
                 self.finished_messages = value
                 k += 9
-            elif kind == b"E":
+            elif kind in (b"E", b"X"):  # an error while writing (the writer goes on), or finishing
                 if len(buf) - k - 9 < value:
                     break
-                self.error = _rebuild_error(pickle.loads(buf[k + 9 : k + 9 + value]))
+                e = _rebuild_error(pickle.loads(buf[k + 9 : k + 9 + value]))
+                if kind == b"X":
+                    self.failed_finish = e
+                elif self.error is None:
+                    self.error = e
                 k += 9 + value
             else:  # pragma: no cover - a protocol error
                 raise RecorderError(f"the log writer sent {kind!r}")
@@ -779,7 +801,7 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
                         enc.finish()
                         file.flush()
                     except Exception as e:
-                        _send_error(sock, e)
+                        _send_error(sock, e, b"X")
                         return 1
                     _send(sock, b"F", enc.messages)
                     return 0
@@ -792,10 +814,10 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
         _send(sock, b"R", R)
 
 
-def _send_error(sock: socket.socket, e: BaseException) -> None:
+def _send_error(sock: socket.socket, e: BaseException, kind: bytes = b"E") -> None:
     data = pickle.dumps(_error_tuple(e))
     try:
-        _send(sock, b"E", len(data), data)
+        _send(sock, kind, len(data), data)
     except OSError:
         pass
 

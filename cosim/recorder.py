@@ -49,6 +49,7 @@ from .logwriter import (  # noqa: F401 (EVENT_SCHEMA, JSON_TYPES, PATH_POINTS: n
     EVENT_SCHEMA,
     JSON_TYPES,
     PATH_POINTS,
+    PUBLISH_NS,
     Encoder,
     LogWriterDied,
     RecorderError,
@@ -307,6 +308,7 @@ class McapRecorder(Observer):
             # the Encoder reads the reference at its path points and the attitude at its scene
             # times: the same schedule here says when to hand them over with the vehicle's record
             self._next_point = self._next_scene = ex.start_ns
+        self._publish_at = ex.start_ns + PUBLISH_NS
         self.sample = self._sample_process  # the instance's own: no dispatch in the hot path
 
     def _find_scene_sources(self, ex: Execution):
@@ -374,14 +376,14 @@ class McapRecorder(Observer):
             _active.discard(self)
             pending = None
             try:
-                level, text = self._final_message(ex, error, message)
                 try:
                     if self._rw is None:
+                        level, text = self._final_message(ex, error, message)
                         self.log(ex.time_ns, level, "cosim", text)
                         self._writer.finish()
                         self.messages = self._enc.messages
                     else:
-                        pending = self._finish_process(ex, level, text, error)
+                        pending = self._finish_process(ex, error, message)
                 except OSError as e:
                     if self._claim is not None:
                         raise logfile.CannotWrite(self.path, logfile.reason(e), e.errno) from None
@@ -398,15 +400,22 @@ class McapRecorder(Observer):
             if pending is not None:
                 raise pending
 
-    def _finish_process(self, ex: Execution, level: int, text: str, error: BaseException | None):
+    def _finish_process(self, ex: Execution, error: BaseException | None, message: str | None):
+        """Finish through the writer process; the writer's error the run has not seen yet."""
         rw = self._rw
+        pending = None
         try:
+            # the writer may still be behind: its error on a record the run handed over before
+            # it ended is the run's error, and the last /log line says so
+            pending = rw.settle()
+            level, text = self._final_message(ex, error or pending, message)
             rw.call("log", ex.time_ns, level, "cosim", text)
-            self.messages, pending = rw.finish()
+            self.messages = rw.finish()
             return pending
         except LogWriterDied as died:
             # the writer's file ends with its last complete chunk: a finished copy of that
             # replaces it, with a last /log message that says so
+            level, text = self._final_message(ex, error or pending, message)
             claim = self._claim
             copy = claim.partial.with_name(claim.partial.name + ".salvage")
             note = f"{text}; {died}: the log holds what it had written, finished by the recorder"
@@ -461,6 +470,9 @@ class McapRecorder(Observer):
                     src, idx = self._aux_att
                     f64[p + aux + 3 : p + aux + 6] = src[idx]
         rw.commit(n)
+        if t_ns >= self._publish_at:  # a killed run's writer has all but the last moments
+            self._publish_at = t_ns + PUBLISH_NS
+            rw.publish()
 
     def _on_fmu_log(self, instance: str, status: str, category: str, message: str) -> None:
         if self._started and not self.finished:
