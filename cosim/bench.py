@@ -19,6 +19,19 @@ first load of each binary), then ``repeat`` timed rounds follow. ``work`` report
 many steps each instance made (the direct run counts its own law evaluations), so that equal
 work is checked, not assumed.
 
+When libcosimpy is installed, a fifth run follows run 1 in every round: libcosim (OSP) on the
+same .ssd with the same FMUs over the same simulated time, in a fresh process (libcosim loads its
+own copies of the FMUs), its fixed-step algorithm stepping each instance at its own rate and a
+time-series observer recording every Real output of the plant at every step (what run 1's
+recorder logs of the plant); only ``simulate_until`` is timed, after a first step that
+initializes. ``libcosim_ratio`` is its wall time over run 1's (both observe every plant output
+each step), ``libcosim_ratio_no_log`` over run 2's.
+
+Run 1 writes its log through the writer process (:mod:`cosim.logwriter`): ``log_wait_s`` is the
+time its simulation waited for the writer (the ring full), ``log_writer_cpu_s`` the writer
+process's CPU time, and ``cpu_s`` each run's own CPU time in this process (less disturbed than
+wall time by other load on a shared machine, and reported, never asserted).
+
 Ratios: FMI overhead 2 / 3, logging overhead 1 / 2, floor 2 / 4. The cost of single FMI calls
 (``fmi_get_real_60_us``, ``fmi_set_real_4_us``, ``fmi_do_step_overhead_us``) comes from
 :mod:`cosim.fmi_bench`, measured after the runs in the same process. Peak memory is the process's
@@ -127,7 +140,7 @@ def build_null_fmus(out_dir: Path, fmu_dir: Path | None = None) -> Path:
     return write_ssd(quadcopter.system(out_dir), out_dir / "quadcopter_null.ssd")
 
 
-def _cosim(stop_time: float, *, log: Path | None, fmu_dir, system: Path | None = None) -> dict:
+def _cosim(stop_time: float, *, log: Path | None, fmu_dir, system: Path | None = None, writer=None) -> dict:
     """Runs 1, 2 and 4: only :meth:`Execution.run` is timed (module docstring, equal scopes)."""
     from dataclasses import replace
 
@@ -142,7 +155,7 @@ def _cosim(stop_time: float, *, log: Path | None, fmu_dir, system: Path | None =
     if log is not None:
         from .recorder import McapRecorder
 
-        recorder = McapRecorder(log, metadata={"scenario": scenario.name, "bench": "logged"})
+        recorder = McapRecorder(log, metadata={"scenario": scenario.name, "bench": "logged"}, writer=writer)
         observers.append(recorder)
     ex = Execution(
         resolve_system(scenario, fmu_dir),
@@ -154,25 +167,96 @@ def _cosim(stop_time: float, *, log: Path | None, fmu_dir, system: Path | None =
     )
     try:
         ex.initialize()
+        children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        c0 = time.process_time()
         t0 = time.perf_counter()
-        ex.run()
+        ex.run()  # the recorder's finish (the writer done and reaped) is part of the run
         wall = time.perf_counter() - t0
+        cpu = time.process_time() - c0
+        children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         plant = ex.slot("plant")
         state = dict(zip(plant.output_names, plant.outputs.tolist()))
         steps = {s.name: (ex.time_ns - ex.start_ns) // s.step_ns for s in ex.slots}
     finally:
         ex.close()
+    stats = recorder.writer_stats if recorder is not None else {}
     return {
         "wall_s": wall,
+        "cpu_s": cpu,
         "final_position_error_m": _final_error(state["x"], state["y"], state["z"], ex.time_ns / 1e9),
         "log_messages": recorder.messages if recorder is not None else None,
+        "log_writer": stats.get("mode"),
+        "log_wait_s": stats.get("wait_s", 0.0),
+        "log_waits": stats.get("waits", 0),
+        "log_writer_cpu_s": (children1.ru_utime + children1.ru_stime) - (children0.ru_utime + children0.ru_stime),
         "work": steps,
     }
 
 
-def _round(stop_time: float, *, log: Path, fmu_dir, null_system: Path) -> dict[str, dict]:
+_LIBCOSIM = """
+import json, sys, time
+from libcosimpy.CosimEnums import CosimVariableCausality, CosimVariableType
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+from libcosimpy.CosimObserver import CosimObserver
+
+ssd, stop, base = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
+log_output_level(CosimLogLevel.WARNING)
+ex = CosimExecution.from_ssp_file(ssd)  # base step and StepSizeHints from the file
+plant = ex.slave_index_from_instance_name("plant")
+real, output = CosimVariableType.REAL.value, CosimVariableCausality.OUTPUT.value
+outputs = [v.reference for v in ex.slave_variables(plant) if v.type == real and v.causality == output]
+n = round(stop / base)
+observer = CosimObserver.create_time_series(buffer_size=n + 10)
+ex.add_observer(observer)
+for ref in outputs:
+    observer.start_time_series(plant, ref, CosimVariableType.REAL)
+ex.step(1)  # initializes (not timed: the co-simulation runs initialize before their clock)
+t0 = time.perf_counter()
+ok = ex.simulate_until(round(stop * 1e9))
+wall = time.perf_counter() - t0
+status = ex.status()
+_, steps, _ = observer.time_series_real_samples(plant, outputs[0], 1, n + 5)
+print(json.dumps({"ok": bool(ok), "wall_s": wall, "plant_outputs": len(outputs),
+                  "plant_samples": len(steps), "time_ns": int(status.current_time)}))
+"""
+
+
+def libcosim_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("libcosimpy") is not None
+
+
+def _libcosim(stop_time: float, *, fmu_dir: Path) -> dict:
+    """Run 5: libcosim on the same .ssd in a fresh process (module docstring)."""
+    import json
+    import subprocess
+
+    from build_fmu import quadcopter
+
+    proc = subprocess.run(
+        [sys.executable, "-c", _LIBCOSIM, str(fmu_dir / "quadcopter.ssd"), repr(stop_time), repr(quadcopter.BASE_STEP)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"libcosim run failed (exit {proc.returncode}): {proc.stderr.strip()[-2000:]}")
+    r = json.loads(lines[-1])
+    if not r["ok"] or r["time_ns"] != round(stop_time * 1e9):
+        raise RuntimeError(f"libcosim did not reach the stop time: {r}")
+    # the plant's samples after steps 1..n (the first, initializing step included)
+    return {"wall_s": r["wall_s"], "plant_outputs": r["plant_outputs"], "work": {"plant": r["plant_samples"]}}
+
+
+def _round(stop_time: float, *, log: Path, fmu_dir, null_system: Path, libcosim: bool = False) -> dict[str, dict]:
+    runs = {"logged": _cosim(stop_time, log=log, fmu_dir=fmu_dir, writer="process")}
+    if libcosim:
+        runs["libcosim"] = _libcosim(stop_time, fmu_dir=Path(fmu_dir))
     return {
-        "logged": _cosim(stop_time, log=log, fmu_dir=fmu_dir),
+        **runs,
         "no_log": _cosim(stop_time, log=None, fmu_dir=fmu_dir),
         "direct": direct_loop(stop_time),
         "floor": _cosim(stop_time, log=None, fmu_dir=fmu_dir, system=null_system),
@@ -180,7 +264,7 @@ def _round(stop_time: float, *, log: Path, fmu_dir, null_system: Path) -> dict[s
 
 
 def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path | None = None) -> dict:
-    """The four runs (module docstring) and their ratios, as a dict of the ``--json`` keys."""
+    """The runs (module docstring) and their ratios, as a dict of the ``--json`` keys."""
     from build_fmu import build
 
     fmu_dir = build(fmu_dir).out_dir
@@ -189,9 +273,10 @@ def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path |
         null_system = build_null_fmus(tmp / "null")
         log = tmp / "bench.mcap"
         best: dict[str, dict] = {}
-        _round(stop_time, log=log, fmu_dir=fmu_dir, null_system=null_system)  # warm-up, discarded
-        for _ in range(max(1, repeat)):  # interleaved, so that a burst of load hits all four alike
-            for name, result in _round(stop_time, log=log, fmu_dir=fmu_dir, null_system=null_system).items():
+        more = {"libcosim": True} if libcosim_available() else {}
+        _round(stop_time, log=log, fmu_dir=fmu_dir, null_system=null_system, **more)  # warm-up, discarded
+        for _ in range(max(1, repeat)):  # interleaved, so that a burst of load hits all runs alike
+            for name, result in _round(stop_time, log=log, fmu_dir=fmu_dir, null_system=null_system, **more).items():
                 if name not in best or result["wall_s"] < best[name]["wall_s"]:
                     best[name] = result
         mcap_bytes = log.stat().st_size
@@ -200,6 +285,17 @@ def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path |
     calls = fmi_call_costs(fmu_dir)
     rtf = {k: stop_time / v["wall_s"] for k, v in best.items()}
     peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    lc = best.pop("libcosim", None)
+    libcosim = {}
+    if lc is not None:
+        libcosim = {
+            "libcosim_ratio": lc["wall_s"] / best["logged"]["wall_s"],
+            "libcosim_ratio_no_log": lc["wall_s"] / best["no_log"]["wall_s"],
+            "real_time_factor_libcosim": rtf["libcosim"],
+            "libcosim_wall_s": lc["wall_s"],
+            "libcosim_work": {"plant": lc["work"]["plant"], "plant_outputs_observed": lc["plant_outputs"]},
+        }
+    logged = best["logged"]
     return {
         "stop_time": stop_time,
         "repeat": repeat,
@@ -218,6 +314,12 @@ def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path |
         "work": {k: v["work"] for k, v in best.items()},
         "warm_up_rounds": 1,
         **calls,
+        "cpu_s": {k: v["cpu_s"] for k, v in best.items()},
+        "log_writer": logged["log_writer"],
+        "log_wait_s": logged["log_wait_s"],
+        "log_waits": logged["log_waits"],
+        "log_writer_cpu_s": logged["log_writer_cpu_s"],
+        **libcosim,
     }
 
 
@@ -230,9 +332,18 @@ def format_bench(r: dict) -> str:
         f"  2. co-simulation, no log          {w['no_log']:8.3f} s   {r['real_time_factor_no_log']:7.1f} x",
         f"  3. model package, direct calls    {w['direct']:8.3f} s   {r['real_time_factor_direct']:7.1f} x",
         f"  4. floor (FMUs that do nothing)   {w['floor']:8.3f} s   {r['real_time_factor_floor']:7.1f} x",
+    ]
+    if "libcosim_ratio" in r:
+        lines.append(
+            f"  5. libcosim, same .ssd and FMUs {r['libcosim_wall_s']:8.3f} s   {r['real_time_factor_libcosim']:7.1f} x"
+            f"   (libcosim / run 1: {r['libcosim_ratio']:.2f}, / run 2: {r['libcosim_ratio_no_log']:.2f})"
+        )
+    lines += [
         f"FMI overhead ratio (2/3)      {r['fmi_overhead_ratio']:.2f}",
         f"logging overhead ratio (1/2)  {r['logging_overhead_ratio']:.2f}",
         f"floor ratio (2/4)             {r['floor_ratio']:.2f}",
+        f"log writer ({r['log_writer']})          run 1 waited {r['log_wait_s']:.3f} s for it ({r['log_waits']} times); "
+        f"its CPU {r['log_writer_cpu_s']:.2f} s, run 1's own {r['cpu_s']['logged']:.2f} s, run 2's {r['cpu_s']['no_log']:.2f} s",
         f"peak memory                   {r['peak_rss_mb']:.0f} MB",
         f"MCAP                          {r['mcap_bytes_per_sim_s'] / 1e3:.0f} kB per simulated second, "
         f"{r['log_messages_per_sim_s']:.0f} messages per simulated second",

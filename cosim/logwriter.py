@@ -144,6 +144,77 @@ class _Channel:
         self.id = writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
 
 
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log and publish time
+_MESSAGE_OPCODE = 0x05
+
+
+def fast_writer(output, **kwargs):
+    """An mcap ``Writer`` whose ``add_message`` writes the same bytes with one ``struct.pack``.
+
+    mcap's own ``add_message`` builds a Message object and writes it field by field through
+    its RecordBuilder (seven writes and two seeks), and each message index entry in two more:
+    together three quarters of the encoder's time. This one updates the same statistics, chunk
+    bounds and message index, appends the record to the chunk in progress in two writes and
+    packs a chunk's message index at once. It relies on the Writer's private state
+    (mcap 1.x); where that is not there, mcap's own method is used. The writer process's file
+    is compared byte for byte with one written by mcap's own method (tests/test_logwriter.py).
+    """
+    from mcap.opcode import Opcode
+    from mcap.records import MessageIndex
+    from mcap.writer import Writer
+
+    class _FastIndex(MessageIndex):
+        def write(self, stream):  # the same record, its entries packed at once
+            records = self.records
+            stream.start_record(Opcode.MESSAGE_INDEX)
+            stream.write2(self.channel_id)
+            stream.write4(len(records) * 16)
+            stream.write(struct.pack(f"<{2 * len(records)}Q", *[v for entry in records for v in entry]))
+            stream.finish_record()
+
+    class _FastWriter(Writer):
+        def add_message(self, channel_id, log_time, data, publish_time, sequence=0):
+            cb = self._Writer__chunk_builder
+            st = self._Writer__statistics
+            if st.message_count == 0 or log_time < st.message_start_time:
+                st.message_start_time = log_time
+            if log_time > st.message_end_time:
+                st.message_end_time = log_time
+            st.channel_message_counts[channel_id] += 1
+            st.message_count += 1
+            buf = cb.record_writer._buffer
+            pos = buf.tell()
+            if cb.num_messages == 0 or log_time < cb.message_start_time:
+                cb.message_start_time = log_time
+            if log_time > cb.message_end_time:
+                cb.message_end_time = log_time
+            index = cb.message_indices.get(channel_id)
+            if index is None:
+                index = cb.message_indices[channel_id] = _FastIndex(channel_id=channel_id, records=[])
+            index.records.append((log_time, pos))
+            cb.num_messages += 1
+            buf.write(_MESSAGE_HEAD.pack(_MESSAGE_OPCODE, 22 + len(data), channel_id, sequence, log_time, publish_time))
+            buf.write(data)
+            if buf.tell() > self._Writer__chunk_size:
+                self._Writer__finalize_chunk()
+
+    w = _FastWriter(output, **kwargs)
+    try:
+        cb = w._Writer__chunk_builder
+        ok = (
+            cb is not None
+            and hasattr(cb.record_writer, "_buffer")
+            and hasattr(w, "_Writer__statistics")
+            and hasattr(w, "_Writer__chunk_size")
+            and hasattr(w, "_Writer__finalize_chunk")
+        )
+    except AttributeError:
+        ok = False
+    if not ok:  # pragma: no cover - another mcap: its own method
+        return Writer(output, **kwargs)
+    return w
+
+
 def plan_of(ex, scene: dict | None, *, flush_ns: int, scene_ns: int, path_ns: int, metadata: dict) -> dict:
     """What the Encoder needs to know of an execution, as plain data (it crosses to the writer).
 
@@ -720,7 +791,7 @@ def _receive_plan(sock: socket.socket):
 
 def serve(sock: socket.socket, ring: mmap.mmap) -> int:
     """The writer's loop: records from the ring into the Encoder until ``finish`` or the end."""
-    from mcap.writer import CompressionType, Writer
+    from mcap.writer import CompressionType
 
     plan, fd = _receive_plan(sock)
     if plan is None:
@@ -750,7 +821,7 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
         if sc["att"] is not None:
             att = (vbuf[aux + 3 : aux + 6], [0, 1, 2])
     file = os.fdopen(fd, "wb")
-    writer = Writer(file, chunk_size=plan.get("chunk_size", 4 * 1024 * 1024), compression=CompressionType.ZSTD)
+    writer = fast_writer(file, chunk_size=plan.get("chunk_size", 4 * 1024 * 1024), compression=CompressionType.ZSTD)
     enc = Encoder(writer, plan, arrays, ref, att)
     failed = False
     try:

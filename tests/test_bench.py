@@ -42,9 +42,24 @@ def test_bench_json_has_every_key_and_equal_work(fmu_dir, tmp_path):
     assert d["fmi_library"] == "native" and d["fmi_call_ctypes_us"] > 0
     for key in ("fmi_get_real_60_us", "fmi_set_real_4_us", "fmi_do_step_overhead_us"):
         assert isinstance(d[key], float) and abs(d[key]) < 1e3, key
+    # run 1 logs through the writer process; libcosim ran the same system over the same time
+    assert d["log_writer"] == "process" and d["log_waits"] >= 0 and d["log_writer_cpu_s"] > 0
+    assert set(d["cpu_s"]) == set(work)
+    if bench_has_libcosim():
+        assert d["libcosim_ratio"] > 0 and d["libcosim_ratio_no_log"] > 0
+        assert d["libcosim_ratio"] == pytest.approx(d["libcosim_wall_s"] / d["wall_s"]["logged"])
+        # every plant output observed after each of the plant's 1000 steps
+        assert d["libcosim_work"]["plant"] == work["logged"]["plant"]
+        assert d["libcosim_work"]["plant_outputs_observed"] >= 12
     # the bench's recorder writes the messages of a recorded run of the same length
     s = run_scenario(with_overrides(load_scenario("paper"), stop_time=1.0), log=tmp_path / "p.mcap", fmu_dir=fmu_dir)
     assert d["log_messages_per_sim_s"] == s.summary["log_messages"]
+
+
+def bench_has_libcosim() -> bool:
+    from cosim.bench import libcosim_available
+
+    return libcosim_available()
 
 
 def test_bench_rejects_a_bad_stop_time():
@@ -58,12 +73,22 @@ def test_bench_discards_a_warm_up_round_and_keeps_the_best_of_the_rest(fmu_dir, 
     walls = iter([0.1, 9.0, 5.0, 3.0])  # warm-up fastest: it must not count
     calls = []
 
-    def fake_round(stop_time, *, log, fmu_dir, null_system):
+    def fake_round(stop_time, *, log, fmu_dir, null_system, libcosim=False):
         calls.append(stop_time)
         log.write_bytes(b"x" * 10)
         w = next(walls)
         return {
-            k: {"wall_s": w, "final_position_error_m": 0.0, "log_messages": 10, "work": {}}
+            k: {
+                "wall_s": w,
+                "cpu_s": w,
+                "final_position_error_m": 0.0,
+                "log_messages": 10,
+                "work": {},
+                "log_writer": "process",
+                "log_wait_s": 0.0,
+                "log_waits": 0,
+                "log_writer_cpu_s": 0.0,
+            }
             for k in ("logged", "no_log", "direct", "floor")
         }
 
