@@ -29,8 +29,11 @@ each step), ``libcosim_ratio_no_log`` over run 2's.
 
 Run 1 writes its log through the writer process (:mod:`cosim.logwriter`): ``log_wait_s`` is the
 time its simulation waited for the writer (the ring full), ``log_writer_cpu_s`` the writer
-process's CPU time, and ``cpu_s`` each run's own CPU time in this process (less disturbed than
-wall time by other load on a shared machine, and reported, never asserted).
+process's CPU time from its start-up (its imports are done before the clock starts, like the
+loading of the FMUs) to the finished file, and ``cpu_s`` each run's own CPU time in this
+process (less disturbed than wall time by other load on a shared machine; reported, never
+asserted). Run 1's wall time ends when its log is finished: what the writer still had to do
+when the simulation reached the stop time counts.
 
 Ratios: FMI overhead 2 / 3, logging overhead 1 / 2, floor 2 / 4. The cost of single FMI calls
 (``fmi_get_real_60_us``, ``fmi_set_real_4_us``, ``fmi_do_step_overhead_us``) comes from
@@ -74,6 +77,7 @@ def direct_loop(stop_time: float) -> dict:
     n_ticks = round(stop_time / h)
     out = w = None
     n_outer = n_inner = 0
+    c0 = time.process_time()
     t0 = time.perf_counter()
     for n in range(n_ticks):
         if n % 10 == 0:
@@ -87,8 +91,10 @@ def direct_loop(stop_time: float) -> dict:
         F, tp, tt, ty = dynamics.mix(w[0], w[1], w[2], w[3], af.l, af.k, af.b)
         s = dynamics.rk4_step(s, F, tp, tt, ty, af, h)
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     return {
         "wall_s": wall,
+        "cpu_s": cpu,
         "final_position_error_m": _final_error(s[0], s[1], s[2], n_ticks * h),
         "work": {"trajectory": n_outer, "posture": n_outer, "attitude": n_inner, "plant": n_ticks},
     }
@@ -167,13 +173,13 @@ def _cosim(stop_time: float, *, log: Path | None, fmu_dir, system: Path | None =
     )
     try:
         ex.initialize()
-        children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        if recorder is not None:
+            recorder.wait_ready()  # its process started with the recorder, like the FMUs' loading
         c0 = time.process_time()
         t0 = time.perf_counter()
         ex.run()  # the recorder's finish (the writer done and reaped) is part of the run
         wall = time.perf_counter() - t0
         cpu = time.process_time() - c0
-        children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         plant = ex.slot("plant")
         state = dict(zip(plant.output_names, plant.outputs.tolist()))
         steps = {s.name: (ex.time_ns - ex.start_ns) // s.step_ns for s in ex.slots}
@@ -188,7 +194,7 @@ def _cosim(stop_time: float, *, log: Path | None, fmu_dir, system: Path | None =
         "log_writer": stats.get("mode"),
         "log_wait_s": stats.get("wait_s", 0.0),
         "log_waits": stats.get("waits", 0),
-        "log_writer_cpu_s": (children1.ru_utime + children1.ru_stime) - (children0.ru_utime + children0.ru_stime),
+        "log_writer_cpu_s": stats.get("writer_cpu_s", 0.0),
         "work": steps,
     }
 

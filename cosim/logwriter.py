@@ -49,6 +49,7 @@ memory of the ring between the two processes on every architecture.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import mmap
@@ -504,6 +505,8 @@ class WriterProcess:
         self._raised = False
         self.finished_messages: int | None = None
         self.failed_finish: BaseException | None = None
+        self.ready = False
+        self.writer_cpu_s: float | None = None
         self.dead = False
         self._inbox = b""
 
@@ -512,13 +515,22 @@ class WriterProcess:
         return self.proc.pid
 
     def stats(self) -> dict:
-        return {
+        out = {
             "mode": "process",
             "buffer_bytes": self.buffer_bytes,
             "max_backlog_bytes": self.max_backlog * 8,
             "waits": self.waits,
             "wait_s": self.wait_s,
         }
+        if self.writer_cpu_s is not None:
+            out["writer_cpu_s"] = self.writer_cpu_s
+        return out
+
+    def wait_ready(self) -> None:
+        """Wait until the writer has imported what it needs (it starts in the constructor)."""
+        while not self.ready:
+            self._receive(block=True)
+            self._check()
 
     # -- hand-over ------------------------------------------------------------------------------
 
@@ -644,6 +656,12 @@ class WriterProcess:
             (value,) = _Q.unpack_from(buf, k + 1)
             if kind == b"R":
                 self.R = value
+                k += 9
+            elif kind == b"H":  # the writer has its modules: ready for a plan
+                self.ready = True
+                k += 9
+            elif kind == b"C":  # the writer's CPU time from ready to finished [us]
+                self.writer_cpu_s = value / 1e6
                 k += 9
             elif kind == b"F":
                 self.finished_messages = value
@@ -793,6 +811,9 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
     """The writer's loop: records from the ring into the Encoder until ``finish`` or the end."""
     from mcap.writer import CompressionType
 
+    fast_writer(io.BytesIO())  # its imports, before the simulation hands anything over
+    _send(sock, b"H", 0)
+    cpu0 = time.process_time()
     plan, fd = _receive_plan(sock)
     if plan is None:
         return 0  # the recorder never started
@@ -874,6 +895,7 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
                     except Exception as e:
                         _send_error(sock, e, b"X")
                         return 1
+                    _send(sock, b"C", round((time.process_time() - cpu0) * 1e6))
                     _send(sock, b"F", enc.messages)
                     return 0
                 try:

@@ -171,7 +171,8 @@ class McapRecorder(Observer):
     writer_stats : dict
         ``mode`` ("process" or "inline"); with the writer process also ``buffer_bytes``,
         ``max_backlog_bytes`` (most of the ring in use at a hand-over), ``waits`` (times the
-        simulation waited for the writer) and ``wait_s`` (the time it waited).
+        simulation waited for the writer), ``wait_s`` (the time it waited) and, once finished,
+        ``writer_cpu_s`` (the writer's CPU time from its start-up to the finished file).
     """
 
     def __init__(
@@ -226,6 +227,11 @@ class McapRecorder(Observer):
         if self._rw is not None:
             return self._rw.stats()
         return {"mode": "inline"} if self._fallback is None else {"mode": "inline", "fallback": self._fallback}
+
+    def wait_ready(self) -> None:
+        """Wait until the writer process is ready (a benchmark's clock starts after it)."""
+        if self._rw is not None:
+            self._rw.wait_ready()
 
     # -- life cycle -----------------------------------------------------------------------------
 
