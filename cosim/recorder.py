@@ -31,6 +31,16 @@ point -> ``finish(execution, error)`` (summary written, file fsynced and renamed
 lock released). A second writer of the same path fails in ``start`` with
 :class:`cosim.logfile.LogBusyError`; a finished log is replaced only by another finished one
 (:mod:`cosim.logfile`). :meth:`log` may be called at any time between start and finish.
+
+Where the work runs (``writer``): by default a writer process beside the simulation encodes,
+compresses and writes (:mod:`cosim.logwriter`, which says why a process and not a thread); the
+simulation's ``sample`` only copies the instance's values into a shared ring, and waits when
+the ring is full (``writer_stats``: ``waits``, ``wait_s``). ``writer="inline"`` (or
+``COSIM_LOG_WRITER=inline``) encodes and writes in the simulation's loop, as before; the two
+write the same file, byte for byte. A run with sinks (the live view: they are objects of this
+process) or String signals is written inline. A writer process that dies stops the run at the
+next hand-over with :class:`LogWriterDied`; ``finish`` then writes the finished log itself
+from the complete chunks the writer had written.
 """
 
 from __future__ import annotations
