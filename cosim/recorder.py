@@ -463,7 +463,12 @@ class McapRecorder(Observer):
         self._stepping = i
         rw = self._rw
         n, ops, aux = self._records[i]
-        p = rw.reserve(n)
+        W = rw.W
+        words = rw.words
+        p = W % words
+        if p + n > words or W + n - rw.R > words:  # at the ring's end, or the ring full: wait
+            p = rw.reserve(n)
+            W = rw.W
         i64 = rw.i64
         i64[p] = t_ns
         i64[p + 1] = i
@@ -485,8 +490,10 @@ class McapRecorder(Observer):
                 if self._aux_att is not None:
                     src, idx = self._aux_att
                     f64[p + aux + 3 : p + aux + 6] = src[idx]
-        rw.commit(n)
-        if t_ns >= self._publish_at:  # a killed run's writer has all but the last moments
+        rw.W = W = W + n
+        if W - rw.published >= rw.publish_words or t_ns >= self._publish_at:
+            # every publish_bytes, and every PUBLISH_NS of simulated time: a killed run's
+            # writer has all but the last moments
             self._publish_at = t_ns + PUBLISH_NS
             rw.publish()
 
