@@ -19,6 +19,11 @@ first load of each binary), then ``repeat`` timed rounds follow. ``work`` report
 many steps each instance made (the direct run counts its own law evaluations), so that equal
 work is checked, not assumed.
 
+Run 1b, after run 2 in every round, is run 1 with the log encoded and written in the
+simulation's loop as before the writer process (``writer="inline"``, the same file):
+``real_time_factor_inline_log`` and ``logging_overhead_ratio_inline`` (1b / 2) measure the old
+path beside the new one under the same load.
+
 When libcosimpy is installed, a fifth run follows run 1 in every round: libcosim (OSP) on the
 same .ssd with the same FMUs over the same simulated time, in a fresh process (libcosim loads its
 own copies of the FMUs), its fixed-step algorithm stepping each instance at its own rate and a
@@ -263,6 +268,7 @@ def _round(stop_time: float, *, log: Path, fmu_dir, null_system: Path, libcosim:
         runs["libcosim"] = _libcosim(stop_time, fmu_dir=Path(fmu_dir))
     return {
         **runs,
+        "logged_inline": _cosim(stop_time, log=log, fmu_dir=fmu_dir, writer="inline"),
         "no_log": _cosim(stop_time, log=None, fmu_dir=fmu_dir),
         "direct": direct_loop(stop_time),
         "floor": _cosim(stop_time, log=None, fmu_dir=fmu_dir, system=null_system),
@@ -312,11 +318,15 @@ def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path |
         "real_time_factor_floor": rtf["floor"],
         "fmi_overhead_ratio": best["no_log"]["wall_s"] / best["direct"]["wall_s"],
         "logging_overhead_ratio": best["logged"]["wall_s"] / best["no_log"]["wall_s"],
+        "real_time_factor_inline_log": rtf["logged_inline"],
+        "logging_overhead_ratio_inline": best["logged_inline"]["wall_s"] / best["no_log"]["wall_s"],
         "floor_ratio": best["no_log"]["wall_s"] / best["floor"]["wall_s"],
         "peak_rss_mb": peak_kb / 1024.0,
         "mcap_bytes_per_sim_s": mcap_bytes / stop_time,
         "log_messages_per_sim_s": best["logged"]["log_messages"] / stop_time,
-        "final_position_error_m": {k: v["final_position_error_m"] for k, v in best.items() if k != "floor"},
+        "final_position_error_m": {
+            k: v["final_position_error_m"] for k, v in best.items() if k not in ("floor", "logged_inline")
+        },
         "work": {k: v["work"] for k, v in best.items()},
         "warm_up_rounds": 1,
         **calls,
@@ -335,6 +345,7 @@ def format_bench(r: dict) -> str:
         f"paper scenario, {r['stop_time']:g} s simulated, best of {r['repeat']} after a discarded warm-up round"
         " (wall time of the stepping loop, real-time factor):",
         f"  1. co-simulation, full MCAP log   {w['logged']:8.3f} s   {r['real_time_factor']:7.1f} x",
+        f"  1b. the same, log written inline  {w['logged_inline']:8.3f} s   {r['real_time_factor_inline_log']:7.1f} x",
         f"  2. co-simulation, no log          {w['no_log']:8.3f} s   {r['real_time_factor_no_log']:7.1f} x",
         f"  3. model package, direct calls    {w['direct']:8.3f} s   {r['real_time_factor_direct']:7.1f} x",
         f"  4. floor (FMUs that do nothing)   {w['floor']:8.3f} s   {r['real_time_factor_floor']:7.1f} x",
@@ -346,7 +357,8 @@ def format_bench(r: dict) -> str:
         )
     lines += [
         f"FMI overhead ratio (2/3)      {r['fmi_overhead_ratio']:.2f}",
-        f"logging overhead ratio (1/2)  {r['logging_overhead_ratio']:.2f}",
+        f"logging overhead ratio (1/2)  {r['logging_overhead_ratio']:.2f} (inline, 1b/2: "
+        f"{r['logging_overhead_ratio_inline']:.2f})",
         f"floor ratio (2/4)             {r['floor_ratio']:.2f}",
         f"log writer ({r['log_writer']})          run 1 waited {r['log_wait_s']:.3f} s for it ({r['log_waits']} times); "
         f"its CPU {r['log_writer_cpu_s']:.2f} s, run 1's own {r['cpu_s']['logged']:.2f} s, run 2's {r['cpu_s']['no_log']:.2f} s",

@@ -32,9 +32,10 @@ def test_bench_json_has_every_key_and_equal_work(fmu_dir, tmp_path):
     # runs 1-3 fly the same loop: the same final error (no durations are asserted)
     errs = d["final_position_error_m"]
     assert errs["logged"] == errs["no_log"]
+    assert d["logging_overhead_ratio_inline"] > 0 and d["real_time_factor_inline_log"] > 0
     assert errs["direct"] == pytest.approx(errs["no_log"], rel=1e-9)
     work = d["work"]
-    assert set(work) == {"logged", "no_log", "direct", "floor"}
+    assert set(work) == {"logged", "logged_inline", "no_log", "direct", "floor"}
     for name, counts in work.items():
         assert counts == {"trajectory": 100, "posture": 100, "attitude": 500, "plant": 1000}, name
     assert d["warm_up_rounds"] == 1
@@ -89,7 +90,7 @@ def test_bench_discards_a_warm_up_round_and_keeps_the_best_of_the_rest(fmu_dir, 
                 "log_waits": 0,
                 "log_writer_cpu_s": 0.0,
             }
-            for k in ("logged", "no_log", "direct", "floor")
+            for k in ("logged", "logged_inline", "no_log", "direct", "floor")
         }
 
     monkeypatch.setattr(bench, "_round", fake_round)
