@@ -25,9 +25,18 @@ cost, the zstd compression (the only part that releases the GIL) took 0.27 s (6 
 ``Writer.add_message`` 2.5 s, the JSON encoding and the dictionaries 1.2 s, the scene and
 path messages (``json.dumps``) 0.3 s, all holding the GIL. A writer thread would have taken at
 most the 6 % off the simulation's path and made the two threads take turns for the rest; a
-process takes all of it, and the simulation's share became the record copy (about 1 us per
-communication point against about 15 us of encoding and writing). The numbers of ``cosim bench``
-before and after are in the README (Speed).
+process takes all of it. The simulation's share is the record copy: about 5 us per
+communication point (a microbenchmark on the loaded machine), where encoding and writing its
+two messages cost about 30 us there.
+
+Measured with ``cosim bench --repeat 3 --json --stop-time 10`` (runs 1 and 1b side by side in
+one process, the machine's two cores shared with other work at a load average of 7): the
+simulation's own CPU time with the writer process 1.46 s, without a log 1.56 s, with the log
+written inline 3.07 s; the writer process 1.05 s (its ``add_message`` writes mcap's bytes in
+two writes, :func:`fast_writer`). Wall time 6.53 s, inline 7.57 s, no log 3.96 s: with no idle
+core the writer's CPU time still comes out of the two the simulation shares, so the wall-time
+ratio (1.65, inline 1.91) falls to the CPU-time ratio of the simulation (0.94) only when a core
+is free for the writer.
 
 Backpressure: the ring holds ``buffer_bytes`` (default 8 MiB, about ten simulated seconds of the
 paper's signals); when it is full the simulation waits for the writer (counted: ``waits``,
