@@ -36,7 +36,12 @@ written inline 3.07 s; the writer process 1.05 s (its ``add_message`` writes mca
 two writes, :func:`fast_writer`). Wall time 6.53 s, inline 7.57 s, no log 3.96 s: with no idle
 core the writer's CPU time still comes out of the two the simulation shares, so the wall-time
 ratio (1.65, inline 1.91) falls to the CPU-time ratio of the simulation (0.94) only when a core
-is free for the writer.
+is free for the writer. At a load average of 3 (20 minutes later): wall 2.59 s, inline 2.62 s,
+no log 0.98 s; CPU 1.36 s, inline 2.48 s, no log 0.96 s, writer 1.07 s. In a run of the
+same 10 s (load 1.5-2) the simulation was off its core for 2 s it did not wait for the writer
+(``log_wait_s`` 0): with other work on the second core the simulation and its writer take
+turns on one. The writer needs about as much CPU as the simulation itself (1.1-1.6 s per
+10 simulated seconds), so with a free core the logged run's wall time is the simulation's.
 
 Backpressure: the ring holds ``buffer_bytes`` (default 8 MiB, about ten simulated seconds of the
 paper's signals); when it is full the simulation waits for the writer (counted: ``waits``,
