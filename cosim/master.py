@@ -462,7 +462,7 @@ class Execution:
     def _pull(self, s: Slot) -> None:
         """Gauss-Seidel: read every connected input from the buses and set it, one call per type."""
         if s.gather.size:
-            np.take(self.bus, s.gather, out=s.inputs)
+            self.bus.take(s.gather, out=s.inputs)  # the method: numpy's np.take wrapper costs more than the copy
             if s.transform is not None:
                 idx, factor, offset = s.transform
                 s.inputs[idx] = s.inputs[idx] * factor + offset
@@ -470,7 +470,7 @@ class Execution:
         if s.other_inputs:
             buses = self.buses
             for p in s.other_inputs:
-                np.take(buses[p.type], p.gather, out=p.values)
+                buses[p.type].take(p.gather, out=p.values)
                 self._set_port(s, p)
 
     @staticmethod
@@ -497,7 +497,7 @@ class Execution:
     def _check_bus(self, t_ns: int) -> None:
         """Stop with NonFiniteError if any output is NaN or infinite (one sum per tick)."""
         bus = self.bus
-        if math.isfinite(bus.sum()):
+        if math.isfinite(np.add.reduce(bus)):  # the ufunc itself: ndarray.sum's wrapper costs more
             return
         bad = np.flatnonzero(~np.isfinite(bus))
         if bad.size == 0:  # a finite sum that overflowed

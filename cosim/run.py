@@ -108,6 +108,8 @@ def run_scenario(
     sinks: list | None = None,
     announce=None,
     figures: bool = False,
+    log_writer: str | None = None,
+    log_buffer: int | None = None,
 ) -> RunResult:
     """Co-simulate ``scenario`` and return its summary.
 
@@ -135,6 +137,11 @@ def run_scenario(
         memory independent of the run's length) into ``RunResult.figures``, for
         :func:`cosim.plot.plot_data`: the same figures as :func:`cosim.plot.plot_log` on the log,
         without reading the log back.
+    log_writer : "process", "inline" or None
+        Where the log is encoded and written (:class:`~cosim.recorder.McapRecorder`'s ``writer``;
+        the file is the same); None: ``$COSIM_LOG_WRITER``, else beside the simulation.
+    log_buffer : int, optional
+        Bytes of the ring between the simulation and the writer process (default 8 MiB).
 
     Raises
     ------
@@ -152,9 +159,12 @@ def run_scenario(
 
         if record:
             log_path = Path(log) if log is not None else default_log_path(scenario)
+        more = {"buffer_bytes": log_buffer} if log_buffer is not None else {}
         recorder = McapRecorder(
             log_path,
             sinks=sinks,
+            writer=log_writer,
+            **more,
             metadata={
                 "scenario": scenario.name,
                 "parameters": repr(scenario.flat_parameters()),
@@ -228,6 +238,8 @@ def run_scenario(
         summary["events"] = [a.as_dict() for a in events.applied]
     if recorder is not None:
         summary["log_messages"] = recorder.messages
+        # where the log was encoded and how long the simulation waited for its writer
+        summary["log_writer"] = recorder.writer_stats
     if ex.terminated is not None:  # an FMU asked to end the run early (fmi2Discard + fmi2Terminated)
         e = ex.terminated
         summary["terminated"] = {

@@ -63,6 +63,12 @@ def register(subparsers) -> None:
     r.add_argument("--force", action="store_true", help="overwrite an existing log")
     r.add_argument("--no-log", action="store_true", help="do not write an MCAP log (nor figures)")
     r.add_argument("--no-plot", action="store_true", help="do not draw the figures after the run")
+    r.add_argument(
+        "--log-writer",
+        choices=("process", "inline"),
+        help="where the log is encoded and written: a second process (default, also $COSIM_LOG_WRITER) or "
+        "the simulation's own (the file is the same)",
+    )
     r.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
     r.set_defaults(func=main)
     add_live_options(r)
@@ -180,15 +186,18 @@ def _fly(args, scenario, log, claim, sinks, observers, *, figures: bool):
 
     from .. import logfile, stopping
     from ..fmi import FmuError
+    from ..logwriter import LogWriterDied
     from ..master import ConfigurationError, NonFiniteError
     from ..recorder import RecorderError
     from ..run import run_scenario
     from ..scenario import ScenarioError
     from ..system import SystemFileError
 
-    def failed(message: str) -> int:
+    def failed(message: str, *, writer_died: bool = False) -> int:
         err(f"run failed: {message}")
-        if claim is not None and claim.committed:
+        if claim is not None and claim.committed and writer_died:
+            err(f"the log {log} is finished and holds what the log writer had written before it ended")
+        elif claim is not None and claim.committed:
             err(f"the log {log} is finished and holds everything up to the failure")
         elif claim is not None and claim.written and claim.partial.exists():
             err(
@@ -209,6 +218,7 @@ def _fly(args, scenario, log, claim, sinks, observers, *, figures: bool):
                 extra_observers=observers,
                 announce=err,
                 figures=figures,
+                log_writer=getattr(args, "log_writer", None),
             )
     except (ScenarioError, SystemFileError, ConfigurationError) as e:
         problems(e)
@@ -222,7 +232,7 @@ def _fly(args, scenario, log, claim, sinks, observers, *, figures: bool):
             return EXIT_USAGE
         return failed(str(e))
     except (NonFiniteError, RecorderError, logfile.CannotWrite) as e:
-        return failed(str(e))
+        return failed(str(e), writer_died=isinstance(e, LogWriterDied))
     except OSError as e:  # the log's file system failed under the recorder (disk full, I/O error)
         where = log if log is not None else (e.filename or "an output")
         return failed(f"cannot write {where}: {logfile.reason(e)}")

@@ -196,7 +196,8 @@ def execute_run(bundle: FmuBundle, scenario: Scenario, *, logs: bool = False, lo
                     fd, name = tempfile.mkstemp(prefix="cosim-sweep-", suffix=".mcap")
                     os.close(fd)
                     log = Path(name)
-            result = run_scenario(replace(scenario, system=ssd), log=log, record=logs)
+            # the workers fill the cores already: a writer process per run would compete with them
+            result = run_scenario(replace(scenario, system=ssd), log=log, record=logs, log_writer="inline")
             out.update(status=STATUS_OK, error="", metrics=result.summary["metrics"])
         except Exception as e:
             out.update(status=STATUS_FAILED, error=describe_error(e), metrics={})
