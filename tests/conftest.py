@@ -10,18 +10,27 @@ import pytest
 
 
 def _map_mutated_model_package() -> None:
-    """Under mutmut (cwd ``mutants/``) import ``quadmodel`` from the mutated copy ``fmu_src/quadmodel``.
+    """Under mutmut (cwd ``mutants/``) import ``quadmodel`` and ``quadfmu`` from the mutated copies in ``fmu_src/``.
 
-    mutmut names mutants by file path (``fmu_src.quadmodel.dynamics``) and puts ``mutants/`` on
-    ``sys.path``; the project imports the package as ``quadmodel`` (setuptools' package-dir).
+    mutmut names mutants by file path (``fmu_src.quadmodel.dynamics``, ``fmu_src.quadfmu.slave``)
+    and puts ``mutants/`` on ``sys.path``; the project imports the packages as ``quadmodel`` and
+    ``quadfmu`` (setuptools' package-dir). The slave scripts are imported as ``fmu_src.<name>_fmu``
+    (tests/test_mut_slaves.py), so they need no mapping; ``cosim`` is found in ``mutants/`` itself.
     """
     here = Path.cwd()
-    if here.name != "mutants" or not (here / "fmu_src" / "quadmodel").is_dir() or "quadmodel" in sys.modules:
+    if here.name != "mutants" or not (here / "fmu_src" / "quadmodel").is_dir():
         return
     import importlib
 
-    for name in ("", ".params", ".dynamics", ".gains", ".posture", ".attitude", ".trajectory", ".environment"):
-        sys.modules["quadmodel" + name] = importlib.import_module("fmu_src.quadmodel" + name)
+    modules = {
+        "quadmodel": ("", ".params", ".dynamics", ".gains", ".posture", ".attitude", ".trajectory", ".environment"),
+        "quadfmu": ("", ".slave"),
+    }
+    for package, names in modules.items():
+        if package in sys.modules:
+            continue
+        for name in names:
+            sys.modules[package + name] = importlib.import_module("fmu_src." + package + name)
 
 
 if os.environ.get("MUTANT_UNDER_TEST") is not None or Path.cwd().name == "mutants":
