@@ -294,7 +294,9 @@ def test_figure_eight_is_gerono_lemniscate(t):
 def test_trajectory_problems_name_each_bad_parameter():
     assert trajectory.Helix(period=0.0).problems() == ["period = 0.0 s must be finite and > 0"]
     assert trajectory.Helix(radius=math.nan).problems() == ["radius = nan must be finite"]
-    assert trajectory.Hover(climb_time=0.0).problems() == ["hover: x, y, climb_height must be finite and climb_time > 0"]
+    assert trajectory.Hover(climb_time=0.0).problems() == [
+        "hover: x, y, climb_height must be finite and climb_time > 0"
+    ]
     assert trajectory.Hover(x=math.inf).problems() != []
     assert trajectory.Hover(climb_time=1e-9).problems() == []
     assert trajectory.FigureEight(climb_time=-1.0).problems() == ["climb_time = -1.0 s must be finite and > 0"]
@@ -330,7 +332,11 @@ def test_waypoints_follow_the_septic_segments(t):
 
 
 def test_waypoints_parse_reads_points_and_names_the_bad_one():
-    assert trajectory.Waypoints.parse(" 0,0,0 ; 1, 2 ,3\n4,5,6.5;") == ((0.0, 0.0, 0.0), (1.0, 2.0, 3.0), (4.0, 5.0, 6.5))
+    assert trajectory.Waypoints.parse(" 0,0,0 ; 1, 2 ,3\n4,5,6.5;") == (
+        (0.0, 0.0, 0.0),
+        (1.0, 2.0, 3.0),
+        (4.0, 5.0, 6.5),
+    )
     with pytest.raises(ValueError, match=r"^waypoint 2 '1,2' must be 'x,y,z'$"):
         trajectory.Waypoints.parse("0,0,0; 1,2")
     with pytest.raises(ValueError, match=r"^waypoint 2 '1,a,3' is not three numbers$"):
