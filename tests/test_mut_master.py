@@ -1,3 +1,157 @@
-"""The master's public API checked value by value (tests/MUTANTS.md)."""
+"""The master's conversions and errors checked value by value (tests/MUTANTS.md).
+
+Only the public API of ``cosim.master`` (``coerce``, ``seconds_to_ns``, ``system_label``, the
+error classes, ``request_stop``): the tick loop is restructured separately, and its semantics are
+tested in tests/test_master.py with FMUs.
+"""
 
 from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from cosim import master
+from cosim.fmi import Variable
+from cosim.master import NS, ConfigurationError, NonFiniteError, RunInterrupted, coerce, seconds_to_ns, system_label
+from cosim.system import System
+
+
+def _var(type_="Real", lo=None, hi=None, items=(), declared=None, name="v"):
+    return Variable(name, 0, type_, "parameter", "fixed", None, None, None, lo, hi, items, declared)
+
+
+def test_seconds_to_ns_rounds_whole_nanoseconds_and_refuses_the_rest():
+    assert NS == 1_000_000_000
+    assert seconds_to_ns(0.001, "step") == 1_000_000
+    assert seconds_to_ns(60.0, "stop") == 60 * NS
+    assert seconds_to_ns(0.1 + 0.2, "t") == 300_000_000  # 0.30000000000000004 s: within the tolerance
+    assert seconds_to_ns(0.0, "t") == 0
+    assert seconds_to_ns(-2.5, "t") == -2_500_000_000
+    assert seconds_to_ns(1e-9, "t") == 1
+    with pytest.raises(ValueError, match=r"^step = 1.5e-10 s is not a whole number of nanoseconds$"):
+        seconds_to_ns(1.5e-10, "step")
+    with pytest.raises(ValueError, match=r"^stop = 2.5e-09 s is not a whole number of nanoseconds$"):
+        seconds_to_ns(2.5e-9, "stop")
+    assert seconds_to_ns(1.0000000004, "t") == NS  # 0.4 ns off at 1 s: within the relative 1e-9
+    with pytest.raises(ValueError, match=r"^t = inf s is not finite$"):
+        seconds_to_ns(math.inf, "t")
+    with pytest.raises(ValueError, match=r"^t = nan s is not finite$"):
+        seconds_to_ns(math.nan, "t")
+    # a large time keeps a relative tolerance of 1e-9: 1e6 s + 0.4 us is still whole within it
+    assert seconds_to_ns(1e6 + 4e-7, "t") == 1_000_000_000_400_000
+
+
+def test_coerce_strings_and_booleans():
+    assert coerce(5, "String") == "5" and coerce("x", "String") == "x"
+    assert coerce(True, "Boolean") is True and coerce(False, "Boolean") is False
+    assert coerce(1, "Boolean") is True and coerce(0, "Boolean") is False
+    assert coerce(" TRUE ", "Boolean") is True and coerce("false", "Boolean") is False
+    assert coerce("1", "Boolean") is True and coerce(" 0", "Boolean") is False
+    for bad in (2, "yes", 1.0, None, "", -1):
+        with pytest.raises(ValueError, match=r"^expected a Boolean \(true, false, 1 or 0\)$"):
+            coerce(bad, "Boolean")
+
+
+def test_coerce_integers_in_the_int32_range():
+    assert coerce(5, "Integer") == 5 and type(coerce(5.0, "Integer")) is int
+    assert coerce(" -7 ", "Integer") == -7
+    assert coerce(2**31 - 1, "Integer") == 2**31 - 1 and coerce(-(2**31), "Integer") == -(2**31)
+    for bad in (True, 5.5, "5.0", "x", None, math.inf):
+        with pytest.raises(ValueError, match=r"^expected an Integer \(a whole number\)$"):
+            coerce(bad, "Integer")
+    with pytest.raises(ValueError, match=r"^outside the fmi2Integer range -2147483648 to 2147483647$"):
+        coerce(2**31, "Integer")
+    with pytest.raises(ValueError, match=r"^outside the fmi2Integer range"):
+        coerce(-(2**31) - 1, "Integer")
+    with pytest.raises(ValueError, match=r"^outside the fmi2Integer range"):
+        coerce(4294967297, "Integer")
+
+
+def test_coerce_checks_declared_bounds():
+    v = _var("Integer", lo=1, hi=9, name="n")
+    assert coerce(1, "Integer", variable=v) == 1 and coerce(9, "Integer", variable=v) == 9
+    with pytest.raises(ValueError, match=r"^outside the declared range \[1, 9\] of n$"):
+        coerce(0, "Integer", variable=v)
+    with pytest.raises(ValueError, match=r"^outside the declared range \[1, 9\] of n$"):
+        coerce(10, "Integer", variable=v)
+    r = _var("Real", lo=0.0, name="x")
+    assert coerce(0.0, "Real", variable=r) == 0.0 and coerce("2.5", "Real", variable=r) == 2.5
+    with pytest.raises(ValueError, match=r"^outside the declared range \[0, inf\] of x$"):
+        coerce(-0.5, "Real", variable=r)
+    r = _var("Real", hi=1.5, name="y")
+    with pytest.raises(ValueError, match=r"^outside the declared range \[-inf, 1.5\] of y$"):
+        coerce(2, "Real", variable=r)
+    assert coerce(1.5, "Real", variable=r) == 1.5 and coerce(-1e300, "Real", variable=r) == -1e300
+
+
+def test_coerce_reals():
+    assert coerce(3, "Real") == 3.0 and type(coerce(3, "Real")) is float
+    assert coerce(" 0.25 ", "Real") == 0.25
+    assert math.isinf(coerce(math.inf, "Real"))  # no variable: not checked for finiteness
+    for bad in (True, False):
+        with pytest.raises(ValueError, match=r"^expected a Real number$"):
+            coerce(bad, "Real")
+    for bad in ("x", None, [1.0]):
+        with pytest.raises(ValueError, match=r"^expected a Real number$"):
+            coerce(bad, "Real")
+    with pytest.raises(ValueError, match=r"^expected a finite Real number$"):
+        coerce("nan", "Real", variable=_var())
+    with pytest.raises(ValueError, match=r"^expected a finite Real number$"):
+        coerce(-math.inf, "Real", variable=_var())
+
+
+def test_coerce_enumerations_by_name_or_value():
+    items = (("low", 1), ("mid", 2), ("high", 5))
+    e = _var("Enumeration", items=items, declared="Level", name="level")
+    assert coerce("mid", "Enumeration", variable=e) == 2 and coerce(" high ", "Enumeration", variable=e) == 5
+    assert coerce(5, "Enumeration", variable=e) == 5 and coerce("1", "Enumeration", variable=e) == 1
+    with pytest.raises(ValueError, match=r"^not an item of Level: expected one of low \(1\), mid \(2\), high \(5\)$"):
+        coerce(3, "Enumeration", variable=e)
+    with pytest.raises(ValueError, match=r"^expected one of low \(1\), mid \(2\), high \(5\)$"):
+        coerce("medium", "Enumeration", variable=e)
+    anonymous = _var("Enumeration", items=items, name="level")
+    with pytest.raises(ValueError, match=r"^not an item of the enumeration: expected one of low \(1\)"):
+        coerce(4, "Enumeration", variable=anonymous)
+    # without items (or without the variable) an Enumeration is an Integer
+    assert coerce(7, "Enumeration") == 7 and coerce("7", "Enumeration", variable=_var("Enumeration")) == 7
+    with pytest.raises(ValueError, match=r"^expected an Integer \(a whole number\)$"):
+        coerce("mid", "Enumeration")
+
+
+def test_errors_carry_their_parts_and_say_them():
+    err = ConfigurationError(["a is wrong", "b too"])
+    assert err.problems == ["a is wrong", "b too"] and str(err) == "a is wrong; b too"
+    assert isinstance(err, ValueError)
+    err = NonFiniteError("plant", "z", math.nan, 1.25)
+    assert (err.instance, err.signal, err.time) == ("plant", "z", 1.25) and math.isnan(err.value)
+    assert str(err) == "non-finite value nan of plant.z (produced by instance 'plant') at t = 1.25 s"
+    assert str(NonFiniteError("a", "y", math.inf, 1.0 / 3.0)).endswith("at t = 0.333333 s")
+    assert isinstance(err, RuntimeError)
+    stop = RunInterrupted("SIGINT", 2.0000001)
+    assert (stop.reason, stop.time) == ("SIGINT", 2.0000001) and str(stop) == "stopped by SIGINT at t = 2 s"
+
+
+def test_system_label_names_the_file_or_the_system():
+    assert system_label(System(name="quad", components=[], connections=[], path=Path("/x/quadcopter.ssd"))) == (
+        "quadcopter.ssd"
+    )
+    assert system_label(System(name="quad", components=[], connections=[])) == "system 'quad'"
+
+
+def test_stop_requests_accumulate_until_cleared():
+    master.clear_stop_request()
+    try:
+        master.request_stop("SIGTERM")
+        master.request_stop("SIGINT")
+        assert master._stop_request == ["SIGTERM", "SIGINT"]
+    finally:
+        master.clear_stop_request()
+    assert master._stop_request == []
+
+
+def test_coupling_names():
+    assert master.Coupling("jacobi") is master.Coupling.JACOBI
+    assert master.Coupling.GAUSS_SEIDEL.value == "gauss-seidel"
+    assert master.OTHER_TYPES == ("Integer", "Boolean", "String")
