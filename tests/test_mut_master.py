@@ -39,8 +39,7 @@ def test_seconds_to_ns_rounds_whole_nanoseconds_and_refuses_the_rest():
         seconds_to_ns(math.inf, "t")
     with pytest.raises(ValueError, match=r"^t = nan s is not finite$"):
         seconds_to_ns(math.nan, "t")
-    # a large time keeps a relative tolerance of 1e-9: 1e6 s + 0.4 us is still whole within it
-    assert seconds_to_ns(1e6 + 4e-7, "t") == 1_000_000_000_400_000
+    assert seconds_to_ns(1e6 + 4e-7, "t") == 1_000_000_000_000_400
 
 
 def test_coerce_strings_and_booleans():
