@@ -9,9 +9,11 @@ test_independent.py): what is tested here is the plumbing, names, units, message
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 from array import array
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -964,3 +966,54 @@ def test_plant_declarations():
     assert d["x_m"].description == "measured position, earth x (with sensor noise; what controllers see)"
     assert d["gust_length"].unit == "m" and s.gust_length == 8.0
     assert d["preset"].allowed == tuple(params.PRESETS)
+
+
+# -- the slaves' interface, as reviewed --------------------------------------------------------------
+
+INTERFACE = Path(__file__).with_name("slave_interface.json")
+SLAVES = (trajectory_fmu.Trajectory, posture_fmu.PostureController, attitude_fmu.AttitudeController)
+SLAVES += (plant_fmu.QuadcopterPlant,)
+
+
+def _interface(cls) -> list[list]:
+    s = cls(instance_name="i")
+    out = []
+    for d, var in zip(s.decls, s.vars.values()):
+        start = getattr(s, d.name)
+        out.append(
+            [d.name, d.type.__name__, d.causality, d.variability, d.unit, d.description, start]
+            + [list(x) if x is not None else None for x in (d.depends_on, d.initial_depends_on, d.allowed)]
+            + [d.min, d.max, var.name]
+        )
+    return out
+
+
+def write_interface() -> None:
+    """After a deliberate change of a slave's variables: rewrite the file, then review its diff."""
+    blocks = []
+    for cls in SLAVES:
+        rows = ",\n".join("  " + json.dumps(row) for row in _interface(cls))
+        blocks.append(f"{json.dumps(cls.__name__)}: [\n{rows}\n ]")
+    INTERFACE.write_text("{\n " + ",\n ".join(blocks) + "\n}\n")
+
+
+@pytest.mark.parametrize("cls", SLAVES, ids=lambda c: c.__name__)
+def test_slave_interface_is_the_reviewed_one(cls):
+    """Names, types, causalities, units, descriptions, start values, dependencies and bounds of every
+    variable: what scenarios, system files, logs and the README refer to (tests/slave_interface.json)."""
+    expected = json.loads(INTERFACE.read_text())[cls.__name__]
+    got = json.loads(json.dumps(_interface(cls)))
+    assert [row[0] for row in got] == [row[0] for row in expected]
+    for row, want in zip(got, expected):
+        assert row == want, row[0]
+    assert cls.author == "quadcopter-cosim"
+    descriptions = {
+        "Trajectory": "Reference trajectory (the paper's Section 4 and more) with analytic derivatives to order 4",
+        "PostureController": "Posture (outer-loop) controller of the paper, Section 3.1, with LQR gains",
+        "AttitudeController": "Attitude (inner-loop) controller of the paper, Section 3.2, with rotor speed output (32)",
+        "QuadcopterPlant": "Quadcopter plant of the paper, equations (2), (4)-(6), (10)-(11), fixed-step RK4",
+    }
+    assert cls.description == descriptions[cls.__name__]
+    assert cls.default_experiment.stop_time == 60.0 and cls.default_experiment.start_time == 0.0
+    steps = {"Trajectory": 0.01, "PostureController": 0.01, "AttitudeController": 0.002, "QuadcopterPlant": 0.001}
+    assert cls.default_experiment.step_size == steps[cls.__name__]
