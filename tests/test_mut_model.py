@@ -15,7 +15,7 @@ import math
 import numpy as np
 import pytest
 from numpy.polynomial import Polynomial
-from quadmodel import environment, params, posture, trajectory
+from quadmodel import dynamics, environment, params, posture, trajectory
 
 # -- a generator with known numbers ---------------------------------------------------------------
 
@@ -383,3 +383,25 @@ def test_heading_is_held_below_the_minimum_speed_and_computed_at_it():
     got = trajectory.heading_along_path(tuple(at), None)
     np.testing.assert_allclose(got[15:], _heading(at), rtol=1e-12)
     assert got[16] != 0.0
+
+
+def test_trajectory_problems_edges():
+    assert trajectory.Helix(center_x=math.nan).problems() == ["center_x = nan must be finite"]
+    assert trajectory.Helix(center_y=math.inf).problems() == ["center_y = inf must be finite"]
+    assert trajectory.PaperTrajectory(period=0.5, climb_time=1.0).problems() == []  # > 0, not > 1
+    assert trajectory.Waypoints.parse("0,0,0; 1,2,3") == ((0.0, 0.0, 0.0), (1.0, 2.0, 3.0))  # two are enough
+
+
+def test_mix_health_scales_each_rotors_thrust_and_drag_torque():
+    """Rotor i gives h_i k w_i^2 of thrust and h_i b w_i^2 of drag torque; the arms are (10)'s."""
+    w = (600.0, 620.0, 640.0, 660.0)
+    h = (1.0, 0.5, 0.25, 0.8)
+    l, k, b = 0.225, 2.98e-6, 1.14e-7
+    f = [hi * k * wi * wi for hi, wi in zip(h, w)]
+    q = [hi * b * wi * wi for hi, wi in zip(h, w)]
+    F, tp, tt, ty = dynamics.mix_health(*w, l, k, b, h)
+    assert F == pytest.approx(sum(f), rel=1e-14)
+    assert tp == pytest.approx(l * (f[1] - f[0]), rel=1e-12)
+    assert tt == pytest.approx(l * (f[3] - f[2]), rel=1e-12)
+    assert ty == pytest.approx(-q[0] - q[1] + q[2] + q[3], rel=1e-12)
+    assert dynamics.mix_health(*w, l, k, b, (1.0,) * 4) == pytest.approx(dynamics.mix(*w, l, k, b), rel=1e-15)
