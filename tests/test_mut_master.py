@@ -154,3 +154,121 @@ def test_coupling_names():
     assert master.Coupling("jacobi") is master.Coupling.JACOBI
     assert master.Coupling.GAUSS_SEIDEL.value == "gauss-seidel"
     assert master.OTHER_TYPES == ("Integer", "Boolean", "String")
+
+
+# -- configuration problems, with tiny FMUs (tests/tiny_fmus, as in tests/test_master.py) ------------
+
+HERE = Path(__file__).resolve().parent
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory) -> dict[str, Path]:
+    from build_fmu import build_slave
+
+    dest = tmp_path_factory.mktemp("mut_master_fmus")
+    quadfmu = [HERE.parent / "fmu_src" / "quadfmu"]
+    return {
+        model: build_slave(HERE / "tiny_fmus" / script, dest, quadfmu)
+        for model, script in (("Counter", "tmaster_counter.py"), ("Gain", "tmaster_gain.py"))
+    }
+
+
+def _system(fmus, components, connections=(), **kwargs):
+    from cosim.system import Component, Connection
+
+    comps = [Component(name=n, source=fmus[m], step_size=h, parameters=dict(p)) for n, m, h, p in components]
+    conns = []
+    for text in connections:
+        a, b = (x.strip() for x in text.split("->"))
+        conns.append(Connection(*a.split("."), *b.split(".")))
+    return System(name="t", components=comps, connections=conns, **kwargs)
+
+
+def _problems(system, **kwargs) -> list[str]:
+    with pytest.raises(ConfigurationError) as info:
+        with master.Execution(system, **kwargs) as ex:
+            ex.run()
+    return info.value.problems
+
+
+def test_stop_time_and_instance_names_are_checked_first(fmus):
+    system = _system(fmus, [("c", "Counter", 0.001, {})])
+    assert _problems(system) == ["no stop time: give one (--stop-time) or put it in the system's DefaultExperiment"]
+    for bad in (0.0, -1.0, math.inf, "1"):
+        assert _problems(system, stop_time=bad) == [f"stop time = {bad!r} s must be a finite number > 0"]
+    assert _problems(system, stop_time=0.01, step_sizes={"x": 0.001}, parameters={"y": {}}) == [
+        "unknown instance 'x'; the system has c",
+        "unknown instance 'y'; the system has c",
+    ]
+    late = _system(fmus, [("c", "Counter", 0.001, {})], start_time=0.5)
+    assert _problems(late, stop_time=0.5) == ["stop time 0.5 s must be after the start time 0.5 s"]
+
+
+def test_step_sizes_must_be_positive_and_divide_the_run(fmus):
+    system = _system(fmus, [("c", "Counter", 0.001, {}), ("g", "Gain", 0.001, {})], stop_time=0.01)
+    assert _problems(system, step_sizes={"c": -0.001, "g": 0.0}) == [
+        "step size of 'c' = -0.001 s must be > 0",
+        "step size of 'g' = 0.0 s must be > 0",
+    ]
+    assert _problems(system, step_sizes={"c": 0.004}) == [
+        "stop time 0.01 s is not a multiple of the step size of 'c' (0.004 s)"
+    ]
+    based = _system(fmus, [("c", "Counter", 0.002, {}), ("g", "Gain", 0.003, {})], stop_time=0.006, base_step=0.002)
+    assert _problems(based) == ["step size of 'g' (0.003 s) is not a multiple of the base step 0.002 s"]
+
+
+def test_connection_problems_are_named(fmus):
+    comps = [("c", "Counter", 0.001, {}), ("g", "Gain", 0.001, {}), ("h", "Gain", 0.001, {})]
+    system = _system(fmus, comps, ["c.m -> g.u", "c.n -> g.nope", "g.u -> h.y", "c.n -> h.u", "c.t -> h.u"])
+    assert _problems(system, stop_time=0.01) == [
+        "connection c.m -> g.u: 'c' has no variable 'm'",
+        "connection c.n -> g.nope: 'g' has no variable 'nope'",
+        "connection g.u -> h.y: the start 'u' is a input, not an output",
+        "connection g.u -> h.y: the end 'y' is a output, not an input",
+        "connection c.t -> h.u: input h.u is connected twice",
+    ]
+
+
+def test_parameter_values_are_converted_and_checked(fmus):
+    system = _system(fmus, [("g", "Gain", 0.001, {"k": "x", "y": 1.0, "q": 2.0})], stop_time=0.01)
+    assert _problems(system) == [
+        "system 't': g.k = 'x': expected a Real number (k is Real)",
+        "system 't': g.y is a output, not a parameter or input",
+        "system 't': unknown variable g.q; the parameters of 'g' are k",
+    ]
+    # a value given by the scenario replaces the system's binding, which is then not checked
+    assert _problems(system, parameters={"g": {"k": True}}) == [
+        "g.k = True: expected a Real number (k is Real)",
+        "system 't': g.y is a output, not a parameter or input",
+        "system 't': unknown variable g.q; the parameters of 'g' are k",
+    ]
+
+
+def test_an_unreadable_fmu_is_named(fmus, tmp_path):
+    bad = tmp_path / "Broken.fmu"
+    bad.write_bytes(b"not a zip")
+    system = _system({**fmus, "Broken": bad}, [("b", "Broken", 0.001, {}), ("c", "Counter", 0.001, {})])
+    (problem,) = _problems(system, stop_time=0.01)
+    assert problem.startswith("component 'b': ")
+
+
+def test_an_algebraic_loop_is_refused(fmus):
+    system = _system(fmus, [("a", "Gain", 0.001, {}), ("b", "Gain", 0.001, {})], ["a.y -> b.u", "b.y -> a.u"])
+    assert _problems(system, stop_time=0.01) == [
+        "algebraic loop through the direct feedthrough of a, b: declare output dependencies in the FMUs, "
+        "or use coupling = 'jacobi'"
+    ]
+
+
+def test_gains_and_counter_values_through_slot_value(fmus):
+    system = _system(fmus, [("c", "Counter", 0.001, {}), ("g", "Gain", 0.002, {"k": 2.5})], ["c.n -> g.u"])
+    with master.Execution(system, stop_time=0.004) as ex:
+        ex.run()
+        g = ex.slot("g")
+        assert (g.step_ns, g.decimation, g.steps, ex.base_ns) == (2_000_000, 2, 2, 1_000_000)
+        assert g.value("u") == 4.0 and g.value("y") == 10.0 and type(g.value("y")) is float
+        assert ex.slot("c").value("n") == 4.0 and ex.slot("c").value("t") == pytest.approx(0.004)
+        assert g.signals("inputs") == [("u", "Real", g.inputs, 0)]
+        with pytest.raises(KeyError, match=r"^\"instance 'g' has no connected input or recorded output 'k'\"$"):
+            g.value("k")
+        assert ex.stop_time == 0.004
