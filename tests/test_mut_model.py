@@ -405,3 +405,14 @@ def test_mix_health_scales_each_rotors_thrust_and_drag_torque():
     assert tt == pytest.approx(l * (f[3] - f[2]), rel=1e-12)
     assert ty == pytest.approx(-q[0] - q[1] + q[2] + q[3], rel=1e-12)
     assert dynamics.mix_health(*w, l, k, b, (1.0,) * 4) == pytest.approx(dynamics.mix(*w, l, k, b), rel=1e-15)
+
+
+def test_short_waypoint_segments_are_indexed_before_the_first_second():
+    T = 0.4
+    got = trajectory.Waypoints(POINTS, T).evaluate(0.5)  # segment 1 at s = 0.25
+    s = 0.25
+    expected = []
+    for axis in range(3):
+        a, b = POINTS[1][axis], POINTS[2][axis]
+        expected += [a + (b - a) * SEPTIC(s)] + [(b - a) * SEPTIC.deriv(k)(s) / T**k for k in range(1, 5)]
+    np.testing.assert_allclose(got, expected + [0, 0, 0], rtol=1e-11, atol=1e-12)
