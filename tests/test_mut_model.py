@@ -416,3 +416,19 @@ def test_short_waypoint_segments_are_indexed_before_the_first_second():
         a, b = POINTS[1][axis], POINTS[2][axis]
         expected += [a + (b - a) * SEPTIC(s)] + [(b - a) * SEPTIC.deriv(k)(s) / T**k for k in range(1, 5)]
     np.testing.assert_allclose(got, expected + [0, 0, 0], rtol=1e-11, atol=1e-12)
+
+
+def test_damaged_rotors_act_as_slower_intact_ones():
+    """Health h_i scales rotor i's thrust and drag torque, both k w^2 / b w^2: the same as an intact
+    rotor at sqrt(h_i) w_i, which the independent Newton-Euler plant takes (tests/independent.py)."""
+    from . import independent as ind
+
+    af = params.get_preset("f450")
+    a = ind.Airframe(m=af.m, Jxx=af.Jxx, Jyy=af.Jyy, Jzz=af.Jzz, l=af.l, k=af.k, b=af.b)
+    s = [0.1, 0.2, 0.3, 0.4, -0.3, 0.2, 0.2, -0.1, 0.4, 0.5, -0.4, 0.3]
+    w = np.array([610.0, 640.0, 600.0, 655.0])
+    h = np.array([1.0, 0.5, 0.8, 0.3])
+    out = dynamics.extended_derivative(
+        s, list(w), af, rigid=False, drag=0.0, wind=(0.0, 0.0, 0.0), motor_tau=0.0, health=tuple(h)
+    )
+    np.testing.assert_allclose(out, ind.plant_rhs(s, np.sqrt(h) * w, a), rtol=1e-9, atol=1e-12)
