@@ -15,7 +15,7 @@ import math
 import numpy as np
 import pytest
 from numpy.polynomial import Polynomial
-from quadmodel import dynamics, environment, params, posture, trajectory
+from quadmodel import dynamics, environment, gains, params, posture, trajectory
 
 # -- a generator with known numbers ---------------------------------------------------------------
 
@@ -432,3 +432,9 @@ def test_damaged_rotors_act_as_slower_intact_ones():
         s, list(w), af, rigid=False, drag=0.0, wind=(0.0, 0.0, 0.0), motor_tau=0.0, health=tuple(h)
     )
     np.testing.assert_allclose(out, ind.plant_rhs(s, np.sqrt(h) * w, a), rtol=1e-9, atol=1e-12)
+
+
+def test_zeta_rule_defaults_to_critical_damping():
+    g = gains.attitude_gains(7.0, 0.2, "zeta")
+    k2 = 10.0 / (0.2 * 7.0)
+    assert g.k2 == pytest.approx(k2, rel=1e-15) and g.k1 == pytest.approx((k2 / 2.0) ** 2, rel=1e-15)
