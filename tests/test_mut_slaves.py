@@ -284,6 +284,7 @@ def test_only_outputs_are_published_after_a_step_and_everything_after_a_set():
 
 
 def test_subclasses_keep_their_module_globals_unless_the_library_loads_them(monkeypatch):
+    monkeypatch.delitem(sys.modules, slave_module.BRIDGE_MARKER, raising=False)  # the library may be loaded
     before = len(slave_module._MODULE_GLOBALS_REFS)
 
     class A(QuadSlave):
