@@ -1018,3 +1018,25 @@ def test_slave_interface_is_the_reviewed_one(cls):
     assert cls.default_experiment.stop_time == 60.0 and cls.default_experiment.start_time == 0.0
     steps = {"Trajectory": 0.01, "PostureController": 0.01, "AttitudeController": 0.002, "QuadcopterPlant": 0.001}
     assert cls.default_experiment.step_size == steps[cls.__name__]
+
+
+def test_integer_and_boolean_values_are_cast_on_the_way_out():
+    p = _initialized()
+    p.k, p.on = 3.0, 1  # a slave may compute them as float and int
+    out = p.get_integer([VR["k"]]), p.get_boolean([VR["on"]])
+    assert out == ([3], [True]) and type(out[0][0]) is int and type(out[1][0]) is bool
+
+
+def test_model_description_keeps_descriptions_and_sorts_dependencies_numerically():
+    class Wide(QuadSlave):
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            for i in range(11):
+                self.declare(f"p{i}", 1.0, "parameter", description=f"parameter {i}")
+            self.declare("y", 0.0, "output", description="the output", depends_on=[])
+
+    root = Wide(instance_name="w").to_xml()
+    nodes = root.find("ModelVariables").findall("ScalarVariable")
+    assert [n.get("description") for n in nodes] == [f"parameter {i}" for i in range(11)] + ["the output"]
+    (unknown,) = root.find("ModelStructure").find("InitialUnknowns")
+    assert unknown.get("dependencies") == "1 2 3 4 5 6 7 8 9 10 11"
