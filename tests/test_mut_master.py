@@ -272,3 +272,56 @@ def test_gains_and_counter_values_through_slot_value(fmus):
         with pytest.raises(KeyError, match=r"^\"instance 'g' has no connected input or recorded output 'k'\"$"):
             g.value("k")
         assert ex.stop_time == 0.004
+
+
+def test_slot_values_of_every_fmi_type(tmp_path_factory):
+    """TypesSource -> TypesRelay (tests/tiny_fmus, described in tests/test_types.py) for two steps:
+    the relay's values by name come back as float, int, bool and str, inputs and outputs alike."""
+    from build_fmu import build_slave
+    from cosim.system import Component, Connection
+
+    dest = tmp_path_factory.mktemp("mut_master_typed")
+    tiny = HERE / "tiny_fmus"
+    extra = [HERE.parent / "fmu_src" / "quadfmu", tiny / "ttypes_xml.py"]
+    src = build_slave(tiny / "ttypes_source.py", dest, extra)
+    relay = build_slave(tiny / "ttypes_relay.py", dest, extra)
+    params = {"i0": 10, "gain": 0.5, "flag": True, "label": "n", "level": "high"}
+    comps = [Component("src", src, step_size=0.01, parameters=params), Component("relay", relay, step_size=0.01)]
+    pairs = [("r", "r_in"), ("i", "i_in"), ("b", "b_in"), ("s", "s_in"), ("mode", "mode_in")]
+    conns = [Connection("src", a, "relay", b) for a, b in pairs]
+    seen = {}
+
+    class Last(master.Observer):
+        def sample(self, ex, slot, t_ns):
+            if slot.name == "relay":
+                kinds = {k: [(n, t) for n, t, _, _ in slot.signals(k)] for k in ("inputs", "outputs")}
+                names = [n for k in kinds.values() for n, _ in k]
+                seen[t_ns] = (kinds, {n: slot.value(n) for n in names})
+
+    system = System(name="typed", components=comps, connections=conns, stop_time=0.02)
+    with master.Execution(system, observers=[Last()]) as ex:
+        ex.run()
+    kinds, values = seen[20_000_000]
+    assert kinds["inputs"] == [
+        ("r_in", "Real"),
+        ("i_in", "Integer"),
+        ("mode_in", "Enumeration"),
+        ("b_in", "Boolean"),
+        ("s_in", "String"),
+    ]
+    assert ("s_out", "String") in kinds["outputs"] and ("b_out", "Boolean") in kinds["outputs"]
+    assert not any(n.endswith("_in") for n, _ in kinds["outputs"])
+    # after 2 steps: r = 0.5 * 2, i = 10 + 2, b = True xor (2 odd), s = "n2", mode = high (3)
+    want = {"r_in": 1.0, "i_in": 12, "b_in": True, "s_in": "n2", "mode_in": 3}
+    want |= {"r_out": 2.0, "i_out": 13, "b_out": False, "s_out": "n2!", "mode_out": 3}
+    for name, v in want.items():
+        assert values[name] == v and type(values[name]) is type(v), name
+
+
+def test_run_system_loads_runs_and_closes(fmus, tmp_path):
+    from cosim.system import write_ssd
+
+    system = _system(fmus, [("c", "Counter", 0.001, {})], stop_time=0.005)
+    path = write_ssd(system, tmp_path / "one.ssd", source_prefix=f"{fmus['Counter'].parent}/")
+    ex = master.run_system(path, stop_time=0.003)
+    assert ex.time_ns == 3_000_000 and ex.slot("c").steps == 3 and ex.error is None
