@@ -139,15 +139,21 @@ def test_system_label_names_the_file_or_the_system():
     assert system_label(System(name="quad", components=[], connections=[])) == "system 'quad'"
 
 
-def test_stop_requests_accumulate_until_cleared():
+def test_a_stop_request_interrupts_the_next_run_with_the_last_reason_until_cleared(fmus):
+    system = _system(fmus, [("c", "Counter", 0.001, {})], stop_time=0.003)
     master.clear_stop_request()
     try:
         master.request_stop("SIGTERM")
         master.request_stop("SIGINT")
-        assert master._stop_request == ["SIGTERM", "SIGINT"]
+        with master.Execution(system) as ex:
+            with pytest.raises(RunInterrupted) as err:
+                ex.run()
+        assert (err.value.reason, err.value.time) == ("SIGINT", 0.0) and ex.error is err.value
     finally:
         master.clear_stop_request()
-    assert master._stop_request == []
+    with master.Execution(system) as ex:
+        ex.run()
+        assert ex.time_ns == 3_000_000 and ex.error is None
 
 
 def test_coupling_names():
