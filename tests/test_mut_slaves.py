@@ -1040,3 +1040,48 @@ def test_model_description_keeps_descriptions_and_sorts_dependencies_numerically
     assert [n.get("description") for n in nodes] == [f"parameter {i}" for i in range(11)] + ["the output"]
     (unknown,) = root.find("ModelStructure").find("InitialUnknowns")
     assert unknown.get("dependencies") == "1 2 3 4 5 6 7 8 9 10 11"
+
+
+def test_plant_edges_of_its_options():
+    # w_min must be strictly below w_max
+    assert _problems(plant_fmu.QuadcopterPlant, rotor_limits=True, w_min=AF.w_max).startswith("bad: w_min = ")
+    # sensor noise alone (no gusts) still gets its seeded generator
+    s = _plant(noise_angle=0.01, seed=5)
+    _, noise_rng = (np.random.default_rng(q) for q in np.random.SeedSequence(5).spawn(2))
+    noise = environment.SensorNoise(0.0, 0.0, 0.01, 0.0, noise_rng)
+    first = noise.measure([0.0] * 8 + [math.pi / 4] + [0.0] * 3)
+    assert _read(s, *MEASURED_NAMES) == tuple(first) and s.phi_m != 0.0
+    # a light wind (below 1 m/s) is a wind
+    s = _plant(wind_speed=0.5)
+    assert s.do_step(0.0, 0.01) is True
+    assert _read(s, "wind_x", "wind_y") == (0.5, 0.0) and s._ideal is False
+
+
+def test_plant_wind_direction_changes_during_the_run_with_gusts():
+    s = _plant(wind_speed=1.0, gust_intensity=0.3, seed=3)
+    s.set_real([_vr(s, "wind_speed"), _vr(s, "wind_direction")], [2.0, 0.5])
+    s.do_step(0.0, 0.01)
+    assert s._wind.mean == (2.0 * math.cos(0.5), 2.0 * math.sin(0.5), 0.0)
+
+
+@pytest.mark.parametrize("i", [1, 2, 3, 4])
+def test_plant_each_damaged_rotor_gives_its_fraction(i):
+    health = [1.0] * 4
+    health[i - 1] = 0.25
+    s = _plant(**{f"rotor_health_{i}": 0.25})
+    _set_w(s, W)
+    assert s.do_step(0.0, 0.001) is True
+    f, P, power, _ = _rotor_outputs(W, health=health)
+    assert _read(s, "f1", "f2", "f3", "f4", "P1", "P2", "P3", "P4") == tuple(f + P)
+    assert s.energy == power * 0.001
+
+
+def test_plant_energies_add_up_over_steps_on_both_paths():
+    for values in ({}, {"drag": 0.2}):
+        s = _plant(**values)
+        _set_w(s, W)
+        for k in range(3):
+            assert s.do_step(k * 0.002, 0.002) is True
+        _, _, power, induced = _rotor_outputs(W)
+        assert s.energy == pytest.approx(3 * power * 0.002, rel=1e-12)
+        assert s.energy_induced == pytest.approx(3 * induced * 0.002, rel=1e-12)
