@@ -546,6 +546,8 @@ def test_posture_slave_refuses_bad_modes_weights_and_airframe_inputs():
             s.exit_initialization_mode()
     s = _start(posture_fmu.PostureController)
     assert s.log_queue == [] and s.F == pytest.approx(0.468 * 9.81)
+    s = _start(posture_fmu.PostureController, airframe_g=0.5)  # a small gravity is valid (and guarded)
+    assert s.F == pytest.approx(0.468 * posture.W_MIN) and s.guard == 1.0
 
 
 def test_posture_slave_declares_reference_inputs_under_psi_ref():
