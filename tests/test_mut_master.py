@@ -1,6 +1,6 @@
 """The master's conversions and errors checked value by value (tests/MUTANTS.md).
 
-Only the public API of ``cosim.master`` (``coerce``, ``seconds_to_ns``, ``system_label``, the
+Only the public API of ``cosim.master`` and ``cosim.wiring`` (``coerce``, ``seconds_to_ns``, ``system_label``, the
 error classes, ``request_stop``): the tick loop is restructured separately, and its semantics are
 tested in tests/test_master.py with FMUs.
 """
@@ -14,8 +14,9 @@ import pytest
 
 from cosim import master
 from cosim.fmi import Variable
-from cosim.master import NS, ConfigurationError, NonFiniteError, RunInterrupted, coerce, seconds_to_ns, system_label
+from cosim.master import NS, ConfigurationError, NonFiniteError, RunInterrupted, coerce
 from cosim.system import System
+from cosim.wiring import seconds_to_ns, system_label
 
 
 def _var(type_="Real", lo=None, hi=None, items=(), declared=None, name="v"):
