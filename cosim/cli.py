@@ -29,15 +29,20 @@ import argparse
 import os
 import sys
 
-from .commands import COMMANDS
 from .commands.common import EXIT_MISSING_EXTRA, err
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``cosim`` parser: every command module of :data:`cosim.commands.COMMANDS` registers its own."""
+    """The ``cosim`` parser: every command module (:func:`cosim.commands.modules`) registers its own.
+
+    The commands (numpy, the master) are imported here, not when this module is: :func:`main`
+    installs the signal handling first, so a signal during those imports is no traceback.
+    """
+    from .commands import modules
+
     p = argparse.ArgumentParser(prog="cosim", description="Quadcopter FMI co-simulation: build, run, record, plot.")
     sub = p.add_subparsers(dest="command", required=True)
-    for command in COMMANDS:
+    for command in modules():
         command.register(sub)
     return p
 

@@ -70,3 +70,14 @@ def test_type_checking_imports_are_no_cycle(tmp_path):
     edges = structure.graph(mods)
     assert edges == {"pkg": set(), "pkg.a": {"pkg.b"}, "pkg.b": set()}
     assert structure.cycles(edges) == []
+
+
+def test_importing_the_command_line_loads_no_command():
+    """cosim.cli's main installs the signal handling before the commands import numpy and the master
+    (a signal during those imports is then no traceback: test_robustness)."""
+    import subprocess
+    import sys
+
+    code = "import sys, cosim.cli; print(sorted(m for m in ('numpy', 'cosim.master', 'cosim.commands.run') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
