@@ -221,7 +221,13 @@ def test_run_live_streams_simulation_time(fmu_dir, tmp_path):
     finally:
         served.kill()
     assert code == 0, "".join(served.stderr)
-    assert seen["messages"], (seen["channel"], seen["times"][:5], "".join(served.stderr), out[:300])
+    if not seen["messages"]:  # what to look at when it happens (seen once under load, not reproduced)
+        live = json.loads(out).get("live") if out.strip().startswith("{") else out[-300:]
+        pytest.fail(
+            f"no message on the subscribed channel {seen['channel'] and seen['channel']['id']}; "
+            f"{len(seen['times'])} time broadcasts up to {seen['times'][-1:]}; the run's live report: {live}; "
+            f"stderr: {''.join(served.stderr)[-800:]}"
+        )
     times = _check_sim_time(seen, 2000 * MS)
     # what the viewer got is what the file got, message for message
     recorded = read_topics(log, ["/plant/outputs"])["/plant/outputs"]
