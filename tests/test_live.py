@@ -549,3 +549,32 @@ def test_live_options_parse():
     assert re.search(r"live view on ws://127\.0\.0\.1:\d+", err.getvalue())
     assert report["url"] == sinks[0].url and report["realtime"]["kept_up"] is True
     assert close() is report
+
+
+def test_the_wait_for_a_viewer_ends_once_its_subscription_receives_messages():
+    """foxglove-sdk reports a subscription before it attaches the client: the wait covers both."""
+    sink = LiveSink("127.0.0.1", 0, wait=10, settle=0)
+    got: list = []
+    try:
+        sink.start()
+        channel = sink.register_channel("/x", "json", sink.register_schema("s", "jsonschema", b'{"type":"object"}'))
+
+        def viewer():
+            with ws_client.connect(f"ws://127.0.0.1:{sink.port}", subprotocols=[SUBPROTOCOL]) as ws:
+                while not got:
+                    frame = ws.recv(timeout=10)
+                    if isinstance(frame, str) and json.loads(frame)["op"] == "advertise":
+                        ch = json.loads(frame)["channels"][0]["id"]
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": ch}]}))
+                    elif not isinstance(frame, str) and frame[0] == 1:
+                        got.append(bytes(frame[13:]))
+
+        t = threading.Thread(target=viewer)
+        t.start()
+        assert sink.wait_for_client(10)
+        assert sink._channels[channel - 1].has_sinks()  # attached: the first message reaches the viewer
+        sink.add_message(channel, 1, b'{"a":1}', 1)
+        t.join(10)
+    finally:
+        sink.close(linger=0)
+    assert got == [b'{"a":1}']

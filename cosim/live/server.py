@@ -215,6 +215,11 @@ class LiveSink:
         bool
             True if a client subscribed (then ``settle`` seconds more were waited); False after
             the timeout or when a stop was requested (``cosim.master.request_stop``).
+
+        foxglove-sdk calls ``on_subscribe`` before it attaches the client to the channel
+        (foxglove-sdk pull request 533): a message logged in between is dropped. So after the
+        callback this also waits (within ``timeout``) until a subscribed channel has a sink; on a
+        loaded machine that took seconds, and the viewer of a short run received nothing.
         """
         ev = self._listener.subscribed
         if not ev.is_set():
@@ -224,9 +229,19 @@ class LiveSink:
                 if left <= 0 or stop_requested():
                     return False
                 ev.wait(left)
+            while not self._subscription_attached():
+                if (deadline is not None and time.monotonic() >= deadline) or stop_requested():
+                    break
+                time.sleep(0.01)
             if self.settle > 0:
                 time.sleep(self.settle)
         return True
+
+    def _subscription_attached(self) -> bool:
+        """Whether a channel some client subscribed to has that client's sink attached."""
+        subscribed = {channel_id for _, channel_id in set(self._listener.active)}
+        channels = [ch for ch in self._channels if ch is not None and ch.id() in subscribed]
+        return not channels or any(ch.has_sinks() for ch in channels)
 
     # -- mcap Writer interface -----------------------------------------------------------------
 
