@@ -342,3 +342,36 @@ def test_sweep_benchmark_refuses_a_sweep_with_a_failed_run(tmp_path):
     with pytest.raises(RuntimeError, match="1 of 2 runs ok.*mu_x = -1"):
         sweep._require_all_ok(SimpleNamespace(n_ok=1, n_failed=1, results=results), 2, "round 0")
     sweep._require_all_ok(SimpleNamespace(n_ok=2, n_failed=0, results=results), 2, "round 0")
+
+
+def test_a_parameter_set_twice_by_the_spec_is_named_with_both_places():
+    with pytest.raises(SweepError) as info:
+        spec_from_dict(
+            {
+                "scenario": "paper",
+                "parameters": {"attitude.rho": 0.2},
+                "grid": {"posture.mu_x,attitude.rho": [1.0, 2.0]},
+            }
+        )
+    assert info.value.problems == [
+        "grid.'posture.mu_x,attitude.rho': attitude.rho is already set by parameters.'attitude.rho'"
+    ]
+
+
+def test_random_draws_are_numpys_seeded_uniform_draws_the_same_for_every_grid_point(fmu_dir):
+    import numpy as np
+
+    spec = spec_from_dict(
+        {
+            "scenario": "paper",
+            "stop_time": 1.0,
+            "grid": {"attitude.rho": [0.1, 0.2]},
+            "random": {"n": 3, "seed": 7, "plant.wind_speed": [0.0, 5.0]},
+        }
+    )
+    plan = prepare(spec, fmu_dir=fmu_dir)
+    rng = np.random.default_rng(7)
+    expected = [float(rng.uniform(0.0, 5.0)) for _ in range(3)]
+    assert [r.values["plant.wind_speed"] for r in plan.runs] == expected + expected
+    assert [r.values["attitude.rho"] for r in plan.runs] == [0.1] * 3 + [0.2] * 3
+    assert plan.runs[4].sets[-1] == f"plant.wind_speed={expected[1]!r}"

@@ -180,14 +180,7 @@ class LiveSink:
         self.port = self._server.port
         self._closed = False
         self._schemas: list = []
-        self._channels: list = []
-        self.skipped_topics: list[str] = []
-        self.messages = 0
-        self.time_ns = -1
-        self._latest = -1
-        self._next_time = 0
-        self._waited = False
-        self.waited_s = 0.0
+        self._reset_run()
 
     # -- information ----------------------------------------------------------------------------
 
@@ -251,8 +244,12 @@ class LiveSink:
             if ch is not None:
                 ch.close()
         self._schemas = []
+        self._reset_run()
+
+    def _reset_run(self) -> None:
+        """The state of one run: no channels, no message, no time broadcast, no wait yet."""
         self._channels = []
-        self.skipped_topics = []
+        self.skipped_topics: list[str] = []
         self.messages = 0
         self.time_ns = -1
         self._latest = -1
