@@ -136,6 +136,12 @@ def _watch(port: int, topic: str, timeout: float, until_ns: int | None = None) -
                 msg = json.loads(frame)
                 if msg["op"] == "serverInfo":
                     seen["info"] = msg
+                elif msg["op"] == "status" and "unknown channel" in msg.get("message", "") and seen["channel"]:
+                    # foxglove-sdk can advertise a channel created while the client is connected
+                    # before it knows it itself, and refuse the subscription: subscribe again
+                    time.sleep(0.05)
+                    sub = {"id": sub_id, "channelId": seen["channel"]["id"]}
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
                 elif msg["op"] == "advertise" and seen["channel"] is None:
                     for ch in msg["channels"]:
                         if ch["topic"] == topic:
