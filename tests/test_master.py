@@ -49,13 +49,13 @@ GS, JACOBI = "gauss-seidel", "jacobi"
 @pytest.fixture(scope="session")
 def tiny_fmus(tmp_path_factory) -> dict[str, Path]:
     """The four tiny FMUs, built once per session: model name -> FMU path."""
-    from build_fmu import build_slave
+    from .tiny import build_tiny
 
     dest = tmp_path_factory.mktemp("tiny_fmus")
     out = {}
     for model, (script, bundle) in SCRIPTS.items():
         project = [QUADFMU] if bundle else []
-        path = build_slave(TINY / script, dest, project)
+        path = build_tiny(TINY / script, dest, project)
         assert path.name == f"{model}.fmu"
         out[model] = path
     return out

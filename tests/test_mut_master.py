@@ -170,12 +170,12 @@ HERE = Path(__file__).resolve().parent
 
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory) -> dict[str, Path]:
-    from build_fmu import build_slave
+    from .tiny import build_tiny
 
     dest = tmp_path_factory.mktemp("mut_master_fmus")
     quadfmu = [HERE.parent / "fmu_src" / "quadfmu"]
     return {
-        model: build_slave(HERE / "tiny_fmus" / script, dest, quadfmu)
+        model: build_tiny(HERE / "tiny_fmus" / script, dest, quadfmu)
         for model, script in (("Counter", "tmaster_counter.py"), ("Gain", "tmaster_gain.py"))
     }
 
@@ -284,14 +284,15 @@ def test_gains_and_counter_values_through_slot_value(fmus):
 def test_slot_values_of_every_fmi_type(tmp_path_factory):
     """TypesSource -> TypesRelay (tests/tiny_fmus, described in tests/test_types.py) for two steps:
     the relay's values by name come back as float, int, bool and str, inputs and outputs alike."""
-    from build_fmu import build_slave
     from cosim.system import Component, Connection
+
+    from .tiny import build_tiny
 
     dest = tmp_path_factory.mktemp("mut_master_typed")
     tiny = HERE / "tiny_fmus"
     extra = [HERE.parent / "fmu_src" / "quadfmu", tiny / "ttypes_xml.py"]
-    src = build_slave(tiny / "ttypes_source.py", dest, extra)
-    relay = build_slave(tiny / "ttypes_relay.py", dest, extra)
+    src = build_tiny(tiny / "ttypes_source.py", dest, extra)
+    relay = build_tiny(tiny / "ttypes_relay.py", dest, extra)
     params = {"i0": 10, "gain": 0.5, "flag": True, "label": "n", "level": "high"}
     comps = [Component("src", src, step_size=0.01, parameters=params), Component("relay", relay, step_size=0.01)]
     pairs = [("r", "r_in"), ("i", "i_in"), ("b", "b_in"), ("s", "s_in"), ("mode", "mode_in")]

@@ -23,12 +23,12 @@ FMU_SRC = Path(__file__).resolve().parent.parent / "fmu_src"
 
 @pytest.fixture(scope="session")
 def faulty_fmus(tmp_path_factory):
-    from build_fmu import build_slave
+    from .tiny import build_tiny
 
     dest = tmp_path_factory.mktemp("faulty")
     out = {}
     for script in ("trel_faulty.py", "tmaster_counter.py"):
-        path = build_slave(TINY / script, dest, [FMU_SRC / "quadfmu"])
+        path = build_tiny(TINY / script, dest, [FMU_SRC / "quadfmu"])
         out[path.stem] = path
     return out
 

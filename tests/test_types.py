@@ -64,12 +64,12 @@ ALL = [("r", "r_in"), ("i", "i_in"), ("b", "b_in"), ("s", "s_in"), ("mode", "mod
 
 @pytest.fixture(scope="session")
 def typed_fmus(tmp_path_factory) -> dict[str, Path]:
-    from build_fmu import build_slave
+    from .tiny import build_tiny
 
     dest = tmp_path_factory.mktemp("typed_fmus")
     out = {}
     for model, (script, extra) in SCRIPTS.items():
-        path = build_slave(TINY / script, dest, [QUADFMU, *extra])
+        path = build_tiny(TINY / script, dest, [QUADFMU, *extra])
         assert path.name == f"{model}.fmu"
         out[model] = path
     return out
