@@ -264,7 +264,8 @@ class Execution:
         ``{instance: [names]}`` of outputs to keep in the bus beyond the connected ones;
         default: every output of every instance.
     progress_interval : float
-        Simulated seconds between ``Observer.advanced`` calls.
+        Simulated seconds between ``Observer.advanced`` calls, rounded to whole base steps (at
+        least one); ``advanced`` is also called at the stop time.
     check_finite : bool
         Stop with :class:`NonFiniteError` when an output becomes NaN or infinite.
     """
@@ -289,18 +290,18 @@ class Execution:
         self.observers = list(observers or [])
         self.manipulators = list(manipulators or [])
         self.check_finite = check_finite
+        self.progress_interval = progress_interval
         self.slots: list[Slot] = []
         self._initialized = False
         self._closed = False
         self.error: BaseException | None = None
         self.terminated: StepDiscarded | None = None  # set when an FMU asked to end the run (fmi2Terminated)
-        self.time_ns = 0
 
         # Check and lay out everything before any instance exists (cosim.wiring).
         stop = stop_time if stop_time is not None else system.stop_time
         step_sizes = dict(step_sizes or {})
         parameters = {k: dict(v) for k, v in (parameters or {}).items()}
-        check_request(system, stop, step_sizes, parameters)
+        check_request(system, stop, step_sizes, parameters, progress_interval)
         libraries = load_libraries(system)
         w = wire(
             system,
@@ -311,6 +312,7 @@ class Execution:
             record_outputs=record_outputs,
         )
         self.start_ns, self.stop_ns, self.base_ns = w.start_ns, w.stop_ns, w.base_ns
+        self.time_ns = w.start_ns  # the communication point the execution is at
         self._component_params = w.parameters
         order = evaluation_order(w, system.names)
 
@@ -539,18 +541,22 @@ class Execution:
             self.error = e
             raise
         finally:
+            # every observer that started finishes (a recorder closes its log), even after
+            # another one failed to; the first such failure is raised only when the run succeeded,
+            # so it never hides the run's own error
+            failure = None
             for o in started:
                 try:
                     o.finish(self, error)
-                except Exception as e:  # an observer failing to finish must not hide the run's error
-                    if error is None:
-                        error = e
-                        raise
+                except Exception as e:
+                    failure = failure or e
+            if failure is not None and error is None:
+                raise failure
 
     def _ticks(self, progress):
         base, start = self.base_ns, self.start_ns
         n_ticks = (self.stop_ns - start) // base
-        every = max(1, round(0.1 * NS / base))
+        every = max(1, round(self.progress_interval * NS / base))  # ticks between advanced() calls
         manip = self.manipulators
         stop = _stop_request
         for n in range(n_ticks):
