@@ -150,9 +150,11 @@ class Wiring:
         return self.offsets[fmi_type][instance] + self.outputs[instance][fmi_type].index(name)
 
 
-def check_request(system: System, stop, step_sizes: dict, parameters: dict) -> None:
-    """The run's own arguments: a stop time, and overrides only for instances the system has."""
+def check_request(system: System, stop, step_sizes: dict, parameters: dict, progress_interval: float = 0.1) -> None:
+    """The run's own arguments: a stop time, a progress interval, overrides only for instances the system has."""
     problems = []
+    if not (isinstance(progress_interval, (int, float)) and math.isfinite(progress_interval) and progress_interval > 0):
+        problems.append(f"progress interval = {progress_interval!r} s must be a finite number > 0")
     if stop is None:
         problems.append("no stop time: give one (--stop-time) or put it in the system's DefaultExperiment")
     elif not (isinstance(stop, (int, float)) and math.isfinite(stop) and stop > 0):
@@ -170,10 +172,8 @@ def load_libraries(system: System) -> dict[str, FmuLibrary]:
     for c in system.components:
         try:
             libraries[c.name] = FmuLibrary.load(c.source)
-        except FmuError as e:
+        except FmuError as e:  # FmuLibrary.load turns fmpy's exceptions of every kind into one
             problems.append(f"component {c.name!r}: {e}")
-        except Exception as e:  # fmpy raises plain exceptions for unreadable files
-            problems.append(f"component {c.name!r}: cannot read FMU {c.source}: {e}")
     if problems:
         raise ConfigurationError(problems)
     return libraries
@@ -193,8 +193,15 @@ def wire(
     ``record_outputs`` (``{instance: [names]}``) limits the buses to those outputs and the
     connected ones; None keeps every output.
     """
-    start_ns = seconds_to_ns(system.start_time, "start time")
-    stop_ns = seconds_to_ns(float(stop), "stop time")  # absolute, as FMI's stopTime
+    times, problems = {}, []
+    for what, value in (("start time", system.start_time), ("stop time", stop)):  # stop: absolute, as FMI's
+        try:
+            times[what] = seconds_to_ns(float(value), what)
+        except ValueError as e:
+            problems.append(str(e))
+    if problems:
+        raise ConfigurationError(problems)
+    start_ns, stop_ns = times["start time"], times["stop time"]
     if stop_ns <= start_ns:
         raise ConfigurationError([f"stop time {stop!r} s must be after the start time {system.start_time!r} s"])
     steps_ns = _step_sizes(system, libraries, step_sizes)
@@ -252,7 +259,10 @@ def _step_sizes(system: System, libraries, step_sizes: dict[str, float]) -> dict
 def _base_step(system: System, steps_ns: dict[str, int], step_sizes: dict, total_ns: int) -> tuple[int, list[str]]:
     """The base step (the system's, else the gcd of the steps) and the steps that do not fit it."""
     if system.base_step is not None and not step_sizes:
-        base = seconds_to_ns(system.base_step, "base step")
+        try:
+            base = seconds_to_ns(system.base_step, "base step")
+        except ValueError as e:
+            return 0, [str(e)]
     else:
         base = 0
         for h in steps_ns.values():
