@@ -333,6 +333,7 @@ class FmuInstance:
         self._slave = library.new_slave(name)
         if logging_on is None:  # debug messages only when asked for; pythonfmu's binary needs it on
             logging_on = not library.native
+        self.logging_on = bool(logging_on)  # what fmi2Instantiate was given
         f = self._slave._functions
         self._do_step = f["fmi2DoStep"]
         self._get = {t: f[f"fmi2Get{t}"] for t in _C_TYPES}

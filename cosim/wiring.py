@@ -150,7 +150,7 @@ class Wiring:
         return self.offsets[fmi_type][instance] + self.outputs[instance][fmi_type].index(name)
 
 
-def check_request(system: System, stop, step_sizes: dict, parameters: dict, progress_interval: float = 0.1) -> None:
+def check_request(system: System, stop, step_sizes: dict, parameters: dict, progress_interval: float) -> None:
     """The run's own arguments: a stop time, a progress interval, overrides only for instances the system has."""
     problems = []
     if not (isinstance(progress_interval, (int, float)) and math.isfinite(progress_interval) and progress_interval > 0):
@@ -408,13 +408,7 @@ def evaluation_order(w: Wiring, names: list[str]) -> list[str]:
 def connector_problems(system: System, libraries) -> list[str]:
     """Connectors the system file declares, checked against the FMUs (kind and ssc: type)."""
     problems = []
-    kinds = {
-        "input": "input",
-        "output": "output",
-        "parameter": "parameter",
-        "calculatedParameter": "calculatedParameter",
-        "inout": None,
-    }
+    checked = ("input", "output", "parameter", "calculatedParameter")  # an SSP inout may be either
     for c in system.components:
         variables = libraries[c.name].variables
         for k in c.connectors:
@@ -422,7 +416,7 @@ def connector_problems(system: System, libraries) -> list[str]:
             if v is None:
                 problems.append(f"component {c.name!r}: connector {k.name!r} is not a variable of its FMU")
                 continue
-            if kinds.get(k.kind, v.causality) not in (None, v.causality):
+            if k.kind in checked and k.kind != v.causality:
                 problems.append(
                     f"component {c.name!r}: connector {k.name!r} has kind {k.kind!r}, its FMU variable is a "
                     f"{v.causality}"
@@ -460,12 +454,9 @@ def feedthrough(libraries, incoming) -> dict[str, bool]:
     for name, lib in libraries.items():
         md = lib.model_description
         connected = {d.name for _, _, d in incoming[name]}
-        ft = False
-        for u in md.outputs:
-            deps = u.dependencies
-            if deps is None:  # not declared: depends on every input (FMI 2.0 default)
-                ft = ft or bool(connected)
-            else:
-                ft = ft or any(d.name in connected for d in deps)
-        out[name] = ft
+        # an output without declared dependencies depends on every input (FMI 2.0 default)
+        out[name] = any(
+            bool(connected) if u.dependencies is None else any(d.name in connected for d in u.dependencies)
+            for u in md.outputs
+        )
     return out

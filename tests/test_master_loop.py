@@ -4,7 +4,8 @@ transfers with several inputs. Written against the mutants of ``Execution`` that
 tests (tests/test_master.py, tests/test_types.py) left alive (tests/MUTANTS.md).
 
 Tiny FMUs (tests/tiny_fmus): ``Counter`` (n = steps taken), ``Gain`` (y = k u, feedthrough) and
-``Mix`` (y = a + 10 b + 100 c, feedthrough; t_start and t_stop report fmi2SetupExperiment).
+``Mix`` (y = a + 10 b + 100 c, feedthrough; t_start and t_stop report fmi2SetupExperiment),
+``TypesSource`` (asks to terminate after ``stop_after`` steps; tests/test_types.py).
 Expected values follow from the rules of the module docstring of cosim/master.py, by hand.
 """
 
@@ -12,12 +13,13 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from cosim import master
-from cosim.master import NS, ConfigurationError, Execution, Manipulator, NonFiniteError, Observer, RunInterrupted
+from cosim.master import NS, ConfigurationError, Execution, Manipulator, NonFiniteError, Observer, Port, RunInterrupted
 from cosim.system import Component, Connection, System, Transformation
 
 from .test_master import Recorder
@@ -33,9 +35,14 @@ def fmus(tmp_path_factory) -> dict[str, Path]:
     from .tiny import build_tiny
 
     dest = tmp_path_factory.mktemp("loop_fmus")
-    quadfmu = [HERE.parent / "fmu_src" / "quadfmu"]
-    scripts = {"Counter": "tmaster_counter.py", "Gain": "tmaster_gain.py", "Mix": "tmaster_mix.py"}
-    return {model: build_tiny(HERE / "tiny_fmus" / script, dest, quadfmu) for model, script in scripts.items()}
+    project = [HERE.parent / "fmu_src" / "quadfmu", HERE / "tiny_fmus" / "ttypes_xml.py"]
+    scripts = {
+        "Counter": "tmaster_counter.py",
+        "Gain": "tmaster_gain.py",
+        "Mix": "tmaster_mix.py",
+        "TypesSource": "ttypes_source.py",
+    }
+    return {model: build_tiny(HERE / "tiny_fmus" / script, dest, project) for model, script in scripts.items()}
 
 
 @pytest.fixture(autouse=True)
@@ -139,6 +146,19 @@ def test_a_progress_interval_must_be_a_positive_number(fmus, interval):
     assert info.value.problems == [f"progress interval = {interval!r} s must be a finite number > 0"]
 
 
+@BOTH
+def test_a_run_an_fmu_ends_reports_its_last_time_and_is_no_error(fmus, coupling):
+    calls = Calls()
+    sys_ = system(fmus, [("src", "TypesSource", 0.01, {"stop_after": 3})], stop=0.1, start=1.0)
+    with Execution(sys_, coupling=coupling, observers=[calls], progress_interval=0.01) as ex:
+        ex.run()  # the step at 1.03 s returns fmi2Discard with fmi2Terminated
+    times = [1 * NS + k * 10 * MS for k in range(4)]
+    assert ex.terminated is not None and ex.time_ns == times[-1]
+    assert calls.of("sample") == [(ex, "src", t) for t in times]
+    assert calls.of("advanced") == [(ex, t, t) for t in times]  # the last one at the end
+    assert calls.of("finish") == [(ex, None)]
+
+
 def test_every_observer_finishes_when_one_fails_to_and_its_error_is_raised(fmus):
     class Broken(Observer):
         def finish(self, ex, error):
@@ -230,6 +250,17 @@ def test_a_non_finite_output_is_named_with_its_value_and_time(fmus, coupling):
 
 
 @BOTH
+def test_a_non_finite_output_at_the_stop_time_is_found_too(fmus, coupling):
+    # g.y becomes infinite at 2 ms (Gauss-Seidel), or is published so at 3 ms (Jacobi): the stop time
+    stop = 0.002 if coupling == GS else 0.003
+    with Execution(system(fmus, OVERFLOW, OVERFLOW_LINKS, stop=stop, start=3.0), coupling=coupling) as ex:
+        with pytest.raises(NonFiniteError) as info:
+            ex.run()
+    assert (info.value.instance, info.value.signal) == ("g", "y")
+    assert info.value.time == pytest.approx(stop, abs=1e-12)
+
+
+@BOTH
 @pytest.mark.filterwarnings("ignore:overflow encountered in reduce:RuntimeWarning")
 def test_finite_outputs_whose_sum_overflows_are_no_error(fmus, coupling):
     # at the stop time a.y = g.y = 1e308 (n = 1): each finite, their sum is not; Jacobi publishes
@@ -285,6 +316,15 @@ def test_the_execution_exposes_its_system_slots_and_buses(fmus):
         assert ex.slot("c").inputs.size == 0 and ex.slot("g").input_names == ["u"]
         ex.run()
         assert ex.bus.size == 3
+    with Execution(sys_, record_outputs={"m": ["y"]}) as ex:  # the others: only what they feed
+        assert {s.name: s.output_names for s in ex.slots} == {"g": [], "c": ["n"], "m": ["y"]}
+
+
+def test_fmu_logging_is_handed_to_every_instance(fmus):
+    sys_ = system(fmus, [("g", "Gain", 0.001), ("c", "Counter", 0.001)])
+    for on in (True, False):
+        with Execution(sys_, fmu_logging=on) as ex:
+            assert [s.instance.logging_on for s in ex.slots] == [on, on]
 
 
 def test_close_terminates_and_frees_every_instance_once(fmus):
@@ -339,3 +379,34 @@ def test_jacobi_transfers_at_the_stop_time_count_ticks_from_the_start(fmus):
     ) as ex:
         ex.run()
     assert rec.input("g", "u") == [0.0, 4.0, 8.0, 12.0, 16.0, 20.0]
+
+
+# -- Strings across the FMI boundary (a stand-in instance: no pythonfmu slave returns these) --------
+
+
+class _StringInstance:
+    """Returns ``values`` from every get and keeps what every set was given."""
+
+    def __init__(self, values):
+        self.values, self.sets = values, []
+
+    def get_batch(self, batch):
+        batch.values = list(self.values)
+
+    def set_batch(self, batch):
+        self.sets.append(list(batch.values))
+
+
+def test_string_outputs_are_decoded_replacing_bad_bytes_and_null_is_empty():
+    """A foreign FMU may return bytes that are not UTF-8, or NULL: neither may stop the run."""
+    inst = _StringInstance([b"caf\xc3\xa9", b"\xff!", None])
+    port = Port("String", ["a", "b", "c"], np.full(3, "", dtype=object), SimpleNamespace(values=None))
+    Execution._get_other(SimpleNamespace(instance=inst, other_outputs=[port]))
+    assert port.values.tolist() == ["café", "\ufffd!", ""]
+
+
+def test_string_inputs_are_encoded_as_utf8():
+    inst = _StringInstance([])
+    port = Port("String", ["s"], np.array(["café"], dtype=object), SimpleNamespace(values=[None]))
+    Execution._set_port(SimpleNamespace(instance=inst), port)
+    assert inst.sets == [[b"caf\xc3\xa9"]]
