@@ -5,7 +5,8 @@ tests (tests/test_master.py, tests/test_types.py) left alive (tests/MUTANTS.md).
 
 Tiny FMUs (tests/tiny_fmus): ``Counter`` (n = steps taken), ``Gain`` (y = k u, feedthrough) and
 ``Mix`` (y = a + 10 b + 100 c, feedthrough; t_start and t_stop report fmi2SetupExperiment),
-``TypesSource`` (asks to terminate after ``stop_after`` steps; tests/test_types.py).
+``TypesSource`` (asks to terminate after ``stop_after`` steps) and ``TypesRelay`` (every FMI type
+through; both described in tests/test_types.py).
 Expected values follow from the rules of the module docstring of cosim/master.py, by hand.
 """
 
@@ -41,6 +42,7 @@ def fmus(tmp_path_factory) -> dict[str, Path]:
         "Gain": "tmaster_gain.py",
         "Mix": "tmaster_mix.py",
         "TypesSource": "ttypes_source.py",
+        "TypesRelay": "ttypes_relay.py",
     }
     return {model: build_tiny(HERE / "tiny_fmus" / script, dest, project) for model, script in scripts.items()}
 
@@ -379,6 +381,32 @@ def test_jacobi_transfers_at_the_stop_time_count_ticks_from_the_start(fmus):
     ) as ex:
         ex.run()
     assert rec.input("g", "u") == [0.0, 4.0, 8.0, 12.0, 16.0, 20.0]
+
+
+def test_jacobi_sets_an_instances_inputs_only_at_the_ticks_a_transfer_reaches_it(fmus):
+    """The 4 ms instances' inputs come from 1 ms sources: one FMI set per type every fourth tick
+    (ticks 4, 8, 12, 16 and the stop time, 20), none at the ticks between."""
+    comps = [
+        ("c", "Counter", 0.001),
+        ("g", "Gain", 0.004),
+        ("src", "TypesSource", 0.001),
+        ("relay", "TypesRelay", 0.004),
+    ]
+    links = ["c.n -> g.u", "src.i -> relay.i_in"]
+    sets = []
+    with Execution(system(fmus, comps, links, stop=0.02), coupling=JACOBI) as ex:
+        ex.initialize()
+        for s in ex.slots:
+            inst, set_batch = s.instance, s.instance.set_batch
+
+            def counted(b, inst=inst, set_batch=set_batch):
+                if b.n:  # an empty batch makes no FMI call
+                    sets.append((inst.name, b.type, ex.time_ns // MS))
+                set_batch(b)
+
+            inst.set_batch = counted
+        ex.run()
+    assert sets == [(name, t, n) for n in (4, 8, 12, 16, 20) for name, t in (("g", "Real"), ("relay", "Integer"))]
 
 
 # -- Strings across the FMI boundary (a stand-in instance: no pythonfmu slave returns these) --------
