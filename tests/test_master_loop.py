@@ -21,9 +21,10 @@ import pytest
 
 from cosim import master
 from cosim.master import NS, ConfigurationError, Execution, Manipulator, NonFiniteError, Observer, Port, RunInterrupted
-from cosim.system import Component, Connection, System, Transformation
+from cosim.system import Transformation
 
 from .test_master import Recorder
+from .tiny import tiny_system as system
 
 HERE = Path(__file__).resolve().parent
 MS = 1_000_000
@@ -52,19 +53,6 @@ def _no_stop_request():
     master.clear_stop_request()
     yield
     master.clear_stop_request()
-
-
-def system(fmus, components, connections=(), *, stop=0.01, start=0.0, transformations=None) -> System:
-    """``components``: (instance, model, step [s], {parameter: value}); connections ``"a.y -> b.u"``;
-    the run lasts ``stop`` seconds from ``start``."""
-    comps = [
-        Component(c[0], fmus[c[1]], step_size=c[2], parameters=dict(c[3] if len(c) > 3 else {})) for c in components
-    ]
-    conns = []
-    for text in connections:
-        a, b = (x.strip() for x in text.split("->"))
-        conns.append(Connection(*a.split("."), *b.split("."), (transformations or {}).get(text)))
-    return System(name="loop", components=comps, connections=conns, start_time=start, stop_time=start + stop)
 
 
 # Bus layout, in file order: c.n, c.t, a.y, g.y. g.y = 1e308 n: finite at n = 1, infinite at n = 2.

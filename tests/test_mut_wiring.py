@@ -15,10 +15,11 @@ import pytest
 
 from cosim.fmi import Variable
 from cosim.master import ConfigurationError, Execution
-from cosim.system import Component, Connection, Connector, System, Transformation
+from cosim.system import Connection, Connector, Transformation
 from cosim.wiring import _connection_problems
 
 from .test_master import Recorder
+from .tiny import tiny_system as system
 
 HERE = Path(__file__).resolve().parent
 TINY = HERE / "tiny_fmus"
@@ -39,20 +40,6 @@ def fmus(tmp_path_factory) -> dict[str, Path]:
     return {model: build_tiny(TINY / script, dest, project) for model, script in scripts.items()}
 
 
-def system(fmus, components, connections=(), *, stop=0.01, start=0.0, base_step=None, transformations=None):
-    """``components``: (instance, model, step or None, {parameter: value}, [connectors])."""
-    comps = []
-    for c in components:
-        comp = Component(c[0], fmus[c[1]], step_size=c[2], parameters=dict(c[3] if len(c) > 3 else {}))
-        comp.connectors = list(c[4] if len(c) > 4 else [])
-        comps.append(comp)
-    conns = []
-    for text in connections:
-        a, b = (x.strip() for x in text.split("->"))
-        conns.append(Connection(*a.split("."), *b.split("."), (transformations or {}).get(text)))
-    return System(name="w", components=comps, connections=conns, start_time=start, stop_time=stop, base_step=base_step)
-
-
 def problems(sys_, **kwargs) -> list[str]:
     with pytest.raises(ConfigurationError) as info:
         with Execution(sys_, **kwargs) as ex:
@@ -69,9 +56,9 @@ def test_an_unknown_instance_names_every_instance_of_the_system(fmus):
 
 
 def test_times_that_are_not_whole_nanoseconds_are_named(fmus):
-    sys_ = system(fmus, [("c", "Counter", 0.001)], start=1e-10, stop=0.01)
-    assert problems(sys_) == ["start time = 1e-10 s is not a whole number of nanoseconds"]
-    assert problems(sys_, stop_time=0.0100000001) == [  # both at once
+    sys_ = system(fmus, [("c", "Counter", 0.001)], start=1e-10, stop=0.01)  # stops at 0.0100000001 s
+    assert problems(sys_, stop_time=0.02) == ["start time = 1e-10 s is not a whole number of nanoseconds"]
+    assert problems(sys_) == [  # both at once
         "start time = 1e-10 s is not a whole number of nanoseconds",
         "stop time = 0.0100000001 s is not a whole number of nanoseconds",
     ]
@@ -84,7 +71,7 @@ def test_times_that_are_not_whole_nanoseconds_are_named(fmus):
 
 
 def test_a_stop_time_not_a_multiple_of_a_step_counts_from_the_start(fmus):
-    sys_ = system(fmus, [("c", "Counter", 0.003)], start=1.0, stop=1.01)
+    sys_ = system(fmus, [("c", "Counter", 0.003)], start=1.0, stop=0.01)
     assert problems(sys_) == ["stop time 0.01 s is not a multiple of the step size of 'c' (0.003 s)"]
 
 

@@ -67,3 +67,31 @@ def build_tiny(script: str | Path, dest: str | Path, project_files=(), *, bridge
             shutil.rmtree(scratch, ignore_errors=True)
     (fmu,) = entry.glob("*.fmu")
     return Path(shutil.copy2(fmu, Path(dest) / fmu.name))
+
+
+def tiny_system(fmus, components, connections=(), *, stop=0.01, start=0.0, base_step=None, transformations=None):
+    """A :class:`~cosim.system.System` of tiny FMUs, for the master's tests; it lasts ``stop`` s from ``start``.
+
+    ``fmus``: model name -> FMU path; ``components``: ``(instance, model, step [s] or None,
+    {parameter: value}, [Connector, ...])`` with the last two optional; ``connections``:
+    ``"a.y -> b.u"``; ``transformations``: connection text -> :class:`~cosim.system.Transformation`.
+    """
+    from cosim.system import Component, Connection, System
+
+    comps = []
+    for instance, model, step, *rest in components:
+        comp = Component(instance, fmus[model], step_size=step, parameters=dict(rest[0] if rest else {}))
+        comp.connectors = list(rest[1] if len(rest) > 1 else [])
+        comps.append(comp)
+    conns = []
+    for text in connections:
+        a, b = (x.strip() for x in text.split("->"))
+        conns.append(Connection(*a.split("."), *b.split("."), (transformations or {}).get(text)))
+    return System(
+        name="tiny",
+        components=comps,
+        connections=conns,
+        start_time=start,
+        stop_time=start + stop,
+        base_step=base_step,
+    )
