@@ -24,9 +24,9 @@ from cosim.master import NS, ConfigurationError, Execution, Manipulator, NonFini
 from cosim.system import Transformation
 
 from .test_master import Recorder
+from .tiny import build_models
 from .tiny import tiny_system as system
 
-HERE = Path(__file__).resolve().parent
 MS = 1_000_000
 GS, JACOBI = "gauss-seidel", "jacobi"
 BOTH = pytest.mark.parametrize("coupling", [GS, JACOBI])
@@ -34,18 +34,7 @@ BOTH = pytest.mark.parametrize("coupling", [GS, JACOBI])
 
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory) -> dict[str, Path]:
-    from .tiny import build_tiny
-
-    dest = tmp_path_factory.mktemp("loop_fmus")
-    project = [HERE.parent / "fmu_src" / "quadfmu", HERE / "tiny_fmus" / "ttypes_xml.py"]
-    scripts = {
-        "Counter": "tmaster_counter.py",
-        "Gain": "tmaster_gain.py",
-        "Mix": "tmaster_mix.py",
-        "TypesSource": "ttypes_source.py",
-        "TypesRelay": "ttypes_relay.py",
-    }
-    return {model: build_tiny(HERE / "tiny_fmus" / script, dest, project) for model, script in scripts.items()}
+    return build_models(tmp_path_factory.mktemp("loop_fmus"), ["Counter", "Gain", "Mix", "TypesSource", "TypesRelay"])
 
 
 @pytest.fixture(autouse=True)
@@ -332,7 +321,7 @@ def test_close_terminates_and_frees_every_instance_once(fmus):
 # -- Jacobi: several inputs of one instance, some transformed, grouped by their transfer period -------
 
 
-@pytest.mark.parametrize("coupling", [GS, JACOBI])
+@BOTH
 def test_several_inputs_of_one_instance_some_transformed(fmus, coupling):
     """m.a from a 1 ms counter, m.b (x 2 + 0.5) and m.c from a 2 ms counter; m steps every 1 ms.
 
@@ -355,7 +344,7 @@ def test_several_inputs_of_one_instance_some_transformed(fmus, coupling):
     mixed = [a + 10 * b + 100 * c for a, b, c in zip(*(rec.input("m", x) for x in "abc"))]
     if coupling == GS:  # m is evaluated with the inputs of the same instant
         assert rec.output("m", "y") == mixed
-    else:  # m publishes after its step, from the inputs it stepped with; none at the stop time
+    else:  # m publishes after its step, from the inputs it stepped with (no step at the stop time)
         assert rec.output("m", "y") == [mixed[0], *mixed[:-1]]  # initialization: the inputs of tick 0
 
 

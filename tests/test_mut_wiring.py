@@ -19,25 +19,13 @@ from cosim.system import Connection, Connector, Transformation
 from cosim.wiring import _connection_problems
 
 from .test_master import Recorder
+from .tiny import build_models
 from .tiny import tiny_system as system
-
-HERE = Path(__file__).resolve().parent
-TINY = HERE / "tiny_fmus"
 
 
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory) -> dict[str, Path]:
-    from .tiny import build_tiny
-
-    dest = tmp_path_factory.mktemp("wiring_fmus")
-    project = [HERE.parent / "fmu_src" / "quadfmu", TINY / "ttypes_xml.py"]
-    scripts = {
-        "Counter": "tmaster_counter.py",
-        "Gain": "tmaster_gain.py",
-        "Mix": "tmaster_mix.py",
-        "TypesSource": "ttypes_source.py",
-    }
-    return {model: build_tiny(TINY / script, dest, project) for model, script in scripts.items()}
+    return build_models(tmp_path_factory.mktemp("wiring_fmus"), ["Counter", "Gain", "Mix", "TypesSource"])
 
 
 def problems(sys_, **kwargs) -> list[str]:

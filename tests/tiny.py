@@ -2,13 +2,12 @@
 
 A normal test session builds every tiny FMU afresh with pythonfmu. Under mutmut
 (``MUTANT_UNDER_TEST`` set) each mutant is its own pytest session, so the same FMUs would be
-built again for each of the master's ~1,900 mutants (about 2 s each on this machine): there
-they are built once into ``.tiny_fmu_cache/`` of the working folder (``mutants/``) and copied
-into the test's folder from there; the cache holds each build in a folder
-named by the SHA-256 of everything the build reads (the script, the bundled files, the
-builder and its C library's sources), and reused while those are unchanged. The master and
-wiring (the modules a master mutant changes) are not part of an FMU, so the cached FMUs are
-exactly what a fresh build would give.
+built again for each of the master's 1,350 mutants (about 0.4 s each, 2 s a session here). There they
+are built once into ``.tiny_fmu_cache/`` of the working folder (``mutants/``) and copied into the
+test's folder from there. Each build has a folder named by the SHA-256 of what it reads: the
+builder's own :func:`build_fmu.builder.source_hash` (the builder, the FMI library, pythonfmu's
+version) and the script and files bundled with it. The master and wiring (the modules a master
+mutant changes) are not part of an FMU, so the cached FMUs are exactly what a fresh build gives.
 """
 
 from __future__ import annotations
@@ -23,6 +22,15 @@ HERE = Path(__file__).resolve().parent
 TINY = HERE / "tiny_fmus"
 QUADFMU = HERE.parent / "fmu_src" / "quadfmu"
 
+#: model -> slave script in tests/tiny_fmus, for :func:`build_models`
+SCRIPTS = {
+    "Counter": "tmaster_counter.py",
+    "Gain": "tmaster_gain.py",
+    "Mix": "tmaster_mix.py",
+    "TypesSource": "ttypes_source.py",
+    "TypesRelay": "ttypes_relay.py",
+}
+
 
 def _files(path: Path):
     if path.is_dir():
@@ -32,11 +40,11 @@ def _files(path: Path):
 
 
 def build_key(script: Path, project_files, bridge_kind: str) -> str:
-    """The SHA-256 of the build's inputs: file names and contents, and the bridge kind."""
-    import build_fmu  # not copied into mutants/: the installed one, wherever it is
+    """The SHA-256 of the build's inputs: the builder's source hash, then the script and the bundled files."""
+    from build_fmu.builder import choose_bridge, source_hash
 
-    digest = hashlib.sha256(bridge_kind.encode())
-    for root in (Path(script), *map(Path, project_files), Path(build_fmu.__file__).parent):
+    digest = hashlib.sha256(source_hash(choose_bridge(bridge_kind)).encode())
+    for root in (Path(script), *map(Path, project_files)):
         for f in _files(root):
             digest.update(str(f.relative_to(root.parent)).encode() + b"\0")
             digest.update(f.read_bytes())
@@ -67,6 +75,12 @@ def build_tiny(script: str | Path, dest: str | Path, project_files=(), *, bridge
             shutil.rmtree(scratch, ignore_errors=True)
     (fmu,) = entry.glob("*.fmu")
     return Path(shutil.copy2(fmu, Path(dest) / fmu.name))
+
+
+def build_models(dest: str | Path, models) -> dict[str, Path]:
+    """The tiny FMUs of ``models`` (names in :data:`SCRIPTS`) built into ``dest``: model -> FMU path."""
+    project = [QUADFMU, TINY / "ttypes_xml.py"]
+    return {model: build_tiny(TINY / SCRIPTS[model], dest, project) for model in models}
 
 
 def tiny_system(fmus, components, connections=(), *, stop=0.01, start=0.0, base_step=None, transformations=None):
