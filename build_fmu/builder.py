@@ -89,7 +89,7 @@ def _sources() -> list[Path]:
         bridge.SOURCE,
         Path(bridge.__file__),
         here / "container.py",
-        here.parent / "cosim" / "system.py",
+        here.parent / "cosim" / "core" / "system.py",
     ]
     return files
 
@@ -268,7 +268,7 @@ def build(
                 raise BuildError("FMU validation failed:\n  " + "\n  ".join(problems))
             for model in SLAVES:
                 os.replace(tmp / f"{model}.fmu", fmus[model])
-        from cosim.system import write_ssd
+        from cosim.core.system import write_ssd
 
         write_ssd(quadcopter.system(out_dir), system_path)
         _write_ssp(out_dir / ARCHIVE_FILE, fmus)
@@ -286,7 +286,7 @@ def _write_ssp(path: Path, fmus: dict[str, Path]) -> None:
     """The system as an SSP archive: SystemStructure.ssd at the root, the FMUs under resources/."""
     import zipfile
 
-    from cosim.system import write_ssd
+    from cosim.core.system import write_ssd
 
     with tempfile.TemporaryDirectory() as tmp:
         ssd = write_ssd(quadcopter.system(path.parent), Path(tmp) / "SystemStructure.ssd", source_prefix="resources/")

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 
-from cosim.system import System
+from cosim.core.system import System
 
 from .validation import BuildError
 
@@ -167,7 +167,7 @@ def build_container(system: System, dest: str | Path, *, name: str = CONTAINER_F
         from fmu_manipulation_toolbox.assembly import AssemblyError, AssemblyNode
         from fmu_manipulation_toolbox.container import FMUContainerError
     except ImportError as e:
-        from cosim.extras import MissingExtra
+        from cosim.util.extras import MissingExtra
 
         raise MissingExtra("interop", str(e)) from None
 

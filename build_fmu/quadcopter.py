@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cosim.system import Component, Connection, Connector, System
+from cosim.core.system import Component, Connection, Connector, System
 
 #: instance -> (FMU model identifier, default step size [s]).
 INSTANCES = {

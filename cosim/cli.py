@@ -18,7 +18,7 @@
 Exit codes: 0 success; 1 the run failed (an FMU error, a non-finite value); 2 bad input (a
 scenario, parameter, system file or command-line mistake: every problem listed before any FMU is
 instantiated), with a message and no traceback; 3 an optional dependency is missing (the message
-names the project's extra to install, :mod:`cosim.extras`).
+names the project's extra to install, :mod:`cosim.util.extras`).
 Library code never prints; the command modules do (:mod:`cosim.commands`: one module per
 command, each registering its parser; this module only assembles them).
 """
@@ -51,14 +51,14 @@ def run_cli(argv: list[str] | None = None) -> int:
     """Run one command; return its exit code (for calling the CLI in-process).
 
     One SIGINT or SIGTERM stops every command within about a second, with exit code 130 or
-    143 (:mod:`cosim.stopping`): a run stops at its next tick (not inside an FMU, where
+    143 (:mod:`cosim.run.stopping`): a run stops at its next tick (not inside an FMU, where
     pythonfmu would turn the interruption into fmi2Fatal) and its recorder finishes the log;
     other commands are interrupted where they are. A step that does not return is abandoned
     after a second, the log finished first. A second signal stops at once.
     """
-    from . import stopping
-    from .extras import MissingExtra
-    from .master import RunInterrupted
+    from cosim.core.master import RunInterrupted
+    from cosim.run import stopping
+    from cosim.util.extras import MissingExtra
 
     previous = stopping.install()
     try:
@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     after flushing its streams, skipping the finalizers; with only the project's library loaded
     it exits normally.
     """
-    from . import stopping
+    from cosim.run import stopping
 
     previous = stopping.install()  # first: a signal during the imports below is no traceback
     try:
@@ -106,17 +106,17 @@ def main(argv: list[str] | None = None) -> int:
             reason = getattr(e, "reason", "SIGINT")
             err(f"stopped by {reason}")
             code = stopping.exit_code(reason)
-        from . import scratch
+        from cosim.util import scratch
 
         scratch.cleanup()
     except KeyboardInterrupt as e:  # a signal while cleaning up: clean up and leave with its code
-        from . import scratch
+        from cosim.util import scratch
 
         scratch.cleanup()
         code = stopping.exit_code(getattr(e, "reason", "SIGINT"))
     finally:
         stopping.restore(previous)
-    from .fmi import FmuLibrary
+    from cosim.core.fmi import FmuLibrary
 
     if FmuLibrary.needs_hard_exit():
         for stream in (sys.stdout, sys.stderr):

@@ -60,8 +60,8 @@ def fmu_dir(tmp_path_factory):
 @pytest.fixture(scope="session")
 def paper_run(fmu_dir, tmp_path_factory):
     """The paper scenario, 60 s at default rates, recorded: (summary, log path, samples)."""
-    from cosim.run import run_scenario
-    from cosim.scenario import load_scenario
+    from cosim.run.runner import run_scenario
+    from cosim.scenario.load import load_scenario
 
     from .helpers import SampleCollector
 
@@ -92,7 +92,7 @@ def pytest_sessionfinish(session, exitstatus):
 
 @pytest.hookimpl(trylast=True)
 def pytest_unconfigure(config):
-    from cosim.fmi import FmuLibrary
+    from cosim.core.fmi import FmuLibrary
 
     if FmuLibrary.needs_hard_exit() and "code" in _exit_status and not hasattr(config, "workerinput"):
         import os

@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 
-from cosim.master import Observer
+from cosim.core.master import Observer
 
 
 class SampleCollector(Observer):

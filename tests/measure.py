@@ -15,8 +15,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from cosim.run import run_scenario
-from cosim.scenario import load_scenario, with_overrides
+from cosim.run.runner import run_scenario
+from cosim.scenario.load import load_scenario, with_overrides
 
 from .helpers import SampleCollector
 from .independent import closed_loop, trajectory

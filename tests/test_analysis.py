@@ -9,11 +9,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cosim.analysis import Design, check
-from cosim.fmi import FmuError
-from cosim.master import NonFiniteError
-from cosim.run import run_scenario
-from cosim.scenario import load_scenario, with_overrides
+from cosim.analysis.stability import Design, check
+from cosim.core.fmi import FmuError
+from cosim.core.master import NonFiniteError
+from cosim.run.runner import run_scenario
+from cosim.scenario.load import load_scenario, with_overrides
 
 from .helpers import SampleCollector
 from .test_cli import cosim

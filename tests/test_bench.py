@@ -21,8 +21,8 @@ KEYS = (
 
 def test_bench_json_has_every_key_and_equal_work(fmu_dir, tmp_path):
     """Every run steps every instance as often as the others; the log holds what ``cosim run`` writes."""
-    from cosim.run import run_scenario
-    from cosim.scenario import load_scenario, with_overrides
+    from cosim.run.runner import run_scenario
+    from cosim.scenario.load import load_scenario, with_overrides
 
     r = cosim("bench", "--stop-time", "1", "--repeat", "1", "--json", fmu_dir=fmu_dir)
     assert r.returncode == 0, r.stderr
@@ -58,7 +58,7 @@ def test_bench_json_has_every_key_and_equal_work(fmu_dir, tmp_path):
 
 
 def bench_has_libcosim() -> bool:
-    from cosim.bench import libcosim_available
+    from cosim.bench.pipeline import libcosim_available
 
     return libcosim_available()
 
@@ -69,7 +69,7 @@ def test_bench_rejects_a_bad_stop_time():
 
 
 def test_bench_discards_a_warm_up_round_and_keeps_the_best_of_the_rest(fmu_dir, monkeypatch, tmp_path):
-    from cosim import bench
+    from cosim.bench import pipeline as bench
 
     walls = iter([0.1, 9.0, 5.0, 3.0])  # warm-up fastest: it must not count
     calls = []
@@ -101,7 +101,7 @@ def test_bench_discards_a_warm_up_round_and_keeps_the_best_of_the_rest(fmu_dir, 
 
 
 def test_direct_loop_counts_its_work_and_matches_the_cosimulation(fmu_dir):
-    from cosim import bench
+    from cosim.bench import pipeline as bench
 
     d = bench.direct_loop(0.3)
     assert d["work"] == {"trajectory": 30, "posture": 30, "attitude": 150, "plant": 300}

@@ -480,9 +480,9 @@ def test_a_python_host_exits_normally_after_running_the_fmus(fmu_dir, tmp_path):
         f"""
         import json, sys
         from fmpy import simulate_fmu
-        from cosim.fmi import FmuLibrary
-        from cosim.run import run_scenario
-        from cosim.scenario import load_scenario, with_overrides
+        from cosim.core.fmi import FmuLibrary
+        from cosim.run.runner import run_scenario
+        from cosim.scenario.load import load_scenario, with_overrides
         r = simulate_fmu({str(fmu_dir / "PostureController.fmu")!r}, stop_time=0.05)
         s = run_scenario(with_overrides(load_scenario("paper"), stop_time=0.2), record=False,
                          fmu_dir={str(fmu_dir)!r}).summary

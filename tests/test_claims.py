@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from cosim.run import run_scenario
-from cosim.scenario import load_scenario, with_overrides
+from cosim.run.runner import run_scenario
+from cosim.scenario.load import load_scenario, with_overrides
 
 pytestmark = pytest.mark.slow
 

@@ -157,7 +157,7 @@ def test_a_system_file_runs_as_a_scenario(tmp_path, fmu_dir):
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
     assert s["scenario"] == "short" and s["stop_time"] == 0.5
-    from cosim.logread import summary_info
+    from cosim.log.reader import summary_info
 
     counts = summary_info(log)["topics"]
     assert counts["/plant/outputs"] == 501 and counts["/posture/outputs"] == 51

@@ -1,11 +1,11 @@
-"""cosim.decimate.Envelope against a brute-force envelope of the same samples."""
+"""cosim.log.decimate.Envelope against a brute-force envelope of the same samples."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from cosim.decimate import Envelope
+from cosim.log.decimate import Envelope
 
 
 def _brute(t, v, cols):

@@ -1,4 +1,4 @@
-"""Scenario events (cosim.events) and the plant's fault variables, through the real FMUs.
+"""Scenario events (cosim.core.events) and the plant's fault variables, through the real FMUs.
 
 The timing facts checked: an event acts at the first tick at or after its time, before that
 tick's steps, in both couplings; a ramp moves the value linearly at every tick; the applied time
@@ -18,9 +18,9 @@ import textwrap
 import pytest
 from mcap.reader import make_reader
 
-from cosim.master import ConfigurationError
-from cosim.run import run_scenario
-from cosim.scenario import ScenarioError, load_scenario, with_overrides
+from cosim.core.master import ConfigurationError
+from cosim.run.runner import run_scenario
+from cosim.scenario.load import ScenarioError, load_scenario, with_overrides
 
 from .helpers import SampleCollector, require
 
@@ -120,7 +120,7 @@ def test_bad_events_are_listed_together_before_the_run(fmu_dir, tmp_path):
         "ramp applies to Real variables only; plant.sensor_freeze is Boolean",
     ):
         assert words in text, (words, text)
-    from cosim.events import late_events
+    from cosim.core.events import late_events
 
     assert late_events(list(scenario.events), 1.0) == [
         "--event '2.0:plant.rotor_health_2=0.5': time = 2 s is not before the stop time 1 s: it will not act"
@@ -268,7 +268,7 @@ def test_a_sweep_varies_the_failure_time(fmu_dir, tmp_path):
 def test_the_figures_mark_the_events(fmu_dir, tmp_path):
     from matplotlib.figure import Figure
 
-    from cosim.plot import _events, _mark_events
+    from cosim.analysis.plot import _events, _mark_events
 
     log = tmp_path / "marked.mcap"
     scenario = with_overrides(load_scenario("paper"), stop_time=0.05, events=["0.02:plant.payload_mass=0.05"])
@@ -282,7 +282,7 @@ def test_the_figures_mark_the_events(fmu_dir, tmp_path):
 
 
 def test_a_libcosim_scenario_file_is_read_with_override_bias_and_reset(fmu_dir, tmp_path):
-    from cosim.events import load_libcosim
+    from cosim.core.events import load_libcosim
 
     path = tmp_path / "scenario.json"
     path.write_text(

@@ -10,8 +10,8 @@ from quadmodel import trajectory
 from quadmodel.environment import induced_power
 from quadmodel.params import get_preset
 
-from cosim.run import run_scenario
-from cosim.scenario import load_scenario, with_overrides
+from cosim.run.runner import run_scenario
+from cosim.scenario.load import load_scenario, with_overrides
 
 from .helpers import SampleCollector
 
@@ -110,7 +110,7 @@ def test_gusts_reach_the_plant(fmu_dir):
 
 
 def test_rotor_limits_clamp_count_and_log(fmu_dir, tmp_path):
-    from cosim.logread import read_topics
+    from cosim.log.reader import read_topics
 
     log = tmp_path / "limits.mcap"
     sets = ["plant.rotor_limits=true", "plant.w_min=610", "posture.mu_x=0.05", "posture.mu_y=0.05"]

@@ -1,8 +1,8 @@
 """The paper's figures plot what the log holds: every Line2D's data against the log, read directly with mcap.
 
-The figures are drawn by the public :func:`cosim.plot.plot_log`; the test keeps each Figure it
+The figures are drawn by the public :func:`cosim.analysis.plot.plot_log`; the test keeps each Figure it
 saves and compares the data of its lines with the log's messages, decoded here without the
-project's reader. The lines are decimated (cosim.decimate): the check is the envelope rule,
+project's reader. The lines are decimated (cosim.log.decimate): the check is the envelope rule,
 computed here independently from the raw messages. With buckets of ``2**p`` ns (``p`` the
 smallest with every log time below ``COLS * 2**p``), each plotted point is a sample of the log
 (its time and value exactly), and in every bucket the plotted points include the bucket's first
@@ -20,8 +20,8 @@ import pytest
 from matplotlib.figure import Figure
 from mcap.reader import make_reader
 
-from cosim.run import run_scenario
-from cosim.scenario import load_scenario, with_overrides
+from cosim.run.runner import run_scenario
+from cosim.scenario.load import load_scenario, with_overrides
 
 #: Buckets per line in the figures checked: few enough that the 1 kHz plant is decimated
 #: about four to one over the 3 s run (3001 samples, buckets of 2**24 ns).
@@ -77,7 +77,7 @@ def _capture(draw):
 
 @pytest.fixture(scope="module")
 def drawn(short_paper_log, tmp_path_factory):
-    from cosim.plot import plot_log
+    from cosim.analysis.plot import plot_log
 
     figures, written = _capture(lambda: plot_log(short_paper_log, tmp_path_factory.mktemp("png"), columns=COLS))
     assert [p.name for p in written] == ["fig3_path.png", "fig4_states.png", "fig5_errors.png", "fig6_inputs.png"]
@@ -211,7 +211,7 @@ def test_fig6_plots_thrust_torques_and_rotor_speeds(drawn):
 
 def test_the_run_collects_the_same_figures_as_the_log_gives(short_paper_run, tmp_path):
     """``run_scenario(..., figures=True)``: what the run's observer kept is what the log gives."""
-    from cosim.plot import collect_log, plot_data
+    from cosim.analysis.plot import collect_log, plot_data
 
     log, result = short_paper_run
     from_run, from_log = result.figures, collect_log(log)
@@ -231,7 +231,7 @@ def test_the_run_collects_the_same_figures_as_the_log_gives(short_paper_run, tmp
         "fig6_inputs.png",
     ]
     # and the figure drawn from the run holds the log's samples, by the envelope rule at full width
-    from cosim.plot import COLUMNS
+    from cosim.analysis.plot import COLUMNS
 
     plant = _log_series(log)["/plant/outputs"]
     t, v = _lines_by_label(figures["fig4_states.png"].axes[0])["x"].get_data()

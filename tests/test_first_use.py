@@ -19,8 +19,8 @@ def here(tmp_path, monkeypatch, fmu_dir):
 
 @pytest.fixture(scope="module")
 def short_log(tmp_path_factory, fmu_dir):
-    from cosim.run import run_scenario
-    from cosim.scenario import load_scenario, with_overrides
+    from cosim.run.runner import run_scenario
+    from cosim.scenario.load import load_scenario, with_overrides
 
     log = tmp_path_factory.mktemp("first") / "short.mcap"
     run_scenario(with_overrides(load_scenario("paper"), stop_time=1.0), log=log, fmu_dir=fmu_dir)
@@ -40,7 +40,7 @@ def test_the_first_build_and_the_plotting_say_what_takes_the_time(here, capsys):
 
 def test_the_sweep_benchmark_reports_progress(monkeypatch):
     import cosim.sweep as sweep
-    from cosim.sweep import bench
+    from cosim.bench import sweep as bench
 
     said = []
 
@@ -53,7 +53,7 @@ def test_the_sweep_benchmark_reports_progress(monkeypatch):
 
     monkeypatch.setattr(bench, "run_sweep", fake_run_sweep)
     monkeypatch.setattr(bench, "_bare_processes", lambda scenarios, n, tmp: 1.0)
-    monkeypatch.setattr("cosim.run.run_scenario", lambda *a, **k: None)
+    monkeypatch.setattr("cosim.run.runner.run_scenario", lambda *a, **k: None)
     bench.benchmark_sweep(n_runs=2, stop_time=0.1, worker_counts=(2, 1), progress=said.append)
     assert said[0] == "round 1/1: 2 runs of 0.1 s on 2 worker(s)"
     assert len(said) == 3 and "plain processes" in said[-1]
@@ -71,8 +71,8 @@ def test_the_live_speed_does_not_count_the_wait_for_a_viewer(here, capsys):
 
 
 def test_figure_6_tells_the_four_rotors_apart(short_log):
-    from cosim.logread import read_topics
-    from cosim.plot import FIGURES, collect_series
+    from cosim.analysis.plot import FIGURES, collect_series
+    from cosim.log.reader import read_topics
 
     ((_, draw, needs),) = [f for f in FIGURES if f[0] == "fig6_inputs.png"]
     fig = draw(collect_series(read_topics(short_log, list(needs))))
@@ -123,7 +123,7 @@ def test_layout_legends_hide_no_data():
 
 
 def test_the_front_rotor_is_red_as_the_readme_says():
-    from cosim.foxglove import airframe_scene
+    from cosim.log.foxglove import airframe_scene
 
     scene = airframe_scene(0, 0.225, thrusts=[1.1, 1.2, 1.3, 1.4])
     (airframe,) = [e for e in scene["entities"] if e["id"] == "airframe"]

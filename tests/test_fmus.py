@@ -1,7 +1,7 @@
 """The four FMUs through FMI, with fmpy: validation, gains, hover, instances, bad parameters.
 
 fmpy is used directly here (FMU2Slave), not through the project's adapter, so that these tests
-see what any fmpy user sees. Libraries are not unloaded (see cosim.fmi: unloading a pythonfmu
+see what any fmpy user sees. Libraries are not unloaded (see cosim.core.fmi: unloading a pythonfmu
 binary breaks later pythonfmu FMUs in the same process).
 """
 

@@ -1,4 +1,4 @@
-"""Tests for cosim.foxglove: viewer-compatible schemas, message builders, geometry and the layout."""
+"""Tests for cosim.log.foxglove: viewer-compatible schemas, message builders, geometry and the layout."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import foxglove as fx
+from cosim.log import foxglove as fx
 
 from .helpers import require
 
@@ -439,7 +439,7 @@ def test_schemas_have_the_fields_of_foxglove_sdk_messages(name):
     """Our JSON Schemas against the protobuf definitions foxglove-sdk ships for the same names.
 
     foxglove-sdk's Python package gives each message class only ``get_schema()`` (a protobuf
-    FileDescriptorSet) and ``encode()`` (protobuf bytes): no JSON Schema and no JSON (cosim.foxglove
+    FileDescriptorSet) and ``encode()`` (protobuf bytes): no JSON Schema and no JSON (cosim.log.foxglove
     docstring). Its definitions are still the reference: same field names, JSON types matching
     the protobuf types, enumerations with the SDK's range, recursively.
     """

@@ -68,8 +68,8 @@ def _require(module: str, package: str) -> None:
 
 def _master_plant(fmu_dir, **changes) -> tuple[np.ndarray, np.ndarray]:
     """The paper scenario through the project master: (t [s], positions (N, 3) [m]) at every plant point."""
-    from cosim.run import run_scenario
-    from cosim.scenario import load_scenario
+    from cosim.run.runner import run_scenario
+    from cosim.scenario.load import load_scenario
 
     from .helpers import SampleCollector
 

@@ -31,10 +31,10 @@ ws_client = require("websockets.sync.client", "the tests' WebSocket client needs
 
 from websockets.exceptions import ConnectionClosed, InvalidHandshake  # noqa: E402
 
-from cosim import foxglove as fx  # noqa: E402
+from cosim.log import foxglove as fx  # noqa: E402
 from cosim.commands.replay import register as add_cli  # noqa: E402
 from cosim.live import LiveSink, RealtimePacer, replay  # noqa: E402
-from cosim.logread import read_topics, summary_info  # noqa: E402
+from cosim.log.reader import read_topics, summary_info  # noqa: E402
 
 LAYOUT_PATH = Path(__file__).resolve().parents[1] / "cosim" / "layouts" / "quadcopter.json"
 MS = 1_000_000
@@ -49,8 +49,8 @@ def _command(argv: list[str]) -> list[str]:
 @pytest.fixture(scope="module")
 def short_log(fmu_dir, tmp_path_factory):
     """A 2 s paper log written in-process by run_scenario: its path."""
-    from cosim.run import run_scenario
-    from cosim.scenario import load_scenario, with_overrides
+    from cosim.run.runner import run_scenario
+    from cosim.scenario.load import load_scenario, with_overrides
 
     log = tmp_path_factory.mktemp("live") / "paper2.mcap"
     run_scenario(with_overrides(load_scenario("paper"), sets=[], stop_time=2.0), log=log, fmu_dir=fmu_dir)
@@ -355,7 +355,7 @@ def test_replay_finished_and_unfinished_logs(short_log, tmp_path):
 
 
 def test_replay_stops_on_a_stop_request(short_log):
-    from cosim import master
+    from cosim.core import master
 
     if not hasattr(master, "request_stop"):
         pytest.skip("the master has no stop requests")
@@ -447,8 +447,8 @@ def test_realtime_pacer_sleeps_ahead_and_reports_falling_behind():
 
 
 def test_realtime_run_takes_wall_time(fmu_dir):
-    from cosim.run import run_scenario
-    from cosim.scenario import load_scenario, with_overrides
+    from cosim.run.runner import run_scenario
+    from cosim.scenario.load import load_scenario, with_overrides
 
     pacer = RealtimePacer(speed=2.0)
     scenario = with_overrides(load_scenario("paper"), sets=[], stop_time=1.0)

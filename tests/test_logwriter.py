@@ -1,4 +1,4 @@
-"""The log writer process (cosim.logwriter) against the recorder's inline path, on the real FMUs.
+"""The log writer process (cosim.log.writer) against the recorder's inline path, on the real FMUs.
 
 The new path must write the log the inline path writes, message for message; a writer that
 dies must stop the run (exit 1) with a finished log of what it had written; a writer that
@@ -19,12 +19,12 @@ import time
 import pytest
 from mcap.reader import make_reader
 
-from cosim.logfile import partial_path
-from cosim.logread import summary_info
-from cosim.master import Observer
-from cosim.recorder import LogWriterDied, McapRecorder, RecorderError
-from cosim.run import run_scenario
-from cosim.scenario import load_scenario, with_overrides
+from cosim.core.master import Observer
+from cosim.log.files import partial_path
+from cosim.log.reader import summary_info
+from cosim.log.recorder import LogWriterDied, McapRecorder, RecorderError
+from cosim.run.runner import run_scenario
+from cosim.scenario.load import load_scenario, with_overrides
 
 from .test_cli import COSIM
 
@@ -175,7 +175,7 @@ def test_a_killed_writer_makes_cosim_run_exit_1_with_a_finished_log(fmu_dir, tmp
             if partial.exists() and partial.stat().st_size > 1_000_000:
                 break
             time.sleep(0.05)
-        writers = [c for c in _children(p.pid) if b"cosim.logwriter" in open(f"/proc/{c}/cmdline", "rb").read()]
+        writers = [c for c in _children(p.pid) if b"cosim.log.writer" in open(f"/proc/{c}/cmdline", "rb").read()]
         assert len(writers) == 1, writers
         os.kill(writers[0], signal.SIGKILL)
         out, err = p.communicate(timeout=120)
@@ -261,8 +261,8 @@ class _Restore(Observer):
 def test_a_value_the_writer_refuses_stops_the_run_with_a_finished_log(fmu_dir, tmp_path, mode):
     """A non-finite value is refused where it is encoded (the writer process or the loop): the
     run stops with that error, the log is finished with everything before it."""
-    from cosim.master import Execution
-    from cosim.run import resolve_system
+    from cosim.core.master import Execution
+    from cosim.scenario.resolve import resolve_system
 
     sc = with_overrides(load_scenario("paper"), stop_time=2.0)
     log = tmp_path / "nan.mcap"

@@ -1,4 +1,4 @@
-"""The master's semantics alone (cosim/master.py), with tiny FMUs built by pythonfmu for this session.
+"""The master's semantics alone (cosim/core/master.py), with tiny FMUs built by pythonfmu for this session.
 
 The FMUs (scripts in ``tests/tiny_fmus/``, each with a module name of its own, PITFALLS 4):
 
@@ -12,7 +12,7 @@ The FMUs (scripts in ``tests/tiny_fmus/``, each with a module name of its own, P
   on every input, so feedthrough too).
 
 Every expected sequence is computed by hand from the rules of the module docstring of
-cosim/master.py (and libcosim's fixed-step rule for Jacobi, PITFALLS "libcosim"); sample times
+cosim/core/master.py (and libcosim's fixed-step rule for Jacobi, PITFALLS "libcosim"); sample times
 are integers and compared exactly; floating values are compared exactly where the FMU's
 arithmetic is replayed operation by operation.
 """
@@ -24,8 +24,8 @@ from pathlib import Path
 
 import pytest
 
-from cosim.master import NS, ConfigurationError, Execution, Observer
-from cosim.system import Component, Connection, System, read_ssd, write_ssd
+from cosim.core.master import NS, ConfigurationError, Execution, Observer
+from cosim.core.system import Component, Connection, System, read_ssd, write_ssd
 
 HERE = Path(__file__).resolve().parent
 TINY = HERE / "tiny_fmus"

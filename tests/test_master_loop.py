@@ -1,4 +1,4 @@
-"""The master's run around the data flow (cosim/master.py): observers, manipulators, stop requests,
+"""The master's run around the data flow (cosim/core/master.py): observers, manipulators, stop requests,
 the non-finite check, the experiment handed to the FMUs, the life cycle, and Jacobi's grouped
 transfers with several inputs. Written against the mutants of ``Execution`` that the data-flow
 tests (tests/test_master.py, tests/test_types.py) left alive (tests/MUTANTS.md).
@@ -7,7 +7,7 @@ Tiny FMUs (tests/tiny_fmus): ``Counter`` (n = steps taken), ``Gain`` (y = k u, f
 ``Mix`` (y = a + 10 b + 100 c, feedthrough; t_start and t_stop report fmi2SetupExperiment),
 ``TypesSource`` (asks to terminate after ``stop_after`` steps) and ``TypesRelay`` (every FMI type
 through; both described in tests/test_types.py).
-Expected values follow from the rules of the module docstring of cosim/master.py, by hand.
+Expected values follow from the rules of the module docstring of cosim/core/master.py, by hand.
 """
 
 from __future__ import annotations
@@ -19,9 +19,18 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from cosim import master
-from cosim.master import NS, ConfigurationError, Execution, Manipulator, NonFiniteError, Observer, Port, RunInterrupted
-from cosim.system import Transformation
+from cosim.core import master
+from cosim.core.master import (
+    NS,
+    ConfigurationError,
+    Execution,
+    Manipulator,
+    NonFiniteError,
+    Observer,
+    Port,
+    RunInterrupted,
+)
+from cosim.core.system import Transformation
 
 from .test_master import Recorder
 from .tiny import build_models

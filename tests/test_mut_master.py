@@ -1,6 +1,6 @@
 """The master's conversions and errors checked value by value (tests/MUTANTS.md).
 
-Only the public API of ``cosim.master`` and ``cosim.wiring`` (``coerce``, ``seconds_to_ns``, ``system_label``, the
+Only the public API of ``cosim.core.master`` and ``cosim.core.wiring`` (``coerce``, ``seconds_to_ns``, ``system_label``, the
 error classes, ``request_stop``): the tick loop is restructured separately, and its semantics are
 tested in tests/test_master.py with FMUs.
 """
@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from cosim import master
-from cosim.fmi import Variable
-from cosim.master import NS, ConfigurationError, NonFiniteError, RunInterrupted, coerce
-from cosim.system import System
-from cosim.wiring import seconds_to_ns, system_label
+from cosim.core import master
+from cosim.core.fmi import Variable
+from cosim.core.master import NS, ConfigurationError, NonFiniteError, RunInterrupted, coerce
+from cosim.core.system import System
+from cosim.core.wiring import seconds_to_ns, system_label
 
 
 def _var(type_="Real", lo=None, hi=None, items=(), declared=None, name="v"):
@@ -181,7 +181,7 @@ def fmus(tmp_path_factory) -> dict[str, Path]:
 
 
 def _system(fmus, components, connections=(), **kwargs):
-    from cosim.system import Component, Connection
+    from cosim.core.system import Component, Connection
 
     comps = [Component(name=n, source=fmus[m], step_size=h, parameters=dict(p)) for n, m, h, p in components]
     conns = []
@@ -284,7 +284,7 @@ def test_gains_and_counter_values_through_slot_value(fmus):
 def test_slot_values_of_every_fmi_type(tmp_path_factory):
     """TypesSource -> TypesRelay (tests/tiny_fmus, described in tests/test_types.py) for two steps:
     the relay's values by name come back as float, int, bool and str, inputs and outputs alike."""
-    from cosim.system import Component, Connection
+    from cosim.core.system import Component, Connection
 
     from .tiny import build_tiny
 
@@ -327,7 +327,7 @@ def test_slot_values_of_every_fmi_type(tmp_path_factory):
 
 
 def test_run_system_loads_runs_and_closes(fmus, tmp_path):
-    from cosim.system import write_ssd
+    from cosim.core.system import write_ssd
 
     system = _system(fmus, [("c", "Counter", 0.001, {})], stop_time=0.005)
     path = write_ssd(system, tmp_path / "one.ssd", source_prefix=f"{fmus['Counter'].parent}/")

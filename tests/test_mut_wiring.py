@@ -1,10 +1,10 @@
-"""The checks and the layout of cosim/wiring.py, message by message: written against the mutants
+"""The checks and the layout of cosim/core/wiring.py, message by message: written against the mutants
 that the master's tests left alive (tests/MUTANTS.md).
 
 Most go through ``Execution`` with the tiny FMUs (tests/tiny_fmus: ``Counter``, ``Gain``,
 ``Mix``, ``TypesSource``); the enumeration and transformation rules of one connection, which
 need variables no pythonfmu slave declares (two enumeration types, a Clock), are checked on
-:class:`~cosim.fmi.Variable` values as a foreign FMU's model description gives them.
+:class:`~cosim.core.fmi.Variable` values as a foreign FMU's model description gives them.
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ from pathlib import Path
 
 import pytest
 
-from cosim.fmi import Variable
-from cosim.master import ConfigurationError, Execution
-from cosim.system import Connection, Connector, Transformation
-from cosim.wiring import _connection_problems
+from cosim.core.fmi import Variable
+from cosim.core.master import ConfigurationError, Execution
+from cosim.core.system import Connection, Connector, Transformation
+from cosim.core.wiring import _connection_problems
 
 from .test_master import Recorder
 from .tiny import build_models

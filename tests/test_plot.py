@@ -1,4 +1,4 @@
-"""Tests of cosim.logread and cosim.plot on synthetic MCAP logs written with mcap's own Writer.
+"""Tests of cosim.log.reader and cosim.analysis.plot on synthetic MCAP logs written with mcap's own Writer.
 
 The logs imitate the recorder: zstd chunks, one JSON channel per instance and direction with a
 JSON Schema, log_time = publish_time = simulation time in integer nanoseconds, plant at 1 kHz,
@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from mcap.writer import CompressionType, Writer
 
-from cosim.logread import Series, read_topics, summary_info
-from cosim.plot import plot_log
+from cosim.analysis.plot import plot_log
+from cosim.log.reader import Series, read_topics, summary_info
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 NS = 1_000_000_000
@@ -342,7 +342,7 @@ def test_plot_log_unfinished_file(tmp_path):
 
 
 def test_plot_does_not_import_pyplot():
-    code = "import sys, cosim.plot\nassert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'\n"
+    code = "import sys, cosim.analysis.plot\nassert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'\n"
     root = Path(__file__).resolve().parents[1]
     subprocess.run([sys.executable, "-c", code], check=True, cwd=root)
 
@@ -351,7 +351,7 @@ def _figure_pass_peak(path: Path, columns: int):
     """(peak bytes traced during collect_log, its FigureData)."""
     import tracemalloc
 
-    from cosim.plot import collect_log
+    from cosim.analysis.plot import collect_log
 
     tracemalloc.start()
     try:
@@ -364,7 +364,7 @@ def _figure_pass_peak(path: Path, columns: int):
 
 def test_the_figure_pass_holds_the_same_whatever_the_length_of_the_log(tmp_path, monkeypatch):
     """Memory of the figure pass does not grow with the log: counted, and measured by tracemalloc."""
-    from cosim import logread
+    from cosim.log import reader as logread
 
     monkeypatch.setattr(logread, "STREAM_BATCH", 256)  # steady state reached in the short log too
     cols = 64

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from quadmodel import attitude, dynamics, gains, posture
 from quadmodel.params import PRESETS
 
-from cosim.scenario import ScenarioError, from_dict, load_scenario, parse_set
+from cosim.scenario.load import ScenarioError, from_dict, load_scenario, parse_set
 
 angles = st.floats(-1.4, 1.4)
 rates = st.floats(-5.0, 5.0)

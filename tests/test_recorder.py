@@ -140,7 +140,7 @@ def test_summary_metrics_of_the_paper_run(paper_run):
 
 
 def test_log_read_back_by_the_project_reader(paper_run):
-    from cosim.logread import read_topics, summary_info
+    from cosim.log.reader import read_topics, summary_info
 
     _, log, collector = paper_run
     info = summary_info(log)

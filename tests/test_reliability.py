@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from cosim.logfile import partial_path
-from cosim.logread import summary_info
-from cosim.system import Component, Connection, System, write_ssd
+from cosim.core.system import Component, Connection, System, write_ssd
+from cosim.log.files import partial_path
+from cosim.log.reader import summary_info
 
 from .test_cli import COSIM, cosim
 

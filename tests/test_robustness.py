@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from cosim.logfile import partial_path
-from cosim.logread import DamagedLogWarning, read_topics, summary_info
+from cosim.log.files import partial_path
+from cosim.log.reader import DamagedLogWarning, read_topics, summary_info
 
 from .test_cli import COSIM, cosim
 from .test_reliability import _log_messages, faulty_fmus, faulty_system  # noqa: F401 (fixture)

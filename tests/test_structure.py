@@ -9,9 +9,9 @@ from tests import structure
 
 def test_the_project_has_no_import_cycle():
     mods = structure.modules()
-    assert {"cosim.cli", "cosim.master", "cosim.sweep.driver", "cosim.live.server", "quadmodel.gains"} <= set(mods)
+    assert {"cosim.cli", "cosim.core.master", "cosim.sweep.driver", "cosim.live.server", "quadmodel.gains"} <= set(mods)
     edges = structure.graph(mods)
-    assert "cosim.fmi" in edges["cosim.master"]  # the graph sees the master's imports at all
+    assert "cosim.core.fmi" in edges["cosim.core.master"]  # the graph sees the master's imports at all
     assert structure.cycles(edges) == []
 
 
@@ -19,8 +19,8 @@ def test_every_module_imports_only_from_its_layer_and_below():
     edges = structure.graph(structure.modules())
     assert structure.upward_imports(edges) == []
     # the check itself: the master importing the recorder would be an upward import
-    planted = {**edges, "cosim.master": edges["cosim.master"] | {"cosim.recorder"}}
-    assert structure.upward_imports(planted) == ["cosim.master (layer 6) imports cosim.recorder (layer 9)"]
+    planted = {**edges, "cosim.core.master": edges["cosim.core.master"] | {"cosim.log.recorder"}}
+    assert structure.upward_imports(planted) == ["cosim.core.master (layer 5) imports cosim.log.recorder (layer 10)"]
 
 
 def test_no_module_imports_the_command_line():
@@ -78,6 +78,6 @@ def test_importing_the_command_line_loads_no_command():
     import subprocess
     import sys
 
-    code = "import sys, cosim.cli; print(sorted(m for m in ('numpy', 'cosim.master', 'cosim.commands.run') if m in sys.modules))"
+    code = "import sys, cosim.cli; print(sorted(m for m in ('numpy', 'cosim.core.master', 'cosim.commands.run') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"

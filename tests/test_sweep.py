@@ -298,8 +298,8 @@ def test_sweep_plot_writes_a_png_with_the_front_marked(tmp_path, capsys):
 
 @pytest.mark.parametrize("scenario", ["paper", "quadcopter.ssp"])
 def test_the_bundle_is_self_contained(scenario, fmu_dir, tmp_path, monkeypatch):
+    from cosim.core.system import load_system
     from cosim.sweep import worker as sweep
-    from cosim.system import load_system
 
     monkeypatch.setattr(sweep, "cache_root", lambda: tmp_path / "cache")
     monkeypatch.setattr(sweep, "_MATERIALIZED", {})
@@ -318,7 +318,7 @@ def test_the_bundle_is_self_contained(scenario, fmu_dir, tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_sweep_benchmark_runs_and_measures_its_baseline_like_the_parallel_one(fmu_dir, monkeypatch):
     """Every run ok, and bare_s and bare_parallel_s both from plain processes (_bare_processes)."""
-    from cosim.sweep import bench as sweep
+    from cosim.bench import sweep
 
     calls = []
     real = sweep._bare_processes
@@ -335,7 +335,7 @@ def test_sweep_benchmark_runs_and_measures_its_baseline_like_the_parallel_one(fm
 def test_sweep_benchmark_refuses_a_sweep_with_a_failed_run(tmp_path):
     from types import SimpleNamespace
 
-    from cosim.sweep import bench as sweep
+    from cosim.bench import sweep
 
     results = tmp_path / "results.csv"
     results.write_text("run_id,status,error\n0,ok,\n1,failed,FmuError: mu_x = -1\n")

@@ -9,7 +9,7 @@ The FMUs (scripts in ``tests/tiny_fmus/``, module names of their own, PITFALLS p
   mode_out = mode_in, all with direct feedthrough; i_sum = the sum of i_in over its steps;
 - ``IntOnly``: only Integer variables, k = start + 3 n.
 
-Expected values are computed by hand from the rules of cosim/master.py's docstring: under
+Expected values are computed by hand from the rules of cosim/core/master.py's docstring: under
 Gauss-Seidel the relay acts on the source's values of the same instant; under Jacobi its
 outputs at t_n come from the inputs it held at its previous communication point.
 """
@@ -27,12 +27,10 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from cosim.fmi import FmuInstance, FmuLibrary, StepDiscarded
-from cosim.logread import read_topics, summary_info
-from cosim.master import ConfigurationError, Execution, Observer
-from cosim.plot import plot_report
-from cosim.recorder import McapRecorder
-from cosim.system import (
+from cosim.analysis.plot import plot_report
+from cosim.core.fmi import FmuInstance, FmuLibrary, StepDiscarded
+from cosim.core.master import ConfigurationError, Execution, Observer
+from cosim.core.system import (
     Component,
     Connection,
     Connector,
@@ -42,6 +40,8 @@ from cosim.system import (
     read_ssd,
     write_ssd,
 )
+from cosim.log.reader import read_topics, summary_info
+from cosim.log.recorder import McapRecorder
 
 from .test_cli import cosim
 

@@ -15,7 +15,7 @@ from xml.etree import ElementTree
 import pytest
 
 from cosim.cli import run_cli
-from cosim.extras import EXIT_MISSING_EXTRA
+from cosim.util.extras import EXIT_MISSING_EXTRA
 
 
 @pytest.fixture
@@ -96,7 +96,7 @@ def test_the_fmus_declare_their_bounds(fmu_dir):
 
 
 def test_model_problems_without_an_fmu():
-    from cosim.validate import model_problems
+    from cosim.scenario.validate import model_problems
 
     found = model_problems(
         "QuadcopterPlant", "plant", {"preset": "nope", "m": -1.0, "body": "x", "gust_length": 0.0, "seed": -2}
@@ -176,7 +176,7 @@ def test_a_missing_extra_is_named_with_one_exit_code(here, capsys, monkeypatch, 
 
 def test_container_without_the_toolbox_names_the_interop_extra(monkeypatch, tmp_path):
     from build_fmu.container import build_container
-    from cosim.extras import MissingExtra
+    from cosim.util.extras import MissingExtra
 
     monkeypatch.setitem(sys.modules, "fmu_manipulation_toolbox", None)
     monkeypatch.setitem(sys.modules, "fmu_manipulation_toolbox.assembly", None)

@@ -84,13 +84,13 @@ def build_models(dest: str | Path, models) -> dict[str, Path]:
 
 
 def tiny_system(fmus, components, connections=(), *, stop=0.01, start=0.0, base_step=None, transformations=None):
-    """A :class:`~cosim.system.System` of tiny FMUs, for the master's tests; it lasts ``stop`` s from ``start``.
+    """A :class:`~cosim.core.system.System` of tiny FMUs, for the master's tests; it lasts ``stop`` s from ``start``.
 
     ``fmus``: model name -> FMU path; ``components``: ``(instance, model, step [s] or None,
     {parameter: value}, [Connector, ...])`` with the last two optional; ``connections``:
-    ``"a.y -> b.u"``; ``transformations``: connection text -> :class:`~cosim.system.Transformation`.
+    ``"a.y -> b.u"``; ``transformations``: connection text -> :class:`~cosim.core.system.Transformation`.
     """
-    from cosim.system import Component, Connection, System
+    from cosim.core.system import Component, Connection, System
 
     comps = []
     for instance, model, step, *rest in components:

@@ -35,7 +35,7 @@ from pathlib import Path
 
 SOURCE = Path(__file__).resolve().with_name("cosim_fmi2.c")
 PLATFORM_DIR = "binaries/linux64/"
-#: The exported symbol that tells this library apart from pythonfmu's (cosim.fmi reads it).
+#: The exported symbol that tells this library apart from pythonfmu's (cosim.core.fmi reads it).
 VERSION_SYMBOL = "cosim_fmi2_bridge_version"
 CHOICES = ("auto", "native", "pythonfmu")
 

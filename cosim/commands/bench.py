@@ -18,7 +18,7 @@ def register(subparsers) -> None:
 
 
 def main(args) -> int:
-    from ..bench import format_bench, run_bench
+    from cosim.bench.pipeline import format_bench, run_bench
 
     if not (args.stop_time > 0 and math.isfinite(args.stop_time)):
         err(f"--stop-time {args.stop_time!r} must be a number of seconds > 0")

@@ -11,7 +11,7 @@ from .common import EXIT_FAILED, EXIT_USAGE, err, json_safe, problems, scenario_
 
 
 def register(subparsers) -> None:
-    from ..scenario import builtin_names
+    from cosim.scenario.load import builtin_names
 
     c = subparsers.add_parser("check", help="stability of a design: the closed loop linearized about hover")
     c.add_argument(
@@ -29,10 +29,10 @@ def register(subparsers) -> None:
 
 
 def main(args) -> int:
-    from ..analysis import InvalidDesign, NotApplicable, check_scenario, format_report
-    from ..fmi import FmuError
-    from ..scenario import ScenarioError, load_scenario, with_overrides
-    from ..system import SystemFileError
+    from cosim.analysis.stability import InvalidDesign, NotApplicable, check_scenario, format_report
+    from cosim.core.fmi import FmuError
+    from cosim.core.system import SystemFileError
+    from cosim.scenario.load import ScenarioError, load_scenario, with_overrides
 
     try:
         scenario = with_overrides(load_scenario(args.scenario), sets=args.set)
@@ -66,10 +66,9 @@ def validate(scenario, fmu_dir) -> int:
     Returns 0 when the run can go ahead, else the exit code after printing every problem.
     """
     from build_fmu import BuildError
-
-    from ..run import resolve_system
-    from ..system import SystemFileError
-    from ..validate import ValidationError, validate_scenario
+    from cosim.core.system import SystemFileError
+    from cosim.scenario.resolve import resolve_system
+    from cosim.scenario.validate import ValidationError, validate_scenario
 
     try:
         system = resolve_system(scenario, fmu_dir, announce=err)

@@ -5,8 +5,8 @@ Every command module imports this one; nothing imports the command line (:mod:`c
 Exit codes (**contract**, ARCHITECTURE "Command line"): 0 success; 1 the run failed (an FMU
 error, a non-finite value); 2 bad input (a scenario, parameter, system file or command-line
 mistake: every problem listed before any FMU is instantiated), with a message and no traceback;
-3 an optional dependency is missing (:mod:`cosim.extras`); 130 and 143 stopped by SIGINT and
-SIGTERM (:mod:`cosim.stopping`).
+3 an optional dependency is missing (:mod:`cosim.util.extras`); 130 and 143 stopped by SIGINT and
+SIGTERM (:mod:`cosim.run.stopping`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import re
 import sys
 from pathlib import Path
 
-from ..extras import EXIT_MISSING_EXTRA
+from cosim.util.extras import EXIT_MISSING_EXTRA
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -82,7 +82,7 @@ def check_figures_dir(out_dir: Path) -> str | None:
 
 def readable_log(path: Path) -> str | None:
     """Why ``path`` cannot be read as a log, or None (a missing log hints at its .partial file)."""
-    from ..logfile import partial_path
+    from cosim.log.files import partial_path
 
     if path.is_file():
         return None
@@ -98,7 +98,7 @@ def readable_log(path: Path) -> str | None:
 
 def not_a_log(path: Path, e: Exception) -> str:
     """The message for a file that is not MCAP; an empty one is a run stopped before its header."""
-    from ..logread import MCAP_MAGIC
+    from cosim.log.reader import MCAP_MAGIC
 
     try:
         head = path.read_bytes()[: len(MCAP_MAGIC)] if path.is_file() and path.stat().st_size < 64 else None

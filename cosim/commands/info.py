@@ -16,8 +16,8 @@ def register(subparsers) -> None:
 
 
 def main(args) -> int:
-    from ..logfile import reason
-    from ..logread import summary_info
+    from cosim.log.files import reason
+    from cosim.log.reader import summary_info
 
     path = Path(args.file)
     problem = readable_log(path)

@@ -18,8 +18,8 @@ def main(args) -> int:
     """Draw a log's figures; exit 2, saying why, when nothing can be drawn."""
     import warnings
 
-    from ..logfile import reason
-    from ..plot import plot_report
+    from cosim.analysis.plot import plot_report
+    from cosim.log.files import reason
 
     path = Path(args.file)
     problem = readable_log(path)

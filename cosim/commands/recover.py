@@ -16,8 +16,8 @@ def register(subparsers) -> None:
 
 
 def main(args) -> int:
-    from ..logfile import PARTIAL_SUFFIX, CannotWrite, reason
-    from ..logread import recover
+    from cosim.log.files import PARTIAL_SUFFIX, CannotWrite, reason
+    from cosim.log.reader import recover
 
     src = Path(args.file)
     problem = readable_log(src)

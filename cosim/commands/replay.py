@@ -15,9 +15,10 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
+from cosim.core.master import Observer
+
 from ..live import DEFAULT_HOST, DEFAULT_PORT, LiveError, LiveSink, RealtimePacer, replay
 from ..live.server import stop_requested
-from ..master import Observer
 from .common import EXIT_USAGE, err
 
 
@@ -171,7 +172,7 @@ def main(args: argparse.Namespace) -> int:
     if not path.is_file():
         err(f"no such file {path} (give the .mcap log of a run, e.g. logs/paper.mcap)")
         return EXIT_USAGE
-    from ..logread import _check_magic
+    from cosim.log.reader import _check_magic
 
     try:
         with open(path, "rb") as f:

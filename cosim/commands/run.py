@@ -24,7 +24,7 @@ from .replay import add_live_options, live_sinks_and_observers
 
 
 def register(subparsers) -> None:
-    from ..scenario import builtin_names
+    from cosim.scenario.load import builtin_names
 
     r = subparsers.add_parser("run", help="co-simulate a scenario and record it to MCAP")
     r.add_argument(
@@ -75,9 +75,9 @@ def register(subparsers) -> None:
 
 
 def main(args) -> int:
-    from .. import logfile
-    from ..run import default_log_path, override_tag
-    from ..scenario import ScenarioError, load_scenario, with_overrides
+    from cosim.log import files as logfile
+    from cosim.run.runner import default_log_path, override_tag
+    from cosim.scenario.load import ScenarioError, load_scenario, with_overrides
 
     try:
         scenario = with_overrides(
@@ -86,7 +86,7 @@ def main(args) -> int:
         if args.scenario_events:
             from dataclasses import replace
 
-            from ..events import load_libcosim
+            from cosim.core.events import load_libcosim
 
             extra, bad = load_libcosim(args.scenario_events)
             if bad:
@@ -134,11 +134,12 @@ def main(args) -> int:
 
 def _run_claimed(args, scenario, log, figures, claim) -> int:
     """Check the design, start the live view, fly, then draw the figures and print the summary."""
-    from .. import logfile
-    from ..analysis import InvalidDesign
-    from ..fmi import FmuError
+    from cosim.analysis.stability import InvalidDesign
+    from cosim.core.fmi import FmuError
+    from cosim.core.system import SystemFileError
+    from cosim.log import files as logfile
+
     from ..live import LiveError
-    from ..system import SystemFileError
 
     try:
         stability = _stability_warnings(scenario, args.fmu_dir)
@@ -164,7 +165,7 @@ def _run_claimed(args, scenario, log, figures, claim) -> int:
     summary = result.summary
     _complete_summary(summary, live, stability)
     if figures is not None:
-        from ..plot import plot_data
+        from cosim.analysis.plot import plot_data
 
         if not args.json:
             err(f"drawing the figures into {figures} (a few seconds)")
@@ -183,15 +184,15 @@ def _run_claimed(args, scenario, log, figures, claim) -> int:
 def _fly(args, scenario, log, claim, sinks, observers, *, figures: bool):
     """The run itself: its result, or the exit code after saying why it failed and what the log holds."""
     from build_fmu import BuildError
-
-    from .. import logfile, stopping
-    from ..fmi import FmuError
-    from ..logwriter import LogWriterDied
-    from ..master import ConfigurationError, NonFiniteError
-    from ..recorder import RecorderError
-    from ..run import run_scenario
-    from ..scenario import ScenarioError
-    from ..system import SystemFileError
+    from cosim.core.fmi import FmuError
+    from cosim.core.master import ConfigurationError, NonFiniteError
+    from cosim.core.system import SystemFileError
+    from cosim.log import files as logfile
+    from cosim.log.recorder import RecorderError
+    from cosim.log.writer import LogWriterDied
+    from cosim.run import stopping
+    from cosim.run.runner import run_scenario
+    from cosim.scenario.load import ScenarioError
 
     def failed(message: str, *, writer_died: bool = False) -> int:
         err(f"run failed: {message}")
@@ -263,8 +264,8 @@ def _stability_warnings(scenario, fmu_dir) -> dict | None:
     Raises InvalidDesign for values out of range (the run would fail on them too), and
     SystemFileError or FmuError (call ``load``) for a system or FMU file that cannot be read.
     """
-    from ..analysis import InvalidDesign, NotApplicable, TooCostly, check_scenario
-    from ..system import SystemFileError
+    from cosim.analysis.stability import InvalidDesign, NotApplicable, TooCostly, check_scenario
+    from cosim.core.system import SystemFileError
 
     try:
         st = check_scenario(scenario, fmu_dir)
@@ -360,7 +361,7 @@ def _log_size_note(log: Path, stop_time: float | None) -> None:
 def _holds_chunks(partial: Path) -> bool:
     """Whether a killed run's ``.partial`` file holds at least one chunk (something to recover).
 
-    A file another process is writing is left to :func:`cosim.logfile.claim`, which names it.
+    A file another process is writing is left to :func:`cosim.log.files.claim`, which names it.
     """
     if not partial.is_file() or _locked(partial):
         return False

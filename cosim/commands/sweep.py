@@ -55,8 +55,7 @@ def register(subparsers) -> None:
 def main(args) -> int:
     """``cosim sweep``: run a sweep; exit 0 done, 1 the sweep failed, 2 bad input."""
     from build_fmu import BuildError
-
-    from ..extras import require
+    from cosim.util.extras import require
 
     if args.scheduler and args.workers is not None:
         err("--workers sets the size of the local cluster; with --scheduler the cluster has its own workers")

@@ -6,7 +6,7 @@ import math
 import time
 from collections.abc import Callable
 
-from ..master import NS, Execution, Observer, Slot
+from cosim.core.master import NS, Execution, Observer, Slot
 
 
 class RealtimePacer(Observer):

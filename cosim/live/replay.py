@@ -10,7 +10,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..master import NS
+from cosim.core.master import NS
+
 from .server import LiveSink, stop_requested
 
 
@@ -44,7 +45,7 @@ class ReplayResult:
 
 def _open_log(path: Path):
     """(file, summary or None, channels {id: (Channel, Schema or None)}, start_ns, end_ns)."""
-    from ..logread import _check_magic, _count_streaming, _indexed_summary
+    from cosim.log.reader import _check_magic, _count_streaming, _indexed_summary
 
     f = open(path, "rb")
     try:
@@ -69,11 +70,11 @@ def _messages(f, summary):
     """Messages of the file in file order (time order in cosim's logs), every intact chunk.
 
     A chunk that fails its CRC check or does not decompress is skipped, not the end of the pass
-    (``cosim.logread._records``: through the chunk index of a finished file, else streaming).
+    (``cosim.log.reader._records``: through the chunk index of a finished file, else streaming).
     """
     from mcap.records import Message
 
-    from ..logread import _records
+    from cosim.log.reader import _records
 
     f.seek(0)
     for record in _records(f):
@@ -115,7 +116,7 @@ def replay(
         until one does).
     stop : threading.Event, optional
         Set it to end the replay after the current message; a stop request of the master
-        (``cosim.master.request_stop``, which ``cosim`` sends on SIGINT and SIGTERM) does too.
+        (``cosim.core.master.request_stop``, which ``cosim`` sends on SIGINT and SIGTERM) does too.
     clock, sleep : callable, optional
         ``time.monotonic`` and ``time.sleep`` (replaceable in tests).
 

@@ -10,8 +10,8 @@ import math
 import threading
 import time
 
-from .. import master as _master
-from ..master import NS
+from cosim.core import master as _master
+from cosim.core.master import NS
 
 #: Loopback only, unless the user asks for another address.
 DEFAULT_HOST = "127.0.0.1"
@@ -26,7 +26,7 @@ class LiveError(RuntimeError):
 
 
 def stop_requested() -> str | None:
-    """The reason of a pending stop request (``cosim.master.request_stop``: SIGINT, SIGTERM)."""
+    """The reason of a pending stop request (``cosim.core.master.request_stop``: SIGINT, SIGTERM)."""
     pending = getattr(_master, "_stop_request", None)
     return pending[-1] if pending else None
 
@@ -37,7 +37,7 @@ def _sdk():
         import foxglove
         from foxglove.websocket import Capability, ServerListener
     except ImportError as e:  # pragma: no cover - depends on the environment
-        from ..extras import MissingExtra
+        from cosim.util.extras import MissingExtra
 
         raise MissingExtra("live", str(e)) from None
     return foxglove, Capability, ServerListener
@@ -207,7 +207,7 @@ class LiveSink:
         -------
         bool
             True if a client subscribed (then ``settle`` seconds more were waited); False after
-            the timeout or when a stop was requested (``cosim.master.request_stop``).
+            the timeout or when a stop was requested (``cosim.core.master.request_stop``).
 
         foxglove-sdk calls ``on_subscribe`` before it attaches the client to the channel
         (foxglove-sdk pull request 533): a message logged in between is dropped. So after the

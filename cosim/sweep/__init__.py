@@ -16,7 +16,7 @@ Command line
 ``--dry-run`` checks the spec and every run's values and prints the plan (the runs with their
 values, the columns of results.csv) without starting Dask (:func:`format_plan`).
 
-SPEC is a sweep file or a built-in sweep name (``mu_rho``, in ``cosim/sweeps/``); DIR defaults
+SPEC is a sweep file or a built-in sweep name (``mu_rho``, in ``cosim/scenario/sweeps/``); DIR defaults
 to ``logs/<name>-sweep``. Without ``--scheduler`` a local cluster of ``N`` worker processes
 (default: the number of cores), one thread each, bound to 127.0.0.1, is started and stopped;
 with it, the runs go to an existing cluster. A progress bar shows runs done, failed and the time
@@ -25,7 +25,7 @@ left; the Dask dashboard's address is printed when there is one (bokeh installed
 makes any failed run exit 1); 1 the sweep failed (no scheduler, workers without this project,
 FMUs that do not build, or every run failed, counting the ok rows a ``--resume`` kept); 2 bad
 input (every problem of the spec listed, also every value a run would be refused for:
-:mod:`cosim.validate`); 3 Dask is not installed (the ``sweep`` extra, :mod:`cosim.extras`);
+:mod:`cosim.scenario.validate`); 3 Dask is not installed (the ``sweep`` extra, :mod:`cosim.util.extras`);
 130 interrupted (the finished rows are kept; ``--resume`` continues).
 
 Specification (TOML)
@@ -118,7 +118,7 @@ driver's exit code. With the project's library the workers exit normally.
 Modules: :mod:`~cosim.sweep.spec` (the TOML specification), :mod:`~cosim.sweep.plan` (the runs
 and the FMU bundle), :mod:`~cosim.sweep.worker` (what a worker runs), :mod:`~cosim.sweep.cluster`
 (Dask), :mod:`~cosim.sweep.results` (the table), :mod:`~cosim.sweep.driver` (:func:`run_sweep`),
-:mod:`~cosim.sweep.plot` (the trade-off figure), :mod:`~cosim.sweep.bench` (``python -m
+:mod:`~cosim.sweep.plot` (the trade-off figure), :mod:`~cosim.bench.sweep` (``python -m
 cosim.sweep``); the command line is :mod:`cosim.commands.sweep`. Dask tasks refer to the
 functions of :mod:`~cosim.sweep.worker` by name: workers need this project installed.
 """

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import os
 
-from ..scenario import Scenario
+from cosim.scenario.load import Scenario
+
 from .spec import SweepError
 from .worker import _project_version, describe_error, warm_up, worker_info
 

@@ -10,7 +10,8 @@ import types
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from ..scenario import Scenario, ScenarioError, load_scenario, with_overrides
+from cosim.scenario.load import Scenario, ScenarioError, load_scenario, with_overrides
+
 from .results import RESULTS_FILE, TAIL_COLUMNS
 from .spec import SweepError, SweepSpec
 
@@ -107,8 +108,8 @@ def _resolve_scenario(spec: SweepSpec) -> str:
 
 
 def make_bundle(system) -> FmuBundle:
-    """Pack a :class:`~cosim.system.System` (its .ssd as the master reads it and its FMU files)."""
-    from ..system import write_ssd
+    """Pack a :class:`~cosim.core.system.System` (its .ssd as the master reads it and its FMU files)."""
+    from cosim.core.system import write_ssd
 
     names: dict[Path, str] = {}
     components = []
@@ -153,8 +154,8 @@ def prepare(spec: SweepSpec, *, fmu_dir: str | Path | None = None) -> SweepPlan:
     build_fmu.BuildError
         If the FMUs cannot be built.
     """
-    from ..run import resolve_system
-    from ..system import SystemFileError
+    from cosim.core.system import SystemFileError
+    from cosim.scenario.resolve import resolve_system
 
     try:
         base = load_scenario(_resolve_scenario(spec))
@@ -206,7 +207,7 @@ class _Names:
     """The spec's keys looked up in the FMUs and its values converted; ``problems`` collects what is wrong."""
 
     def __init__(self, base: Scenario, system):
-        from ..fmi import FmuError, FmuLibrary
+        from cosim.core.fmi import FmuError, FmuLibrary
 
         self.base, self.system = base, system
         self.problems: list[str] = []
@@ -221,7 +222,7 @@ class _Names:
 
     def lookup(self, name: str, where: str):
         """The variable (or event field) ``name`` sets, or None with the problem noted."""
-        if name.startswith("events."):  # a field of the scenario's events (cosim.events.override)
+        if name.startswith("events."):  # a field of the scenario's events (cosim.core.events.override)
             return self._event_field(name, where)
         instance, _, var = name.partition(".")
         if instance not in self.variables:
@@ -239,7 +240,7 @@ class _Names:
         return v
 
     def _event_field(self, name: str, where: str):
-        from ..events import override
+        from cosim.core.events import override
 
         _, problems_here = override(self.base.events, {name[len("events.") :]: 0.0})
         if problems_here:
@@ -256,11 +257,11 @@ class _Names:
 
     def sets(self, found: list[tuple[str, object]], value: object, where: str) -> list[str]:
         """The ``--set`` strings that give every variable of ``found`` the value ``value``, converted."""
-        from ..wiring import coerce
+        from cosim.core.wiring import coerce
 
         texts = []
         for name, v in found:
-            try:  # the type here; bounds, enumeration items and model rules: cosim.validate, all at once
+            try:  # the type here; bounds, enumeration items and model rules: cosim.scenario.validate, all at once
                 texts.append(f"{name}={_set_text(coerce(value, v.type))}")
             except ValueError as e:
                 self.problems.append(f"{where}: {name} = {value!r}: {e} ({name} is {v.type})")
@@ -300,8 +301,8 @@ def _draws(spec: SweepSpec, random_types: list[str | None]) -> list[list[object]
 
 
 def _value_problems(spec: SweepSpec, base: Scenario, system, runs) -> list[str]:
-    """Every value a run would be refused for (:mod:`cosim.validate`), named by its spec key."""
-    from ..validate import check_values, locate_scenario_problems
+    """Every value a run would be refused for (:mod:`cosim.scenario.validate`), named by its spec key."""
+    from cosim.scenario.validate import check_values, locate_scenario_problems
 
     origin = {n: f"parameters.{n!r}" for n in spec.parameters}
     for axis in spec.grid:

@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-BUILTIN_DIR = Path(__file__).resolve().parent.parent / "sweeps"
+BUILTIN_DIR = Path(__file__).resolve().parent.parent / "scenario" / "sweeps"
 
 
 SPEC_KEYS = ("name", "description", "scenario", "stop_time", "parameters", "grid", "random")
@@ -74,7 +74,7 @@ class SweepSpec:
 
 
 def builtin_sweeps() -> list[str]:
-    """Names of the built-in sweeps (``cosim/sweeps/*.toml``)."""
+    """Names of the built-in sweeps (``cosim/scenario/sweeps/*.toml``)."""
     return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
 
 

@@ -12,7 +12,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from ..scenario import Scenario
+from cosim.scenario.load import Scenario
+
 from .plan import FmuBundle
 from .results import STATUS_FAILED, STATUS_OK
 
@@ -26,12 +27,12 @@ _QUIET_EXIT = []
 
 
 def _quiet_exit() -> None:
-    from ..fmi import FmuLibrary
+    from cosim.core.fmi import FmuLibrary
 
     if not FmuLibrary.needs_hard_exit():
         return
     try:
-        from .. import scratch
+        from cosim.util import scratch
 
         scratch.cleanup()  # the FMUs this worker extracted
         sys.stdout.flush()
@@ -122,8 +123,8 @@ def warm_up(bundle: FmuBundle, scenario: Scenario) -> str:
     str
         Empty, or why the warm-up failed (not fatal: the runs report their own errors).
     """
-    from ..master import Execution
-    from ..system import load_system
+    from cosim.core.master import Execution
+    from cosim.core.system import load_system
 
     with _RUN_LOCK:
         _install_quiet_exit()
@@ -146,7 +147,7 @@ def warm_up(bundle: FmuBundle, scenario: Scenario) -> str:
 
 def describe_error(e: BaseException) -> str:
     """One line saying why a run failed; an FMU's own error lines (naming the parameter) first."""
-    from ..fmi import FmuError
+    from cosim.core.fmi import FmuError
 
     if isinstance(e, FmuError):
         errors = [line.partition("] ")[2] for line in e.log if line.startswith("[Error]")]
@@ -180,7 +181,7 @@ def execute_run(bundle: FmuBundle, scenario: Scenario, *, logs: bool = False, lo
         ``status``, ``error``, ``metrics``, ``wall_s``, ``worker`` and, for a log sent back,
         ``log_bytes``.
     """
-    from ..run import run_scenario
+    from cosim.run.runner import run_scenario
 
     with _RUN_LOCK:
         _install_quiet_exit()

@@ -766,7 +766,7 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> dict[st
     chunk that fails its CRC check or does not decompress is skipped) and its schemas, channels
     and messages are written to ``dst`` with zstd chunks, indexes and a summary. The source is
     checked before the destination is touched; the copy is written to ``dst.partial`` under a
-    lock and renamed onto ``dst`` when finished (:mod:`cosim.logfile`), so a failed recovery
+    lock and renamed onto ``dst`` when finished (:mod:`cosim.log.files`), so a failed recovery
     never truncates anything. Returns ``summary_info(dst)`` with ``skipped``, the list of the
     damaged chunks left out.
 
@@ -777,12 +777,12 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> dict[st
         also through a symbolic or hard link.
     FileNotFoundError
         If ``src`` does not exist.
-    cosim.logfile.CannotWrite
+    cosim.log.files.CannotWrite
         If ``dst`` cannot be written (the source is untouched, ``dst`` too).
     """
     from mcap.writer import CompressionType, Writer
 
-    from . import logfile
+    from cosim.log import files as logfile
 
     dst = os.fspath(dst)
     with open(src, "rb") as f:

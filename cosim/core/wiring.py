@@ -1,7 +1,7 @@
 """How a system is wired before anything is instantiated: times, connections, parameters, buses.
 
-:func:`wire` checks a :class:`~cosim.system.System` against its loaded FMUs and lays out what
-the master (:mod:`cosim.master`) builds its instances and buffers from: the run's interval and
+:func:`wire` checks a :class:`~cosim.core.system.System` against its loaded FMUs and lays out what
+the master (:mod:`cosim.core.master`) builds its instances and buffers from: the run's interval and
 base step, each instance's step, every connection resolved to its two variables (types,
 causalities, connectors and SSP transformations checked), the parameter values converted to
 their FMI types (:func:`coerce`), and the buses, one contiguous array per FMI type holding
@@ -15,8 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .fmi import INT32_MAX, INT32_MIN, FmuError, FmuLibrary, Variable
-from .system import System
+from cosim.core.fmi import INT32_MAX, INT32_MIN, FmuError, FmuLibrary, Variable
+from cosim.core.system import System
 
 NS = 1_000_000_000
 
@@ -58,7 +58,7 @@ def coerce(value: object, fmi_type: str, *, variable: Variable | None = None) ->
     Accepted: Real, a number (not a Boolean); Integer, a whole number (also ``5.0`` and ``"5"``)
     in the fmi2Integer range (int32: 4294967297 is an error, never 1); Boolean, true/false or
     1/0 (also as strings); String, anything (turned into text); Enumeration, an item's name or
-    its value. With ``variable`` (the :class:`~cosim.fmi.Variable` the value is for), the
+    its value. With ``variable`` (the :class:`~cosim.core.fmi.Variable` the value is for), the
     declared ``min``/``max`` are checked too, and an Enumeration value must be one of its items.
     ValueError names what is wrong and what would be right.
     """

@@ -30,8 +30,8 @@ import numpy as np
 from quadmodel import attitude, dynamics, gains, posture
 from quadmodel.params import get_preset
 
-from .system import System
-from .wiring import coerce
+from cosim.core.system import System
+from cosim.core.wiring import coerce
 
 #: Instances and FMUs the check understands (the project's quadcopter system).
 REQUIRED = {"posture": "PostureController", "attitude": "AttitudeController", "plant": "QuadcopterPlant"}
@@ -112,7 +112,7 @@ class Design:
 
 def design_from_system(system: System, parameters: dict[str, dict], step_sizes: dict[str, float]) -> Design:
     """The effective design of a run: FMU start values, then the system file, then overrides."""
-    from .fmi import FmuLibrary
+    from cosim.core.fmi import FmuLibrary
 
     names = {c.name: c for c in system.components}
     for inst, model in REQUIRED.items():
@@ -378,7 +378,7 @@ def check(design: Design) -> Stability:
 
 def check_scenario(scenario, fmu_dir=None) -> Stability:
     """:func:`check` of the design a scenario runs (NotApplicable for other systems)."""
-    from .run import resolve_system
+    from cosim.scenario.resolve import resolve_system
 
     system = resolve_system(scenario, fmu_dir)
     return check(design_from_system(system, scenario.parameters, scenario.step_sizes))

@@ -1,6 +1,6 @@
 """The multi-rate master algorithm: integer-nanosecond time, decimation, two coupling modes.
 
-An :class:`Execution` runs one :class:`~cosim.system.System`. Its life cycle::
+An :class:`Execution` runs one :class:`~cosim.core.system.System`. Its life cycle::
 
     Execution(system, coupling=..., ...)   load FMUs, instantiate, resolve value references once
     initialize()                           setup experiment, parameters, initial values
@@ -47,9 +47,9 @@ fmi2Integer) and Boolean on int32 buses, String as ``str`` objects. A connection
 variables of the same type (an Enumeration may feed an Integer and the reverse); an SSP
 ``ssc:LinearTransformation`` is applied on Real connections, and a transformation the master
 cannot apply is a configuration error. Parameter and start values (scenario, ``--set``, SSP
-bindings) are converted by :func:`~cosim.wiring.coerce` and checked against the declared ``min``/``max``,
+bindings) are converted by :func:`~cosim.core.wiring.coerce` and checked against the declared ``min``/``max``,
 the int32 range and an Enumeration's items; every problem of a system is listed at once
-before any instance exists (:mod:`cosim.wiring`, :class:`ConfigurationError`).
+before any instance exists (:mod:`cosim.core.wiring`, :class:`ConfigurationError`).
 
 Discard and termination
 -----------------------
@@ -57,7 +57,7 @@ When ``fmi2DoStep`` returns fmi2Discard, the adapter asks ``fmi2GetBooleanStatus
 (fmi2Terminated)`` and ``fmi2GetRealStatus(fmi2LastSuccessfulTime)`` (FMI 2.0, section 4.2.3).
 Every active instance is sampled before any of them steps, so the observers have seen the
 whole communication point. If the FMU asks to terminate, the run ends there without an error:
-``Execution.terminated`` holds the :class:`~cosim.fmi.StepDiscarded`, ``time_ns`` the time,
+``Execution.terminated`` holds the :class:`~cosim.core.fmi.StepDiscarded`, ``time_ns`` the time,
 and the observers finish normally. Otherwise the step cannot be repeated with a smaller one
 (the master does not roll FMU states back) and the run stops with that StepDiscarded.
 
@@ -75,9 +75,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .fmi import Batch, FmuError, FmuInstance, StepDiscarded
-from .system import System
-from .wiring import (
+from cosim.core.fmi import Batch, FmuError, FmuInstance, StepDiscarded
+from cosim.core.system import System
+from cosim.core.wiring import (
     NS,
     OTHER_TYPES,
     TYPES,
@@ -297,7 +297,7 @@ class Execution:
         self.error: BaseException | None = None
         self.terminated: StepDiscarded | None = None  # set when an FMU asked to end the run (fmi2Terminated)
 
-        # Check and lay out everything before any instance exists (cosim.wiring).
+        # Check and lay out everything before any instance exists (cosim.core.wiring).
         stop = stop_time if stop_time is not None else system.stop_time
         step_sizes = dict(step_sizes or {})
         parameters = {k: dict(v) for k, v in (parameters or {}).items()}
@@ -710,7 +710,7 @@ class Execution:
 
 def run_system(path: str | Path, **kwargs) -> Execution:
     """Load a system file and run it to its stop time (convenience for scripts and tests)."""
-    from .system import load_system
+    from cosim.core.system import load_system
 
     ex = Execution(load_system(path), **kwargs)
     try:

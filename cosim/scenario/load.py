@@ -15,14 +15,14 @@ A scenario is a TOML file::
     [parameters]                         # "instance.variable" = value
     "posture.mu_x" = 2.0
 
-    [[events]]                           # timed changes during the run (cosim.events)
+    [[events]]                           # timed changes during the run (cosim.core.events)
     time = 30.0
     set = { "plant.rotor_health_1" = 0.6 }
 
-Built-in scenarios live in ``cosim/scenarios/`` and are named without the extension
+Built-in scenarios live in ``cosim/scenario/builtin/`` and are named without the extension
 (``paper``). ``--set instance.variable=value`` and ``--stop-time`` override a scenario; a value
 given on the command line is converted to the variable's FMI type when the FMUs are loaded
-(:func:`cosim.wiring.coerce`: Booleans as true/false/1/0, Enumerations by item name or value,
+(:func:`cosim.core.wiring.coerce`: Booleans as true/false/1/0, Enumerations by item name or value,
 Integers within int32 and every value within its declared min/max; every problem listed).
 """
 
@@ -34,7 +34,7 @@ import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-BUILTIN_DIR = Path(__file__).resolve().parent / "scenarios"
+BUILTIN_DIR = Path(__file__).resolve().parent / "builtin"
 KEYS = {"name", "description", "system", "stop_time", "coupling", "step_sizes", "parameters", "events"}
 COUPLINGS = ("gauss-seidel", "jacobi")
 
@@ -60,7 +60,7 @@ class Scenario:
     step_sizes: dict[str, float] = field(default_factory=dict)
     parameters: dict[str, dict[str, object]] = field(default_factory=dict)
     source: Path | None = None
-    events: tuple = ()  # cosim.events.Event, in the order given
+    events: tuple = ()  # cosim.core.events.Event, in the order given
 
     def flat_parameters(self) -> dict[str, object]:
         """``{"instance.variable": value}``."""
@@ -185,7 +185,7 @@ def from_dict(
             parameters.setdefault(instance, {})[var] = value
     events = []
     if "events" in data:
-        from .events import parse_table
+        from cosim.core.events import parse_table
 
         headers = [m.start() for m in re.finditer(r"^[ \t]*\[\[[ \t]*events[ \t]*\]\]", text or "", re.M)]
 
@@ -267,7 +267,7 @@ def with_overrides(
     """The scenario with ``--set`` values, a stop time and ``--event`` options (added after the
     scenario's own events) applied."""
     if events:
-        from .events import parse_option
+        from cosim.core.events import parse_option
 
         extra, problems = parse_option(events)
         if problems:
@@ -276,7 +276,7 @@ def with_overrides(
     params = {k: dict(v) for k, v in scenario.parameters.items()}
     overrides = parse_set(sets or [])
     if "events" in overrides:  # events.N.time=... : a field of the scenario's events (sweeps)
-        from .events import override
+        from cosim.core.events import override
 
         events, problems = override(scenario.events, overrides.pop("events"))
         if problems:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .master import NS, Execution, Observer
+from cosim.core.master import NS, Execution, Observer
 
 
 class ProgressBar(Observer):

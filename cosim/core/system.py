@@ -425,10 +425,10 @@ def read_ssp(path: str | Path, *, extract_to: str | Path | None = None) -> Syste
     """Read an .ssp archive: extract it and read its SystemStructure.ssd (sources relative to the root).
 
     The archive goes to a new folder below the process's temporary folder (removed at exit,
-    :mod:`cosim.scratch`) unless ``extract_to`` is given, and only if the sizes it declares stay
+    :mod:`cosim.util.scratch`) unless ``extract_to`` is given, and only if the sizes it declares stay
     under the cap (1 GB unless ``COSIM_MAX_EXTRACT`` says otherwise).
     """
-    from . import scratch
+    from cosim.util import scratch
 
     path = Path(path)
     try:

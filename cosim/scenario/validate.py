@@ -30,7 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from .wiring import coerce
+from cosim.core.wiring import coerce
 
 #: The author the project's slaves write in their modelDescription (with a model name of
 #: build_fmu.builder.SLAVES, that is how an FMU is recognised as one of the project's).
@@ -81,7 +81,7 @@ def _slave_class(model: str):
 
 
 def project_model(library) -> str | None:
-    """The model name if ``library`` (an :class:`~cosim.fmi.FmuLibrary`) is one of the project's FMUs."""
+    """The model name if ``library`` (an :class:`~cosim.core.fmi.FmuLibrary`) is one of the project's FMUs."""
     from build_fmu.builder import SLAVES
 
     md = library.model_description
@@ -193,7 +193,7 @@ def check_values(system, parameters: dict[str, dict[str, object]]) -> list[Probl
 
     Parameters
     ----------
-    system : cosim.system.System
+    system : cosim.core.system.System
     parameters : dict
         ``instance -> {variable: value}`` overrides (TOML values or command-line strings); the
         system file's own values are checked with them.
@@ -203,7 +203,7 @@ def check_values(system, parameters: dict[str, dict[str, object]]) -> list[Probl
     list of Problem
         Empty when every value is valid.
     """
-    from .fmi import FmuLibrary
+    from cosim.core.fmi import FmuLibrary
 
     problems: list[Problem] = [
         Problem(inst, None, f"unknown instance {inst!r}; the system has {', '.join(system.names)}")
@@ -233,7 +233,7 @@ def _scenario_file_values(scenario) -> tuple[dict[str, object], str | None]:
     src = scenario.source
     if src is None or Path(src).suffix.lower() != ".toml":
         return {}, None
-    from .scenario import ScenarioError, load_scenario
+    from cosim.scenario.load import ScenarioError, load_scenario
 
     try:
         text = Path(src).read_text()
@@ -245,7 +245,7 @@ def _scenario_file_values(scenario) -> tuple[dict[str, object], str | None]:
 def locate_scenario_problems(scenario, system, problems: list[Problem]) -> list[str]:
     """``file:line: message`` for values of the scenario file, ``--set NAME=VALUE: message`` for
     the command line's, ``SYSTEM: message`` for the system file's."""
-    from .scenario import _line_of
+    from cosim.scenario.load import _line_of
 
     in_file, text = _scenario_file_values(scenario)
     current = scenario.flat_parameters()

@@ -1,4 +1,4 @@
-"""The sweep benchmark (``python -m cosim.sweep``): runs on Dask against bare processes, same work."""
+"""The sweep benchmark (``python -m cosim.bench.sweep``): runs on Dask against bare processes, same work."""
 
 from __future__ import annotations
 
@@ -9,16 +9,16 @@ import tempfile
 from dataclasses import replace
 from pathlib import Path
 
-from ..scenario import Scenario
-from .driver import run_sweep
-from .plan import prepare
-from .results import read_results
-from .spec import spec_from_dict
-from .worker import materialize
+from cosim.scenario.load import Scenario
+from cosim.sweep.driver import run_sweep
+from cosim.sweep.plan import prepare
+from cosim.sweep.results import read_results
+from cosim.sweep.spec import spec_from_dict
+from cosim.sweep.worker import materialize
 
 _BARE_CHILD = """
 import os, pickle, sys, time
-from cosim.run import run_scenario
+from cosim.run.runner import run_scenario
 with open(sys.argv[1], "rb") as f:
     scenarios = pickle.load(f)
 run_scenario(scenarios[0], record=False)
@@ -28,7 +28,7 @@ t0 = time.perf_counter()
 for s in scenarios:
     run_scenario(s, record=False)
 print(time.perf_counter() - t0, flush=True)
-from cosim.fmi import FmuLibrary
+from cosim.core.fmi import FmuLibrary
 if FmuLibrary.needs_hard_exit():
     os._exit(0)
 """
@@ -87,14 +87,14 @@ def benchmark_sweep(
 ) -> dict:
     """Time a sweep of ``n_runs`` runs on local clusters of each size, and the same runs bare.
 
-    ``progress(message)``, if given, is called before each measurement (``python -m cosim.sweep``
+    ``progress(message)``, if given, is called before each measurement (``python -m cosim.bench.sweep``
     prints it on stderr: the benchmark takes minutes).
 
     The runs vary ``posture.mu_x`` (``n_runs`` values from 1.5). For each worker count the
     cluster is started and its workers warmed up (``setup_s``), then the runs are timed from
     submission to the last row written (``run_s``); every run must succeed (RuntimeError
     otherwise: a failed run is less work). The bare runs are the same scenarios run with
-    :func:`~cosim.run.run_scenario` in plain processes without Dask, each process warmed up by
+    :func:`~cosim.run.runner.run_scenario` in plain processes without Dask, each process warmed up by
     one run first and all started together: in one process (``bare_s``) and split over as many
     processes as the largest worker count (``bare_parallel_s``: what the machine gives without
     Dask). Both are measured the same way, so their ratio is the machine's own ceiling. Each round runs every
@@ -166,7 +166,7 @@ def benchmark_sweep(
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m cosim.sweep", description="Time a sweep on 1 and 2 workers.")
+    p = argparse.ArgumentParser(prog="python -m cosim.bench.sweep", description="Time a sweep on 1 and 2 workers.")
     p.add_argument("--runs", type=int, default=16)
     p.add_argument("--stop-time", type=float, default=10.0)
     p.add_argument("--workers", type=int, nargs="+", default=[2, 1])
@@ -183,3 +183,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(json.dumps(result, indent=2))
     return 0
+
+
+if __name__ == "__main__":
+    import os
+
+    from cosim.core.fmi import FmuLibrary
+
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if FmuLibrary.needs_hard_exit():
+        os._exit(code)  # this process ran pythonfmu's binary, whose exit can crash
+    sys.exit(code)

@@ -14,10 +14,10 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .master import ConfigurationError, Execution, Observer
-from .metrics import TrackingMetrics
-from .scenario import Scenario
-from .system import System, load_system
+from cosim.analysis.metrics import TrackingMetrics
+from cosim.core.master import ConfigurationError, Execution, Observer
+from cosim.scenario.load import Scenario
+from cosim.scenario.resolve import resolve_system
 
 POSTURE_GAINS = [
     "k1_x",
@@ -45,7 +45,7 @@ class RunResult:
     log: Path | None = None
     observers: list[Observer] = field(default_factory=list)
     #: The figures' data collected during the run (``run_scenario(..., figures=True)``), for
-    #: :func:`cosim.plot.plot_data`; None otherwise.
+    #: :func:`cosim.analysis.plot.plot_data`; None otherwise.
     figures: object | None = None
 
 
@@ -53,11 +53,11 @@ def override_tag(sets: list[str] | None = None, stop_time: float | None = None) 
     """A short hash of a run's ``--set`` overrides (None without any).
 
     The same overrides in any order give the same tag: the items are parsed
-    (:func:`cosim.scenario.parse_set`), sorted by name, and hashed with the stop time, so that
+    (:func:`cosim.scenario.load.parse_set`), sorted by name, and hashed with the stop time, so that
     ``--set X`` with and without ``--stop-time`` do not share a log. ``--stop-time`` alone keeps
     the scenario's own name (a shorter run of the scenario as written).
     """
-    from .scenario import parse_set
+    from cosim.scenario.load import parse_set
 
     flat = sorted(f"{i}.{n}={v}" for i, values in parse_set(sets or []).items() for n, v in values.items())
     if not flat:  # --stop-time alone is the scenario as written, run shorter: its own log name
@@ -70,19 +70,6 @@ def default_log_path(scenario: Scenario, logs_dir: str | Path = "logs", *, tag: 
     """``logs/<scenario>.mcap``, or ``logs/<scenario>-<tag>.mcap`` for a run with overrides
     (:func:`override_tag`), so that it never replaces the log of the scenario as written."""
     return Path(logs_dir) / (f"{scenario.name}-{tag}.mcap" if tag else f"{scenario.name}.mcap")
-
-
-def resolve_system(scenario: Scenario, fmu_dir: str | Path | None = None, *, announce=None) -> System:
-    """The scenario's system file, or the project's quadcopter system (built if missing or stale).
-
-    ``announce(message)`` is called before a build starts (the command line prints it).
-    """
-    if scenario.system is not None:
-        return load_system(scenario.system)
-    from build_fmu import build
-
-    result = build(fmu_dir, announce=announce)
-    return load_system(result.system)
 
 
 def _read_gains(ex: Execution) -> dict[str, float]:
@@ -133,12 +120,12 @@ def run_scenario(
         ``announce(message)`` for warnings found before the run starts (an event after the stop
         time); without it they are :class:`UserWarning` warnings.
     figures : bool
-        Also collect what the figures draw while the run goes (:class:`cosim.plot.FigureObserver`,
+        Also collect what the figures draw while the run goes (:class:`cosim.analysis.plot.FigureObserver`,
         memory independent of the run's length) into ``RunResult.figures``, for
-        :func:`cosim.plot.plot_data`: the same figures as :func:`cosim.plot.plot_log` on the log,
+        :func:`cosim.analysis.plot.plot_data`: the same figures as :func:`cosim.analysis.plot.plot_log` on the log,
         without reading the log back.
     log_writer : "process", "inline" or None
-        Where the log is encoded and written (:class:`~cosim.recorder.McapRecorder`'s ``writer``;
+        Where the log is encoded and written (:class:`~cosim.log.recorder.McapRecorder`'s ``writer``;
         the file is the same); None: ``$COSIM_LOG_WRITER``, else beside the simulation.
     log_buffer : int, optional
         Bytes of the ring between the simulation and the writer process (default 8 MiB).
@@ -155,7 +142,7 @@ def run_scenario(
     log_path = None
     recorder = None
     if record or sinks:
-        from .recorder import McapRecorder
+        from cosim.log.recorder import McapRecorder
 
         if record:
             log_path = Path(log) if log is not None else default_log_path(scenario)
@@ -174,19 +161,19 @@ def run_scenario(
         observers.append(recorder)
     figure_observer = None
     if figures:
-        from .plot import FigureObserver
+        from cosim.analysis.plot import FigureObserver
 
         figure_observer = FigureObserver()
         observers.append(figure_observer)
     if progress:
-        from .progress import ProgressBar
+        from cosim.run.progress import ProgressBar
 
         observers.append(ProgressBar())
     observers += list(extra_observers or [])
     manipulators = []
     events = None
     if scenario.events:
-        from .events import EventManipulator
+        from cosim.core.events import EventManipulator
 
         events = EventManipulator(list(scenario.events))
         if recorder is not None:
@@ -205,7 +192,7 @@ def run_scenario(
         manipulators=manipulators,
     )
     if events is not None:
-        from .events import check_events, late_events
+        from cosim.core.events import check_events, late_events
 
         problems = check_events(events.events, ex)
         if problems:

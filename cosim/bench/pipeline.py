@@ -32,7 +32,7 @@ recorder logs of the plant); only ``simulate_until`` is timed, after a first ste
 initializes. ``libcosim_ratio`` is its wall time over run 1's (both observe every plant output
 each step), ``libcosim_ratio_no_log`` over run 2's.
 
-Run 1 writes its log through the writer process (:mod:`cosim.logwriter`): ``log_wait_s`` is the
+Run 1 writes its log through the writer process (:mod:`cosim.log.writer`): ``log_wait_s`` is the
 time its simulation waited for the writer (the ring full), ``log_writer_cpu_s`` the writer
 process's CPU time from its start-up (its imports are done before the clock starts, like the
 loading of the FMUs) to the finished file, and ``cpu_s`` each run's own CPU time in this
@@ -42,7 +42,7 @@ when the simulation reached the stop time counts.
 
 Ratios: FMI overhead 2 / 3, logging overhead 1 / 2, floor 2 / 4. The cost of single FMI calls
 (``fmi_get_real_60_us``, ``fmi_set_real_4_us``, ``fmi_do_step_overhead_us``) comes from
-:mod:`cosim.fmi_bench`, measured after the runs in the same process. Peak memory is the process's
+:mod:`cosim.bench.fmi_calls`, measured after the runs in the same process. Peak memory is the process's
 peak resident set size; MCAP bytes per simulated second come from run 1's file. Wall times are
 reported, never asserted: these machines are shared.
 """
@@ -56,7 +56,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from .scenario import load_scenario, with_overrides
+from cosim.scenario.load import load_scenario, with_overrides
 
 NULL_SUFFIX = "_null"
 
@@ -129,7 +129,7 @@ class {model}(Fmi2Slave):
 def build_null_fmus(out_dir: Path, fmu_dir: Path | None = None) -> Path:
     """The floor's FMUs (same model identifiers and variables, no work) and their system file."""
     from build_fmu import builder, quadcopter
-    from cosim.system import write_ssd
+    from cosim.core.system import write_ssd
 
     out_dir.mkdir(parents=True, exist_ok=True)
     src = out_dir / "src"
@@ -155,8 +155,8 @@ def _cosim(stop_time: float, *, log: Path | None, fmu_dir, system: Path | None =
     """Runs 1, 2 and 4: only :meth:`Execution.run` is timed (module docstring, equal scopes)."""
     from dataclasses import replace
 
-    from .master import Execution
-    from .run import resolve_system
+    from cosim.core.master import Execution
+    from cosim.scenario.resolve import resolve_system
 
     scenario = with_overrides(load_scenario("paper"), stop_time=stop_time)
     if system is not None:
@@ -164,7 +164,7 @@ def _cosim(stop_time: float, *, log: Path | None, fmu_dir, system: Path | None =
     observers = []
     recorder = None
     if log is not None:
-        from .recorder import McapRecorder
+        from cosim.log.recorder import McapRecorder
 
         recorder = McapRecorder(log, metadata={"scenario": scenario.name, "bench": "logged"}, writer=writer)
         observers.append(recorder)
@@ -292,7 +292,7 @@ def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path |
                 if name not in best or result["wall_s"] < best[name]["wall_s"]:
                     best[name] = result
         mcap_bytes = log.stat().st_size
-    from .fmi_bench import fmi_call_costs
+    from cosim.bench.fmi_calls import fmi_call_costs
 
     calls = fmi_call_costs(fmu_dir)
     rtf = {k: stop_time / v["wall_s"] for k, v in best.items()}

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from .master import NS, Execution, Observer, Slot
+from cosim.core.master import NS, Execution, Observer, Slot
 
 
 class TrackingMetrics(Observer):

@@ -9,7 +9,7 @@ immediate (the default)
 cooperative (inside :func:`cooperative`: a run, a replay)
     FMU code may be running on the main thread, and pythonfmu turns an exception raised inside
     it into fmi2Fatal, so the handler only asks the master to stop at its next tick
-    (:func:`cosim.master.request_stop`); the master unwinds and the recorder finishes the log.
+    (:func:`cosim.core.master.request_stop`); the master unwinds and the recorder finishes the log.
 
 Either way a watchdog thread starts with the first signal. If the command has not returned
 after :data:`GRACE_S` (cooperative; an FMU step that does not return) or :data:`CLEANUP_S`
@@ -27,7 +27,7 @@ import signal
 import sys
 import threading
 
-# cosim.master (numpy) is imported lazily: the handler is installed first thing in ``cosim``'s
+# cosim.core.master (numpy) is imported lazily: the handler is installed first thing in ``cosim``'s
 # main, and a signal during the imports that follow must not meet a half-imported module.
 NS = 1_000_000_000
 
@@ -72,7 +72,7 @@ def handler(signum, frame) -> None:
     name = signal.Signals(signum).name
     first = not _signals
     _signals.append(name)
-    master = sys.modules.get("cosim.master")
+    master = sys.modules.get("cosim.core.master")
     if master is not None and hasattr(master, "request_stop"):
         master.request_stop(name)
     if first:
@@ -84,7 +84,7 @@ def handler(signum, frame) -> None:
 
 def install() -> dict:
     """Install the handler for SIGINT and SIGTERM; return the previous handlers."""
-    master = sys.modules.get("cosim.master")
+    master = sys.modules.get("cosim.core.master")
     if master is not None and hasattr(master, "clear_stop_request"):
         master.clear_stop_request()
     _signals.clear()
@@ -115,8 +115,9 @@ def _watch(reason: str, grace: float) -> None:
 
 def abandon(reason: str, grace: float) -> None:
     """Finish every open log, say what was abandoned, clean up and leave with the signal's code."""
-    from . import logfile, scratch
-    from .recorder import active_recorders
+    from cosim.log import files as logfile
+    from cosim.log.recorder import active_recorders
+    from cosim.util import scratch
 
     lines = []
     for rec in active_recorders():

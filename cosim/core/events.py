@@ -38,8 +38,8 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from .master import NS, Execution, Manipulator
-from .wiring import coerce
+from cosim.core.master import NS, Execution, Manipulator
+from cosim.core.wiring import coerce
 
 
 @dataclass(frozen=True)

@@ -5,11 +5,11 @@ Two parts:
 :class:`Encoder`
     Turns the values of a run into the log's messages (channels, schemas, JSON encoding, scene,
     paths, ``/log``, ``/events``, a chunk per ``flush_interval`` of simulated time: the channels
-    of :mod:`cosim.recorder`) and hands them to an mcap ``Writer``. It reads the values from
+    of :mod:`cosim.log.recorder`) and hands them to an mcap ``Writer``. It reads the values from
     arrays it was given once; whoever fills those arrays decides where the work runs.
 
-:class:`WriterProcess` (the default path of :class:`cosim.recorder.McapRecorder`)
-    A second process (``python -m cosim.logwriter``) runs the Encoder and the mcap Writer with
+:class:`WriterProcess` (the default path of :class:`cosim.log.recorder.McapRecorder`)
+    A second process (``python -m cosim.log.writer``) runs the Encoder and the mcap Writer with
     its zstd compression. The simulation hands each communication point over in bulk: the
     recorder copies the instance's buffers (float64 Reals, int64 for the other numeric types)
     with a few numpy slice assignments into one record of a ring in shared memory (no Python
@@ -82,7 +82,7 @@ from pathlib import Path
 import numpy as np
 import orjson
 
-from . import foxglove
+from cosim.log import foxglove
 
 NS = 1_000_000_000
 PATH_POINTS = 2000
@@ -262,7 +262,7 @@ class Encoder:
     Parameters
     ----------
     writer
-        An mcap ``Writer`` or anything with its interface (:class:`cosim.recorder._Tee`).
+        An mcap ``Writer`` or anything with its interface (:class:`cosim.log.recorder._Tee`).
     plan : dict
         From :func:`plan_of`.
     arrays : list
@@ -404,7 +404,7 @@ class Encoder:
     def event(self, t_ns: int, message: dict) -> None:
         """One applied scenario event on ``/events`` (the ``/log`` line is the recorder's)."""
         if self._events_ch is None:
-            sid = self.w.register_schema(name="cosim.events", encoding="jsonschema", data=EVENT_SCHEMA)
+            sid = self.w.register_schema(name="cosim.core.events", encoding="jsonschema", data=EVENT_SCHEMA)
             self._events_ch = self.w.register_channel("/events", "json", sid)
         self._write(self._events_ch, t_ns, json.dumps(message).encode())
 
@@ -489,10 +489,10 @@ class WriterProcess:
             ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
             try:
                 env = dict(os.environ)
-                root = str(Path(__file__).resolve().parent.parent)  # so that the child imports this cosim
+                root = str(Path(__file__).resolve().parents[2])  # so that the child imports this cosim
                 env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
                 self.proc = subprocess.Popen(
-                    [sys.executable, "-m", "cosim.logwriter", str(theirs.fileno()), str(fd), str(size)],
+                    [sys.executable, "-m", "cosim.log.writer", str(theirs.fileno()), str(fd), str(size)],
                     pass_fds=(theirs.fileno(), fd),
                     stdin=subprocess.DEVNULL,
                     env=env,

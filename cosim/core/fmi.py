@@ -285,7 +285,7 @@ class FmuLibrary:
 
 def _extract(path: Path) -> str:
     """Unzip an FMU below the process's temporary folder (removed at exit), size-capped."""
-    from . import scratch
+    from cosim.util import scratch
 
     with zipfile.ZipFile(path) as z:
         scratch.check_archive(z, str(path))

@@ -13,14 +13,14 @@ Figures (Section 4 of the paper, "Numerical simulation"):
 - ``fig6_inputs.png``: the control inputs: thrust F (``/posture/outputs``), torques tau_phi,
   tau_theta, tau_psi and rotor speeds w1..w4 (``/attitude/outputs``).
 
-Scenario events (``/events``, cosim.events) are marked in the figures over time as dotted
+Scenario events (``/events``, cosim.core.events) are marked in the figures over time as dotted
 vertical lines at the times they took effect, named on the top axes.
 
 A figure is drawn only when every topic and field it plots is in the log with at least one
 message; otherwise it is skipped.
 
 Memory independent of the run's length. Every plotted quantity (a field, or one computed per
-message such as ``x - x_d``) goes through a :class:`cosim.decimate.Envelope` of ``columns``
+message such as ``x - x_d``) goes through a :class:`cosim.log.decimate.Envelope` of ``columns``
 time buckets (2048 by default, about twice the widest axis in pixels): each line is drawn
 through the first, last, smallest and largest sample of every bucket, which looks the same as
 the line through every sample at the figure's width (peaks included), and at most
@@ -28,7 +28,7 @@ the line through every sample at the figure's width (peaks included), and at mos
 ``8 * columns``, the extremes of x, y and z). The samples come from either source, through the
 same :class:`FigureCollector`:
 
-- a log, streamed in batches (:func:`cosim.logread.iter_batches`): :func:`plot_log`,
+- a log, streamed in batches (:func:`cosim.log.reader.iter_batches`): :func:`plot_log`,
   :func:`plot_report`, ``cosim plot FILE.mcap``;
 - the run itself, :class:`FigureObserver` beside the recorder (it sees the very values the
   recorder writes): ``run_scenario(..., figures=True)`` then :func:`plot_data`. This is what
@@ -65,8 +65,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from cosim.decimate import COLUMNS, Envelope
-from cosim.logread import IO_TOPIC, Series, iter_batches, summary_info
+from cosim.log.decimate import COLUMNS, Envelope
+from cosim.log.reader import IO_TOPIC, Series, iter_batches, summary_info
 
 __all__ = [
     "COLUMNS",
@@ -226,7 +226,7 @@ class FigureCollector:
         The topics (in order) and what is known of them before the samples; decides whether the
         paper's figures are drawn or one figure per instance.
     columns : int
-        Buckets per trace (:class:`cosim.decimate.Envelope`).
+        Buckets per trace (:class:`cosim.log.decimate.Envelope`).
     """
 
     def __init__(self, catalog: Mapping[str, TopicInfo], columns: int = COLUMNS):
@@ -354,10 +354,10 @@ def collect_log(path: str | os.PathLike[str], *, columns: int = COLUMNS) -> Figu
 def _topics(path) -> dict:
     """``topics`` (message count per topic) and ``fields`` (JSON types per topic) of a log.
 
-    From the summary of a finished log (:func:`cosim.logread.summary_info` would also decompress
+    From the summary of a finished log (:func:`cosim.log.reader.summary_info` would also decompress
     every chunk to check it, which the streaming pass does anyway); else by summary_info.
     """
-    from cosim.logread import _check_magic, _indexed_summary, schema_field_types
+    from cosim.log.reader import _check_magic, _indexed_summary, schema_field_types
 
     with open(path, "rb") as f:
         _check_magic(f, path)
@@ -377,7 +377,7 @@ def _topics(path) -> dict:
 
 
 def collect_series(logs: Mapping[str, Series], *, columns: int = COLUMNS) -> FigureData:
-    """The figures' data from arrays already read (:func:`cosim.logread.read_topics`)."""
+    """The figures' data from arrays already read (:func:`cosim.log.reader.read_topics`)."""
     catalog = {t: TopicInfo(len(s), list(s.fields), {}) for t, s in logs.items()}
     collector = FigureCollector(catalog, columns)
     for topic, s in logs.items():
@@ -403,7 +403,7 @@ class FigureObserver:
         self._taps: list[list] = []
 
     def start(self, ex) -> None:
-        from .recorder import JSON_TYPES
+        from cosim.log.recorder import JSON_TYPES
 
         catalog = {}
         for s in ex.slots:
@@ -455,7 +455,7 @@ class FigureObserver:
                 self._flush(tap)
 
     def event(self, applied) -> None:
-        """Listener of scenario events (cosim.events): marks them like the log's ``/events``."""
+        """Listener of scenario events (cosim.core.events): marks them like the log's ``/events``."""
         if self.collector is not None:
             self.collector.event(applied.time, _event_label(applied.variable, applied.value))
 
@@ -630,7 +630,7 @@ def plot_log(
     Parameters
     ----------
     path : str or os.PathLike
-        MCAP log of a run (finished or not; see :func:`cosim.logread.read_topics`).
+        MCAP log of a run (finished or not; see :func:`cosim.log.reader.read_topics`).
     out_dir : str or os.PathLike
         Directory for the PNG files; created if missing.
     prefix : str, optional

@@ -50,7 +50,7 @@ def _repeat(f, *args):
 
 
 def _ready(lib, name: str):
-    from .fmi import FmuInstance
+    from cosim.core.fmi import FmuInstance
 
     inst = FmuInstance(lib, name)
     inst.setup_experiment(0.0)
@@ -61,7 +61,7 @@ def _ready(lib, name: str):
 
 def fmi_call_costs(fmu_dir: str | Path) -> dict:
     """The module docstring's figures for the FMUs in ``fmu_dir`` (any FMI library in them)."""
-    from .fmi import FmuLibrary
+    from cosim.core.fmi import FmuLibrary
 
     fmu_dir = Path(fmu_dir)
     plant_lib = FmuLibrary.load(fmu_dir / "QuadcopterPlant.fmu")

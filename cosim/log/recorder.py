@@ -15,7 +15,7 @@ Channels
 ``/log``
     ``foxglove.Log``: FMU log messages and master events (start, finish, errors).
 ``/events``
-    Scenario events as applied (cosim.events), one message per variable changed, with the time
+    Scenario events as applied (cosim.core.events), one message per variable changed, with the time
     it took effect, the time it was scheduled for, the variable and its value (``value`` as a
     number, Booleans 0/1; ``value_text`` as given); only in runs that have events.
 
@@ -29,11 +29,11 @@ Life cycle: ``McapRecorder(path)`` -> ``start(execution)`` (``<path>.partial`` c
 exclusive lock and its header flushed, channels registered) -> ``sample(...)`` per communication
 point -> ``finish(execution, error)`` (summary written, file fsynced and renamed onto ``path``,
 lock released). A second writer of the same path fails in ``start`` with
-:class:`cosim.logfile.LogBusyError`; a finished log is replaced only by another finished one
-(:mod:`cosim.logfile`). :meth:`log` may be called at any time between start and finish.
+:class:`cosim.log.files.LogBusyError`; a finished log is replaced only by another finished one
+(:mod:`cosim.log.files`). :meth:`log` may be called at any time between start and finish.
 
 Where the work runs (``writer``): by default a writer process beside the simulation encodes,
-compresses and writes (:mod:`cosim.logwriter`, which says why a process and not a thread); the
+compresses and writes (:mod:`cosim.log.writer`, which says why a process and not a thread); the
 simulation's ``sample`` only copies the instance's values into a shared ring, and waits when
 the ring is full (``writer_stats``: ``waits``, ``wait_s``). ``writer="inline"`` (or
 ``COSIM_LOG_WRITER=inline``) encodes and writes in the simulation's loop, as before; the two
@@ -54,8 +54,9 @@ from pathlib import Path
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from . import logfile
-from .logwriter import (  # noqa: F401 (EVENT_SCHEMA, JSON_TYPES, PATH_POINTS: names of this module's API)
+from cosim.core.master import NS, Execution, Observer, RunInterrupted, Slot
+from cosim.log import files as logfile
+from cosim.log.writer import (  # noqa: F401 (EVENT_SCHEMA, JSON_TYPES, PATH_POINTS: names of this module's API)
     EVENT_SCHEMA,
     JSON_TYPES,
     PATH_POINTS,
@@ -68,7 +69,6 @@ from .logwriter import (  # noqa: F401 (EVENT_SCHEMA, JSON_TYPES, PATH_POINTS: n
     record_layout,
     salvage,
 )
-from .master import NS, Execution, Observer, RunInterrupted, Slot
 
 VEHICLE_POSE = ("x", "y", "z", "phi", "theta", "psi")
 REFERENCE_POSITION = ("x_d", "y_d", "z_d")
@@ -167,7 +167,7 @@ class McapRecorder(Observer):
         sinks live in this process.
     writer : "process", "inline" or None
         Where encoding, compression and writing run: ``"process"``, a writer process beside the
-        simulation fed through shared memory (:mod:`cosim.logwriter`); ``"inline"``, in the
+        simulation fed through shared memory (:mod:`cosim.log.writer`); ``"inline"``, in the
         simulation's loop (the file is the same). None: ``$COSIM_LOG_WRITER``, else
         ``"process"``. A run with String signals or sinks is written inline, and so is one
         where the ring or the process cannot be created (``writer_stats["fallback"]`` says why).
@@ -381,7 +381,7 @@ class McapRecorder(Observer):
 
         ``message`` replaces the default last message (the watchdog that abandons a hung step
         says so). If the file cannot be written to the end, the ``.partial`` file keeps what was
-        written and the OSError is raised as :class:`~cosim.logfile.CannotWrite`. With the
+        written and the OSError is raised as :class:`~cosim.log.files.CannotWrite`. With the
         writer process, an error the writer reported after the run's last hand-over is raised
         here, after the log is finished; a writer that died is replaced by :func:`salvage`.
         """
@@ -505,7 +505,7 @@ class McapRecorder(Observer):
                 pass  # the writer's error stops the run at its next hand-over
 
     def event(self, applied) -> None:
-        """Record one applied scenario event (a cosim.events.Applied) on ``/events`` and ``/log``."""
+        """Record one applied scenario event (a cosim.core.events.Applied) on ``/events`` and ``/log``."""
         if not self._started or self.finished:
             return
         v = applied.value

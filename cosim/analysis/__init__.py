@@ -1,0 +1,1 @@
+"""What a run means: summary metrics, the paper's figures, the stability check."""

@@ -1,0 +1,1 @@
+"""The MCAP log: decimation, the file and its lock, Foxglove schemas, the writer, the recorder, the reader."""

@@ -1,0 +1,1 @@
+"""A scenario run with its observers; signals and stops; the progress bar."""

@@ -1,0 +1,1 @@
+"""Helpers below everything else: optional dependencies, the process's temporary folder."""
