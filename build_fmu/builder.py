@@ -4,9 +4,9 @@
 
 1. hash every source (slave scripts, the bundled packages, this builder, pythonfmu's version);
    if the FMUs and system file in ``out_dir`` were built from the same hash, stop there;
-2. build each slave with ``--no-external-tool`` (PITFALLS 3), bundling ``quadmodel`` and
-   ``quadfmu`` (identical copies in every FMU, PITFALLS 4); the slaves write units and a complete
-   ModelStructure themselves (:meth:`quadfmu.QuadSlave.to_xml`, PITFALLS 1);
+2. build each slave with ``--no-external-tool`` (docs/pitfalls.md, pythonfmu 3), bundling ``quadmodel`` and
+   ``quadfmu`` (identical copies in every FMU, docs/pitfalls.md, pythonfmu 4); the slaves write units and a complete
+   ModelStructure themselves (:meth:`quadfmu.QuadSlave.to_xml`, docs/pitfalls.md, pythonfmu 1);
 3. put the project's own FMI library (:mod:`build_fmu.bridge`, compiled once per Python and
    cached) in place of pythonfmu's Linux binary (``bridge="native"``); without a C compiler
    (``bridge="auto"`` warns and falls back) or with ``bridge="pythonfmu"``, keep pythonfmu's

@@ -1,4 +1,4 @@
-"""Make the pythonfmu binaries load in hosts that are not Python processes (PITFALLS, pythonfmu 8).
+"""Make the pythonfmu binaries load in hosts that are not Python processes (docs/pitfalls.md, pythonfmu 8).
 
 A pythonfmu binary embeds no Python: it calls the Python C API and, on Linux, leaves every
 ``Py*`` symbol undefined without naming a library that defines them. In a Python host the
@@ -56,7 +56,7 @@ from pathlib import Path
 #: Where the Linux binaries of an FMI 2.0 FMU are (FMI 2.0, section 2.3).
 LINUX_BINARIES = "binaries/linux64/"
 SLAVE_MODULE_FILE = "resources/slavemodule.txt"
-#: Name of the module (2) of the module docstring; identical in every FMU (PITFALLS, pythonfmu 4).
+#: Name of the module (2) of the module docstring; identical in every FMU (docs/pitfalls.md, pythonfmu 4).
 LIBPYTHON_MODULE = "_cosim_libpython"
 ENTRY_SUFFIX = "_native"
 

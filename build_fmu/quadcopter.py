@@ -1,6 +1,6 @@
 """The quadcopter system: the four instances, their connections, rates and the paper's parameters.
 
-Instance names are a contract (ARCHITECTURE): ``trajectory``, ``posture``, ``attitude``,
+Instance names are a contract (docs/design.md): ``trajectory``, ``posture``, ``attitude``,
 ``plant``. They are listed in signal-flow order, which is the master's Gauss-Seidel order.
 """
 

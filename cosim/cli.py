@@ -1,4 +1,4 @@
-"""The ``cosim`` command line (**contract**, ARCHITECTURE "Command line").
+"""The ``cosim`` command line (**contract**, docs/design.md).
 
 ::
 
@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     A process that loaded pythonfmu's own binary (the fallback when the project's FMI library
     cannot be compiled, or a foreign pythonfmu FMU) can abort at interpreter exit ("corrupted
     double-linked list", exit 134 / -6: the binary's finalizer runs after Python's), which would
-    turn a success or a clean failure into a crash (PITFALLS, pythonfmu 9). Everything the
+    turn a success or a clean failure into a crash (docs/pitfalls.md, pythonfmu 9). Everything the
     command writes is closed before it returns, so then the process leaves with ``os._exit``
     after flushing its streams, skipping the finalizers; with only the project's library loaded
     it exits normally.

@@ -56,7 +56,7 @@ class AttitudeController(Fmi2Slave):
     ``t_ss_outer`` (connect it to ``posture.t_ss_min``): so changing ``posture.mu_*`` keeps the two
     loops consistent. Because they depend on an input, the gains are outputs, recomputed whenever
     ``t_ss_outer`` changes. With ``extrapolate`` the setpoint is propagated between outer updates,
-    eta_d + eta_d' dt + eta_d'' dt^2 / 2 with dt = time - t_sample (PAPER_NOTES section 5).
+    eta_d + eta_d' dt + eta_d'' dt^2 / 2 with dt = time - t_sample (docs/paper.md, section 5).
     """
 
     author = "quadcopter-cosim"

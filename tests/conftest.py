@@ -80,7 +80,7 @@ def independent_loop():
 
 
 # A process that loaded pythonfmu's own binary (fallback builds, the container's or a foreign
-# FMU) can abort at interpreter exit (PITFALLS, pythonfmu 9):
+# FMU) can abort at interpreter exit (docs/pitfalls.md, pythonfmu 9):
 # the binary's finalizer runs after Python's own. The test session's verdict must not depend on
 # that, so once the summary is printed the session leaves with its real exit status.
 _exit_status = {}

@@ -4,7 +4,7 @@ It shares no code with ``quadmodel`` (nothing is imported from it) and is writte
 form, so that a bug in the model package's hand-expanded formulas cannot pass on both sides:
 
 - the rotation (2) is the product of elementary numpy matrices Rx(phi) Ry(theta) Rz(psi), as
-  printed (PAPER_NOTES erratum 1), and (5) is m xi'' = R [0, 0, F] - m g e_z;
+  printed (docs/paper.md, 3.1), and (5) is m xi'' = R [0, 0, F] - m g e_z;
 - every time derivative (dW_n/dt, the desired-angle feedforward, the body rates of the rigid
   body, the trajectory's derivatives to order 4) comes from truncated Taylor-series arithmetic
   (:class:`Jet`), not from derivatives expanded by hand;
@@ -12,12 +12,12 @@ form, so that a bug in the model package's hand-expanded formulas cannot pass on
 - the rigid body is Newton-Euler: Omega from [Omega]x = R^T R', J Omega' = tau - Omega x J Omega,
   and eta'' from Omega' = W eta'' + W' eta' (W and W' from Taylor series of Omega);
 - the mixer (10) is the matrix with the third row [0, 0, -l, l] that the text means
-  (PAPER_NOTES erratum 3), (32) its inverse by ``numpy.linalg.solve``;
+  (docs/paper.md, 3.3), (32) its inverse by ``numpy.linalg.solve``;
 - the LQR gains (25) come from the algebraic Riccati equation (``scipy.linalg.solve_continuous_are``)
   on the 6-state error system (22)-(24), the inner gains from (30)-(31);
 - the trajectory of Section 4 is written again from its formulas.
 
-Only the physical parameters (the f450 preset of PAPER_NOTES section 6) are repeated here as
+Only the physical parameters (the f450 preset of docs/paper.md, section 6) are repeated here as
 numbers; the paper gives none.
 """
 
@@ -35,7 +35,7 @@ G = 9.81
 
 @dataclass(frozen=True)
 class Airframe:
-    """Physical parameters [SI]; F450 from PAPER_NOTES section 6 (Luukkonen 2011)."""
+    """Physical parameters [SI]; F450 from docs/paper.md, section 6 (Luukkonen 2011)."""
 
     m: float = 0.468
     Jxx: float = 4.856e-3
@@ -216,7 +216,7 @@ def rotation(phi, theta, psi):
 
 
 def euler_rate_matrix(phi, theta):
-    """W_n of (4), Omega = W_n eta' (the Z-Y-X matrix, PAPER_NOTES erratum 2)."""
+    """W_n of (4), Omega = W_n eta' (the Z-Y-X matrix, docs/paper.md, 3.2)."""
     if isinstance(phi, Jet):
         sf, cf = sin_cos(phi)
         st, ct = sin_cos(theta)
@@ -342,7 +342,7 @@ class Controller:
     mu: tuple[float, float, float] = (2.0, 2.0, 2.0)
     rho: float = 0.2
     thrust_angles: str = "desired"
-    #: "state" (the default; PAPER_NOTES 4), "reduced" (the outer error obeys e'' = r exactly)
+    #: "state" (the default; docs/paper.md, section 4), "reduced" (the outer error obeys e'' = r exactly)
     #: or "none" (eta_d' = eta_d'' = 0)
     feedforward: str = "state"
 

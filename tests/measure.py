@@ -84,4 +84,4 @@ if __name__ == "__main__":  # pragma: no cover
 
     code = main()
     sys.stdout.flush()
-    os._exit(code)  # this process ran pythonfmu FMUs (PITFALLS pythonfmu 9)
+    os._exit(code)  # this process ran pythonfmu FMUs (docs/pitfalls.md, pythonfmu 9)

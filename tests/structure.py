@@ -11,6 +11,8 @@ edge to the module ``a.b.c`` (not to the packages above it); ``from a.b import c
 from __future__ import annotations
 
 import ast
+import re
+import subprocess
 import sys
 from pathlib import Path
 
@@ -220,3 +222,38 @@ def main() -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+#: Text the repository's files may cite: a path of the repository (``docs/paper.md``,
+#: ``cosim/core/master.py``, ``tests/tiny_fmus/tbridge_plain.py``).
+CITED_PATH = re.compile(r"(?<![\w./-])((?:docs|cosim|tests|build_fmu|fmu_src)/[\w./-]*\w\.(?:py|md|toml|json|c))\b")
+#: Names of documents that are not part of the repository, and issue numbers (a clone has no tracker).
+#: (Spelled in pieces so that this file does not cite them itself.)
+FOREIGN = re.compile(r"\b(?:PAPER" r"_NOTES|PIT" r"FALLS|ARCHITECTURE\.md|STYLE\.md)\b|\b[Ii]ssues? #?\d+\b")
+
+
+def tracked_text_files(root: Path = ROOT) -> list[Path]:
+    """The repository's own text files (git's list; the log, build and cache folders are not in it)."""
+    out = subprocess.run(["git", "-C", str(root), "ls-files"], capture_output=True, text=True, check=True).stdout
+    return [root / f for f in out.split() if Path(f).suffix in (".py", ".md", ".toml", ".c", ".json", ".txt") or f.startswith(".ci/")]
+
+
+def dead_citations(files: list[Path], root: Path = ROOT) -> list[str]:
+    """``file:line: text`` for each citation that a clone of the repository cannot follow."""
+    found = []
+    for f in files:
+        try:
+            lines = f.read_text(encoding="utf-8").splitlines()
+        except (OSError, UnicodeDecodeError):
+            continue
+        for n, line in enumerate(lines, 1):
+            bad = [m.group(0) for m in FOREIGN.finditer(line)]
+            bad += [p for p in CITED_PATH.findall(line) if "*" not in p and not (root / p).exists()]
+            name = f.relative_to(root) if f.is_relative_to(root) else f
+            found += [f"{name}:{n}: {b}" for b in bad]
+    return found
+
+
+def layer_packages(mods: dict[str, Path]) -> list[str]:
+    """Modules directly in ``cosim/`` that are neither the CLI nor a package: each layer is a package."""
+    return sorted(m for m, f in mods.items() if m.count(".") == 1 and m.startswith("cosim.") and f.name != "__init__.py" and m != "cosim.cli")

@@ -1,4 +1,4 @@
-"""``cosim check``: the eigenvalue table of PAPER_NOTES section 4, and the co-simulation agreeing with it."""
+"""``cosim check``: the eigenvalue table of docs/paper.md, section 4, and the co-simulation agreeing with it."""
 
 from __future__ import annotations
 

@@ -51,7 +51,7 @@ def test_figure_of_merit_of_the_presets(paper_run, fmu_dir):
 
 @pytest.mark.parametrize("preset", ["os4", "crazyflie"])
 def test_every_preset_flies_the_paper_like_the_f450(paper_run, fmu_dir, preset):
-    """PAPER_NOTES 6: with an exact model the tracking does not depend on m, J, l, k, b."""
+    """docs/paper.md, section 6: with an exact model the tracking does not depend on m, J, l, k, b."""
     m = _metrics(fmu_dir, [f"plant.preset={preset}"])
     f450 = paper_run[0]["metrics"]
     # measured (this test, os4 and crazyflie): differences from the f450 below 1e-9 m
@@ -67,7 +67,7 @@ def test_every_preset_flies_the_paper_like_the_f450(paper_run, fmu_dir, preset):
 
 
 def test_tilt_compensated_thrust_converges_too(paper_run, fmu_dir):
-    """PAPER_NOTES 3.4: thrust at the measured angles converges as well; transients differ by centimetres."""
+    """docs/paper.md, 3.4: thrust at the measured angles converges as well; transients differ by centimetres."""
     m = _metrics(fmu_dir, ["posture.thrust_angles=measured"])
     f450 = paper_run[0]["metrics"]
     assert m["final_position_error_m"] < 4.3e-4  # the default run's bound (test_reference)

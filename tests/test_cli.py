@@ -115,7 +115,7 @@ def test_bad_input_gets_a_message_and_exit_code_2(tmp_path, fmu_dir, args, words
 def test_an_invalid_design_is_refused_before_the_run_with_the_models_message(tmp_path, fmu_dir):
     log = tmp_path / "bad.mcap"
     r = cosim("run", "paper", "--set", "posture.mu_z=-1", "--out", log, fmu_dir=fmu_dir)
-    assert r.returncode == 2  # bad input, found before any FMU is instantiated (issue 17)
+    assert r.returncode == 2  # bad input, found before any FMU is instantiated
     assert "mu_z = -1.0 must be finite and > 0" in r.stderr
     assert "posture" in r.stderr and "Traceback" not in r.stderr
     assert not log.exists()

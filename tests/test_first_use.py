@@ -1,4 +1,4 @@
-"""What a new user sees on a first run (issue 17): messages in silent stretches, honest speed,
+"""What a new user sees on a first run: messages in silent stretches, honest speed,
 figures and a layout that match the README."""
 
 from __future__ import annotations

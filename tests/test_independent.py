@@ -70,7 +70,7 @@ def test_taylor_series_arithmetic_against_closed_forms():
 def test_reference_rotation_is_the_printed_product_and_orthonormal():
     R = ind.rotation(0.3, -0.2, 1.1)
     _close(R @ R.T, np.eye(3), atol=1e-15)
-    # psi does not enter the thrust direction (the point of the printed order, PAPER_NOTES erratum 1)
+    # psi does not enter the thrust direction (the point of the printed order, docs/paper.md, 3.1)
     _close(ind.rotation(0.3, -0.2, 1.1)[:, 2], ind.rotation(0.3, -0.2, -2.0)[:, 2])
 
 
@@ -91,7 +91,7 @@ def test_posture_gains_equal_the_riccati_solution(mu):
 
 
 def test_paper_numbers_from_the_riccati_solution():
-    """PAPER_NOTES 1: k1 = 0.70710678, k2 = 1.38355107, k2_att = 6.91775535, k1_att = 1.85980582."""
+    """docs/paper.md, section 1: k1 = 0.70710678, k2 = 1.38355107, k2_att = 6.91775535, k1_att = 1.85980582."""
     k1, k2 = ind.axis_gains()
     _close(k1, [0.70710678] * 3, rtol=1e-8)
     _close(k2, [1.38355107] * 3, rtol=1e-8)

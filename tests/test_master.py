@@ -1,6 +1,6 @@
 """The master's semantics alone (cosim/core/master.py), with tiny FMUs built by pythonfmu for this session.
 
-The FMUs (scripts in ``tests/tiny_fmus/``, each with a module name of its own, PITFALLS 4):
+The FMUs (scripts in ``tests/tiny_fmus/``, each with a module name of its own, docs/pitfalls.md, pythonfmu 4):
 
 - ``Counter``: no inputs; outputs ``n`` (steps taken so far) and ``t`` (internal time, the end
   of its last step); no feedthrough;
@@ -12,7 +12,7 @@ The FMUs (scripts in ``tests/tiny_fmus/``, each with a module name of its own, P
   on every input, so feedthrough too).
 
 Every expected sequence is computed by hand from the rules of the module docstring of
-cosim/core/master.py (and libcosim's fixed-step rule for Jacobi, PITFALLS "libcosim"); sample times
+cosim/core/master.py (and libcosim's fixed-step rule for Jacobi, docs/pitfalls.md, libcosim); sample times
 are integers and compared exactly; floating values are compared exactly where the FMU's
 arithmetic is replayed operation by operation.
 """

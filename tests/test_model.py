@@ -9,7 +9,7 @@ import pytest
 from quadmodel import attitude, dynamics, gains, posture, trajectory
 from quadmodel.params import PRESETS, Airframe, get_preset
 
-# PAPER_NOTES section 1: exact values and the paper's printed (truncated) ones.
+# docs/paper.md, section 1: exact values and the paper's printed (truncated) ones.
 EXACT = {
     "k1": 0.70710678,
     "k2": 1.38355107,
@@ -154,7 +154,7 @@ def test_mixer_and_its_inverse_round_trip(name):
 
 def test_hover_speed_is_mg_over_4k():
     af = get_preset("f450")
-    assert af.hover_speed == pytest.approx(620.6108, abs=1e-3)  # PAPER_NOTES section 6
+    assert af.hover_speed == pytest.approx(620.6108, abs=1e-3)  # docs/paper.md, section 6
     F, tp, tt, ty = dynamics.mix(*(4 * [af.hover_speed]), af.l, af.k, af.b)
     assert F == pytest.approx(af.m * af.g, rel=1e-14)
     assert (tp, tt, ty) == (0.0, 0.0, 0.0)

@@ -1,4 +1,4 @@
-"""The README's own examples, run as a new user would copy them (issue 17).
+"""The README's own examples, run as a new user would copy them.
 
 Every ``cosim ...`` command written in the README runs here: with a short stop time, the sweep
 commands and the README's sweep spec with ``--dry-run``, the live view on a free port without

@@ -1,4 +1,4 @@
-"""The co-simulated paper scenario against the independent continuous-time loop (PAPER_NOTES 4, 5).
+"""The co-simulated paper scenario against the independent continuous-time loop (docs/paper.md, sections 4 and 5).
 
 Bounds are about 1.3 times the measured values, each measured by ``python -m tests.measure``
 (the values of its JSON report are quoted next to each bound). The Jacobi run (one step of delay
@@ -45,7 +45,7 @@ def model_reference():
 
 
 def test_independent_loop_reproduces_paper_notes(independent_loop):
-    """PAPER_NOTES 4: state feedforward, paper gains: about 1e-2 m at 20 s, 2e-7 m at 60 s, tilt about 0.025 rad.
+    """docs/paper.md, section 4: state feedforward, paper gains: about 1e-2 m at 20 s, 2e-7 m at 60 s, tilt about 0.025 rad.
 
     python -m tests.measure, "continuous": 9.23e-3 m, 1.73e-7 m, max |phi| 0.02514, max |theta| 0.02226,
     max tilt 0.0325 rad (the README's continuous loop: 0.0251, 0.0223, 0.032), energy 6542.0 J.

@@ -257,10 +257,10 @@ def test_singularity_guards_are_counted_and_logged(tmp_path, fmu_dir):
 
 
 def test_exit_code_is_the_truth_across_many_runs(tmp_path, fmu_dir):
-    """pythonfmu's exit-time crash (PITFALLS 9) must never turn into the exit code."""
+    """pythonfmu's exit-time crash (docs/pitfalls.md, pythonfmu 9) must never turn into the exit code."""
     codes = [cosim("run", "paper", "--stop-time", "0.05", "--no-log", fmu_dir=fmu_dir).returncode for _ in range(4)]
     # mu_x = 1e-6 is a valid value whose sampled loop diverges in the first step: the run fails
-    # (exit 1); mu_x = -1 is refused before the run (exit 2, issue 17)
+    # (exit 1); mu_x = -1 is refused before the run (exit 2)
     codes += [
         cosim(
             "run", "paper", "--stop-time", "0.05", "--no-log", "--set", "posture.mu_x=1e-6", fmu_dir=fmu_dir

@@ -1,4 +1,4 @@
-"""Issue 14: logs are never corrupted or destroyed, every command stops cleanly, bad paths get clear errors.
+"""Logs are never corrupted or destroyed, every command stops cleanly, bad paths get clear errors.
 
 One test (or a few) per numbered item of the issue; each reproduces the case first (it fails on
 the code before the fix). Real FMUs, real MCAP files read back by mcap's readers, a real Dask
@@ -189,7 +189,7 @@ def test_recover_of_a_non_mcap_file_leaves_an_existing_destination_alone(tmp_pat
 
 
 def test_recover_of_a_non_mcap_file_leaves_nothing_and_says_the_same_again(tmp_path):
-    """Issue 17 item 5: `cosim recover README.md` left a 0-byte file; the retry said 'exists'."""
+    """`cosim recover README.md` left a 0-byte file; the retry said 'exists'."""
     readme = tmp_path / "README.md"
     readme.write_text("# a readme\n")
     for _ in range(2):

@@ -81,3 +81,25 @@ def test_importing_the_command_line_loads_no_command():
     code = "import sys, cosim.cli; print(sorted(m for m in ('numpy', 'cosim.core.master', 'cosim.commands.run') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_the_layers_are_packages():
+    assert structure.layer_packages(structure.modules()) == []
+    # the check itself: a module beside the packages is found
+    planted = {**structure.modules(), "cosim.helpers": structure.ROOT / "cosim" / "helpers.py"}
+    assert structure.layer_packages(planted) == ["cosim.helpers"]
+
+
+def test_every_citation_can_be_followed_from_a_clone(tmp_path):
+    """Documents the code cites are in the repository (docs/), and no issue numbers: a clone has neither
+    the project's notes outside the repository nor its tracker."""
+    assert structure.dead_citations(structure.tracked_text_files()) == []
+    # the check itself: a missing document, a moved module and an issue number are each found
+    planted = tmp_path / "planted.py"
+    notes, moved, issue = "PIT" + "FALLS", "cosim/" + "master.py", "iss" + "ue 17"  # in pieces: not citations of this file
+    planted.write_text(f"# see {notes} 4\n# in {moved} ({issue})\n# docs/paper.md is here\n")
+    assert structure.dead_citations([planted]) == [
+        f"{planted}:1: {notes}",
+        f"{planted}:2: {issue}",
+        f"{planted}:2: {moved}",
+    ]

@@ -1,6 +1,6 @@
 """Every FMI 2 type through the master: connections, parameters, logs, plots, termination.
 
-The FMUs (scripts in ``tests/tiny_fmus/``, module names of their own, PITFALLS pythonfmu 4):
+The FMUs (scripts in ``tests/tiny_fmus/``, module names of their own, docs/pitfalls.md, pythonfmu 4):
 
 - ``TypesSource``: after n steps r = gain n (Real), i = i0 + n (Integer), b = flag xor (n odd)
   (Boolean), s = label + n (String), mode = level (Enumeration Level: low 1, mid 2, high 3);

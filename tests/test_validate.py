@@ -1,6 +1,6 @@
-"""Every problem before the run (issue 17): declared bounds, the model's rules, located messages.
+"""Every problem before the run: declared bounds, the model's rules, located messages.
 
-Each test here failed on the code before issue 17: bad values came back from the first FMU that
+Each test here failed on an earlier version of the code: bad values came back from the first FMU that
 refused them (exit 1, the first problem only), ``cosim check`` dropped an invalid override, a run
 with ``--set`` replaced the scenario's own log, missing extras had different exit codes.
 """

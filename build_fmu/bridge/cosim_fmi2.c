@@ -23,7 +23,7 @@
  *   first fmi2Instantiate, without signal handlers, configured from the build's Python (the
  *   executable recorded at compile time, so a virtual environment's packages are found) unless
  *   PYTHONHOME is set. That interpreter is never finalized: Py_FinalizeEx with extension modules
- *   loaded (numpy, scipy) corrupts the heap (PITFALLS, pythonfmu 11), and finalizing an
+ *   loaded (numpy, scipy) corrupts the heap (docs/pitfalls.md, pythonfmu 11), and finalizing an
  *   interpreter makes every later instantiation in the process fail. Instead libpython is pinned
  *   (RTLD_NODELETE) so that dlclose of this library leaves the running interpreter intact and
  *   a later dlopen, of this FMU or another, reuses it; the process exits with it alive, as a

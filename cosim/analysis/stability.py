@@ -16,7 +16,7 @@ sampled
 Modes are classed as inner (attitude) or outer (translation) by the nearest design pole;
 the ratio of the slowest inner to the slowest outer decay rate says whether the time-scale
 separation that Section 3 assumes holds (ratio > 1: the inner loop is faster).
-PAPER_NOTES section 4 gives the reference table: paper gains with ``reduced`` feedforward have a
+docs/paper.md, section 4 gives the reference table: paper gains with ``reduced`` feedforward have a
 real eigenvalue near +0.996 rad/s; with ``state`` feedforward they are stable with a slow inner
 mode near -0.28 rad/s.
 """

@@ -2,7 +2,7 @@
 
 Every command module imports this one; nothing imports the command line (:mod:`cosim.cli`).
 
-Exit codes (**contract**, ARCHITECTURE "Command line"): 0 success; 1 the run failed (an FMU
+Exit codes (**contract**, docs/design.md): 0 success; 1 the run failed (an FMU
 error, a non-finite value); 2 bad input (a scenario, parameter, system file or command-line
 mistake: every problem listed before any FMU is instantiated), with a message and no traceback;
 3 an optional dependency is missing (:mod:`cosim.util.extras`); 130 and 143 stopped by SIGINT and

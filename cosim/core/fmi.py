@@ -22,7 +22,7 @@ Which FMI library an FMU carries matters in two places, and :attr:`FmuLibrary.na
 - logging: the project's library always passes warnings and errors to the logger, so instances
   are created with loggingOn = false unless debug messages are asked for; pythonfmu's binary
   drops every message, errors included, unless loggingOn = true, so its instances always get it;
-- exit: a process that loaded pythonfmu's binary can abort at interpreter exit (PITFALLS,
+- exit: a process that loaded pythonfmu's binary can abort at interpreter exit (docs/pitfalls.md,
   pythonfmu 9), so :meth:`FmuLibrary.needs_hard_exit` tells the CLI and the test session to leave
   with ``os._exit``; with only the project's library loaded the process exits normally.
 

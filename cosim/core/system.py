@@ -4,7 +4,7 @@ A :class:`System` is what the master runs: components (an FMU and an instance na
 parameter values), connections between their variables, and a default experiment. It is read from
 and written to the SSP 1.0 ``SystemStructure.ssd`` form, with each component's step size as an
 Open Simulation Platform ``StepSizeHint`` annotation and the OSP fixed-step algorithm on the
-default experiment, so that libcosim runs the same file (PITFALLS, libcosim).
+default experiment, so that libcosim runs the same file (docs/pitfalls.md, libcosim).
 
 The master steps components in the order the file lists them (the Gauss-Seidel order).
 """

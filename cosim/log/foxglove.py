@@ -17,7 +17,7 @@ viewers cannot decode. :func:`dumps` encodes with orjson (shortest round-trip fl
 ``float.__repr__``, though spelt differently: ``1e-05`` is ``0.00001``; non-ASCII text as UTF-8,
 not ``\\u`` escapes: the same JSON values); :class:`PathEncoder` keeps a path's points encoded.
 
-Why not foxglove-sdk's message classes (issue 15; foxglove-sdk 0.30.3, the ``live`` extra).
+Why not foxglove-sdk's message classes (foxglove-sdk 0.30.3, the ``live`` extra).
 ``foxglove.messages.FrameTransform`` and the others have exactly two methods: ``get_schema()``,
 a ``Schema`` with ``encoding="protobuf"`` and a protobuf FileDescriptorSet as data, and
 ``encode()``, protobuf bytes; their fields cannot be read back and the package holds no JSON

@@ -145,7 +145,7 @@ def _signal_schema(title: str, names: list[str], types: list[str] | None = None)
 
 
 class _Channel:
-    """A per-instance JSON channel (encoding, not writing, is the cost of MCAP: PITFALLS 6)."""
+    """A per-instance JSON channel (encoding, not writing, is the cost of MCAP: docs/pitfalls.md, MCAP 4)."""
 
     __slots__ = ("id", "names", "topic")
 

@@ -1,6 +1,6 @@
 """Run a scenario end to end: build the FMUs if stale, co-simulate, record, summarize.
 
-:func:`run_scenario` is what ``cosim run`` does; it returns the summary of ARCHITECTURE
+:func:`run_scenario` is what ``cosim run`` does; it returns the summary of docs/design.md
 (**contract**: ``scenario``, ``stop_time``, ``log``, ``gains``, ``metrics``, ``wall_s``,
 ``real_time_factor``; more keys are added).
 """

@@ -110,7 +110,7 @@ also turns off the workers' statistical profiler (a few per cent per run); on a 
 own, ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False`` does the same.
 
 Worker processes that loaded pythonfmu's own binary (FMUs built without the project's FMI
-library) can abort at interpreter exit ("corrupted double-linked list", PITFALLS pythonfmu 9); a
+library) can abort at interpreter exit ("corrupted double-linked list", docs/pitfalls.md, pythonfmu 9); a
 worker that ran such FMUs therefore leaves with ``os._exit`` once its interpreter starts to shut
 down (an ``atexit`` hook), so the shutdown of a cluster prints nothing and never changes the
 driver's exit code. With the project's library the workers exit normally.

@@ -434,7 +434,7 @@ class QuadSlave(Fmi2Slave):
     # -- model description (build time only) ------------------------------------------------
 
     def to_xml(self, model_options: dict | None = None) -> Element:
-        """pythonfmu's description plus units and a complete ModelStructure (PITFALLS 1)."""
+        """pythonfmu's description plus units and a complete ModelStructure (docs/pitfalls.md, pythonfmu 1)."""
         self._dirty = False  # start values are the declared ones; do not evaluate at build time
         root = super().to_xml(model_options or {})
         variables = root.find("ModelVariables")

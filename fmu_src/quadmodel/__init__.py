@@ -10,7 +10,7 @@ Modules, lowest first:
 - :mod:`quadmodel.attitude`: the inner loop (29), (7), (32);
 - :mod:`quadmodel.trajectory`: reference trajectories with analytic derivatives.
 
-Every FMU bundles an identical copy of this package (PITFALLS, pythonfmu 4). Importing it costs
+Every FMU bundles an identical copy of this package (docs/pitfalls.md, pythonfmu 4). Importing it costs
 only the standard library; python-control is imported when posture gains are computed.
 """
 

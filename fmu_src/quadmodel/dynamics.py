@@ -4,7 +4,7 @@ Frames and conventions
 ----------------------
 Position xi = (x, y, z) [m] in the earth frame, z up; Euler angles eta = (phi, theta, psi) [rad].
 The rotation matrix is (2) *as printed*, which is Rx(phi) Ry(theta) Rz(psi) although the text says
-Rz Ry Rx (PAPER_NOTES erratum 1): only the printed matrix makes psi vanish from (8).
+Rz Ry Rx (docs/paper.md, 3.1): only the printed matrix makes psi vanish from (8).
 
 The attitude model (6), J W_n eta'' = tau - J dW_n/dt eta', is implemented as printed (erratum 2):
 it is a model in its own right, not an exact rigid body (no gyroscopic term).
@@ -186,7 +186,7 @@ def rk4_step(
 
 
 def shaft_power(w1: float, w2: float, w3: float, w4: float, b: float) -> float:
-    """Total rotor shaft power [W]: sum of drag torque times speed, b w_i^3 (PAPER_NOTES 7)."""
+    """Total rotor shaft power [W]: sum of drag torque times speed, b w_i^3 (docs/paper.md, section 7)."""
     return b * (abs(w1) ** 3 + abs(w2) ** 3 + abs(w3) ** 3 + abs(w4) ** 3)
 
 
@@ -203,7 +203,7 @@ def body_rate_matrix(phi: float, theta: float, psi: float) -> tuple[tuple[float,
 
     From R^T R' = [Omega]x: Omega = Rz^T Ry^T e1 phi' + Rz^T e2 theta' + e3 psi'. This is the
     Euler-rate kinematics consistent with (2); the paper's W_n (4) belongs to the Z-Y-X order
-    instead (PAPER_NOTES erratum 2).
+    instead (docs/paper.md, 3.2).
     """
     ct, st = cos(theta), sin(theta)
     cp, sp = cos(psi), sin(psi)

@@ -5,7 +5,7 @@ All are off by default (the paper's behaviour); each is a plant parameter.
 Induced power (momentum theory)
     P_i = f_i^(3/2) / sqrt(2 rho_air A), A = pi r^2: the ideal power of a rotor of radius r that
     produces thrust f_i in hover. Real rotors need more: the figure of merit
-    FM = sum P_induced / sum P_shaft is 0.4-0.7 for real propellers (PAPER_NOTES section 7).
+    FM = sum P_induced / sum P_shaft is 0.4-0.7 for real propellers (docs/paper.md, section 7).
 Linear drag
     F_drag = -c (v - v_wind) [N], isotropic, c [N s/m].
 Wind

@@ -15,7 +15,7 @@ Attitude
 --------
 (30): k2 = 10 / (rho min(t_ss_x, t_ss_y, t_ss_z)) for all three angles. Then either the paper's
 rule (31), k1 = sqrt(k2 / 2), or a damping-ratio rule, k1 = (k2 / (2 zeta))^2, which places the
-inner error polynomial s^2 + k2 s + k1 at damping ratio zeta. PAPER_NOTES section 4 shows why the
+inner error polynomial s^2 + k2 s + k1 at damping ratio zeta. docs/paper.md, section 4 shows why the
 second exists: with (31) the slow inner pole (-0.28 rad/s for the paper's numbers) is slower than
 the outer loop.
 """

@@ -1,6 +1,6 @@
 """Airframe parameter presets.
 
-The paper gives no physical parameters (PAPER_NOTES section 6). With an exact model the tracking
+The paper gives no physical parameters (docs/paper.md, section 6). With an exact model the tracking
 errors do not depend on them (the controllers cancel them); rotor speeds, saturation and energy
 do. Each preset is a frozen, validated :class:`Airframe`; each value has its unit in
 :data:`UNITS`, and each set cites its source.

@@ -10,7 +10,7 @@ The law, in the paper's computational order:
 (13) is evaluated at the desired angles, as Section 3.1 says (``thrust_angles="desired"``), or at
 the measured ones (``"measured"``, tilt compensation).
 
-The inner loop (29) also needs eta_d' and eta_d''. Three ways (PAPER_NOTES section 4):
+The inner loop (29) also needs eta_d' and eta_d''. Three ways (docs/paper.md, section 4):
 
 ``state`` (default)
     Differentiate (16) and (19) along the actual motion: the actual acceleration is (8) with the

@@ -7,10 +7,10 @@ The paper's scenario (Section 4):
     psi_d = 0
 
 so that x_d(0) = 0. Position and velocity of z_d are continuous at T_c; its acceleration jumps
-from -6 H / T_c^2 to 0 there (PAPER_NOTES section 2).
+from -6 H / T_c^2 to 0 there (docs/paper.md, section 2).
 
 Every trajectory returns the 18 values of :data:`REFERENCE_NAMES`: x_d, y_d, z_d with derivatives
-1 to 4 (the outer loop's feedforward needs them, PAPER_NOTES section 4), and psi_d with its first
+1 to 4 (the outer loop's feedforward needs them, docs/paper.md, section 4), and psi_d with its first
 two derivatives.
 """
 
