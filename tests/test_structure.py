@@ -103,3 +103,30 @@ def test_every_citation_can_be_followed_from_a_clone(tmp_path):
         f"{planted}:2: {issue}",
         f"{planted}:2: {moved}",
     ]
+
+
+def test_pyproject_installs_every_package_and_data_file():
+    """A non-editable install carries what the tree has: every package folder is listed in
+    pyproject.toml, and every file in it that is not Python matches a package-data pattern."""
+    import fnmatch
+    import tomllib
+
+    cfg = tomllib.loads((structure.ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    folders = {name: structure.ROOT / cfg.get("package-dir", {}).get(name, name.replace(".", "/")) for name in cfg["packages"]}
+    listed = {f.resolve() for f in folders.values()}
+    missing, unshipped = [], []
+    for top in ("cosim", "build_fmu"):
+        for init in (structure.ROOT / top).rglob("__init__.py"):
+            if init.parent.resolve() not in listed:
+                missing.append(str(init.parent.relative_to(structure.ROOT)))
+    tracked = set(structure.tracked_text_files())
+    for name, folder in folders.items():
+        patterns = cfg.get("package-data", {}).get(name, [])
+        for f in folder.rglob("*"):
+            if f.is_file() and f.suffix not in (".py", ".pyc") and f in tracked and "__pycache__" not in f.parts:
+                rel = f.relative_to(folder).as_posix()
+                # a file of a listed sub-package is that package's to ship
+                sub = any(g != folder and g.is_relative_to(folder) and f.is_relative_to(g) for g in folders.values())
+                if not sub and not any(fnmatch.fnmatch(rel, p) for p in patterns):
+                    unshipped.append(str(f.relative_to(structure.ROOT)))
+    assert missing == [] and unshipped == []
