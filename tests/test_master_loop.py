@@ -109,6 +109,7 @@ def test_observers_get_this_execution_and_advanced_every_progress_interval(fmus,
     assert calls.of("advanced") == [(ex, t, t) for t in expected]
     assert progress.times == expected
     assert ex.time_ns == start + 35 * MS and ex.terminated is None and ex.error is None
+    assert (ex.stop_time, ex.duration) == (2.035, 0.035)  # absolute, as the constructor's; and how long
 
 
 def test_the_default_progress_interval_is_a_tenth_of_a_second(fmus):

@@ -705,6 +705,12 @@ class Execution:
 
     @property
     def stop_time(self) -> float:
+        """The absolute stop time [s], as the constructor's ``stop_time`` and FMI's stopTime."""
+        return self.stop_ns / NS
+
+    @property
+    def duration(self) -> float:
+        """Simulated seconds from the start time to the stop time."""
         return (self.stop_ns - self.start_ns) / NS
 
 

@@ -75,7 +75,8 @@ REFERENCE_POSITION = ("x_d", "y_d", "z_d")
 DESIRED_ATTITUDE = ("phi_d", "theta_d", "psi_d")
 ROTORS = ("w1", "w2", "w3", "w4")
 
-LOG_LEVELS = {"OK": 2, "Warning": 3, "Discard": 3, "Error": 4, "Fatal": 5, "Pending": 2}
+#: The foxglove.LogLevel of an FMU message by its FMI status (foxglove.LOG_LEVELS names the levels).
+STATUS_LOG_LEVELS = {"OK": 2, "Warning": 3, "Discard": 3, "Error": 4, "Fatal": 5, "Pending": 2}
 
 #: Where encoding and writing run: "process" (beside the simulation) or "inline" (in its loop).
 WRITER_MODES = ("process", "inline")
@@ -500,7 +501,7 @@ class McapRecorder(Observer):
     def _on_fmu_log(self, instance: str, status: str, category: str, message: str) -> None:
         if self._started and not self.finished:
             try:
-                self.log(self._ex.time_ns, LOG_LEVELS.get(status, 2), instance, message)
+                self.log(self._ex.time_ns, STATUS_LOG_LEVELS.get(status, 2), instance, message)
             except RecorderError:
                 pass  # the writer's error stops the run at its next hand-over
 

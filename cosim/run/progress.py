@@ -18,7 +18,7 @@ class ProgressBar(Observer):
 
         self._t0 = ex.start_ns
         self._bar = tqdm(
-            total=round(ex.stop_time, 6),
+            total=round(ex.duration, 6),
             unit="s",
             unit_scale=False,
             delay=self.delay,

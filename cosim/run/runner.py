@@ -209,17 +209,17 @@ def run_scenario(
     finally:
         ex.close()
     wall = time.perf_counter() - wall0
-    stop = ex.stop_time
+    duration = ex.duration
     summary = {
         "scenario": scenario.name,
-        "stop_time": stop,
+        "stop_time": ex.stop_time,
         "log": str(log_path) if log_path is not None else None,
         "coupling": ex.coupling.value,
         "step_sizes": {s.name: s.step_ns / 1e9 for s in ex.slots},
         "gains": gains,
-        "metrics": metrics.result(stop),
+        "metrics": metrics.result(duration),
         "wall_s": wall,
-        "real_time_factor": stop / wall if wall > 0 else math.inf,
+        "real_time_factor": duration / wall if wall > 0 else math.inf,
     }
     if events is not None:
         summary["events"] = [a.as_dict() for a in events.applied]
