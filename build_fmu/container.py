@@ -44,6 +44,7 @@ from fractions import Fraction
 from pathlib import Path
 
 from cosim.core.system import System
+from cosim.util.problems import ProblemsError
 
 from .validation import BuildError
 
@@ -51,12 +52,11 @@ CONTAINER_FILE = "QuadcopterSystem.fmu"
 TOOLBOX_LOGGER = "fmu_manipulation_toolbox"
 
 
-class ContainerError(BuildError):
+class ContainerError(BuildError, ProblemsError):
     """The container could not be built or did not validate; ``problems`` lists why."""
 
     def __init__(self, problems: list[str]):
-        self.problems = problems
-        super().__init__("container FMU: " + "; ".join(problems))
+        ProblemsError.__init__(self, problems, "container FMU")
 
 
 @dataclass

@@ -32,6 +32,7 @@ from quadmodel.params import get_preset
 
 from cosim.core.system import System
 from cosim.core.wiring import coerce
+from cosim.util.problems import ProblemsError
 
 #: Instances and FMUs the check understands (the project's quadcopter system).
 REQUIRED = {"posture": "PostureController", "attitude": "AttitudeController", "plant": "QuadcopterPlant"}
@@ -51,12 +52,8 @@ class TooCostly(NotApplicable):
     """The sampled check of this design would take too long (tiny steps, huge ``substeps``)."""
 
 
-class InvalidDesign(ValueError):
+class InvalidDesign(ProblemsError):
     """A design value is out of range (``problems`` lists every one); the run would fail too."""
-
-    def __init__(self, problems: list[str]):
-        self.problems = problems
-        super().__init__("; ".join(problems))
 
 
 def validate(d: Design) -> None:

@@ -18,6 +18,8 @@ from pathlib import Path
 from urllib.parse import unquote, urlparse
 from xml.etree import ElementTree as ET
 
+from cosim.util.problems import ProblemsError
+
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
@@ -33,13 +35,12 @@ for _prefix, _uri in _NS.items():
 _SSV_TYPES = {bool: "Boolean", int: "Integer", float: "Real", str: "String"}
 
 
-class SystemFileError(ValueError):
+class SystemFileError(ProblemsError):
     """A system description is malformed; ``problems`` lists every problem found."""
 
     def __init__(self, path: str | Path, problems: list[str]):
         self.path = str(path)
-        self.problems = problems
-        super().__init__(f"{path}: " + "; ".join(problems))
+        super().__init__(problems, path)
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 from cosim.core.fmi import INT32_MAX, INT32_MIN, FmuError, FmuLibrary, Variable
 from cosim.core.system import System
+from cosim.util.problems import ProblemsError
 
 NS = 1_000_000_000
 
@@ -29,12 +30,8 @@ TYPES = ("Real", *OTHER_TYPES)
 Incoming = tuple[str, Variable, Variable]
 
 
-class ConfigurationError(ValueError):
+class ConfigurationError(ProblemsError):
     """The system cannot be run as described; ``problems`` lists every problem."""
-
-    def __init__(self, problems: list[str]):
-        self.problems = problems
-        super().__init__("; ".join(problems))
 
 
 def system_label(system: System) -> str:

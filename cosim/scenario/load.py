@@ -34,18 +34,18 @@ import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from cosim.util.problems import ProblemsError
+
 BUILTIN_DIR = Path(__file__).resolve().parent / "builtin"
 KEYS = {"name", "description", "system", "stop_time", "coupling", "step_sizes", "parameters", "events"}
 COUPLINGS = ("gauss-seidel", "jacobi")
 
 
-class ScenarioError(ValueError):
+class ScenarioError(ProblemsError):
     """A scenario or an override is invalid; ``problems`` lists every problem found."""
 
     def __init__(self, source: str, problems: list[str]):
-        self.source = source
-        self.problems = problems
-        super().__init__(f"{source}: " + "; ".join(problems))
+        super().__init__(problems, source)
 
 
 @dataclass(frozen=True)

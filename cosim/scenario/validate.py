@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from cosim.core.wiring import coerce
+from cosim.util.problems import ProblemsError
 
 #: The author the project's slaves write in their modelDescription (with a model name of
 #: build_fmu.builder.SLAVES, that is how an FMU is recognised as one of the project's).
@@ -50,12 +51,8 @@ class Problem:
         return f"{self.instance}.{self.name}" if self.name else None
 
 
-class ValidationError(ValueError):
+class ValidationError(ProblemsError):
     """Parameter values that the FMUs would reject; ``problems`` lists every one, located."""
-
-    def __init__(self, problems: list[str]):
-        self.problems = problems
-        super().__init__("; ".join(problems))
 
 
 # -- the project's slaves, without an FMU ---------------------------------------------------------

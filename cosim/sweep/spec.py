@@ -7,19 +7,19 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cosim.util.problems import ProblemsError
+
 BUILTIN_DIR = Path(__file__).resolve().parent.parent / "scenario" / "sweeps"
 
 
 SPEC_KEYS = ("name", "description", "scenario", "stop_time", "parameters", "grid", "random")
 
 
-class SweepError(ValueError):
+class SweepError(ProblemsError):
     """A sweep specification or its output folder is invalid; ``problems`` lists every problem."""
 
     def __init__(self, source: str, problems: list[str]):
-        self.source = source
-        self.problems = problems
-        super().__init__(f"{source}: " + "; ".join(problems))
+        super().__init__(problems, source)
 
 
 @dataclass(frozen=True)
