@@ -8,7 +8,7 @@ from pythonfmu.enums import Fmi2Status
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
 from quadmodel.dynamics import STATE_NAMES, STATE_UNITS, mix, mix_health, rk4_step, rk4_step_extended
 from quadmodel.environment import SensorNoise, Wind, induced_power
-from quadmodel.params import DEFAULT_PRESET, DESCRIPTIONS, PRESETS, UNITS, get_preset
+from quadmodel.params import AIRFRAME_NAMES, DEFAULT_PRESET, DESCRIPTIONS, PRESETS, UNITS, get_preset, preset_overrides
 
 _STATE_TEXT = {
     "x": "position, earth x",
@@ -38,21 +38,7 @@ _INITIAL = {
     "theta_dot0": 0.0,
     "psi_dot0": 0.0,
 }
-_OVERRIDES = (
-    "m",
-    "Jxx",
-    "Jyy",
-    "Jzz",
-    "l",
-    "k",
-    "b",
-    "w_max",
-    "rotor_radius",
-    "battery_capacity",
-    "battery_voltage",
-    "battery_usable",
-    "efficiency",
-)
+_OVERRIDES = AIRFRAME_NAMES  # 0 takes the preset's value (quadmodel.params.preset_overrides)
 _APPLIED = (
     ("F", "N", "total thrust applied over the last step (10)-(11)"),
     ("tau_phi", "N.m", "roll torque applied over the last step"),
@@ -261,7 +247,6 @@ class QuadcopterPlant(Fmi2Slave):
             base = get_preset(self.preset)
         except ValueError as e:
             return [str(e)]
-        overrides = {}
         for name in _OVERRIDES + ("g",):
             v = getattr(self, name)
             if not math.isfinite(v) or v < 0.0 or (name == "g" and v == 0.0):
@@ -269,8 +254,6 @@ class QuadcopterPlant(Fmi2Slave):
                     f"{name} = {v!r} {UNITS[name]} must be finite and > 0"
                     + ("" if name == "g" else " (or 0 for the preset's value)")
                 )
-            elif v > 0.0:
-                overrides[name] = v
         for name in _INITIAL:
             if not math.isfinite(getattr(self, name)):
                 problems.append(f"{name} = {getattr(self, name)!r} must be finite")
@@ -295,7 +278,7 @@ class QuadcopterPlant(Fmi2Slave):
         if problems:
             return problems
         try:
-            self._airframe = base.with_overrides(**overrides)
+            self._airframe = base.with_overrides(**preset_overrides({n: getattr(self, n) for n in _OVERRIDES}))
         except ValueError as e:
             return [str(e)]
         self._induced_factor = induced_power(1.0, self._airframe.rotor_radius)

@@ -228,3 +228,15 @@ def test_waypoints_parse_and_its_messages():
         Waypoints.parse("0,0,0;1,nan,3")
     with pytest.raises(ValueError, match=r"^waypoints need at least two points 'x,y,z; x,y,z'$"):
         Waypoints.parse("0,0,0;;")
+
+
+def test_the_presets_rule_is_one_function():
+    """0 (or absent) keeps the preset's value, a positive value replaces it: the plant FMU and the
+    stability check both fly get_preset(p).with_overrides(**preset_overrides(values))."""
+    from quadmodel.params import AIRFRAME_NAMES, get_preset, preset_overrides
+
+    values = {"m": 0.0, "k": 3e-6, "w_max": 900, "efficiency": 0.0, "g": 5.0}
+    assert preset_overrides(values) == {"k": 3e-6, "w_max": 900.0}
+    af = get_preset("f450").with_overrides(**preset_overrides(values))
+    assert (af.m, af.k, af.w_max) == (get_preset("f450").m, 3e-6, 900.0)
+    assert set(AIRFRAME_NAMES) >= {"m", "Jxx", "Jyy", "Jzz", "l", "k", "b", "w_max"} and "g" not in AIRFRAME_NAMES

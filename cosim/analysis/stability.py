@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 from quadmodel import attitude, dynamics, gains, posture
-from quadmodel.params import get_preset
+from quadmodel.params import get_preset, preset_overrides
 
 from cosim.core.system import System
 from cosim.core.wiring import coerce
@@ -133,7 +133,7 @@ def design_from_system(system: System, parameters: dict[str, dict], step_sizes: 
         h = step_sizes.get(inst, c.step_size) or lib.default_step
         values[inst]["__step"] = h
     p, a, q = values["posture"], values["attitude"], values["plant"]
-    overrides = {k: q[k] for k in ("m", "Jxx", "Jyy", "Jzz", "l", "k", "b") if q.get(k, 0.0) > 0.0}
+    overrides = preset_overrides(q)
     return Design(
         mu_x=p["mu_x"],
         mu_y=p["mu_y"],

@@ -224,6 +224,34 @@ PRESETS: dict[str, Airframe] = {
 DEFAULT_PRESET = "f450"
 
 
+#: The airframe values a plant parameter may set instead of its preset's.
+AIRFRAME_NAMES = (
+    "m",
+    "Jxx",
+    "Jyy",
+    "Jzz",
+    "l",
+    "k",
+    "b",
+    "w_max",
+    "rotor_radius",
+    "battery_capacity",
+    "battery_voltage",
+    "battery_usable",
+    "efficiency",
+)
+
+
+def preset_overrides(values) -> dict[str, float]:
+    """The values of ``values`` (a mapping by :data:`AIRFRAME_NAMES`) that replace the preset's.
+
+    The plant's rule: 0 (or a missing name) takes the preset's value, a positive value replaces it;
+    ``get_preset(p).with_overrides(**preset_overrides(values))`` is the airframe flown. Checking
+    that each value is finite and not negative is the caller's (it names the FMU parameter).
+    """
+    return {k: float(values[k]) for k in AIRFRAME_NAMES if values.get(k, 0.0) > 0.0}
+
+
 def get_preset(name: str) -> Airframe:
     """The preset called ``name``.
 
