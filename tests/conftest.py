@@ -15,7 +15,7 @@ def _map_mutated_model_package() -> None:
     mutmut names mutants by file path (``fmu_src.quadmodel.dynamics``, ``fmu_src.quadfmu.slave``)
     and puts ``mutants/`` on ``sys.path``; the project imports the packages as ``quadmodel`` and
     ``quadfmu`` (setuptools' package-dir). The slave scripts are imported as ``fmu_src.<name>_fmu``
-    (tests/test_mut_slaves.py), so they need no mapping; ``cosim`` is found in ``mutants/`` itself.
+    (tests/test_slaves.py), so they need no mapping; ``cosim`` is found in ``mutants/`` itself.
     """
     here = Path.cwd()
     if here.name != "mutants" or not (here / "fmu_src" / "quadmodel").is_dir():
