@@ -514,5 +514,7 @@ class FmuInstance:
                 value = getattr(self._slave, call)([v.vr])[0]
             except FMICallException as e:
                 self._check(max(e.status, 2), f"fmi2{call[0].upper()}{call[1:]}")
+            if v.transfer_type == "Boolean":
+                value = bool(value)  # fmpy hands fmi2Boolean back as an int
             out[name] = value.decode() if isinstance(value, bytes) else value
         return out
