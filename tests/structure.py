@@ -26,7 +26,7 @@ LAYERS = (
     ("quadmodel",),
     ("quadfmu",),
     ("cosim.util",),
-    ("cosim.core.fmi", "cosim.core.system"),
+    ("cosim.core.fmu_library", "cosim.core.fmi", "cosim.core.system"),
     ("cosim.core.wiring",),
     ("cosim.core.master",),
     ("cosim.core.events",),
