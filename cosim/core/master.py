@@ -70,12 +70,21 @@ from __future__ import annotations
 import ctypes
 import enum
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from cosim.core.fmi import Batch, FmuError, FmuInstance, StepDiscarded
+from cosim.core.fmi import FmuError, FmuInstance, StepDiscarded
+from cosim.core.hooks import (
+    Manipulator,
+    NonFiniteError,
+    Observer,
+    RunInterrupted,
+    clear_stop_request,
+    request_stop,
+)
+from cosim.core.loops import TickLoops
+from cosim.core.slot import Port, Slot
 from cosim.core.system import System
 from cosim.core.wiring import (
     NS,
@@ -101,7 +110,9 @@ __all__ = [
     "Port",
     "RunInterrupted",
     "Slot",
+    "clear_stop_request",
     "coerce",
+    "request_stop",
     "run_system",
 ]
 
@@ -113,138 +124,7 @@ class Coupling(str, enum.Enum):
     JACOBI = "jacobi"
 
 
-class NonFiniteError(RuntimeError):
-    """An output that feeds a connection or the log is NaN or infinite."""
-
-    def __init__(self, instance: str, signal: str, value: float, time: float):
-        self.instance, self.signal, self.value, self.time = instance, signal, value, time
-        super().__init__(
-            f"non-finite value {value!r} of {instance}.{signal} (produced by instance {instance!r}) at t = {time:.6g} s"
-        )
-
-
-class RunInterrupted(Exception):
-    """The run was asked to stop (SIGINT, SIGTERM) and stopped between two ticks."""
-
-    def __init__(self, reason: str, time: float):
-        self.reason, self.time = reason, time
-        super().__init__(f"stopped by {reason} at t = {time:.6g} s")
-
-
-_stop_request: list[str] = []
-
-
-def request_stop(reason: str) -> None:
-    """Ask every running execution to stop at its next tick (safe to call from a signal handler).
-
-    Stopping between ticks, not inside an FMU call, matters for pythonfmu FMUs: a Python
-    exception raised inside the FMU's own code would come back as fmi2Fatal instead.
-    """
-    _stop_request.append(reason)
-
-
-def clear_stop_request() -> None:
-    _stop_request.clear()
-
-
-class Observer:
-    """Watches an execution; override what you need. Called by the master, never the reverse.
-
-    Call order: ``start`` once before initialization (instances and variables are known, values
-    are not yet); ``sample`` at every communication point of
-    every instance (only for observers that override it); ``advanced`` every ``progress_interval``
-    of simulated time; ``finish`` exactly once, also when the run fails (``error`` set).
-    """
-
-    def start(self, ex: Execution) -> None:
-        """The run is about to initialize; instances and their variables are known."""
-
-    def sample(self, ex: Execution, slot: Slot, t_ns: int) -> None:
-        """``slot.inputs`` / ``slot.outputs`` hold the values of the instance at ``t_ns``."""
-
-    def advanced(self, ex: Execution, t_ns: int) -> None:
-        """Simulated time reached ``t_ns``."""
-
-    def finish(self, ex: Execution, error: BaseException | None) -> None:
-        """The run ended (``error`` is None on success)."""
-
-
-class Manipulator:
-    """Changes an execution before a tick (scenario events, overrides)."""
-
-    def before_tick(self, ex: Execution, n: int, t_ns: int) -> None:
-        """Called before tick ``n`` at time ``t_ns``; may call :meth:`Execution.set_input`."""
-
-
-@dataclass
-class Port:
-    """The inputs or outputs of one instance of one FMI type other than Real (read-only for observers).
-
-    ``values`` holds the current values: int32 for Integer (Enumerations included) and Boolean
-    (0 or 1, as fmi2Boolean), Python ``str`` objects for String. For outputs it is a view on the
-    execution's bus of that type; for numeric inputs a view on the batch's ctypes array.
-    """
-
-    type: str
-    names: list[str]
-    values: np.ndarray
-    batch: Batch
-    gather: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # inputs: bus index
-    groups: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)  # Jacobi: (lcm, dst, src)
-
-
-@dataclass
-class Slot:
-    """One instance in the execution with its buffers (read-only for observers).
-
-    ``inputs``/``outputs`` (and ``input_names``/``output_names``) are the Real ones, float64;
-    the other FMI types are in ``other_inputs``/``other_outputs``, one :class:`Port` per type
-    present (Integer, Boolean, String, in that order). :meth:`signals` lists them all.
-    """
-
-    index: int
-    name: str
-    instance: FmuInstance
-    step_ns: int
-    decimation: int
-    feedthrough: bool
-    input_names: list[str]
-    output_names: list[str]
-    inputs: np.ndarray  # current input values (view on the input batch)
-    outputs: np.ndarray  # current output values (view on the execution's bus)
-    in_batch: Batch
-    out_batch: Batch
-    gather: np.ndarray  # bus index of each input's source (-1: unconnected)
-    groups: list[tuple] = field(default_factory=list)  # Jacobi: (lcm, dst, src, scale or None)
-    steps: int = 0
-    other_inputs: list[Port] = field(default_factory=list)
-    other_outputs: list[Port] = field(default_factory=list)
-    transform: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # Real inputs: (index, factor, offset)
-
-    def signals(self, kind: str) -> list[tuple[str, str, np.ndarray, int]]:
-        """``(name, FMI type, values array, index)`` of every ``"inputs"`` or ``"outputs"`` signal.
-
-        The type is the variable's own (``Enumeration`` stays ``Enumeration``).
-        """
-        names, values = (self.input_names, self.inputs) if kind == "inputs" else (self.output_names, self.outputs)
-        ports = self.other_inputs if kind == "inputs" else self.other_outputs
-        variables = self.instance.variables
-        out = [(n, "Real", values, j) for j, n in enumerate(names)]
-        for p in ports:
-            out += [(n, variables[n].type, p.values, j) for j, n in enumerate(p.names)]
-        return out
-
-    def value(self, name: str) -> object:
-        """The current value of one input or output by name (not for hot paths)."""
-        for kind in ("outputs", "inputs"):
-            for n, t, values, j in self.signals(kind):
-                if n == name:
-                    v = values[j]
-                    return bool(v) if t == "Boolean" else (v if t == "String" else v.item())
-        raise KeyError(f"instance {self.name!r} has no connected input or recorded output {name!r}")
-
-
-class Execution:
+class Execution(TickLoops):
     """One run of a system (life cycle and semantics in the module docstring).
 
     Parameters
@@ -461,56 +341,6 @@ class Execution:
         self.time_ns = self.start_ns
         self._initialized = True
 
-    def _pull(self, s: Slot) -> None:
-        """Gauss-Seidel: read every connected input from the buses and set it, one call per type."""
-        if s.gather.size:
-            self.bus.take(s.gather, out=s.inputs)  # the method: numpy's np.take wrapper costs more than the copy
-            if s.transform is not None:
-                idx, factor, offset = s.transform
-                s.inputs[idx] = s.inputs[idx] * factor + offset
-            s.instance.set_batch(s.in_batch)
-        if s.other_inputs:
-            buses = self.buses
-            for p in s.other_inputs:
-                buses[p.type].take(p.gather, out=p.values)
-                self._set_port(s, p)
-
-    @staticmethod
-    def _set_port(s: Slot, p: Port) -> None:
-        if p.type == "String":
-            p.batch.values[:] = [v.encode("utf-8") for v in p.values]
-        s.instance.set_batch(p.batch)
-
-    @staticmethod
-    def _get(s: Slot) -> None:
-        """Read an instance's outputs into the buses: one get per FMI type."""
-        s.instance.get_batch(s.out_batch)
-        if s.other_outputs:
-            Execution._get_other(s)
-
-    @staticmethod
-    def _get_other(s: Slot) -> None:
-        inst = s.instance
-        for p in s.other_outputs:
-            inst.get_batch(p.batch)
-            if p.type == "String":  # the FMU owns the returned strings until its next call: copy now
-                p.values[:] = [b.decode("utf-8", "replace") if b is not None else "" for b in p.batch.values]
-
-    def _check_bus(self, t_ns: int) -> None:
-        """Stop with NonFiniteError if any output is NaN or infinite (one sum per tick)."""
-        bus = self.bus
-        if math.isfinite(np.add.reduce(bus)):  # the ufunc itself: ndarray.sum's wrapper costs more
-            return
-        bad = np.flatnonzero(~np.isfinite(bus))
-        if bad.size == 0:  # a finite sum that overflowed
-            return
-        j = int(bad[0])
-        for s in self.slots:
-            start = s.outputs.__array_interface__["data"][0] - bus.__array_interface__["data"][0]
-            k = j - start // 8
-            if 0 <= k < s.outputs.size:
-                raise NonFiniteError(s.name, s.output_names[k], float(bus[j]), (t_ns - self.start_ns) / NS)
-
     def run(self) -> None:
         """Initialize if needed, then step to the stop time; observers see every sample."""
         samplers = [o for o in self.observers if type(o).sample is not Observer.sample]
@@ -552,134 +382,6 @@ class Execution:
                     failure = failure or e
             if failure is not None and error is None:
                 raise failure
-
-    def _ticks(self, progress):
-        base, start = self.base_ns, self.start_ns
-        n_ticks = (self.stop_ns - start) // base
-        every = max(1, round(self.progress_interval * NS / base))  # ticks between advanced() calls
-        manip = self.manipulators
-        stop = _stop_request
-        for n in range(n_ticks):
-            t_ns = start + n * base
-            self.time_ns = t_ns
-            if stop:
-                raise RunInterrupted(stop[-1], (t_ns - start) / NS)
-            if manip:
-                for m in manip:
-                    m.before_tick(self, n, t_ns)
-            yield n, t_ns
-            if progress and n % every == 0:
-                for o in progress:
-                    o.advanced(self, t_ns)
-        self.time_ns = self.stop_ns
-
-    def _phases(self, *groups: list[Slot]) -> list[tuple[list[Slot], ...]]:
-        """For each tick phase n mod lcm(decimations), the active members of each group.
-
-        Precomputed so that the loop neither tests every instance's decimation nor builds lists.
-        """
-        period = math.lcm(*(s.decimation for s in self.slots))
-        return [tuple([s for s in g if n % s.decimation == 0] for g in groups) for n in range(period)]
-
-    def _run_gauss_seidel(self, samplers, progress) -> None:
-        others = [s for s in self.slots if not s.feedthrough]
-        phases = self._phases(others, self.order, self.slots)
-        period = len(phases)
-        pull = self._pull
-        get_other = self._get_other
-        check = self.check_finite
-        for n, t_ns in self._ticks(progress):
-            t = t_ns / NS
-            state_like, feedthrough, active = phases[n % period]
-            # outputs of this instant: a state-like instance publishes what its last step
-            # reached only now, at its own communication point (zero-order hold in between)
-            for s in state_like:
-                s.instance.get_batch(s.out_batch)
-                if s.other_outputs:
-                    get_other(s)
-            for s in feedthrough:
-                pull(s)
-                s.instance.get_batch(s.out_batch)
-                if s.other_outputs:
-                    get_other(s)
-            for s in state_like:
-                pull(s)
-            if check:
-                self._check_bus(t_ns)
-            for s in active:
-                for o in samplers:
-                    o.sample(self, s, t_ns)
-            for s in active:
-                s.instance.do_step(t, s.step_ns / NS)
-                s.steps += 1
-        # final communication point: outputs at the stop time, no step
-        for s in others:
-            self._get(s)
-        for s in self.order:
-            pull(s)
-            self._get(s)
-        for s in others:
-            pull(s)
-        if check:
-            self._check_bus(self.stop_ns)
-        self._final_samples(samplers, progress)
-
-    def _final_samples(self, samplers, progress) -> None:
-        """The last communication point: every instance sampled at the stop time, no step."""
-        for s in self.slots:
-            for o in samplers:
-                o.sample(self, s, self.stop_ns)
-        for o in progress:
-            o.advanced(self, self.stop_ns)
-
-    def _transfer(self, n: int) -> None:
-        bus = self.bus
-        for s in self.slots:
-            changed = False
-            for L, dst, src, scale in s.groups:
-                if n % L == 0:
-                    if scale is None:
-                        s.inputs[dst] = bus[src]
-                    else:
-                        s.inputs[dst] = bus[src] * scale[0] + scale[1]
-                    changed = True
-            if changed:
-                s.instance.set_batch(s.in_batch)
-            if s.other_inputs:
-                for p in s.other_inputs:
-                    changed = False
-                    for L, dst, src in p.groups:
-                        if n % L == 0:
-                            p.values[dst] = self.buses[p.type][src]
-                            changed = True
-                    if changed:
-                        self._set_port(s, p)
-
-    def _run_jacobi(self, samplers, progress) -> None:
-        phases = self._phases(self.slots)
-        period = len(phases)
-        for n, t_ns in self._ticks(progress):
-            if n:
-                self._transfer(n)
-            t = t_ns / NS
-            (active,) = phases[n % period]
-            if self.check_finite:
-                self._check_bus(t_ns)
-            for s in active:
-                for o in samplers:
-                    o.sample(self, s, t_ns)
-            for s in active:
-                s.instance.do_step(t, s.step_ns / NS)
-                s.steps += 1
-            for s in active:
-                s.instance.get_batch(s.out_batch)
-                if s.other_outputs:
-                    self._get_other(s)
-        n_final = (self.stop_ns - self.start_ns) // self.base_ns
-        self._transfer(n_final)
-        if self.check_finite:
-            self._check_bus(self.stop_ns)
-        self._final_samples(samplers, progress)
 
     def set_input(self, instance: str, name: str, value: object) -> None:
         """Override one input or tunable parameter of any type now (for manipulators).
