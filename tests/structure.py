@@ -220,9 +220,6 @@ def main() -> int:
     return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
-
 
 #: Text the repository's files may cite: a path of the repository (``docs/paper.md``,
 #: ``cosim/core/master.py``, ``tests/tiny_fmus/tbridge_plain.py``).
@@ -257,3 +254,30 @@ def dead_citations(files: list[Path], root: Path = ROOT) -> list[str]:
 def layer_packages(mods: dict[str, Path]) -> list[str]:
     """Modules directly in ``cosim/`` that are neither the CLI nor a package: each layer is a package."""
     return sorted(m for m, f in mods.items() if m.count(".") == 1 and m.startswith("cosim.") and f.name != "__init__.py" and m != "cosim.cli")
+
+
+#: The house's limits: a module of at most 500 lines, a function of at most 80 (without its
+#: docstring). The ones listed below are over them today and are to be split; the test of these
+#: limits fails for any other, and also when a listed one gets under its limit (so that the lists
+#: stay true). The FMI library in C is not counted.
+MAX_MODULE_LINES = 500
+MAX_FUNCTION_LINES = 80
+OVERSIZED_MODULES = {"cosim.log.writer", "cosim.log.reader", "cosim.analysis.plot", "cosim.log.recorder"}
+OVERSIZED_FUNCTIONS = {
+    "cosim.run.runner:run_scenario",
+    "quadmodel.posture:posture_law",
+    "cosim.core.system:read_ssd",
+    "cosim.scenario.load:from_dict",
+    "cosim.log.writer:serve",
+}
+
+
+def oversized(mods: dict[str, Path]) -> tuple[set[str], set[str]]:
+    """The modules over :data:`MAX_MODULE_LINES` and the functions over :data:`MAX_FUNCTION_LINES`."""
+    big = {m for lines, m in largest_modules(mods, len(mods)) if lines > MAX_MODULE_LINES}
+    long = {f for lines, f in longest_functions(mods, 10**6) if lines > MAX_FUNCTION_LINES}
+    return big, long
+
+
+if __name__ == "__main__":
+    sys.exit(main())

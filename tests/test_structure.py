@@ -130,3 +130,8 @@ def test_pyproject_installs_every_package_and_data_file():
                 if not sub and not any(fnmatch.fnmatch(rel, p) for p in patterns):
                     unshipped.append(str(f.relative_to(structure.ROOT)))
     assert missing == [] and unshipped == []
+
+
+def test_modules_and_functions_stay_within_the_house_limits():
+    big, long = structure.oversized(structure.modules())
+    assert (big, long) == (structure.OVERSIZED_MODULES, structure.OVERSIZED_FUNCTIONS)
