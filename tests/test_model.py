@@ -267,3 +267,26 @@ def test_wrap_angle():
     assert attitude.wrap_angle(2 * math.pi + 0.1) == pytest.approx(0.1)
     assert attitude.wrap_angle(-math.pi) == math.pi
     assert attitude.wrap_angle(3 * math.pi) == pytest.approx(math.pi)
+
+
+@pytest.mark.parametrize("mu", np.logspace(-4, 4, 17).tolist())
+def test_closed_form_gains_equal_control_lqr(mu):
+    """The FMUs' closed form against the design tool, python-control's Riccati solution, per axis."""
+    mus = (mu, 3.0 * mu, 0.5 * mu)
+    exact = gains.posture_gains(*mus).as_dict()
+    lqr = gains.posture_gains_lqr(*mus).as_dict()
+    for name, value in exact.items():
+        assert value == pytest.approx(lqr[name], rel=1e-12, abs=0.0), name
+
+
+@pytest.mark.parametrize("mu", [gains.MU_MIN, 3e-6, 3e5, gains.MU_MAX])
+def test_closed_form_is_exact_where_the_riccati_solver_loses_digits(mu):
+    """At the ends of the domain control.lqr drifts to about 5e-11; the closed form still solves the
+    per-axis Riccati equations (P = mu [[k1 k2, k1], [k1, k2]]) to rounding."""
+    g = gains.posture_gains(mu, mu, mu)
+    lqr = gains.posture_gains_lqr(mu, mu, mu)
+    assert g.k1_x == pytest.approx(lqr.k1_x, rel=1e-10) and g.k2_x == pytest.approx(lqr.k2_x, rel=1e-10)
+    p12, p22, p11 = mu * g.k1_x, mu * g.k2_x, mu * g.k1_x * g.k2_x
+    assert 1.0 - p12 * p12 / mu == pytest.approx(0.0, abs=1e-15)
+    assert (p11 - p12 * p22 / mu) / p11 == pytest.approx(0.0, abs=1e-15)
+    assert (2.0 * p12 + 1.0 - p22 * p22 / mu) / (2.0 * p12 + 1.0) == pytest.approx(0.0, abs=1e-15)

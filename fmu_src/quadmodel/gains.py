@@ -8,7 +8,11 @@ e = (e_x, e_x', e_y, e_y', e_z, e_z'). The LQR minimises (23)
     J = integral_0^inf (e^T Q e + r^T R r) dt,   Q = I_6,   R = diag(mu_x, mu_y, mu_z)   (24)
 
 and ``control.lqr`` gives K in the block form (25). Per axis the exact solution is
-k1 = 1 / sqrt(mu) and k2 = sqrt((1 + 2 sqrt(mu)) / mu) (used in the tests, not here).
+k1 = 1 / sqrt(mu) and k2 = sqrt((1 + 2 sqrt(mu)) / mu): the Riccati equation of one double
+integrator with Q = I_2, R = mu solved by hand. :func:`posture_gains` computes that closed form
+with the standard library only, so the FMUs need neither python-control nor numpy nor scipy at
+run time; python-control stays the design tool (the tests check the closed form against
+``control.lqr``).
 (27): t_ss = 10 / k2; (28): zeta = k2 / (2 sqrt(k1)).
 
 Attitude
@@ -87,8 +91,10 @@ def _check_positive(name: str, value: float, problems: list[str]) -> None:
         problems.append(f"{name} = {value!r} must be finite and > 0")
 
 
-#: Domain of the LQR weights: the Riccati solver is accurate to 1e-12 over it and fails
-#: (ill-conditioned Hamiltonian) far outside it, e.g. at mu = 5.6e14 (found by hypothesis).
+#: Domain of the LQR weights. The closed form holds for every mu > 0; the domain is kept where
+#: the numerical Riccati solution (control.lqr, the design tool) still agrees with it: to 1e-12
+#: over [1e-4, 1e4], about 5e-11 at the ends; that solver fails (ill-conditioned Hamiltonian)
+#: far outside, e.g. at mu = 5.6e14.
 MU_MIN, MU_MAX = 1e-6, 1e6
 
 
@@ -104,7 +110,7 @@ def posture_gain_problems(mu_x: float, mu_y: float, mu_z: float) -> list[str]:
 
 
 def posture_gains(mu_x: float, mu_y: float, mu_z: float) -> PostureGains:
-    """LQR gains (25) of the error system (22) for Q = I_6, R = diag(mu) (24).
+    """LQR gains (25) of the error system (22) for Q = I_6, R = diag(mu) (24), in closed form.
 
     Parameters
     ----------
@@ -124,7 +130,28 @@ def posture_gains(mu_x: float, mu_y: float, mu_z: float) -> PostureGains:
     problems = posture_gain_problems(mu_x, mu_y, mu_z)
     if problems:
         raise ValueError("; ".join(problems))
-    import control  # python-control; imported here so that the model package stays import-light
+    k1 = {a: 1.0 / math.sqrt(mu) for a, mu in zip(AXES, (mu_x, mu_y, mu_z))}
+    k2 = {a: math.sqrt((1.0 + 2.0 * math.sqrt(mu)) / mu) for a, mu in zip(AXES, (mu_x, mu_y, mu_z))}
+    return PostureGains(
+        k1_x=k1["x"],
+        k2_x=k2["x"],
+        k1_y=k1["y"],
+        k2_y=k2["y"],
+        k1_z=k1["z"],
+        k2_z=k2["z"],
+    )
+
+
+def posture_gains_lqr(mu_x: float, mu_y: float, mu_z: float) -> PostureGains:
+    """The same gains as :func:`posture_gains`, from ``control.lqr`` on the 6-state system (22).
+
+    The design tool's answer, for checks (the tests, ``cosim check``); imports python-control
+    and numpy, which the FMUs never do.
+    """
+    problems = posture_gain_problems(mu_x, mu_y, mu_z)
+    if problems:
+        raise ValueError("; ".join(problems))
+    import control
     import numpy as np
 
     A = np.zeros((6, 6))
