@@ -5,8 +5,11 @@
 1. hash every source (slave scripts, the bundled packages, this builder, pythonfmu's version);
    if the FMUs and system file in ``out_dir`` were built from the same hash, stop there;
 2. build each slave with ``--no-external-tool`` (PITFALLS 3), bundling ``quadmodel`` and
-   ``quadfmu`` (identical copies in every FMU, PITFALLS 4); the slaves write units and a complete
-   ModelStructure themselves (:meth:`quadfmu.QuadSlave.to_xml`, PITFALLS 1);
+   ``quadfmu``; the slaves write units and a complete ModelStructure themselves
+   (:meth:`quadfmu.QuadSlave.to_xml`, PITFALLS 1); then give every module the FMU carries (the
+   slave, ``quadmodel``, ``quadfmu``, pythonfmu's copy of itself) a name keyed by its content
+   (:mod:`build_fmu.isolate`), so that FMUs in one process, and the installed project, never
+   stand in for each other's code;
 3. put the project's own FMI library (:mod:`build_fmu.bridge`, compiled once per Python and
    cached) in place of pythonfmu's Linux binary (``bridge="native"``); without a C compiler
    (``bridge="auto"`` warns and falls back) or with ``bridge="pythonfmu"``, keep pythonfmu's
@@ -37,7 +40,7 @@ from pathlib import Path
 
 from pythonfmu.builder import FmuBuilder  # import early: loaded FMUs put their own copy first on sys.path
 
-from . import bridge, native, quadcopter
+from . import bridge, isolate, native, quadcopter
 from .validation import BuildError, validate
 
 FMU_SRC = Path(__file__).resolve().parent.parent / "fmu_src"
@@ -86,6 +89,7 @@ def _sources() -> list[Path]:
         Path(__file__),
         Path(quadcopter.__file__),
         here / "native.py",
+        here / "isolate.py",
         bridge.SOURCE,
         Path(bridge.__file__),
         here / "container.py",
@@ -133,6 +137,7 @@ def _build_one(model: str, script: str, dest: Path) -> Path:
                 f"{model}.fmu has no binaries: pythonfmu was imported from {_pythonfmu_origin()}; "
                 "build in a process that has not loaded FMUs yet"
             )
+    isolate.key_modules(path)
     return path
 
 
@@ -202,6 +207,7 @@ def build_slave(script: str | Path, dest: str | Path, project_files=(), *, bridg
         )
     except Exception as e:  # pythonfmu raises bare exceptions of many kinds
         raise BuildError(f"pythonfmu could not build {Path(script).name}: {e}") from e
+    isolate.key_modules(path)
     library = bridge.compile_library() if kind == "native" else None
     _place_library(path.stem, path, kind, library)
     return path

@@ -281,7 +281,7 @@ def _series(stdout: str) -> np.ndarray:
 
 
 def test_the_binaries_name_the_builds_libpython(fmu_dir):
-    """The project's FMI library links libpython itself; slavemodule.txt stays pythonfmu's."""
+    """The project's FMI library links libpython itself; slavemodule.txt names the keyed slave module."""
     reason = native.unsupported_reason()
     if reason is not None:
         unavailable(reason)
@@ -290,7 +290,7 @@ def test_the_binaries_name_the_builds_libpython(fmu_dir):
         needed = native.fmu_libpython(fmu_dir / f"{model}.fmu")
         assert needed and all(v == [soname] for v in needed.values()), (model, needed)
         with zipfile.ZipFile(fmu_dir / f"{model}.fmu") as z:
-            assert z.read(native.SLAVE_MODULE_FILE).decode().strip() == Path(script).stem
+            assert z.read(native.SLAVE_MODULE_FILE).decode().strip().startswith(Path(script).stem + "_")
             assert f"resources/{native.LIBPYTHON_MODULE}.py" not in z.namelist()
 
 
@@ -362,15 +362,11 @@ def test_c_host_steps_the_plant_at_hover(fmu_dir, c_host, tmp_path):
     assert proc.returncode == 3 and "undefined symbol" in proc.stderr, proc.stderr[-2000:]
 
 
-def test_c_host_runs_a_controller_with_numpy_scipy_control(fmu_dir, c_host, tmp_path):
-    """The posture controller imports numpy, scipy and control: the host names their site-packages."""
-    import control
-    import numpy
-    import scipy
-
+def test_c_host_runs_the_controller_that_computes_lqr_gains(fmu_dir, c_host, tmp_path):
+    """The posture controller computes its LQR gains in closed form: the standard library is all
+    the host's interpreter needs (no numpy, scipy or control on its path)."""
     binary, uri, guid, vrs = _unpack(fmu_dir / "PostureController.fmu", tmp_path / "posture")
-    site = sorted({str(Path(m.__file__).resolve().parents[1]) for m in (numpy, scipy, control)})
-    proc = _host(c_host, binary, uri, guid, 0.1, 0.01, vrs["F"], env=_host_env(site_packages=site))
+    proc = _host(c_host, binary, uri, guid, 0.1, 0.01, vrs["F"], env=_host_env())
     assert proc.returncode == 0, proc.stderr[-3000:]
     thrust = _series(proc.stdout)
     assert thrust.shape == (11, 2)
