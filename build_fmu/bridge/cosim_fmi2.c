@@ -17,8 +17,11 @@
  *   fmi2FreeInstance and the getters are allowed). do_step returning False is fmi2Discard.
  *   fmi2Fatal only when the interpreter or the slave is broken (MemoryError, SystemError, a
  *   slave that cannot be created again in fmi2Reset).
- * - Interpreter. A host that has a Python interpreter (fmpy, libcosimpy) keeps it: the library
- *   only takes the GIL per call (PyGILState_Ensure) and releases it before returning, from
+ * - Interpreter. A host that has a Python interpreter (fmpy, libcosimpy) keeps it if it is of the
+ *   Python version this library was compiled for (checked first through Py_GetVersion, which
+ *   resolves to the host's libpython; of another version, every fmi2Instantiate returns NULL
+ *   with a message naming both versions, and nothing else of that interpreter is used): the
+ *   library only takes the GIL per call (PyGILState_Ensure) and releases it before returning, from
  *   whichever thread calls. A host without one (fmusim, C and C++ tools) gets one started at the
  *   first fmi2Instantiate, without signal handlers, configured from the build's Python (the
  *   executable recorded at compile time, so a virtual environment's packages are found) unless
@@ -277,10 +280,29 @@ static int file_exists(const char *path)
     return path[0] != '\0' && stat(path, &st) == 0;
 }
 
+/* The running interpreter's version, "X.Y...", from the host's libpython (the first definition
+ * of Py_GetVersion in the process): a host of another minor version has another ABI. */
+static int host_version_matches(void)
+{
+    const char *running = Py_GetVersion();
+    int major = 0, minor = 0;
+    if (running == NULL || sscanf(running, "%d.%d", &major, &minor) != 2) running = "unknown";
+    if (major == PY_MAJOR_VERSION && minor == PY_MINOR_VERSION) return 1;
+    char shown[32];
+    snprintf(shown, sizeof shown, "%.*s", (int)strcspn(running, " "), running);
+    snprintf(python_problem, sizeof python_problem,
+             "this FMU's Python code runs on Python %d.%d (it was built with Python %s), but the host process "
+             "runs Python %s, whose interpreter it cannot use: run the FMU in a host with Python %d.%d, or in "
+             "a host that is not a Python program (a standalone FMU carries its own runtime), or rebuild it "
+             "with the host's Python",
+             PY_MAJOR_VERSION, PY_MINOR_VERSION, PY_VERSION, shown, PY_MAJOR_VERSION, PY_MINOR_VERSION);
+    return 0;
+}
+
 static void start_python(void)
 {
     if (Py_IsInitialized()) { /* the host's interpreter (fmpy, libcosimpy): use it as it is */
-        python_ready = 1;
+        python_ready = host_version_matches();
         return;
     }
     /* Pin libpython: an interpreter this library starts outlives the library (see the header). */
