@@ -40,7 +40,7 @@ from pathlib import Path
 
 from pythonfmu.builder import FmuBuilder  # import early: loaded FMUs put their own copy first on sys.path
 
-from . import bridge, isolate, native, quadcopter
+from . import bridge, isolate, native, quadcopter, standalone
 from .validation import BuildError, validate
 
 FMU_SRC = Path(__file__).resolve().parent.parent / "fmu_src"
@@ -68,6 +68,7 @@ class BuildResult:
     rebuilt: bool
     source_hash: str
     bridge: str = "native"  # the FMI library in the Linux binaries: native or pythonfmu
+    standalone: bool = False  # the FMUs carry their CPython runtime
 
 
 def default_out_dir() -> Path:
@@ -90,6 +91,7 @@ def _sources() -> list[Path]:
         Path(quadcopter.__file__),
         here / "native.py",
         here / "isolate.py",
+        here / "standalone.py",
         bridge.SOURCE,
         Path(bridge.__file__),
         here / "container.py",
@@ -98,14 +100,18 @@ def _sources() -> list[Path]:
     return files
 
 
-def source_hash(bridge_kind: str = "native") -> str:
+def source_hash(bridge_kind: str = "native", standalone_fmus: bool = False) -> str:
     """SHA-256 over every file that goes into the FMUs and the system file, pythonfmu's version,
-    and which FMI library the FMUs carry (with the native one, also the Python it was built for)."""
+    which FMI library the FMUs carry (with the native one, also the Python it was built for) and
+    whether they carry their runtime (then also the libpython they carry)."""
     import pythonfmu
 
     h = hashlib.sha256()
     h.update(f"pythonfmu {pythonfmu.__version__}\n".encode())
-    h.update(f"bridge {bridge_kind} {bridge.library_hash() if bridge_kind == 'native' else ''}\n".encode())
+    lib = bridge.library_hash(standalone_fmus) if bridge_kind == "native" else ""
+    h.update(f"bridge {bridge_kind} {lib}\n".encode())
+    if standalone_fmus:
+        h.update(f"standalone {sys.version} {standalone.libpython()} {standalone.libpython().stat().st_mtime_ns}\n".encode())
     for f in _sources():
         h.update(f.relative_to(FMU_SRC.parent).as_posix().encode() + b"\0")
         h.update(f.read_bytes())
@@ -180,12 +186,14 @@ def choose_bridge(kind: str = "auto") -> str:
     return "pythonfmu"
 
 
-def _place_library(model: str, path: Path, kind: str, library: Path | None) -> None:
+def _place_library(model: str, path: Path, kind: str, library: Path | None, standalone_fmu: bool = False) -> None:
     if kind == "native":
         try:
             bridge.install(path, library)
         except bridge.BridgeError as e:
             raise BuildError(f"{model}.fmu: {e}") from e
+        if standalone_fmu:
+            standalone.add_runtime(path, bridge.cache_dir())
         return
     try:
         patched = native.patch_fmu(path)
@@ -195,10 +203,13 @@ def _place_library(model: str, path: Path, kind: str, library: Path | None) -> N
         log.warning("%s.fmu loads only in Python hosts: %s", model, patched.skipped_reason)
 
 
-def build_slave(script: str | Path, dest: str | Path, project_files=(), *, bridge_kind: str = "auto") -> Path:
+def build_slave(
+    script: str | Path, dest: str | Path, project_files=(), *, bridge_kind: str = "auto", standalone_fmu: bool = False
+) -> Path:
     """Build any pythonfmu slave script into an FMU in ``dest`` with the FMI library ``bridge_kind``
-    chooses (:func:`choose_bridge`); for test and benchmark FMUs, and users' own slaves."""
-    kind = choose_bridge(bridge_kind)
+    chooses (:func:`choose_bridge`), carrying its runtime with ``standalone_fmu``
+    (:mod:`build_fmu.standalone`); for test and benchmark FMUs, and users' own slaves."""
+    kind = _choose(bridge_kind, standalone_fmu)
     try:
         path = Path(
             FmuBuilder.build_FMU(
@@ -208,9 +219,20 @@ def build_slave(script: str | Path, dest: str | Path, project_files=(), *, bridg
     except Exception as e:  # pythonfmu raises bare exceptions of many kinds
         raise BuildError(f"pythonfmu could not build {Path(script).name}: {e}") from e
     isolate.key_modules(path)
-    library = bridge.compile_library() if kind == "native" else None
-    _place_library(path.stem, path, kind, library)
+    library = bridge.compile_library(standalone=standalone_fmu) if kind == "native" else None
+    _place_library(path.stem, path, kind, library, standalone_fmu)
     return path
+
+
+def _choose(bridge_kind: str, standalone_fmus: bool) -> str:
+    if not standalone_fmus:
+        return choose_bridge(bridge_kind)
+    if bridge_kind == "pythonfmu":
+        raise BuildError("--standalone needs the project's FMI library: it cannot be combined with --bridge pythonfmu")
+    reason = bridge.unsupported_reason() or standalone.unsupported_reason()
+    if reason is not None:
+        raise BuildError(f"--standalone: {reason}")
+    return "native"
 
 
 def build(
@@ -219,6 +241,7 @@ def build(
     force: bool = False,
     container: bool = False,
     bridge_kind: str = "auto",
+    standalone_fmus: bool = False,
     announce=None,
 ) -> BuildResult:
     """Build, validate and place the four FMUs and ``quadcopter.ssd`` in ``out_dir``.
@@ -234,6 +257,9 @@ def build(
         if it is missing or older than the FMUs.
     bridge_kind : {"auto", "native", "pythonfmu"}
         The FMI library in the FMUs' Linux binaries (:func:`choose_bridge`).
+    standalone_fmus : bool
+        FMUs that carry their CPython runtime (:mod:`build_fmu.standalone`), with the project's
+        FMI library; they run in hosts where no Python is installed.
     announce : callable, optional
         ``announce(message)`` just before the FMUs are (re)built, so that a command line can say
         why it is busy; not called when they are up to date.
@@ -245,8 +271,8 @@ def build(
     """
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir()
     out_dir.mkdir(parents=True, exist_ok=True)
-    kind = choose_bridge(bridge_kind)
-    digest = source_hash(kind)
+    kind = _choose(bridge_kind, standalone_fmus)
+    digest = source_hash(kind, standalone_fmus)
     fmus = {m: out_dir / f"{m}.fmu" for m in SLAVES}
     system_path = out_dir / SYSTEM_FILE
     with open(out_dir / ".build.lock", "w") as lock:
@@ -256,19 +282,19 @@ def build(
                 from .container import ensure_container  # raises ContainerError, a BuildError
 
                 ensure_container(out_dir, announce=announce)
-            return BuildResult(out_dir, fmus, system_path, False, digest, kind)
+            return BuildResult(out_dir, fmus, system_path, False, digest, kind, standalone_fmus)
         if announce is not None:
             announce(f"building the FMUs into {out_dir} (missing or their sources changed; a few seconds)")
         with tempfile.TemporaryDirectory(prefix="cosim-build-", dir=out_dir) as tmp:
             tmp = Path(tmp)
             problems = []
             try:
-                library = bridge.compile_library() if kind == "native" else None
+                library = bridge.compile_library(standalone=standalone_fmus) if kind == "native" else None
             except bridge.BridgeError as e:
                 raise BuildError(str(e)) from e
             for model, script in SLAVES.items():
                 path = _build_one(model, script, tmp)
-                _place_library(model, path, kind, library)
+                _place_library(model, path, kind, library, standalone_fmus)
                 problems += [f"{model}.fmu: {p}" for p in validate(path)]
             if problems:
                 raise BuildError("FMU validation failed:\n  " + "\n  ".join(problems))
@@ -279,13 +305,16 @@ def build(
         write_ssd(quadcopter.system(out_dir), system_path)
         _write_ssp(out_dir / ARCHIVE_FILE, fmus)
         (out_dir / STAMP_FILE).write_text(
-            json.dumps({"source_hash": digest, "fmus": sorted(SLAVES), "bridge": kind}, indent=2)
+            json.dumps(
+                {"source_hash": digest, "fmus": sorted(SLAVES), "bridge": kind, "standalone": standalone_fmus},
+                indent=2,
+            )
         )
         if container:
             from .container import ensure_container
 
             ensure_container(out_dir, force=True, announce=announce)
-    return BuildResult(out_dir, fmus, system_path, True, digest, kind)
+    return BuildResult(out_dir, fmus, system_path, True, digest, kind, standalone_fmus)
 
 
 def _write_ssp(path: Path, fmus: dict[str, Path]) -> None:

@@ -19,6 +19,11 @@ short prologue that adds its own folder to the search path of every keyed packag
 imported, so a package first imported from another FMU's folder, since deleted, still finds its
 remaining submodules (same key, same files).
 
+Before that, the modules of pythonfmu that only build FMUs (its builder, CSV builder, deploy
+tool and command line) are left out of the FMU's copy of pythonfmu (:data:`BUILD_ONLY`): a slave
+never runs them, and they would make it import a good part of the standard library (zipfile,
+tempfile, argparse, inspect, bz2, lzma) at every instantiation.
+
 Only ``from NAME...`` and plain ``import NAME`` statements are rewritten; ``import NAME.sub``
 (which binds ``NAME``) is refused with :class:`~build_fmu.validation.BuildError`.
 """
@@ -38,6 +43,12 @@ RESOURCES = "resources/"
 SLAVE_MODULE_FILE = "resources/slavemodule.txt"
 KEY_LENGTH = 12
 _KEYED = re.compile(r"_[0-9a-f]{%d}$" % KEY_LENGTH)
+
+#: Build-time modules of bundled packages, left out of the FMU; and the line of the package's
+#: ``__init__.py`` that imports them. Left in place when the line is not found as written.
+BUILD_ONLY = {
+    "pythonfmu": (("builder.py", "csvbuilder.py", "deploy.py", "__main__.py"), "from .builder import FmuBuilder\n"),
+}
 
 PROLOGUE = """\
 import os as _keyed_os, sys as _keyed_sys  # added by the builder: see build_fmu/isolate.py
@@ -106,6 +117,19 @@ def _with_prologue(text: str, packages: list[str], where: str) -> str:
     return "".join(lines[:at]) + PROLOGUE.format(packages=tuple(packages)) + "".join(lines[at:])
 
 
+def drop_build_only(files: dict[str, bytes]) -> dict[str, bytes]:
+    """``files`` without the modules of :data:`BUILD_ONLY` (archive name -> bytes)."""
+    out = dict(files)
+    for pkg, (modules, line) in BUILD_ONLY.items():
+        init = f"{RESOURCES}{pkg}/__init__.py"
+        if init not in out or line.encode() not in out[init]:
+            continue
+        out[init] = out[init].replace(line.encode(), b"", 1)
+        for m in modules:
+            out.pop(f"{RESOURCES}{pkg}/{m}", None)
+    return out
+
+
 def module_keys(files: dict[str, bytes]) -> dict[str, str]:
     """``{name: name_<key>}`` for the bundled modules among ``files`` (archive name -> bytes)."""
     units = _units(sorted(files))
@@ -139,8 +163,8 @@ def key_modules(fmu: str | Path) -> dict[str, str]:
     """
     fmu = Path(fmu)
     with zipfile.ZipFile(fmu) as z:
-        infos = z.infolist()
-        files = {i.filename: z.read(i.filename) for i in infos}
+        files = drop_build_only({i.filename: z.read(i.filename) for i in z.infolist()})
+        infos = [i for i in z.infolist() if i.filename in files]
     if SLAVE_MODULE_FILE not in files:
         raise BuildError(f"{fmu.name} is not a pythonfmu FMU (no {SLAVE_MODULE_FILE})")
     slave = files[SLAVE_MODULE_FILE].decode().strip()

@@ -75,7 +75,7 @@ def unsupported_reason() -> str | None:
     return None
 
 
-def _command(out: Path) -> list[str]:
+def _command(out: Path, standalone: bool = False) -> list[str]:
     include = sysconfig.get_paths()["include"]
     cmd = shlex.split(compiler() or "cc") + [
         "-O2",
@@ -85,14 +85,20 @@ def _command(out: Path) -> list[str]:
         "-fvisibility=hidden",
         "-Wall",
         f"-I{include}",
-        f'-DCOSIM_BUILD_EXECUTABLE="{sys.executable}"',
+        f'-DCOSIM_BUILD_EXECUTABLE="{"" if standalone else sys.executable}"',
     ]
     lib = _libpython()
-    if lib is not None:
+    if standalone:
+        if lib is None:
+            raise BridgeError("a standalone FMU needs a Python built with a shared libpython (--enable-shared)")
+        cmd.append("-DCOSIM_STANDALONE=1")
+    elif lib is not None:
         cmd.append(f'-DCOSIM_LIBPYTHON="{lib}"')
     cmd += [str(SOURCE), "-o", str(out)]
     if lib is not None:
-        cmd += [f"-L{lib.parent}", f"-l:{lib.name}", f"-Wl,-rpath,{lib.parent}"]
+        # standalone: the carried libpython beside the library; else the build's, where it is
+        rpath = "$ORIGIN" if standalone else str(lib.parent)
+        cmd += [f"-L{lib.parent}", f"-l:{lib.name}", f"-Wl,-rpath,{rpath}"]
     return cmd + ["-ldl", "-lpthread"]
 
 
@@ -101,16 +107,20 @@ def cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "quadcopter-cosim"
 
 
-def library_hash() -> str:
+def library_hash(standalone: bool = False) -> str:
     """Hash of what the library is made of: source, compile command, Python version and executable."""
     h = hashlib.sha256(SOURCE.read_bytes())
-    h.update(" ".join(_command(Path("OUT"))).encode())
+    h.update(" ".join(_command(Path("OUT"), standalone)).encode())
     h.update(sys.version.encode())
     return h.hexdigest()[:16]
 
 
-def compile_library(out_dir: Path | None = None) -> Path:
+def compile_library(out_dir: Path | None = None, *, standalone: bool = False) -> Path:
     """The compiled library for this Python, from the cache or compiled now.
+
+    ``standalone``: the variant for FMUs that carry their runtime (:mod:`build_fmu.standalone`):
+    it finds libpython beside itself and, in a host without an interpreter, starts the runtime
+    the FMU carries, isolated from the machine's Python settings.
 
     Raises
     ------
@@ -121,14 +131,14 @@ def compile_library(out_dir: Path | None = None) -> Path:
     if reason is not None:
         raise BridgeError(reason)
     folder = Path(out_dir) if out_dir is not None else cache_dir()
-    target = folder / f"cosim_fmi2-{library_hash()}.so"
+    target = folder / f"cosim_fmi2-{'standalone-' if standalone else ''}{library_hash(standalone)}.so"
     if target.exists():
         return target
     folder.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".cosim_fmi2-", suffix=".so", dir=folder)
     os.close(fd)
     try:
-        proc = subprocess.run(_command(Path(tmp)), capture_output=True, text=True)
+        proc = subprocess.run(_command(Path(tmp), standalone), capture_output=True, text=True)
         if proc.returncode != 0:
             raise BridgeError(f"compiling {SOURCE.name} failed:\n{proc.stderr.strip() or proc.stdout.strip()}")
         os.replace(tmp, target)

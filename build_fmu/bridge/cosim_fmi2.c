@@ -25,7 +25,12 @@
  *   whichever thread calls. A host without one (fmusim, C and C++ tools) gets one started at the
  *   first fmi2Instantiate, without signal handlers, configured from the build's Python (the
  *   executable recorded at compile time, so a virtual environment's packages are found) unless
- *   PYTHONHOME is set. That interpreter is never finalized: Py_FinalizeEx with extension modules
+ *   PYTHONHOME is set. Compiled with COSIM_STANDALONE (the library of a standalone FMU, which
+ *   carries libpython beside the library and its standard library under pythonX.Y/), it starts
+ *   that runtime instead, isolated from the machine: PyConfig with home set, the module search
+ *   path exactly the carried zip and extension folder, no site module, no environment variables,
+ *   no user site, UTF-8 mode; later standalone FMUs in the process share it (one libpython by
+ *   its soname) and add their own runtime folder to sys.path. That interpreter is never finalized: Py_FinalizeEx with extension modules
  *   loaded (numpy, scipy) corrupts the heap (PITFALLS, pythonfmu 11), and finalizing an
  *   interpreter makes every later instantiation in the process fail. Instead libpython is pinned
  *   (RTLD_NODELETE) so that dlclose of this library leaves the running interpreter intact and
@@ -270,6 +275,8 @@ static int drain_log(Instance *c)
 
 /* ---- the interpreter ----------------------------------------------------------------------- */
 
+static int mark_bridge(void);
+
 static pthread_once_t python_once = PTHREAD_ONCE_INIT;
 static int python_ready;
 static char python_problem[512];
@@ -299,8 +306,100 @@ static int host_version_matches(void)
     return 0;
 }
 
+#ifdef COSIM_STANDALONE
+/* The runtime a standalone FMU carries beside this library: <folder of this library>/pythonX.Y/,
+ * holding lib/pythonXY.zip (the standard-library modules) and lib/pythonX.Y/lib-dynload/ (the
+ * extension modules); libpythonX.Y.so.1.0 is beside the library (its run path is $ORIGIN). */
+static char runtime_home[PATH_MAX], runtime_zip[PATH_MAX], runtime_dynload[PATH_MAX];
+
+static int find_runtime(void)
+{
+    Dl_info info;
+    char self[PATH_MAX];
+    if (!dladdr((const void *)&cosim_fmi2_bridge_version, &info) || info.dli_fname == NULL ||
+        realpath(info.dli_fname, self) == NULL) {
+        snprintf(python_problem, sizeof python_problem, "cannot find this FMU's binary to find its Python runtime");
+        return -1;
+    }
+    char *slash = strrchr(self, '/');
+    if (slash != NULL) *slash = '\0';
+    snprintf(runtime_home, sizeof runtime_home, "%.3900s/python%d.%d", self, PY_MAJOR_VERSION, PY_MINOR_VERSION);
+    snprintf(runtime_zip, sizeof runtime_zip, "%.3950s/lib/python%d%d.zip", runtime_home, PY_MAJOR_VERSION, PY_MINOR_VERSION);
+    snprintf(runtime_dynload, sizeof runtime_dynload, "%.3950s/lib/python%d.%d/lib-dynload", runtime_home, PY_MAJOR_VERSION,
+             PY_MINOR_VERSION);
+    if (!file_exists(runtime_zip) || !file_exists(runtime_dynload)) {
+        snprintf(python_problem, sizeof python_problem, "this FMU's Python runtime is incomplete: %.200s or %.200s is missing",
+                 runtime_zip, runtime_dynload);
+        return -1;
+    }
+    return 0;
+}
+
+static PyStatus append_path(PyConfig *config, const char *path)
+{
+    wchar_t *w = Py_DecodeLocale(path, NULL);
+    if (w == NULL) return PyStatus_Error("cannot decode a runtime path");
+    PyStatus st = PyWideStringList_Append(&config->module_search_paths, w);
+    PyMem_RawFree(w);
+    return st;
+}
+
+/* Start the carried runtime isolated from the machine: no environment variables (PYTHONHOME,
+ * PYTHONPATH, ...), no site module, no user site, no signal handlers, no bytecode written;
+ * sys.path is exactly the runtime's zip and extension folder (the FMU's resources come later). */
+static PyStatus start_runtime(void)
+{
+    PyPreConfig pre;
+    PyPreConfig_InitIsolatedConfig(&pre);
+    pre.utf8_mode = 1; /* an empty environment has the C locale: keep file names and text UTF-8 */
+    PyStatus st = Py_PreInitialize(&pre);
+    if (PyStatus_Exception(st)) return st;
+    PyConfig config;
+    PyConfig_InitIsolatedConfig(&config);
+    config.install_signal_handlers = 0;
+    config.site_import = 0;
+    config.user_site_directory = 0;
+    config.use_environment = 0;
+    config.write_bytecode = 0;
+    config.parse_argv = 0;
+    config.pathconfig_warnings = 0;
+    st = PyConfig_SetBytesString(&config, &config.home, runtime_home);
+    config.module_search_paths_set = 1;
+    if (!PyStatus_Exception(st)) st = append_path(&config, runtime_zip);
+    if (!PyStatus_Exception(st)) st = append_path(&config, runtime_dynload);
+    if (!PyStatus_Exception(st)) st = Py_InitializeFromConfig(&config);
+    PyConfig_Clear(&config);
+    return st;
+}
+
+/* An interpreter that a standalone FMU's library started (GIL held): put this FMU's runtime
+ * first on sys.path too, so that a later import does not depend on the folder of the FMU that
+ * started it, which its host may have deleted. The host's own interpreter is left alone. */
+static int share_runtime(void)
+{
+    PyObject *modules = PyImport_GetModuleDict(); /* borrowed */
+    PyObject *mark = PyDict_GetItemString(modules, "_cosim_fmi2_bridge"); /* borrowed */
+    if (mark == NULL || !PyObject_HasAttrString(mark, "runtime")) return 0;
+    PyObject *sys_path = PySys_GetObject("path"); /* borrowed */
+    if (sys_path == NULL) return -1;
+    const char *paths[] = {runtime_dynload, runtime_zip};
+    for (int i = 0; i < 2; i++) {
+        PyObject *p = PyUnicode_DecodeFSDefault(paths[i]);
+        if (p == NULL) return -1;
+        int present = PySequence_Contains(sys_path, p);
+        if (present == 0) present = PyList_Insert(sys_path, 0, p);
+        Py_DECREF(p);
+        if (present < 0) return -1;
+    }
+    return 0;
+}
+#endif
+
 static void start_python(void)
 {
+#ifdef COSIM_STANDALONE
+    if (find_runtime() != 0) return;
+#endif
     if (Py_IsInitialized()) { /* the host's interpreter (fmpy, libcosimpy): use it as it is */
         python_ready = host_version_matches();
         return;
@@ -312,6 +411,9 @@ static void start_python(void)
         /* extension modules (math, numpy) link no libpython: its symbols must be global */
         dlopen(info.dli_fname, RTLD_NOW | RTLD_GLOBAL | RTLD_NODELETE | RTLD_NOLOAD);
     }
+#ifdef COSIM_STANDALONE
+    PyStatus st = start_runtime();
+#else
     PyConfig config;
     PyConfig_InitPythonConfig(&config);
     config.install_signal_handlers = 0; /* the host's SIGINT stays the host's */
@@ -324,11 +426,23 @@ static void start_python(void)
     }
     if (!PyStatus_Exception(st)) st = Py_InitializeFromConfig(&config);
     PyConfig_Clear(&config);
+#endif
     if (PyStatus_Exception(st)) {
         snprintf(python_problem, sizeof python_problem, "cannot start a Python interpreter: %s%s%s",
                  st.func ? st.func : "", st.func ? ": " : "", st.err_msg ? st.err_msg : "unknown error");
         return;
     }
+#ifdef COSIM_STANDALONE
+    /* mark the interpreter as a carried runtime, which later standalone FMUs share */
+    if (mark_bridge() != 0 ||
+        PyObject_SetAttrString(PyDict_GetItemString(PyImport_GetModuleDict(), "_cosim_fmi2_bridge"), "runtime",
+                               Py_True) != 0) {
+        PyErr_Clear();
+        snprintf(python_problem, sizeof python_problem, "cannot mark the started Python runtime");
+        PyEval_SaveThread();
+        return;
+    }
+#endif
     PyEval_SaveThread(); /* release the GIL: every call takes it for itself, from any thread */
     python_ready = 1;
 }
@@ -630,6 +744,9 @@ static int load_class(Instance *c)
         return -1;
     }
     if (mark_bridge() != 0) return -1;
+#ifdef COSIM_STANDALONE
+    if (share_runtime() != 0) return -1;
+#endif
     PyObject *sys_path = PySys_GetObject("path"); /* borrowed */
     PyObject *res = PyUnicode_DecodeFSDefault(c->resources);
     if (sys_path == NULL || res == NULL) {
