@@ -131,7 +131,7 @@ def _series(stdout: str, name: str) -> list[tuple[float, float]]:
     return [(float(t), float(v)) for _, t, v in rows if _ != "status"]
 
 
-def _fmpy_series(fmu: Path, output: str, sets: dict[str, float]) -> list[tuple[float, float]]:
+def _fmpy_series(fmu: Path, output: str, sets: dict[str, float], stop: float = STOP) -> list[tuple[float, float]]:
     """The same calls as the C host's, through fmpy in this (the project's) environment, in a child."""
     code = f"""
 import json
@@ -143,11 +143,11 @@ fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract({str(fmu)!r}), modelIdentif
 fmu.instantiate()
 for k, v in {sets!r}.items():
     fmu.setReal([vr[k]], [v])
-fmu.setupExperiment(startTime=0.0, stopTime={STOP!r})
+fmu.setupExperiment(startTime=0.0, stopTime={stop!r})
 fmu.enterInitializationMode()
 fmu.exitInitializationMode()
 out = [(0.0, fmu.getReal([vr[{output!r}]])[0])]
-n_steps = int({STOP!r} / {STEP!r} + 0.5)
+n_steps = int({stop!r} / {STEP!r} + 0.5)
 for n in range(n_steps):
     fmu.doStep(n * {STEP!r}, {STEP!r})
     out.append(((n + 1) * {STEP!r}, fmu.getReal([vr[{output!r}]])[0]))
@@ -220,3 +220,51 @@ def test_the_lean_fmus_do_not_run_in_the_sandbox(fmu_dir, c_host, sandbox, tmp_p
     spec = _spec("/fmu", info, "x", PLANT_INPUTS)
     proc = sandbox(["/host/fmi2_cycle", repr(STOP), repr(STEP), spec], {tmp_path / "fmu": "/fmu", c_host: "/host/fmi2_cycle"})
     assert proc.returncode != 0
+
+
+@pytest.fixture(scope="module")
+def standalone_container(standalone_dir):
+    from build_fmu.container import CONTAINER_FILE, ensure_container
+    from build_fmu.validation import BuildError
+
+    try:
+        ensure_container(standalone_dir)
+    except BuildError as e:
+        unavailable(f"the container cannot be built here: {e}")
+    return standalone_dir / CONTAINER_FILE
+
+
+def test_the_standalone_container_runs_where_no_python_exists(standalone_container, c_host, sandbox, tmp_path):
+    """``cosim build --container --standalone``: the closed loop as one FMU whose four FMUs carry
+    their runtime; it runs in the sandbox as it runs in fmpy here."""
+    info = _unpack(standalone_container, tmp_path / "fmu")
+    stop = 0.05  # at the container's step, STEP
+    spec = _spec("/fmu", info, "plant.x", {})
+    proc = sandbox(["/host/fmi2_cycle", repr(stop), repr(STEP), spec], {tmp_path / "fmu": "/fmu", c_host: "/host/fmi2_cycle"})
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    series = _series(proc.stdout, "fmu0")
+    assert len(series) == 51 and proc.stdout.rstrip().endswith("fmu0 done")
+    assert series == _fmpy_series(standalone_container, "plant.x", {}, stop)
+    assert any(v != 0.0 for _, v in series)
+
+
+def test_the_ssp_carries_the_standalone_fmus(standalone_dir, tmp_path):
+    with zipfile.ZipFile(standalone_dir / "quadcopter.ssp") as z:
+        for model in SLAVES:
+            (tmp_path / f"{model}.fmu").write_bytes(z.read(f"resources/{model}.fmu"))
+            assert standalone.carries_runtime(tmp_path / f"{model}.fmu"), model
+
+
+def test_cosim_build_standalone_then_lean_rebuilds_each_time(tmp_path):
+    cmd = [sys.executable, "-c", "import sys; from cosim.cli import main; sys.exit(main())", "build", "--out", str(tmp_path)]
+    first = subprocess.run([*cmd, "--standalone"], capture_output=True, text=True, timeout=600)
+    assert first.returncode == 0, first.stderr
+    assert "own Python runtime" in first.stdout and first.stdout.count("no problems") == 4
+    assert all(standalone.carries_runtime(tmp_path / f"{m}.fmu") for m in SLAVES)
+    again = subprocess.run([*cmd, "--standalone"], capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and "up to date" in again.stdout
+    lean = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert lean.returncode == 0 and "up to date" not in lean.stdout
+    assert not any(standalone.carries_runtime(tmp_path / f"{m}.fmu") for m in SLAVES)
+    refused = subprocess.run([*cmd, "--standalone", "--bridge", "pythonfmu"], capture_output=True, text=True, timeout=600)
+    assert refused.returncode != 0 and "--standalone" in refused.stderr

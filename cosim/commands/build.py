@@ -1,4 +1,4 @@
-"""``cosim build [--out DIR] [--force] [--container] [--bridge auto|native|pythonfmu]``."""
+"""``cosim build [--out DIR] [--force] [--container] [--bridge auto|native|pythonfmu] [--standalone]``."""
 
 from __future__ import annotations
 
@@ -21,6 +21,11 @@ def register(subparsers) -> None:
         help="FMI library in the Linux binaries: the project's own, compiled with the C compiler (native), "
         "pythonfmu's (pythonfmu), or native when a compiler is found, else pythonfmu with a warning (auto, default)",
     )
+    b.add_argument(
+        "--standalone",
+        action="store_true",
+        help="FMUs that carry their own Python runtime and run where no Python is installed (docs/fmus.md)",
+    )
     b.set_defaults(func=main)
 
 
@@ -28,13 +33,21 @@ def main(args) -> int:
     from build_fmu import BuildError, build
 
     try:
-        result = build(args.out, force=args.force, container=args.container, bridge_kind=args.bridge, announce=err)
+        result = build(
+            args.out,
+            force=args.force,
+            container=args.container,
+            bridge_kind=args.bridge,
+            standalone_fmus=args.standalone,
+            announce=err,
+        )
     except BuildError as e:
         err(str(e))
         return EXIT_FAILED
     state = "built" if result.rebuilt else "up to date (sources unchanged)"
     library = {"native": "the project's FMI library", "pythonfmu": "pythonfmu's FMI library (fallback)"}
-    print(f"FMUs {state} in {result.out_dir}, Linux binaries: {library[result.bridge]}:")
+    runtime = ", each with its own Python runtime" if result.standalone else ""
+    print(f"FMUs {state} in {result.out_dir}, Linux binaries: {library[result.bridge]}{runtime}:")
     for path in result.fmus.values():
         print(f"  {path.name:<26} {path.stat().st_size / 1e3:8.0f} kB  validated by fmpy: no problems")
     print(f"  {result.system.name:<26} system description (SSP, OSP step-size hints)")
