@@ -153,13 +153,18 @@ def _pythonfmu_origin() -> str:
     return str(Path(pythonfmu.__file__).parent)
 
 
-def _is_current(out_dir: Path, digest: str) -> bool:
-    stamp = out_dir / STAMP_FILE
-    if not stamp.exists():
-        return False
+def _recorded(out_dir: Path) -> dict:
+    """The build stamp of ``out_dir`` ({} when there is none or it cannot be read)."""
     try:
-        recorded = json.loads(stamp.read_text())
+        recorded = json.loads((out_dir / STAMP_FILE).read_text())
     except (OSError, ValueError):
+        return {}
+    return recorded if isinstance(recorded, dict) else {}
+
+
+def _is_current(out_dir: Path, digest: str) -> bool:
+    recorded = _recorded(out_dir)
+    if not recorded:
         return False
     files = [out_dir / f"{m}.fmu" for m in SLAVES] + [out_dir / SYSTEM_FILE, out_dir / ARCHIVE_FILE]
     return recorded.get("source_hash") == digest and all(f.exists() for f in files)
@@ -241,7 +246,7 @@ def build(
     force: bool = False,
     container: bool = False,
     bridge_kind: str = "auto",
-    standalone_fmus: bool = False,
+    standalone_fmus: bool | None = None,
     announce=None,
 ) -> BuildResult:
     """Build, validate and place the four FMUs and ``quadcopter.ssd`` in ``out_dir``.
@@ -257,9 +262,11 @@ def build(
         if it is missing or older than the FMUs.
     bridge_kind : {"auto", "native", "pythonfmu"}
         The FMI library in the FMUs' Linux binaries (:func:`choose_bridge`).
-    standalone_fmus : bool
+    standalone_fmus : bool, optional
         FMUs that carry their CPython runtime (:mod:`build_fmu.standalone`), with the project's
-        FMI library; they run in hosts where no Python is installed.
+        FMI library; they run in hosts where no Python is installed. None (the default): as
+        ``out_dir`` was last built (lean FMUs for a new folder), so that ``cosim run`` keeps
+        a folder built with ``cosim build --standalone`` standalone.
     announce : callable, optional
         ``announce(message)`` just before the FMUs are (re)built, so that a command line can say
         why it is busy; not called when they are up to date.
@@ -271,6 +278,8 @@ def build(
     """
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir()
     out_dir.mkdir(parents=True, exist_ok=True)
+    if standalone_fmus is None:
+        standalone_fmus = _recorded(out_dir).get("standalone", False) is True
     kind = _choose(bridge_kind, standalone_fmus)
     digest = source_hash(kind, standalone_fmus)
     fmus = {m: out_dir / f"{m}.fmu" for m in SLAVES}

@@ -268,3 +268,28 @@ def test_cosim_build_standalone_then_lean_rebuilds_each_time(tmp_path):
     assert not any(standalone.carries_runtime(tmp_path / f"{m}.fmu") for m in SLAVES)
     refused = subprocess.run([*cmd, "--standalone", "--bridge", "pythonfmu"], capture_output=True, text=True, timeout=600)
     assert refused.returncode != 0 and "--standalone" in refused.stderr
+
+
+@pytest.mark.slow
+def test_cosim_run_paper_on_standalone_fmus_gives_the_same_positions(standalone_dir, fmu_dir, tmp_path):
+    """``cosim run paper`` (60 s) on the standalone FMUs and on the lean ones: the same plant
+    positions to 1e-12 m (the master runs both in its own interpreter: the same code, keyed alike)."""
+    import numpy as np
+
+    from cosim.logread import read_topics
+
+    positions = {}
+    for name, folder in (("lean", fmu_dir), ("standalone", standalone_dir)):
+        log = tmp_path / f"{name}.mcap"
+        env = dict(os.environ, COSIM_FMU_DIR=str(folder))
+        cmd = [sys.executable, "-c", "import sys; from cosim.cli import main; sys.exit(main())", "run", "paper"]
+        proc = subprocess.run([*cmd, "--out", str(log)], capture_output=True, text=True, env=env, timeout=900)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert "building the FMUs" not in proc.stderr, proc.stderr  # run as built, not rebuilt lean
+        plant = read_topics(log, ["/plant/outputs"])["/plant/outputs"]
+        assert plant.t[-1] == pytest.approx(60.0)
+        positions[name] = np.column_stack([plant["x"], plant["y"], plant["z"]])
+    assert positions["lean"].shape == positions["standalone"].shape
+    assert np.max(np.abs(positions["lean"] - positions["standalone"])) <= 1e-12
+    assert np.max(np.abs(positions["lean"])) > 1.0  # it flew
+    assert all(standalone.carries_runtime(standalone_dir / f"{m}.fmu") for m in SLAVES)
