@@ -293,3 +293,14 @@ def test_cosim_run_paper_on_standalone_fmus_gives_the_same_positions(standalone_
     assert np.max(np.abs(positions["lean"] - positions["standalone"])) <= 1e-12
     assert np.max(np.abs(positions["lean"])) > 1.0  # it flew
     assert all(standalone.carries_runtime(standalone_dir / f"{m}.fmu") for m in SLAVES)
+
+
+def test_noise_in_a_standalone_plant_without_numpy_is_a_clean_error(standalone_dir, c_host, sandbox, tmp_path):
+    """The runtime carries no numpy (the plant imports it only for sensor noise and gusts): where the
+    host has none, asking for noise fails at initialization with a message, and the host goes on."""
+    info = _unpack(standalone_dir / "QuadcopterPlant.fmu", tmp_path / "fmu")
+    spec = _spec("/fmu", info, "x", {**PLANT_INPUTS, "noise_position": 0.01})
+    proc = sandbox(["/host/fmi2_cycle", repr(STOP), repr(STEP), spec], {tmp_path / "fmu": "/fmu", c_host: "/host/fmi2_cycle"})
+    assert proc.returncode == 1, proc.stdout[-2000:] + proc.stderr[-3000:]
+    assert "fmu0 status" in proc.stdout and "fmu0 done" in proc.stdout
+    assert "numpy" in proc.stderr, proc.stderr[-3000:]
