@@ -67,7 +67,11 @@ def test_six_runs_on_two_workers_one_invalid_design(six_runs):
     assert [r["status"] for r in rows].count("ok") == 5
     (failed,) = [r for r in rows if r["status"] == "failed"]
     assert float(failed["posture.mu_x"]) == 1e-6
-    assert "non-finite value" in failed["error"] and "posture" in failed["error"]
+    # the diverging loop fails where the first impossible value appears (a non-finite posture
+    # output, or the plant's step on one: which comes first depends on the gains' last digits);
+    # the column names the failure, the instance and the time
+    error = failed["error"]
+    assert ("non-finite value" in error or "fmi2DoStep" in error) and "instance '" in error and "t = " in error
     assert failed["rms_position_error_m"] == ""
     assert len({r["worker"] for r in rows}) == 2  # both workers ran
     for r in rows:
