@@ -94,10 +94,12 @@ def sandbox():
     base += ["--symlink", "usr/bin", "/bin", "--symlink", "usr/sbin", "/sbin", "--proc", "/proc", "--dev", "/dev"]
     base += ["--tmpfs", "/tmp", "--unshare-all", "--die-with-parent", "--clearenv"] + _hidden()
 
-    def run(cmd: list[str], binds: dict[Path, str] = {}, timeout: float = 300) -> subprocess.CompletedProcess:
+    def run(cmd: list[str], binds: dict[Path, str] = {}, timeout: float = 300, env: dict[str, str] = {}) -> subprocess.CompletedProcess:
         args = list(base)
         for host, inside in binds.items():
             args += ["--ro-bind", str(host), inside]
+        for name, value in env.items():
+            args += ["--setenv", name, value]
         return subprocess.run(args + cmd, capture_output=True, text=True, timeout=timeout, env={})
 
     probe = run(["/bin/true"])
@@ -212,6 +214,18 @@ def test_the_four_standalone_fmus_share_one_runtime_in_one_process(standalone_di
     plant = standalone_dir / "QuadcopterPlant.fmu"
     assert _series(proc.stdout, "fmu3") == _fmpy_series(plant, "x", PLANT_INPUTS)
     assert _series(proc.stdout, "fmu4") == _fmpy_series(plant, "z", PLANT_INPUTS)
+
+
+def test_the_runtime_ignores_the_python_environment_variables(standalone_dir, c_host, sandbox, tmp_path):
+    """PYTHONHOME and PYTHONPATH pointing at nothing (which stops an interpreter that reads them:
+    no codecs) and PYTHONVERBOSE change nothing: the runtime is started isolated."""
+    info = _unpack(standalone_dir / "QuadcopterPlant.fmu", tmp_path / "fmu")
+    spec = _spec("/fmu", info, "x", PLANT_INPUTS)
+    env = {"PYTHONHOME": "/nowhere", "PYTHONPATH": "/nowhere/lib", "PYTHONVERBOSE": "1", "PYTHONNOUSERSITE": "0"}
+    proc = sandbox(["/host/fmi2_cycle", repr(STOP), repr(STEP), spec], {tmp_path / "fmu": "/fmu", c_host: "/host/fmi2_cycle"}, env=env)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    assert "import " not in proc.stderr  # PYTHONVERBOSE was not read
+    assert _series(proc.stdout, "fmu0") == _fmpy_series(standalone_dir / "QuadcopterPlant.fmu", "x", PLANT_INPUTS)
 
 
 def test_the_lean_fmus_do_not_run_in_the_sandbox(fmu_dir, c_host, sandbox, tmp_path):
