@@ -4,9 +4,9 @@
 
 1. hash every source (slave scripts, the bundled packages, this builder, pythonfmu's version);
    if the FMUs and system file in ``out_dir`` were built from the same hash, stop there;
-2. build each slave with ``--no-external-tool`` (PITFALLS 3), bundling ``quadmodel`` and
+2. build each slave with ``--no-external-tool`` (docs/pitfalls.md, pythonfmu 3), bundling ``quadmodel`` and
    ``quadfmu``; the slaves write units and a complete ModelStructure themselves
-   (:meth:`quadfmu.QuadSlave.to_xml`, PITFALLS 1); then give every module the FMU carries (the
+   (:meth:`quadfmu.QuadSlave.to_xml`, docs/pitfalls.md, pythonfmu 1); then give every module the FMU carries (the
    slave, ``quadmodel``, ``quadfmu``, pythonfmu's copy of itself) a name keyed by its content
    (:mod:`build_fmu.isolate`), so that FMUs in one process, and the installed project, never
    stand in for each other's code;
@@ -111,7 +111,9 @@ def source_hash(bridge_kind: str = "native", standalone_fmus: bool = False) -> s
     lib = bridge.library_hash(standalone_fmus) if bridge_kind == "native" else ""
     h.update(f"bridge {bridge_kind} {lib}\n".encode())
     if standalone_fmus:
-        h.update(f"standalone {sys.version} {standalone.libpython()} {standalone.libpython().stat().st_mtime_ns}\n".encode())
+        h.update(
+            f"standalone {sys.version} {standalone.libpython()} {standalone.libpython().stat().st_mtime_ns}\n".encode()
+        )
     for f in _sources():
         h.update(f.relative_to(FMU_SRC.parent).as_posix().encode() + b"\0")
         h.update(f.read_bytes())

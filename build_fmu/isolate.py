@@ -42,7 +42,7 @@ from .validation import BuildError
 RESOURCES = "resources/"
 SLAVE_MODULE_FILE = "resources/slavemodule.txt"
 KEY_LENGTH = 12
-_KEYED = re.compile(r"_[0-9a-f]{%d}$" % KEY_LENGTH)
+_KEYED = re.compile(rf"_[0-9a-f]{{{KEY_LENGTH}}}$")
 
 #: Build-time modules of bundled packages, left out of the FMU; and the line of the package's
 #: ``__init__.py`` that imports them. Left in place when the line is not found as written.

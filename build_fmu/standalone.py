@@ -49,7 +49,7 @@ from pathlib import Path
 from .validation import BuildError
 
 PLATFORM_DIR = "binaries/linux64/"
-VERSION = "%d.%d" % sys.version_info[:2]
+VERSION = "{}.{}".format(*sys.version_info[:2])
 RUNTIME_DIR = f"{PLATFORM_DIR}python{VERSION}/"
 ZIP_MEMBER = f"{RUNTIME_DIR}lib/python{VERSION.replace('.', '')}.zip"
 DYNLOAD_DIR = f"{RUNTIME_DIR}lib/python{VERSION}/lib-dynload/"

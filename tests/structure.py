@@ -220,7 +220,6 @@ def main() -> int:
     return 0
 
 
-
 #: Text the repository's files may cite: a path of the repository (``docs/paper.md``,
 #: ``cosim/core/master.py``, ``tests/tiny_fmus/tbridge_plain.py``).
 CITED_PATH = re.compile(r"(?<![\w./-])((?:docs|cosim|tests|build_fmu|fmu_src)/[\w./-]*\w\.(?:py|md|toml|json|c))\b")
@@ -232,7 +231,11 @@ FOREIGN = re.compile(r"\b(?:PAPER" r"_NOTES|PIT" r"FALLS|ARCHITECTURE\.md|STYLE\
 def tracked_text_files(root: Path = ROOT) -> list[Path]:
     """The repository's own text files (git's list; the log, build and cache folders are not in it)."""
     out = subprocess.run(["git", "-C", str(root), "ls-files"], capture_output=True, text=True, check=True).stdout
-    return [root / f for f in out.split() if Path(f).suffix in (".py", ".md", ".toml", ".c", ".json", ".txt") or f.startswith(".ci/")]
+    return [
+        root / f
+        for f in out.split()
+        if Path(f).suffix in (".py", ".md", ".toml", ".c", ".json", ".txt") or f.startswith(".ci/")
+    ]
 
 
 def dead_citations(files: list[Path], root: Path = ROOT) -> list[str]:
@@ -253,7 +256,11 @@ def dead_citations(files: list[Path], root: Path = ROOT) -> list[str]:
 
 def layer_packages(mods: dict[str, Path]) -> list[str]:
     """Modules directly in ``cosim/`` that are neither the CLI nor a package: each layer is a package."""
-    return sorted(m for m, f in mods.items() if m.count(".") == 1 and m.startswith("cosim.") and f.name != "__init__.py" and m != "cosim.cli")
+    return sorted(
+        m
+        for m, f in mods.items()
+        if m.count(".") == 1 and m.startswith("cosim.") and f.name != "__init__.py" and m != "cosim.cli"
+    )
 
 
 #: The house's limits: a module of at most 500 lines, a function of at most 80 (without its

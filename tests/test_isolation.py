@@ -71,7 +71,11 @@ def fmpy_only(tmp_path_factory) -> Path:
     if proc.returncode != 0:
         unavailable(f"pip install fmpy failed in a fresh venv (no package index?): {proc.stderr[-500:]}")
     present = subprocess.run(
-        [str(python), "-c", "import importlib.util as u; print([m for m in ('quadmodel', 'pythonfmu', 'control', 'scipy') if u.find_spec(m)])"],
+        [
+            str(python),
+            "-c",
+            "import importlib.util as u; print([m for m in ('quadmodel', 'pythonfmu', 'control', 'scipy') if u.find_spec(m)])",
+        ],
         capture_output=True,
         text=True,
         check=True,

@@ -31,9 +31,9 @@ ws_client = require("websockets.sync.client", "the tests' WebSocket client needs
 
 from websockets.exceptions import ConnectionClosed, InvalidHandshake  # noqa: E402
 
-from cosim.log import foxglove as fx  # noqa: E402
 from cosim.commands.replay import register as add_cli  # noqa: E402
 from cosim.live import LiveSink, RealtimePacer, replay  # noqa: E402
+from cosim.log import foxglove as fx  # noqa: E402
 from cosim.log.reader import read_topics, summary_info  # noqa: E402
 
 LAYOUT_PATH = Path(__file__).resolve().parents[1] / "cosim" / "layouts" / "quadcopter.json"

@@ -76,7 +76,7 @@ def other_pythons() -> dict[str, str]:
             ).stdout.strip()
         except (OSError, subprocess.SubprocessError):
             continue
-        if v and v != "%d.%d" % sys.version_info[:2] and tuple(map(int, v.split("."))) >= (3, 8):
+        if v and v != "{}.{}".format(*sys.version_info[:2]) and tuple(map(int, v.split("."))) >= (3, 8):
             found.setdefault(v, exe)
     return found
 
@@ -88,7 +88,9 @@ OTHERS = other_pythons()
 def host_python(request, tmp_path_factory) -> Path:
     """A virtual environment of another Python version with fmpy installed."""
     if request.param == "none":
-        pytest.skip(f"no Python other than {sys.version_info[0]}.{sys.version_info[1]} on this machine (looked in ~/.pyenv and PATH)")
+        pytest.skip(
+            f"no Python other than {sys.version_info[0]}.{sys.version_info[1]} on this machine (looked in ~/.pyenv and PATH)"
+        )
     venv = tmp_path_factory.mktemp(f"py{request.param}") / "venv"
     subprocess.run([OTHERS[request.param], "-m", "venv", str(venv)], check=True, capture_output=True)
     python = venv / "bin" / "python"
@@ -110,7 +112,7 @@ def _instantiate(python, fmus) -> dict:
 
 def test_a_host_of_another_python_version_is_refused_with_both_versions(host_python, fmu_dir):
     got = _instantiate(host_python, [fmu_dir / f"{m}.fmu" for m in SLAVES])
-    ours = "%d.%d" % sys.version_info[:2]
+    ours = "{}.{}".format(*sys.version_info[:2])
     theirs = got["version"]
     assert theirs.rsplit(".", 1)[0] != ours
     assert set(got["fmus"]) == set(SLAVES)

@@ -50,7 +50,10 @@ def standalone_dir(tmp_path_factory):
     result = build(out, force=True, standalone_fmus=True)
     elapsed = time.perf_counter() - t0
     assert result.rebuilt and result.standalone
-    print(f"\nstandalone build: {elapsed:.1f} s; " + ", ".join(f"{m} {p.stat().st_size / 1e6:.2f} MB" for m, p in result.fmus.items()))
+    print(
+        f"\nstandalone build: {elapsed:.1f} s; "
+        + ", ".join(f"{m} {p.stat().st_size / 1e6:.2f} MB" for m, p in result.fmus.items())
+    )
     return out
 
 
@@ -59,7 +62,20 @@ def c_host(tmp_path_factory) -> Path:
     cc = require_compiler()
     exe = tmp_path_factory.mktemp("c_host") / "fmi2_cycle"
     proc = subprocess.run(
-        [cc, "-std=c11", "-D_GNU_SOURCE", "-O2", "-Wall", "-Wextra", "-Werror", "-o", str(exe), str(C_HOST_SOURCE), "-ldl", "-lpthread"],
+        [
+            cc,
+            "-std=c11",
+            "-D_GNU_SOURCE",
+            "-O2",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-o",
+            str(exe),
+            str(C_HOST_SOURCE),
+            "-ldl",
+            "-lpthread",
+        ],
         capture_output=True,
         text=True,
     )
@@ -94,7 +110,13 @@ def sandbox():
     base += ["--symlink", "usr/bin", "/bin", "--symlink", "usr/sbin", "/sbin", "--proc", "/proc", "--dev", "/dev"]
     base += ["--tmpfs", "/tmp", "--unshare-all", "--die-with-parent", "--clearenv"] + _hidden()
 
-    def run(cmd: list[str], binds: dict[Path, str] = {}, timeout: float = 300, env: dict[str, str] = {}) -> subprocess.CompletedProcess:
+    def run(
+        cmd: list[str], binds: dict[Path, str] = None, timeout: float = 300, env: dict[str, str] = None
+    ) -> subprocess.CompletedProcess:
+        if env is None:
+            env = {}
+        if binds is None:
+            binds = {}
         args = list(base)
         for host, inside in binds.items():
             args += ["--ro-bind", str(host), inside]
@@ -189,7 +211,9 @@ def test_each_standalone_fmu_runs_in_a_c_host_where_no_python_exists(standalone_
     info = _unpack(standalone_dir / f"{model}.fmu", tmp_path / "fmu")
     sets = PLANT_INPUTS if model == "QuadcopterPlant" else {}
     spec = _spec("/fmu", info, OUTPUT[model], sets)
-    proc = sandbox(["/host/fmi2_cycle", repr(STOP), repr(STEP), spec], {tmp_path / "fmu": "/fmu", c_host: "/host/fmi2_cycle"})
+    proc = sandbox(
+        ["/host/fmi2_cycle", repr(STOP), repr(STEP), spec], {tmp_path / "fmu": "/fmu", c_host: "/host/fmi2_cycle"}
+    )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     series = _series(proc.stdout, "fmu0")
     assert len(series) == int(STOP / STEP + 0.5) + 1 and proc.stdout.rstrip().endswith("fmu0 done"), proc.stdout[-500:]
@@ -222,7 +246,11 @@ def test_the_runtime_ignores_the_python_environment_variables(standalone_dir, c_
     info = _unpack(standalone_dir / "QuadcopterPlant.fmu", tmp_path / "fmu")
     spec = _spec("/fmu", info, "x", PLANT_INPUTS)
     env = {"PYTHONHOME": "/nowhere", "PYTHONPATH": "/nowhere/lib", "PYTHONVERBOSE": "1", "PYTHONNOUSERSITE": "0"}
-    proc = sandbox(["/host/fmi2_cycle", repr(STOP), repr(STEP), spec], {tmp_path / "fmu": "/fmu", c_host: "/host/fmi2_cycle"}, env=env)
+    proc = sandbox(
+        ["/host/fmi2_cycle", repr(STOP), repr(STEP), spec],
+        {tmp_path / "fmu": "/fmu", c_host: "/host/fmi2_cycle"},
+        env=env,
+    )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     assert "import " not in proc.stderr  # PYTHONVERBOSE was not read
     assert _series(proc.stdout, "fmu0") == _fmpy_series(standalone_dir / "QuadcopterPlant.fmu", "x", PLANT_INPUTS)
@@ -232,7 +260,9 @@ def test_the_lean_fmus_do_not_run_in_the_sandbox(fmu_dir, c_host, sandbox, tmp_p
     """The control: without its runtime the same plant cannot start there (so the sandbox hides Python)."""
     info = _unpack(fmu_dir / "QuadcopterPlant.fmu", tmp_path / "fmu")
     spec = _spec("/fmu", info, "x", PLANT_INPUTS)
-    proc = sandbox(["/host/fmi2_cycle", repr(STOP), repr(STEP), spec], {tmp_path / "fmu": "/fmu", c_host: "/host/fmi2_cycle"})
+    proc = sandbox(
+        ["/host/fmi2_cycle", repr(STOP), repr(STEP), spec], {tmp_path / "fmu": "/fmu", c_host: "/host/fmi2_cycle"}
+    )
     assert proc.returncode != 0
 
 
@@ -254,7 +284,9 @@ def test_the_standalone_container_runs_where_no_python_exists(standalone_contain
     info = _unpack(standalone_container, tmp_path / "fmu")
     stop = 0.05  # at the container's step, STEP
     spec = _spec("/fmu", info, "plant.x", {})
-    proc = sandbox(["/host/fmi2_cycle", repr(stop), repr(STEP), spec], {tmp_path / "fmu": "/fmu", c_host: "/host/fmi2_cycle"})
+    proc = sandbox(
+        ["/host/fmi2_cycle", repr(stop), repr(STEP), spec], {tmp_path / "fmu": "/fmu", c_host: "/host/fmi2_cycle"}
+    )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     series = _series(proc.stdout, "fmu0")
     assert len(series) == 51 and proc.stdout.rstrip().endswith("fmu0 done")
@@ -270,7 +302,14 @@ def test_the_ssp_carries_the_standalone_fmus(standalone_dir, tmp_path):
 
 
 def test_cosim_build_standalone_then_lean_rebuilds_each_time(tmp_path):
-    cmd = [sys.executable, "-c", "import sys; from cosim.cli import main; sys.exit(main())", "build", "--out", str(tmp_path)]
+    cmd = [
+        sys.executable,
+        "-c",
+        "import sys; from cosim.cli import main; sys.exit(main())",
+        "build",
+        "--out",
+        str(tmp_path),
+    ]
     first = subprocess.run([*cmd, "--standalone"], capture_output=True, text=True, timeout=600)
     assert first.returncode == 0, first.stderr
     assert "own Python runtime" in first.stdout and first.stdout.count("no problems") == 4
@@ -280,7 +319,9 @@ def test_cosim_build_standalone_then_lean_rebuilds_each_time(tmp_path):
     lean = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert lean.returncode == 0 and "up to date" not in lean.stdout
     assert not any(standalone.carries_runtime(tmp_path / f"{m}.fmu") for m in SLAVES)
-    refused = subprocess.run([*cmd, "--standalone", "--bridge", "pythonfmu"], capture_output=True, text=True, timeout=600)
+    refused = subprocess.run(
+        [*cmd, "--standalone", "--bridge", "pythonfmu"], capture_output=True, text=True, timeout=600
+    )
     assert refused.returncode != 0 and "--standalone" in refused.stderr
 
 
@@ -290,7 +331,7 @@ def test_cosim_run_paper_on_standalone_fmus_gives_the_same_positions(standalone_
     positions to 1e-12 m (the master runs both in its own interpreter: the same code, keyed alike)."""
     import numpy as np
 
-    from cosim.logread import read_topics
+    from cosim.log.reader import read_topics
 
     positions = {}
     for name, folder in (("lean", fmu_dir), ("standalone", standalone_dir)):
@@ -314,7 +355,9 @@ def test_noise_in_a_standalone_plant_without_numpy_is_a_clean_error(standalone_d
     host has none, asking for noise fails at initialization with a message, and the host goes on."""
     info = _unpack(standalone_dir / "QuadcopterPlant.fmu", tmp_path / "fmu")
     spec = _spec("/fmu", info, "x", {**PLANT_INPUTS, "noise_position": 0.01})
-    proc = sandbox(["/host/fmi2_cycle", repr(STOP), repr(STEP), spec], {tmp_path / "fmu": "/fmu", c_host: "/host/fmi2_cycle"})
+    proc = sandbox(
+        ["/host/fmi2_cycle", repr(STOP), repr(STEP), spec], {tmp_path / "fmu": "/fmu", c_host: "/host/fmi2_cycle"}
+    )
     assert proc.returncode == 1, proc.stdout[-2000:] + proc.stderr[-3000:]
     assert "fmu0 status" in proc.stdout and "fmu0 done" in proc.stdout
     assert "numpy" in proc.stderr, proc.stderr[-3000:]

@@ -96,7 +96,11 @@ def test_every_citation_can_be_followed_from_a_clone(tmp_path):
     assert structure.dead_citations(structure.tracked_text_files()) == []
     # the check itself: a missing document, a moved module and an issue number are each found
     planted = tmp_path / "planted.py"
-    notes, moved, issue = "PIT" + "FALLS", "cosim/" + "master.py", "iss" + "ue 17"  # in pieces: not citations of this file
+    notes, moved, issue = (
+        "PIT" + "FALLS",
+        "cosim/" + "master.py",
+        "iss" + "ue 17",
+    )  # in pieces: not citations of this file
     planted.write_text(f"# see {notes} 4\n# in {moved} ({issue})\n# docs/paper.md is here\n")
     assert structure.dead_citations([planted]) == [
         f"{planted}:1: {notes}",
@@ -112,7 +116,9 @@ def test_pyproject_installs_every_package_and_data_file():
     import tomllib
 
     cfg = tomllib.loads((structure.ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
-    folders = {name: structure.ROOT / cfg.get("package-dir", {}).get(name, name.replace(".", "/")) for name in cfg["packages"]}
+    folders = {
+        name: structure.ROOT / cfg.get("package-dir", {}).get(name, name.replace(".", "/")) for name in cfg["packages"]
+    }
     listed = {f.resolve() for f in folders.values()}
     missing, unshipped = [], []
     for top in ("cosim", "build_fmu"):

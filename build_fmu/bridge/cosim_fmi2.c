@@ -31,7 +31,7 @@
  *   path exactly the carried zip and extension folder, no site module, no environment variables,
  *   no user site, UTF-8 mode; later standalone FMUs in the process share it (one libpython by
  *   its soname) and add their own runtime folder to sys.path. That interpreter is never finalized: Py_FinalizeEx with extension modules
- *   loaded (numpy, scipy) corrupts the heap (PITFALLS, pythonfmu 11), and finalizing an
+ *   loaded (numpy, scipy) corrupts the heap (docs/pitfalls.md, pythonfmu 11), and finalizing an
  *   interpreter makes every later instantiation in the process fail. Instead libpython is pinned
  *   (RTLD_NODELETE) so that dlclose of this library leaves the running interpreter intact and
  *   a later dlopen, of this FMU or another, reuses it; the process exits with it alive, as a
