@@ -230,8 +230,8 @@ def test_connection_problems_are_named(fmus):
     assert _problems(system, stop_time=0.01) == [
         "connection c.m -> g.u: 'c' has no variable 'm'",
         "connection c.n -> g.nope: 'g' has no variable 'nope'",
-        "connection g.u -> h.y: the start 'u' is a input, not an output",
-        "connection g.u -> h.y: the end 'y' is a output, not an input",
+        "connection g.u -> h.y: the start 'u' is an input, not an output",
+        "connection g.u -> h.y: the end 'y' is an output, not an input",
         "connection c.t -> h.u: input h.u is connected twice",
     ]
 
@@ -240,13 +240,13 @@ def test_parameter_values_are_converted_and_checked(fmus):
     system = _system(fmus, [("g", "Gain", 0.001, {"k": "x", "y": 1.0, "q": 2.0})], stop_time=0.01)
     assert _problems(system) == [
         "system 't': g.k = 'x': expected a Real number (k is Real)",
-        "system 't': g.y is a output, not a parameter or input",
+        "system 't': g.y is an output, not a parameter or input",
         "system 't': unknown variable g.q; the parameters of 'g' are k",
     ]
     # a value given by the scenario replaces the system's binding, which is then not checked
     assert _problems(system, parameters={"g": {"k": True}}) == [
         "g.k = True: expected a Real number (k is Real)",
-        "system 't': g.y is a output, not a parameter or input",
+        "system 't': g.y is an output, not a parameter or input",
         "system 't': unknown variable g.q; the parameters of 'g' are k",
     ]
 

@@ -45,3 +45,15 @@ def test_the_command_line_prints_one_line_per_problem(capsys):
     common.problems(ConfigurationError(["first", "second"]))
     common.problems(RuntimeError("plain"))
     assert capsys.readouterr().err.splitlines() == ["cosim: first", "cosim: second", "cosim: plain"]
+
+
+def test_messages_name_a_causality_with_its_article():
+    from cosim.util.problems import with_article
+
+    assert [with_article(w) for w in ("output", "input", "parameter", "local", "independent")] == [
+        "an output",
+        "an input",
+        "a parameter",
+        "a local",
+        "an independent",
+    ]

@@ -166,9 +166,9 @@ def test_connector_kinds_are_checked_against_the_fmus_causality(fmus):
     prefix = "component 'g': connector"
     assert problems(sys_) == [
         f"{prefix} 'nope' is not a variable of its FMU",
-        f"{prefix} 'y' has kind 'input', its FMU variable is a output",
-        f"{prefix} 'u' has kind 'output', its FMU variable is a input",
-        f"{prefix} 'y' has kind 'parameter', its FMU variable is a output",
+        f"{prefix} 'y' has kind 'input', its FMU variable is an output",
+        f"{prefix} 'u' has kind 'output', its FMU variable is an input",
+        f"{prefix} 'y' has kind 'parameter', its FMU variable is an output",
         f"{prefix} 'k' has kind 'calculatedParameter', its FMU variable is a parameter",
     ]
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 from cosim.core.fmi import INT32_MAX, INT32_MIN, FmuError, FmuLibrary, Variable
 from cosim.core.system import System
-from cosim.util.problems import ProblemsError
+from cosim.util.problems import ProblemsError, with_article
 
 NS = 1_000_000_000
 
@@ -312,9 +312,9 @@ def _connection_problems(k, src: Variable, dst: Variable) -> list[str]:
     """What is wrong with one connection: causalities, types, its transformation."""
     problems = []
     if src.causality != "output":
-        problems.append(f"connection {k}: the start {src.name!r} is a {src.causality}, not an output")
+        problems.append(f"connection {k}: the start {src.name!r} is {with_article(src.causality)}, not an output")
     if dst.causality != "input":
-        problems.append(f"connection {k}: the end {dst.name!r} is a {dst.causality}, not an input")
+        problems.append(f"connection {k}: the end {dst.name!r} is {with_article(dst.causality)}, not an input")
     if src.transfer_type != dst.transfer_type:
         problems.append(
             f"connection {k}: types differ ({src.type} -> {dst.type}); connect variables of the same FMI "
@@ -415,8 +415,8 @@ def connector_problems(system: System, libraries) -> list[str]:
                 continue
             if k.kind in checked and k.kind != v.causality:
                 problems.append(
-                    f"component {c.name!r}: connector {k.name!r} has kind {k.kind!r}, its FMU variable is a "
-                    f"{v.causality}"
+                    f"component {c.name!r}: connector {k.name!r} has kind {k.kind!r}, its FMU variable is "
+                    f"{with_article(v.causality)}"
                 )
             if k.type is not None and k.type != v.type:
                 problems.append(
@@ -436,7 +436,7 @@ def coerce_parameters(instance: str, lib: FmuLibrary, values: dict, where: str) 
                 f"{where}unknown variable {instance}.{var}; the parameters of {instance!r} are {', '.join(settable)}"
             )
         elif v.causality not in ("parameter", "input"):
-            problems.append(f"{where}{instance}.{var} is a {v.causality}, not a parameter or input")
+            problems.append(f"{where}{instance}.{var} is {with_article(v.causality)}, not a parameter or input")
         else:
             try:
                 values[var] = coerce(value, v.type, variable=v)

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from cosim.core.wiring import coerce
-from cosim.util.problems import ProblemsError
+from cosim.util.problems import ProblemsError, with_article
 
 #: The author the project's slaves write in their modelDescription (with a model name of
 #: build_fmu.builder.SLAVES, that is how an FMU is recognised as one of the project's).
@@ -155,7 +155,9 @@ def check_names_and_types(component, library, values: dict[str, object]) -> tupl
                 Problem(component.name, name, f"unknown variable {name}; the parameters are {', '.join(settable)}")
             )
         elif v.causality not in ("parameter", "input"):
-            problems.append(Problem(component.name, name, f"{name} is a {v.causality}, not a parameter or input"))
+            problems.append(
+                Problem(component.name, name, f"{name} is {with_article(v.causality)}, not a parameter or input")
+            )
         else:
             try:
                 # a foreign FMU's declared bounds and enumeration items; the project's own FMUs

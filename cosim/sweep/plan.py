@@ -11,6 +11,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from cosim.scenario.load import Scenario, ScenarioError, load_scenario, with_overrides
+from cosim.util.problems import with_article
 
 from .results import RESULTS_FILE, TAIL_COLUMNS
 from .spec import SweepError, SweepSpec
@@ -234,7 +235,9 @@ class _Names:
         v = variables.get(var)
         if v is None or v.causality not in ("parameter", "input"):
             settable = ", ".join(sorted(n for n, x in variables.items() if x.causality == "parameter"))
-            what = f"unknown variable {name}" if v is None else f"{name} is a {v.causality}, not a parameter"
+            what = (
+                f"unknown variable {name}" if v is None else f"{name} is {with_article(v.causality)}, not a parameter"
+            )
             self.problems.append(f"{where}: {what}; the parameters of {instance!r} are {settable}")
             return None
         return v

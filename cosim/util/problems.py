@@ -19,3 +19,8 @@ class ProblemsError(ValueError):
         self.source = None if source is None else str(source)
         text = "; ".join(self.problems)
         super().__init__(text if self.source is None else f"{self.source}: {text}")
+
+
+def with_article(word: str) -> str:
+    """``word`` with its indefinite article, for messages: ``a parameter``, ``an output``."""
+    return f"{'an' if word[:1].lower() in 'aeiou' else 'a'} {word}"
