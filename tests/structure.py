@@ -30,7 +30,7 @@ LAYERS = (
     ("cosim.core.events",),
     ("build_fmu",),
     ("cosim.scenario.load",),
-    ("cosim.scenario.resolve", "cosim.scenario.validate"),
+    ("cosim.scenario.resolve", "cosim.scenario.validate", "cosim.scenario.identity"),
     ("cosim.log",),
     ("cosim.analysis.metrics", "cosim.analysis.plot"),
     ("cosim.analysis.stability",),

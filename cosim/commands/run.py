@@ -76,13 +76,14 @@ def register(subparsers) -> None:
 
 def main(args) -> int:
     from cosim.log import files as logfile
-    from cosim.run.runner import default_log_path, override_tag
+    from cosim.run.runner import default_log_path
+    from cosim.scenario.identity import log_tag
     from cosim.scenario.load import ScenarioError, load_scenario, with_overrides
+    from cosim.scenario.resolve import resolve_system
 
     try:
-        scenario = with_overrides(
-            load_scenario(args.scenario), sets=args.set, stop_time=args.stop_time, events=args.event
-        )
+        base = load_scenario(args.scenario)
+        scenario = with_overrides(base, sets=args.set, stop_time=args.stop_time, events=args.event)
         if args.scenario_events:
             from dataclasses import replace
 
@@ -98,8 +99,10 @@ def main(args) -> int:
     code = validate(scenario, args.fmu_dir)
     if code:
         return code
-    # a run with overrides gets a log of its own: it never replaces the scenario's own log
-    tag = override_tag(args.set, args.stop_time)
+    # a run of another configuration (overrides, events) gets a log of its own: it never replaces
+    # the scenario's own log; the FMUs are built by now (validate), so this only reads them
+    system = resolve_system(scenario, args.fmu_dir)
+    tag = None if args.out or args.no_log else log_tag(base, scenario, system)
     log = None if args.no_log else Path(args.out) if args.out else default_log_path(scenario, tag=tag)
     if args.out and log.exists() and not args.force:
         # a file the user named is never overwritten silently; the default logs/<name>.mcap is
@@ -113,7 +116,8 @@ def main(args) -> int:
             "use --force to overwrite it, or another --out"
         )
         return EXIT_USAGE
-    figures = None if log is None or args.no_plot else log.parent / f"{log.stem}_figures"
+    figures_dir = None if log is None else log.parent / f"{log.stem}_figures"
+    figures = None if args.no_plot else figures_dir
     problem = check_figures_dir(figures) if figures is not None else None
     if problem:
         err(problem)
@@ -124,7 +128,7 @@ def main(args) -> int:
             # claimed before anything loads: a second writer of the same log fails at once
             claim = logfile.claim(log)
             _log_size_note(log, scenario.stop_time)
-        return _run_claimed(args, scenario, log, figures, claim)
+        return _run_claimed(args, scenario, log, figures, claim, figures_dir, system.names)
     except logfile.CannotWrite as e:  # the log cannot be claimed: a bad path or a busy log
         err(str(e))
         return EXIT_USAGE
@@ -132,8 +136,12 @@ def main(args) -> int:
         logfile.release_all()
 
 
-def _run_claimed(args, scenario, log, figures, claim) -> int:
-    """Check the design, start the live view, fly, then draw the figures and print the summary."""
+def _run_claimed(args, scenario, log, figures, claim, figures_dir=None, instances=()) -> int:
+    """Check the design, start the live view, fly, then draw the figures and print the summary.
+
+    Once the run has replaced the log, the figures of the log it replaced go (``figures_dir``):
+    they are drawn again from this run, or not at all (``--no-plot``, a failed run).
+    """
     from cosim.analysis.stability import InvalidDesign
     from cosim.core.fmi import FmuError
     from cosim.core.system import SystemFileError
@@ -160,6 +168,8 @@ def _run_claimed(args, scenario, log, figures, claim) -> int:
         result = _fly(args, scenario, log, claim, sinks, live_observers, figures=figures is not None)
     finally:
         live = close_live()
+    if claim is not None and claim.committed and figures_dir is not None:
+        _drop_figures(figures_dir, instances)
     if isinstance(result, int):
         return result
     summary = result.summary
@@ -328,6 +338,24 @@ def _print_summary(s: dict) -> None:
         print("metrics:")
         for k, v in m.items():
             print(f"  {k:<32} {v:.6g}" if isinstance(v, float) else f"  {k:<32} {v}")
+
+
+def _drop_figures(folder: Path, instances) -> None:
+    """Remove the figures a run draws (by their names) from ``folder``, and the folder if that empties it.
+
+    Other files stay: only the paper's figures and the per-instance ``<instance>_outputs.png``
+    are removed, never a pattern.
+    """
+    if not folder.is_dir():
+        return
+    from cosim.analysis.plot import FIGURES
+
+    for name in [f[0] for f in FIGURES] + [f"{i}_outputs.png" for i in instances]:
+        (folder / name).unlink(missing_ok=True)
+    try:
+        folder.rmdir()
+    except OSError:  # not empty: the user's files stay, and the folder with them
+        pass
 
 
 #: Bytes of MCAP per simulated second of the paper's system with full logging (README, Speed).

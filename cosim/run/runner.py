@@ -7,7 +7,7 @@
 
 from __future__ import annotations
 
-import hashlib
+import json
 import math
 import time
 import warnings
@@ -49,26 +49,9 @@ class RunResult:
     figures: object | None = None
 
 
-def override_tag(sets: list[str] | None = None, stop_time: float | None = None) -> str | None:
-    """A short hash of a run's ``--set`` overrides (None without any).
-
-    The same overrides in any order give the same tag: the items are parsed
-    (:func:`cosim.scenario.load.parse_set`), sorted by name, and hashed with the stop time, so that
-    ``--set X`` with and without ``--stop-time`` do not share a log. ``--stop-time`` alone keeps
-    the scenario's own name (a shorter run of the scenario as written).
-    """
-    from cosim.scenario.load import parse_set
-
-    flat = sorted(f"{i}.{n}={v}" for i, values in parse_set(sets or []).items() for n, v in values.items())
-    if not flat:  # --stop-time alone is the scenario as written, run shorter: its own log name
-        return None
-    text = "\n".join(flat + ([f"stop_time={float(stop_time)!r}"] if stop_time is not None else []))
-    return hashlib.sha256(text.encode()).hexdigest()[:8]
-
-
 def default_log_path(scenario: Scenario, logs_dir: str | Path = "logs", *, tag: str | None = None) -> Path:
-    """``logs/<scenario>.mcap``, or ``logs/<scenario>-<tag>.mcap`` for a run with overrides
-    (:func:`override_tag`), so that it never replaces the log of the scenario as written."""
+    """``logs/<scenario>.mcap``, or ``logs/<scenario>-<tag>.mcap`` for a run of another configuration
+    (:func:`cosim.scenario.identity.log_tag`), so that it never replaces the log of the scenario as written."""
     return Path(logs_dir) / (f"{scenario.name}-{tag}.mcap" if tag else f"{scenario.name}.mcap")
 
 
@@ -154,7 +137,8 @@ def run_scenario(
             **more,
             metadata={
                 "scenario": scenario.name,
-                "parameters": repr(scenario.flat_parameters()),
+                # JSON, so that any reader of the log can take the values back
+                "parameters": json.dumps(scenario.flat_parameters(), sort_keys=True, default=str),
                 "coupling": scenario.coupling,
             },
         )

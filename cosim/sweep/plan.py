@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import itertools
-import json
 import tempfile
 import types
 from dataclasses import dataclass, replace
@@ -85,18 +84,11 @@ def cell(value: object) -> str:
     return str(value)
 
 
-def _run_key(scenario: Scenario) -> str:
-    text = json.dumps(
-        {
-            "scenario": scenario.name,
-            "stop_time": scenario.stop_time,
-            "coupling": scenario.coupling,
-            "step_sizes": scenario.step_sizes,
-            "parameters": {k: str(v) for k, v in scenario.flat_parameters().items()},
-        },
-        sort_keys=True,
-    )
-    return hashlib.sha256(text.encode()).hexdigest()[:10]
+def _run_key(scenario: Scenario, system=None) -> str:
+    """The hash of a run's typed configuration: parameters, event fields, stop time, rates."""
+    from cosim.scenario.identity import configuration, digest
+
+    return digest({"scenario": scenario.name, **configuration(scenario, system)}, length=10)
 
 
 def _resolve_scenario(spec: SweepSpec) -> str:
@@ -196,7 +188,7 @@ def prepare(spec: SweepSpec, *, fmu_dir: str | Path | None = None) -> SweepPlan:
                 sets += [f"{n}={_set_text(value)}" for n in axis.names]
             scenario = with_overrides(base, sets=sets)
             index = len(runs)
-            runs.append(Run(index, f"{index:04d}-{_run_key(scenario)}", values, tuple(sets), scenario))
+            runs.append(Run(index, f"{index:04d}-{_run_key(scenario, system)}", values, tuple(sets), scenario))
     problems = _value_problems(spec, base, system, runs)
     if problems:
         raise SweepError(spec.source, problems)
