@@ -94,18 +94,58 @@ def _sources() -> list[Path]:
     return files
 
 
-def source_hash(bridge_kind: str = "native") -> str:
-    """SHA-256 over every file that goes into the FMUs and the system file, pythonfmu's version,
-    and which FMI library the FMUs carry (with the native one, also the Python it was built for)."""
+def build_inputs(bridge_kind: str = "native") -> dict:
+    """What the FMUs are built from: pythonfmu's version, the FMI library they carry (with the
+    native one, its hash), the Python (version and real prefix, never the spelling of its
+    executable's path) and the SHA-256 of every source file."""
     import pythonfmu
 
-    h = hashlib.sha256()
-    h.update(f"pythonfmu {pythonfmu.__version__}\n".encode())
-    h.update(f"bridge {bridge_kind} {bridge.library_hash() if bridge_kind == 'native' else ''}\n".encode())
-    for f in _sources():
-        h.update(f.relative_to(FMU_SRC.parent).as_posix().encode() + b"\0")
-        h.update(f.read_bytes())
-    return h.hexdigest()
+    return {
+        "pythonfmu": pythonfmu.__version__,
+        "bridge": bridge_kind,
+        "library": bridge.library_hash() if bridge_kind == "native" else "",
+        "python": bridge.python_identity(),
+        "files": {
+            f.relative_to(FMU_SRC.parent).as_posix(): hashlib.sha256(f.read_bytes()).hexdigest() for f in _sources()
+        },
+    }
+
+
+def source_hash(bridge_kind: str = "native") -> str:
+    """SHA-256 over :func:`build_inputs`: every file that goes into the FMUs and the system file,
+    pythonfmu's version, the FMI library the FMUs carry and the Python they are built for."""
+    return hashlib.sha256(json.dumps(build_inputs(bridge_kind), sort_keys=True).encode()).hexdigest()
+
+
+def _why_stale(out_dir: Path, inputs: dict) -> str:
+    """Why the FMUs in ``out_dir`` are rebuilt, in a few words (its stamp against ``inputs``)."""
+    files = [f"{m}.fmu" for m in SLAVES] + [SYSTEM_FILE, ARCHIVE_FILE]
+    missing = [f for f in files if not (out_dir / f).exists()]
+    try:
+        recorded = json.loads((out_dir / STAMP_FILE).read_text())
+    except (OSError, ValueError):
+        recorded = None
+    if recorded is None or len(missing) == len(files):
+        return "not built yet" if len(missing) == len(files) else f"{STAMP_FILE} is missing or unreadable"
+    old = recorded.get("inputs")
+    reasons = [f"{', '.join(missing)} {'is' if len(missing) == 1 else 'are'} missing"] if missing else []
+    if not isinstance(old, dict):
+        return "; ".join(reasons + ["built by an earlier version of the builder"])
+    if old.get("bridge") != inputs["bridge"]:
+        reasons.append(f"the FMI library changed ({old.get('bridge')} -> {inputs['bridge']})")
+    elif old.get("library") != inputs["library"]:
+        reasons.append("the project's FMI library changed")
+    if old.get("pythonfmu") != inputs["pythonfmu"]:
+        reasons.append(f"pythonfmu changed ({old.get('pythonfmu')} -> {inputs['pythonfmu']})")
+    if old.get("python") != inputs["python"]:
+        reasons.append(f"the Python changed ({old.get('python')} -> {inputs['python']})")
+    before, now = old.get("files") or {}, inputs["files"]
+    changed = [f"{f} changed" for f in now if f in before and before[f] != now[f]]
+    changed += [f"{f} is new" for f in now if f not in before] + [f"{f} is gone" for f in before if f not in now]
+    if len(changed) > 3:
+        changed = changed[:3] + [f"{len(changed) - 3} more source files changed"]
+    reasons += changed
+    return "; ".join(reasons) or "the build's inputs changed"
 
 
 def _build_one(model: str, script: str, dest: Path) -> Path:
@@ -152,6 +192,14 @@ def _is_current(out_dir: Path, digest: str) -> bool:
         return False
     files = [out_dir / f"{m}.fmu" for m in SLAVES] + [out_dir / SYSTEM_FILE, out_dir / ARCHIVE_FILE]
     return recorded.get("source_hash") == digest and all(f.exists() for f in files)
+
+
+def _requested_bridge(out_dir: Path) -> str | None:
+    """The ``bridge_kind`` the FMUs in ``out_dir`` were built with (their stamp), if known."""
+    try:
+        return json.loads((out_dir / STAMP_FILE).read_text()).get("requested")
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def choose_bridge(kind: str = "auto") -> str:
@@ -239,8 +287,11 @@ def build(
     """
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir()
     out_dir.mkdir(parents=True, exist_ok=True)
+    if bridge_kind == "auto" and _requested_bridge(out_dir) == "pythonfmu":
+        bridge_kind = "pythonfmu"  # built with --bridge pythonfmu: a later build keeps that library
     kind = choose_bridge(bridge_kind)
-    digest = source_hash(kind)
+    inputs = build_inputs(kind)
+    digest = hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()
     fmus = {m: out_dir / f"{m}.fmu" for m in SLAVES}
     system_path = out_dir / SYSTEM_FILE
     with open(out_dir / ".build.lock", "w") as lock:
@@ -252,7 +303,8 @@ def build(
                 ensure_container(out_dir, announce=announce)
             return BuildResult(out_dir, fmus, system_path, False, digest, kind)
         if announce is not None:
-            announce(f"building the FMUs into {out_dir} (missing or their sources changed; a few seconds)")
+            why = "--force" if force else _why_stale(out_dir, inputs)
+            announce(f"building the FMUs into {out_dir} ({why}; a few seconds)")
         with tempfile.TemporaryDirectory(prefix="cosim-build-", dir=out_dir) as tmp:
             tmp = Path(tmp)
             problems = []
@@ -273,7 +325,16 @@ def build(
         write_ssd(quadcopter.system(out_dir), system_path)
         _write_ssp(out_dir / ARCHIVE_FILE, fmus)
         (out_dir / STAMP_FILE).write_text(
-            json.dumps({"source_hash": digest, "fmus": sorted(SLAVES), "bridge": kind}, indent=2)
+            json.dumps(
+                {
+                    "source_hash": digest,
+                    "fmus": sorted(SLAVES),
+                    "bridge": kind,
+                    "requested": bridge_kind,
+                    "inputs": inputs,
+                },
+                indent=2,
+            )
         )
         if container:
             from .container import ensure_container

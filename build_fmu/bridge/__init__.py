@@ -75,6 +75,31 @@ def unsupported_reason() -> str | None:
     return None
 
 
+def build_executable() -> str:
+    """The build's Python as the library records it: named by its environment, not by the spelling
+    this process was started with.
+
+    ``.venv/bin/python`` and ``.venv/bin/python3`` are one interpreter; what the library needs from
+    the name is its folder (an interpreter started from it finds the environment's ``pyvenv.cfg``
+    and site-packages there). So the name is ``python3.X`` in the bin folder of the real path of
+    ``sys.prefix`` (the environment's folder), and the resolved executable only where that is missing.
+    """
+    prefix = Path(os.path.realpath(sys.prefix))
+    major, minor = sys.version_info[:2]
+    for name in (f"python{major}.{minor}", f"python{major}"):
+        candidate = prefix / "bin" / name
+        if candidate.exists():
+            return str(candidate)
+    return os.path.realpath(sys.executable)
+
+
+def python_identity() -> str:
+    """The Python a build depends on: its version and the real paths of its prefix and base prefix."""
+    base = os.path.realpath(sys.base_prefix)
+    prefix = os.path.realpath(sys.prefix)
+    return f"{platform.python_version()} at {prefix}" + (f" (on {base})" if base != prefix else "")
+
+
 def _command(out: Path) -> list[str]:
     include = sysconfig.get_paths()["include"]
     cmd = shlex.split(compiler() or "cc") + [
@@ -85,7 +110,7 @@ def _command(out: Path) -> list[str]:
         "-fvisibility=hidden",
         "-Wall",
         f"-I{include}",
-        f'-DCOSIM_BUILD_EXECUTABLE="{sys.executable}"',
+        f'-DCOSIM_BUILD_EXECUTABLE="{build_executable()}"',
     ]
     lib = _libpython()
     if lib is not None:
@@ -102,10 +127,12 @@ def cache_dir() -> Path:
 
 
 def library_hash() -> str:
-    """Hash of what the library is made of: source, compile command, Python version and executable."""
+    """Hash of what the library is made of: source, compile command (with the recorded executable),
+    the Python's full version and its prefix (:func:`python_identity`)."""
     h = hashlib.sha256(SOURCE.read_bytes())
     h.update(" ".join(_command(Path("OUT"))).encode())
     h.update(sys.version.encode())
+    h.update(python_identity().encode())
     return h.hexdigest()[:16]
 
 
