@@ -32,6 +32,55 @@ import sys
 from .commands.common import EXIT_MISSING_EXTRA, err
 
 
+class Parser(argparse.ArgumentParser):
+    """The parser of ``cosim`` and of each command.
+
+    Options are never abbreviated (``--stop-tim`` is an error, not ``--stop-time``), and a
+    command's unknown options are reported by that command's parser, with its usage (argparse
+    passes them up to the top-level parser, which would show the list of commands instead).
+    """
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
+    def parse_known_args(self, args=None, namespace=None):
+        namespace, extras = super().parse_known_args(args, namespace)
+        if extras:
+            self.error(f"unrecognized arguments: {' '.join(extras)}")
+        return namespace, extras
+
+
+#: Options whose values may start with ``-`` (``--event -1:...``: argparse would read an option).
+DASH_VALUES = ("--event",)
+
+
+def _dash_values(argv: list[str]) -> list[str]:
+    """``--event -1:x=1`` as ``--event=-1:x=1``, so the value reaches its own check."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] in DASH_VALUES and i + 1 < len(argv) and argv[i + 1][:1] == "-" and argv[i + 1][1:2].isdigit():
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
+def version() -> str:
+    """The installed project's version (its package metadata), else the package's own."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as installed
+
+    try:
+        return installed("quadcopter-cosim")
+    except PackageNotFoundError:
+        from cosim import __version__
+
+        return __version__
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``cosim`` parser: every command module (:func:`cosim.commands.modules`) registers its own.
 
@@ -40,8 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
     """
     from .commands import modules
 
-    p = argparse.ArgumentParser(prog="cosim", description="Quadcopter FMI co-simulation: build, run, record, plot.")
-    sub = p.add_subparsers(dest="command", required=True)
+    p = Parser(prog="cosim", description="Quadcopter FMI co-simulation: build, run, record, plot.")
+    p.add_argument("--version", action="version", version=f"cosim {version()}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
     for command in modules():
         command.register(sub)
     return p
@@ -62,7 +112,7 @@ def run_cli(argv: list[str] | None = None) -> int:
 
     previous = stopping.install()
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser().parse_args(_dash_values(list(sys.argv[1:] if argv is None else argv)))
         if args.command == "replay":  # the replay loop polls for the stop request itself
             with stopping.cooperative():
                 return args.func(args)

@@ -142,7 +142,7 @@ def test_sampled_instability_boundary_is_where_the_cosimulation_diverges(fmu_dir
 
 def test_check_cli_json_contract(fmu_dir):
     r = cosim("check", "paper", "--set", "posture.feedforward=reduced", "--json", fmu_dir=fmu_dir)
-    assert r.returncode == 0, r.stderr
+    assert r.returncode == 4, r.stderr  # unstable: the check's own exit code
     d = json.loads(r.stdout)
     assert d["stable"] is False and d["sampled_stable"] is False
     assert all(len(p) == 2 for p in d["eigenvalues"])

@@ -34,7 +34,10 @@ def inline_commands() -> list[str]:
 
 
 def expected_exit(command: str) -> int:
-    """0, unless the README says the command exits otherwise (its bad-input example exits 2)."""
+    """0, unless the README says the command exits otherwise (its bad-input example exits 2, the
+    check of an unstable design 4)."""
+    if command.startswith("cosim check") and "feedforward=reduced" in command and "gain_rule=zeta" not in command:
+        return 4
     return 2 if "attitude.rho=2 " in command + " " else 0
 
 

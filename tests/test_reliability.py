@@ -205,7 +205,7 @@ def test_sigkill_loses_at_most_the_last_second_and_recover_indexes_the_rest(tmp_
     r = cosim("info", log)  # the target was never written: the message points at the partial file
     assert r.returncode == 2 and str(partial) in r.stderr
     r = cosim("info", partial)
-    assert r.returncode == 0 and "NOT finished" in r.stdout
+    assert r.returncode == 5 and "NOT finished" in r.stdout
     assert not summary_info(partial)["complete"]
     r = cosim("recover", partial)
     assert r.returncode == 0, r.stderr

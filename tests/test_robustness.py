@@ -157,7 +157,7 @@ def test_the_log_has_its_header_on_disk_at_once(tmp_path, faulty_fmus):  # noqa:
     finally:
         p.kill()
     r = cosim("info", partial_path(log))
-    assert r.returncode == 0 and "NOT finished" in r.stdout, r.stderr
+    assert r.returncode == 5 and "NOT finished" in r.stdout, r.stderr
 
 
 # -- 2. recover onto its own source ----------------------------------------------------------
@@ -233,7 +233,7 @@ def test_info_says_damaged_with_the_count(damaged):
     path, _, _, n_chunks = damaged
     assert n_chunks >= 10
     r = cosim("info", path)
-    assert r.returncode == 0
+    assert r.returncode == 6
     assert f"DAMAGED: 1 of {n_chunks} chunks" in r.stdout
     info = json.loads(cosim("info", path, "--json").stdout)
     assert info["damaged"] == 1 and info["chunks"] == n_chunks and info["complete"]

@@ -166,7 +166,9 @@ def benchmark_sweep(
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m cosim.bench.sweep", description="Time a sweep on 1 and 2 workers.")
+    p = argparse.ArgumentParser(
+        prog="python -m cosim.bench.sweep", description="Time a sweep on 1 and 2 workers.", allow_abbrev=False
+    )
     p.add_argument("--runs", type=int, default=16)
     p.add_argument("--stop-time", type=float, default=10.0)
     p.add_argument("--workers", type=int, nargs="+", default=[2, 1])

@@ -1,5 +1,8 @@
 """``cosim check [SCENARIO] [--set NAME=VALUE ...] [--json] [--fmu-dir DIR]``: stability of a design.
 
+Exit code 0 for a stable design, 4 (:data:`~cosim.commands.common.EXIT_UNSTABLE`) for one that is
+unstable in continuous time or sampled at the chosen rates, so that a script can branch on it.
+
 Also :func:`validate`, the check of every value before a run, which ``cosim run`` shares.
 """
 
@@ -7,7 +10,7 @@ from __future__ import annotations
 
 import json
 
-from .common import EXIT_FAILED, EXIT_USAGE, err, json_safe, problems, scenario_problems
+from .common import EXIT_FAILED, EXIT_UNSTABLE, EXIT_USAGE, err, json_safe, problems, scenario_problems
 
 
 def register(subparsers) -> None:
@@ -57,7 +60,7 @@ def main(args) -> int:
         print(json.dumps(json_safe(st.as_dict())))
     else:
         print(format_report(st))
-    return 0
+    return 0 if st.stable and st.sampled_stable else EXIT_UNSTABLE
 
 
 def validate(scenario, fmu_dir) -> int:

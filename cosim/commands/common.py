@@ -5,8 +5,9 @@ Every command module imports this one; nothing imports the command line (:mod:`c
 Exit codes (**contract**, ARCHITECTURE "Command line"): 0 success; 1 the run failed (an FMU
 error, a non-finite value); 2 bad input (a scenario, parameter, system file or command-line
 mistake: every problem listed before any FMU is instantiated), with a message and no traceback;
-3 an optional dependency is missing (:mod:`cosim.util.extras`); 130 and 143 stopped by SIGINT and
-SIGTERM (:mod:`cosim.run.stopping`).
+3 an optional dependency is missing (:mod:`cosim.util.extras`); 4 ``cosim check``: the design is
+unstable; 5 ``cosim info``: the log is not finished; 6 ``cosim info``: the log has damaged chunks;
+130 and 143 stopped by SIGINT and SIGTERM (:mod:`cosim.run.stopping`).
 """
 
 from __future__ import annotations
@@ -21,11 +22,20 @@ from cosim.util.extras import EXIT_MISSING_EXTRA
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_USAGE = 2
+#: ``cosim check``: the closed loop is unstable (continuous or sampled at the chosen rates).
+EXIT_UNSTABLE = 4
+#: ``cosim info``: the log is not finished (no summary: a killed run; ``cosim recover`` indexes it).
+EXIT_UNFINISHED = 5
+#: ``cosim info``: chunks of the log fail their CRC check or do not decompress (finished or not).
+EXIT_DAMAGED = 6
 
 __all__ = [
+    "EXIT_DAMAGED",
     "EXIT_FAILED",
     "EXIT_MISSING_EXTRA",
     "EXIT_OK",
+    "EXIT_UNFINISHED",
+    "EXIT_UNSTABLE",
     "EXIT_USAGE",
     "check_figures_dir",
     "err",

@@ -1,16 +1,21 @@
-"""``cosim info FILE.mcap [--json]``: topics, message counts, time range and completeness of a log."""
+"""``cosim info FILE.mcap [--json]``: topics, message counts, time range and completeness of a log.
+
+Exit code 0 for a finished, intact log; 5 (:data:`~cosim.commands.common.EXIT_UNFINISHED`) for one
+without its summary (a killed run); 6 (:data:`~cosim.commands.common.EXIT_DAMAGED`) when chunks are
+damaged, finished or not; the report is printed either way.
+"""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from .common import EXIT_USAGE, err, not_a_log, readable_log
+from .common import EXIT_DAMAGED, EXIT_UNFINISHED, EXIT_USAGE, err, not_a_log, readable_log
 
 
 def register(subparsers) -> None:
     i = subparsers.add_parser("info", help="topics, message counts, time range and completeness of a log")
-    i.add_argument("file", metavar="FILE.mcap")
+    i.add_argument("file", metavar="FILE.mcap", help="a log written by cosim run (finished or not)")
     i.add_argument("--json", action="store_true", help="print the result as one JSON object")
     i.set_defaults(func=main)
 
@@ -32,9 +37,10 @@ def main(args) -> int:
     except OSError as e:
         err(f"cannot read {path}: {reason(e)}")
         return EXIT_USAGE
+    code = EXIT_DAMAGED if info["damaged"] else EXIT_UNFINISHED if not info["complete"] else 0
     if args.json:
         print(json.dumps(info))
-        return 0
+        return code
     state = (
         "complete (summary and index present)"
         if info["complete"]
@@ -52,4 +58,4 @@ def main(args) -> int:
     print(f"{sum(info['topics'].values())} messages on {len(info['topics'])} topics:")
     for topic, n in info["topics"].items():
         print(f"  {topic:<24} {n:>8}  {info['schemas'].get(topic, '')}")
-    return 0
+    return code

@@ -9,7 +9,7 @@ from .common import EXIT_USAGE, check_figures_dir, err, print_warnings, readable
 
 def register(subparsers) -> None:
     pl = subparsers.add_parser("plot", help="draw the paper's figures 3-6 from a log")
-    pl.add_argument("file", metavar="FILE.mcap")
+    pl.add_argument("file", metavar="FILE.mcap", help="a log written by cosim run (finished or not)")
     pl.add_argument("--out", metavar="DIR", help="output folder (default: <log>_figures next to the log)")
     pl.set_defaults(func=main)
 

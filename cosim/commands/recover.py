@@ -9,7 +9,7 @@ from .common import EXIT_USAGE, err, not_a_log, readable_log
 
 def register(subparsers) -> None:
     rc = subparsers.add_parser("recover", help="write an indexed, finished copy of an unfinished log")
-    rc.add_argument("file", metavar="FILE.mcap")
+    rc.add_argument("file", metavar="FILE.mcap", help="the log or the .partial file a killed run left")
     rc.add_argument("--out", metavar="FILE.mcap", help="destination (default: FILE.recovered.mcap)")
     rc.add_argument("--force", action="store_true", help="overwrite the destination")
     rc.set_defaults(func=main)
