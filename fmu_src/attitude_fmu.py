@@ -45,6 +45,8 @@ COMMANDS = (
     ("saturated", "", "number of rotors whose w^2 from (32) was negative and clamped to 0"),
 )
 MAX_SATURATION_MESSAGES = 20
+#: The inputs other FMUs provide that must be > 0: all of them 0 means nothing was exchanged yet.
+EXCHANGED = tuple(n for n, _, _, _ in AIRFRAME) + ("t_ss_outer",)
 #: Paper value of min(t_ss): the start value of the input t_ss_outer.
 T_SS_PAPER = 7.227778012138198
 
@@ -130,6 +132,7 @@ class AttitudeController(Fmi2Slave):
         self._saturation_messages = 0
         self._gain_key = None
         self._k1 = self._k2 = 0.0
+        self._t0 = None  # the time of the first evaluation: the start time (_waiting)
 
     def prepare(self):
         problems = attitude_gain_problems(self.t_ss_outer, self.rho, self.gain_rule, self.zeta)
@@ -148,7 +151,30 @@ class AttitudeController(Fmi2Slave):
             self._k1, self._k2 = g.k1, g.k2
             self._gain_key = key
 
+    def _waiting(self) -> bool:
+        """Whether the inputs from other FMUs (:data:`EXCHANGED`) are all 0 at the start time.
+
+        A host that sets connected inputs from outputs it has not read yet (fmpy's
+        ``simulate_ssp`` hands 0 at its first step) gets rotor speeds of 0 for that step, not an
+        error; after the start time a 0 is an error again.
+        """
+        if self._t0 is None:
+            self._t0 = self.time
+        d = self.__dict__
+        if self.time == self._t0 and all(d[n] == 0.0 for n in EXCHANGED):
+            self.log(
+                f"t = {self.time:.4f} s: inputs {', '.join(EXCHANGED)} are 0 (not exchanged yet): "
+                "rotor speeds held at 0 for this step; after the start time a 0 is an error",
+                Fmi2Status.warning,
+            )
+            return True
+        return False
+
     def evaluate(self):
+        if self._waiting():
+            for name, _, _ in COMMANDS:
+                self.__dict__[name] = 0.0
+            return
         self._update_gains()
         d = self.__dict__
         sp = [d[n] for n, _, _ in SETPOINT]

@@ -153,6 +153,7 @@ class PostureController(Fmi2Slave):
             initial_depends_on=[],
         )
         self._gains = (0.0,) * 6
+        self._t0 = None  # the time of the first evaluation: the start time (evaluate)
 
     def prepare(self):
         problems = posture_gain_problems(self.mu_x, self.mu_y, self.mu_z)
@@ -172,6 +173,20 @@ class PostureController(Fmi2Slave):
     def evaluate(self):
         d = self.__dict__
         m, g = d["airframe_m"], d["airframe_g"]
+        if self._t0 is None:
+            self._t0 = self.time
+        if m == 0.0 and g == 0.0 and self.time == self._t0:
+            # at the start time, a host that sets connected inputs from outputs it has not read
+            # yet (fmpy's simulate_ssp hands 0 at its first step): no airframe, no command
+            for name, _, _ in COMMANDS:
+                d[name] = 0.0
+            d["t_sample"] = self.time
+            self.log(
+                f"t = {self.time:.4f} s: inputs airframe_m and airframe_g are 0 (not exchanged yet): "
+                "commands held at 0 for this step; after the start time a 0 is an error",
+                Fmi2Status.warning,
+            )
+            return
         if not (m > 0.0 and g > 0.0):
             self.fail([f"input airframe_m = {m!r} kg and airframe_g = {g!r} m/s2 must be > 0"])
         out = posture_law(
