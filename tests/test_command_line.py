@@ -121,3 +121,11 @@ def test_every_argument_has_help():
         if a.help is None and a.dest != "help"
     ]
     assert missing == []
+
+
+def test_event_problems_of_a_scenario_file_name_the_file(fmu_dir, capsys, tmp_path):
+    scenario = tmp_path / "faulty.toml"
+    scenario.write_text('name = "faulty"\nstop_time = 0.1\n\n[[events]]\ntime = 0.05\nset = { "plant.nosuch" = 1.0 }\n')
+    code, _, err = cli(capsys, "run", scenario, "--no-log", "--fmu-dir", fmu_dir)
+    assert code == EXIT_USAGE
+    assert f"cosim: {scenario}:4: events[0]: instance 'plant' has no variable 'nosuch'" in err, err

@@ -108,6 +108,12 @@ def _line_of(text: str | None, key: str) -> int | None:
     return None
 
 
+def _in_file(source: str, where: str) -> str:
+    """``line 8: events[0]`` of file ``source`` as ``source:8: events[0]`` (compiler style)."""
+    m = re.match(r"line (\d+): (.*)", where, re.S)
+    return f"{source}:{m.group(1)}: {m.group(2)}" if m else f"{source}: {where}"
+
+
 def from_dict(
     data: dict, *, source: str, base: Path | None = None, default_name: str = "scenario", text: str | None = None
 ) -> Scenario:
@@ -196,6 +202,9 @@ def from_dict(
 
         events, event_problems = parse_table(data["events"], where)
         problems += event_problems
+        # the events keep their place with the file's name: their later problems (checked
+        # against the FMUs) and warnings are printed as they are, without this file's context
+        events = [replace(e, where=_in_file(source, e.where)) for e in events]
     if problems:
         raise ScenarioError(source, problems)
     return Scenario(
