@@ -29,10 +29,15 @@ def test_fmpys_ssp_runner_runs_the_system(fmu_dir):
 
 @pytest.mark.slow
 def test_fmpys_ssp_runner_flies_the_paper_for_60_s(fmu_dir):
+    """Every FMU at 1 ms (fmpy's one rate): measured 8.0e-5 m off the path in x-y and 7e-8 m in z
+    at 60 s, a tilt of at most 0.0252 rad; the bounds are 1.3 times that (3 minutes on the loaded
+    machine)."""
     r = simulate(fmu_dir, 60.0)
+    assert r["time"][-1] == pytest.approx(60.0, abs=0.0011)
     error = np.hypot(r["plant.x_m"][-1] - r["trajectory.x_d"][-1], r["plant.y_m"][-1] - r["trajectory.y_d"][-1])
-    assert r["time"][-1] == pytest.approx(60.0 - 0.001, abs=1e-6)
-    assert error < 0.01 and abs(r["plant.z_m"][-1] - r["trajectory.z_d"][-1]) < 0.01
+    assert error < 1.05e-4 and abs(r["plant.z_m"][-1] - r["trajectory.z_d"][-1]) < 1e-7
+    tilt = max(np.max(np.abs(r["plant.phi_m"])), np.max(np.abs(r["plant.theta_m"])))
+    assert tilt < 0.033
 
 
 @pytest.mark.parametrize("model", ["posture", "attitude"])
