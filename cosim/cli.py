@@ -97,6 +97,25 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def reference(width: int = 100) -> str:
+    """The command-line reference of the README, from the parsers: each command's usage and help.
+
+    ``python -c "from cosim.cli import reference; print(reference())"`` prints it;
+    tests/test_command_line.py checks that the README holds exactly this text.
+    """
+    parser = build_parser()
+    (subs,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    helps = {a.dest: a.help for a in subs._choices_actions}
+    out = [f"cosim --version{' ' * 24}the installed version", ""]
+    for name, sub in subs.choices.items():
+        formatter = argparse.HelpFormatter(sub.prog, width=width)
+        formatter.add_usage(sub.usage, sub._actions, sub._mutually_exclusive_groups, prefix="")
+        out.append(formatter.format_help().strip("\n").replace("[-h] ", ""))
+        out.append(f"    {helps[name]}")
+        out.append("")
+    return "\n".join(out).rstrip("\n") + "\n"
+
+
 def run_cli(argv: list[str] | None = None) -> int:
     """Run one command; return its exit code (for calling the CLI in-process).
 

@@ -129,3 +129,13 @@ def test_event_problems_of_a_scenario_file_name_the_file(fmu_dir, capsys, tmp_pa
     code, _, err = cli(capsys, "run", scenario, "--no-log", "--fmu-dir", fmu_dir)
     assert code == EXIT_USAGE
     assert f"cosim: {scenario}:4: events[0]: instance 'plant' has no variable 'nosuch'" in err, err
+
+
+def test_the_readme_command_line_reference_is_the_parsers():
+    from pathlib import Path
+
+    from cosim.cli import reference
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    section = readme.split("## Command line\n\n", 1)[1]
+    assert section.startswith("```\n" + reference() + "```\n")
