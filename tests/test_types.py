@@ -599,3 +599,6 @@ def test_readme_mixed_types_example_runs(tmp_path):
     figures = sorted(p.name for p in (tmp_path / "logs" / "mixed_figures").glob("*.png"))
     assert figures == ["relay_outputs.png", "src_outputs.png", "ticks_outputs.png"]
     assert "'s_out': not drawn, it is a String" in r.stderr
+    r = sh("cosim run build/mixed/mixed.ssd --no-log --set src.i0=4294967297 --set src.level=max")
+    assert r.returncode == 2
+    assert [line for line in r.stderr.splitlines() if "src." in line] == blocks["mixed-errors"].splitlines()
