@@ -26,6 +26,7 @@ import pytest
 
 from build_fmu import BuildError, bridge, build_slave
 from build_fmu.builder import SLAVES, choose_bridge
+from cosim.util import scratch
 
 from .helpers import require, require_compiler
 
@@ -55,7 +56,7 @@ class Raw:
         self.messages: list[tuple[int, str, str]] = []
         self.slave = FMU2Slave(
             guid=self.md.guid,
-            unzipDirectory=extract(str(fmu)),
+            unzipDirectory=extract(str(fmu), unzipdir=str(scratch.subdir("raw-"))),  # removed at exit
             modelIdentifier=self.md.coSimulation.modelIdentifier,
             instanceName=name,
         )

@@ -18,6 +18,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
 from build_fmu.builder import SLAVES
+from cosim.util import scratch
 
 EXACT = {
     "k1": 0.70710678,
@@ -39,7 +40,8 @@ class Fmu:
     def __init__(self, path, name="i", log=None):
         key = str(path)
         if key not in _extracted:
-            _extracted[key] = (read_model_description(key), extract(key))
+            # into the process's scratch folder (removed at exit), not a folder of its own in $TMPDIR
+            _extracted[key] = (read_model_description(key), extract(key, unzipdir=str(scratch.subdir("fmu-"))))
         self.md, unzip = _extracted[key]
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.log = log if log is not None else []
