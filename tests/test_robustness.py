@@ -636,3 +636,16 @@ def test_scheduler_option_takes_the_clusters_own_security_settings():
                 assert client.submit(sum, [1, 2]).result(timeout=30) == 3
             finally:
                 client.close()
+
+
+def test_replay_says_how_many_damaged_chunks_it_skipped(damaged, capsys):
+    pytest.importorskip("foxglove")
+    from cosim.cli import run_cli
+
+    path, lost, total, _ = damaged
+    capsys.readouterr()
+    code = run_cli(["replay", str(path), "--port", "0", "--wait", "0", "--linger", "0", "--speed", "1e6"])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    assert f"warning: {path}: 1 damaged chunk skipped" in out.err
+    assert f"replayed {total - lost} messages" in out.out

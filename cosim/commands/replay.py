@@ -206,6 +206,11 @@ def main(args: argparse.Namespace) -> int:
     if reason:
         err(f"replay stopped by {reason} after {result.messages} messages")
         return 143 if reason == "SIGTERM" else 130
+    if result.damaged:
+        err(
+            f"warning: {path}: {result.damaged} damaged chunk{'s' if result.damaged != 1 else ''} skipped "
+            "(their messages were not replayed; every intact chunk was)"
+        )
     state = "" if result.complete else " (unfinished log: its complete chunks)"
     print(
         f"replayed {result.messages} messages{state}, {result.log_s:.3f} s of log in {result.wall_s:.2f} s "

@@ -33,6 +33,9 @@ class ReplayResult:
         The file was finished (has a summary); an unfinished one is read by streaming.
     topics : list of str
         Topics advertised.
+    damaged : int
+        Chunks skipped in a pass because they fail their CRC check or do not decompress (the
+        count the log reader reports; their messages were not published).
     """
 
     messages: int
@@ -41,6 +44,7 @@ class ReplayResult:
     wall_s: float
     complete: bool
     topics: list[str]
+    damaged: int = 0
 
 
 def _open_log(path: Path):
@@ -66,18 +70,19 @@ def _open_log(path: Path):
     return f, summary, channels, start, end
 
 
-def _messages(f, summary):
+def _messages(f, summary, damage: list[str] | None = None):
     """Messages of the file in file order (time order in cosim's logs), every intact chunk.
 
     A chunk that fails its CRC check or does not decompress is skipped, not the end of the pass
-    (``cosim.log.reader._records``: through the chunk index of a finished file, else streaming).
+    (``cosim.log.reader._records``: through the chunk index of a finished file, else streaming),
+    and described in ``damage`` if given.
     """
     from mcap.records import Message
 
     from cosim.log.reader import _records
 
     f.seek(0)
-    for record in _records(f):
+    for record in _records(f, damage):
         if isinstance(record, Message):
             yield record.channel_id, record
 
@@ -156,7 +161,8 @@ def replay(
         while True:
             passes += 1
             wall0 = clock()
-            for cid, m in _messages(f, summary):
+            damage: list[str] = []  # one pass's skipped chunks (every pass skips the same)
+            for cid, m in _messages(f, summary, damage):
                 if (stop is not None and stop.is_set()) or stop_requested():
                     break
                 sink_id = ids.get(cid)
@@ -189,4 +195,5 @@ def replay(
         wall_s=wall,
         complete=summary is not None,
         topics=[c.topic for c, _ in channels.values()],
+        damaged=len(damage),
     )
