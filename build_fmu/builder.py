@@ -4,9 +4,12 @@
 
 1. hash every source (slave scripts, the bundled packages, this builder, pythonfmu's version);
    if the FMUs and system file in ``out_dir`` were built from the same hash, stop there;
-2. build each slave with ``--no-external-tool`` (PITFALLS 3), bundling ``quadmodel`` and
-   ``quadfmu`` (identical copies in every FMU, PITFALLS 4); the slaves write units and a complete
-   ModelStructure themselves (:meth:`quadfmu.QuadSlave.to_xml`, PITFALLS 1);
+2. build each slave with ``--no-external-tool`` (docs/pitfalls.md, pythonfmu 3), bundling ``quadmodel`` and
+   ``quadfmu``; the slaves write units and a complete ModelStructure themselves
+   (:meth:`quadfmu.QuadSlave.to_xml`, docs/pitfalls.md, pythonfmu 1); then give every module the FMU carries (the
+   slave, ``quadmodel``, ``quadfmu``, pythonfmu's copy of itself) a name keyed by its content
+   (:mod:`build_fmu.isolate`), so that FMUs in one process, and the installed project, never
+   stand in for each other's code;
 3. put the project's own FMI library (:mod:`build_fmu.bridge`, compiled once per Python and
    cached) in place of pythonfmu's Linux binary (``bridge="native"``); without a C compiler
    (``bridge="auto"`` warns and falls back) or with ``bridge="pythonfmu"``, keep pythonfmu's
@@ -37,7 +40,7 @@ from pathlib import Path
 
 from pythonfmu.builder import FmuBuilder  # import early: loaded FMUs put their own copy first on sys.path
 
-from . import bridge, native, quadcopter
+from . import bridge, isolate, native, quadcopter, standalone
 from .validation import BuildError, validate
 
 FMU_SRC = Path(__file__).resolve().parent.parent / "fmu_src"
@@ -65,6 +68,7 @@ class BuildResult:
     rebuilt: bool
     source_hash: str
     bridge: str = "native"  # the FMI library in the Linux binaries: native or pythonfmu
+    standalone: bool = False  # the FMUs carry their CPython runtime
 
 
 def default_out_dir() -> Path:
@@ -86,6 +90,8 @@ def _sources() -> list[Path]:
         Path(__file__),
         Path(quadcopter.__file__),
         here / "native.py",
+        here / "isolate.py",
+        here / "standalone.py",
         bridge.SOURCE,
         Path(bridge.__file__),
         here / "container.py",
@@ -94,16 +100,22 @@ def _sources() -> list[Path]:
     return files
 
 
-def build_inputs(bridge_kind: str = "native") -> dict:
+def build_inputs(bridge_kind: str = "native", standalone_fmus: bool = False) -> dict:
     """What the FMUs are built from: pythonfmu's version, the FMI library they carry (with the
-    native one, its hash), the Python (version and real prefix, never the spelling of its
-    executable's path) and the SHA-256 of every source file."""
+    native one, its hash), whether they carry their runtime (then also the libpython they carry),
+    the Python (version and real prefix, never the spelling of its executable's path) and the
+    SHA-256 of every source file."""
     import pythonfmu
 
+    runtime = ""
+    if standalone_fmus:
+        lib = standalone.libpython()
+        runtime = f"{sys.version} {lib} {lib.stat().st_mtime_ns}"
     return {
         "pythonfmu": pythonfmu.__version__,
         "bridge": bridge_kind,
-        "library": bridge.library_hash() if bridge_kind == "native" else "",
+        "library": bridge.library_hash(standalone_fmus) if bridge_kind == "native" else "",
+        "standalone": runtime,
         "python": bridge.python_identity(),
         "files": {
             f.relative_to(FMU_SRC.parent).as_posix(): hashlib.sha256(f.read_bytes()).hexdigest() for f in _sources()
@@ -111,10 +123,11 @@ def build_inputs(bridge_kind: str = "native") -> dict:
     }
 
 
-def source_hash(bridge_kind: str = "native") -> str:
+def source_hash(bridge_kind: str = "native", standalone_fmus: bool = False) -> str:
     """SHA-256 over :func:`build_inputs`: every file that goes into the FMUs and the system file,
-    pythonfmu's version, the FMI library the FMUs carry and the Python they are built for."""
-    return hashlib.sha256(json.dumps(build_inputs(bridge_kind), sort_keys=True).encode()).hexdigest()
+    pythonfmu's version, the FMI library the FMUs carry, their runtime and the Python they are
+    built for."""
+    return hashlib.sha256(json.dumps(build_inputs(bridge_kind, standalone_fmus), sort_keys=True).encode()).hexdigest()
 
 
 def _why_stale(out_dir: Path, inputs: dict) -> str:
@@ -135,6 +148,8 @@ def _why_stale(out_dir: Path, inputs: dict) -> str:
         reasons.append(f"the FMI library changed ({old.get('bridge')} -> {inputs['bridge']})")
     elif old.get("library") != inputs["library"]:
         reasons.append("the project's FMI library changed")
+    if old.get("standalone", "") != inputs["standalone"]:
+        reasons.append("the runtime the FMUs carry changed" if inputs["standalone"] else "no runtime carried now")
     if old.get("pythonfmu") != inputs["pythonfmu"]:
         reasons.append(f"pythonfmu changed ({old.get('pythonfmu')} -> {inputs['pythonfmu']})")
     if old.get("python") != inputs["python"]:
@@ -173,6 +188,7 @@ def _build_one(model: str, script: str, dest: Path) -> Path:
                 f"{model}.fmu has no binaries: pythonfmu was imported from {_pythonfmu_origin()}; "
                 "build in a process that has not loaded FMUs yet"
             )
+    isolate.key_modules(path)
     return path
 
 
@@ -182,24 +198,21 @@ def _pythonfmu_origin() -> str:
     return str(Path(pythonfmu.__file__).parent)
 
 
-def _is_current(out_dir: Path, digest: str) -> bool:
-    stamp = out_dir / STAMP_FILE
-    if not stamp.exists():
-        return False
+def _recorded(out_dir: Path) -> dict:
+    """The build stamp of ``out_dir`` ({} when there is none or it cannot be read)."""
     try:
-        recorded = json.loads(stamp.read_text())
+        recorded = json.loads((out_dir / STAMP_FILE).read_text())
     except (OSError, ValueError):
+        return {}
+    return recorded if isinstance(recorded, dict) else {}
+
+
+def _is_current(out_dir: Path, digest: str) -> bool:
+    recorded = _recorded(out_dir)
+    if not recorded:
         return False
     files = [out_dir / f"{m}.fmu" for m in SLAVES] + [out_dir / SYSTEM_FILE, out_dir / ARCHIVE_FILE]
     return recorded.get("source_hash") == digest and all(f.exists() for f in files)
-
-
-def _requested_bridge(out_dir: Path) -> str | None:
-    """The ``bridge_kind`` the FMUs in ``out_dir`` were built with (their stamp), if known."""
-    try:
-        return json.loads((out_dir / STAMP_FILE).read_text()).get("requested")
-    except (OSError, ValueError, AttributeError):
-        return None
 
 
 def choose_bridge(kind: str = "auto") -> str:
@@ -223,12 +236,14 @@ def choose_bridge(kind: str = "auto") -> str:
     return "pythonfmu"
 
 
-def _place_library(model: str, path: Path, kind: str, library: Path | None) -> None:
+def _place_library(model: str, path: Path, kind: str, library: Path | None, standalone_fmu: bool = False) -> None:
     if kind == "native":
         try:
             bridge.install(path, library)
         except bridge.BridgeError as e:
             raise BuildError(f"{model}.fmu: {e}") from e
+        if standalone_fmu:
+            standalone.add_runtime(path, bridge.cache_dir())
         return
     try:
         patched = native.patch_fmu(path)
@@ -238,10 +253,13 @@ def _place_library(model: str, path: Path, kind: str, library: Path | None) -> N
         log.warning("%s.fmu loads only in Python hosts: %s", model, patched.skipped_reason)
 
 
-def build_slave(script: str | Path, dest: str | Path, project_files=(), *, bridge_kind: str = "auto") -> Path:
+def build_slave(
+    script: str | Path, dest: str | Path, project_files=(), *, bridge_kind: str = "auto", standalone_fmu: bool = False
+) -> Path:
     """Build any pythonfmu slave script into an FMU in ``dest`` with the FMI library ``bridge_kind``
-    chooses (:func:`choose_bridge`); for test and benchmark FMUs, and users' own slaves."""
-    kind = choose_bridge(bridge_kind)
+    chooses (:func:`choose_bridge`), carrying its runtime with ``standalone_fmu``
+    (:mod:`build_fmu.standalone`); for test and benchmark FMUs, and users' own slaves."""
+    kind = _choose(bridge_kind, standalone_fmu)
     try:
         path = Path(
             FmuBuilder.build_FMU(
@@ -250,9 +268,21 @@ def build_slave(script: str | Path, dest: str | Path, project_files=(), *, bridg
         )
     except Exception as e:  # pythonfmu raises bare exceptions of many kinds
         raise BuildError(f"pythonfmu could not build {Path(script).name}: {e}") from e
-    library = bridge.compile_library() if kind == "native" else None
-    _place_library(path.stem, path, kind, library)
+    isolate.key_modules(path)
+    library = bridge.compile_library(standalone=standalone_fmu) if kind == "native" else None
+    _place_library(path.stem, path, kind, library, standalone_fmu)
     return path
+
+
+def _choose(bridge_kind: str, standalone_fmus: bool) -> str:
+    if not standalone_fmus:
+        return choose_bridge(bridge_kind)
+    if bridge_kind == "pythonfmu":
+        raise BuildError("--standalone needs the project's FMI library: it cannot be combined with --bridge pythonfmu")
+    reason = bridge.unsupported_reason() or standalone.unsupported_reason()
+    if reason is not None:
+        raise BuildError(f"--standalone: {reason}")
+    return "native"
 
 
 def build(
@@ -261,6 +291,7 @@ def build(
     force: bool = False,
     container: bool = False,
     bridge_kind: str = "auto",
+    standalone_fmus: bool | None = None,
     announce=None,
 ) -> BuildResult:
     """Build, validate and place the four FMUs and ``quadcopter.ssd`` in ``out_dir``.
@@ -276,6 +307,11 @@ def build(
         if it is missing or older than the FMUs.
     bridge_kind : {"auto", "native", "pythonfmu"}
         The FMI library in the FMUs' Linux binaries (:func:`choose_bridge`).
+    standalone_fmus : bool, optional
+        FMUs that carry their CPython runtime (:mod:`build_fmu.standalone`), with the project's
+        FMI library; they run in hosts where no Python is installed. None (the default): as
+        ``out_dir`` was last built (lean FMUs for a new folder), so that ``cosim run`` keeps
+        a folder built with ``cosim build --standalone`` standalone.
     announce : callable, optional
         ``announce(message)`` just before the FMUs are (re)built, so that a command line can say
         why it is busy; not called when they are up to date.
@@ -287,10 +323,13 @@ def build(
     """
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir()
     out_dir.mkdir(parents=True, exist_ok=True)
-    if bridge_kind == "auto" and _requested_bridge(out_dir) == "pythonfmu":
+    recorded = _recorded(out_dir)
+    if standalone_fmus is None:
+        standalone_fmus = recorded.get("standalone", False) is True
+    if bridge_kind == "auto" and recorded.get("requested") == "pythonfmu" and not standalone_fmus:
         bridge_kind = "pythonfmu"  # built with --bridge pythonfmu: a later build keeps that library
-    kind = choose_bridge(bridge_kind)
-    inputs = build_inputs(kind)
+    kind = _choose(bridge_kind, standalone_fmus)
+    inputs = build_inputs(kind, standalone_fmus)
     digest = hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()
     fmus = {m: out_dir / f"{m}.fmu" for m in SLAVES}
     system_path = out_dir / SYSTEM_FILE
@@ -301,7 +340,7 @@ def build(
                 from .container import ensure_container  # raises ContainerError, a BuildError
 
                 ensure_container(out_dir, announce=announce)
-            return BuildResult(out_dir, fmus, system_path, False, digest, kind)
+            return BuildResult(out_dir, fmus, system_path, False, digest, kind, standalone_fmus)
         if announce is not None:
             why = "--force" if force else _why_stale(out_dir, inputs)
             announce(f"building the FMUs into {out_dir} ({why}; a few seconds)")
@@ -309,12 +348,12 @@ def build(
             tmp = Path(tmp)
             problems = []
             try:
-                library = bridge.compile_library() if kind == "native" else None
+                library = bridge.compile_library(standalone=standalone_fmus) if kind == "native" else None
             except bridge.BridgeError as e:
                 raise BuildError(str(e)) from e
             for model, script in SLAVES.items():
                 path = _build_one(model, script, tmp)
-                _place_library(model, path, kind, library)
+                _place_library(model, path, kind, library, standalone_fmus)
                 problems += [f"{model}.fmu: {p}" for p in validate(path)]
             if problems:
                 raise BuildError("FMU validation failed:\n  " + "\n  ".join(problems))
@@ -331,6 +370,7 @@ def build(
                     "fmus": sorted(SLAVES),
                     "bridge": kind,
                     "requested": bridge_kind,
+                    "standalone": standalone_fmus,
                     "inputs": inputs,
                 },
                 indent=2,
@@ -340,7 +380,7 @@ def build(
             from .container import ensure_container
 
             ensure_container(out_dir, force=True, announce=announce)
-    return BuildResult(out_dir, fmus, system_path, True, digest, kind)
+    return BuildResult(out_dir, fmus, system_path, True, digest, kind, standalone_fmus)
 
 
 def _write_ssp(path: Path, fmus: dict[str, Path]) -> None:

@@ -81,3 +81,63 @@ def test_importing_the_command_line_loads_no_command():
     code = "import sys, cosim.cli; print(sorted(m for m in ('numpy', 'cosim.core.master', 'cosim.commands.run') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_the_layers_are_packages():
+    assert structure.layer_packages(structure.modules()) == []
+    # the check itself: a module beside the packages is found
+    planted = {**structure.modules(), "cosim.helpers": structure.ROOT / "cosim" / "helpers.py"}
+    assert structure.layer_packages(planted) == ["cosim.helpers"]
+
+
+def test_every_citation_can_be_followed_from_a_clone(tmp_path):
+    """Documents the code cites are in the repository (docs/), and no issue numbers: a clone has neither
+    the project's notes outside the repository nor its tracker."""
+    assert structure.dead_citations(structure.tracked_text_files()) == []
+    # the check itself: a missing document, a moved module and an issue number are each found
+    planted = tmp_path / "planted.py"
+    notes, moved, issue = (
+        "PIT" + "FALLS",
+        "cosim/" + "master.py",
+        "iss" + "ue 17",
+    )  # in pieces: not citations of this file
+    planted.write_text(f"# see {notes} 4\n# in {moved} ({issue})\n# docs/paper.md is here\n")
+    assert structure.dead_citations([planted]) == [
+        f"{planted}:1: {notes}",
+        f"{planted}:2: {issue}",
+        f"{planted}:2: {moved}",
+    ]
+
+
+def test_pyproject_installs_every_package_and_data_file():
+    """A non-editable install carries what the tree has: every package folder is listed in
+    pyproject.toml, and every file in it that is not Python matches a package-data pattern."""
+    import fnmatch
+    import tomllib
+
+    cfg = tomllib.loads((structure.ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    folders = {
+        name: structure.ROOT / cfg.get("package-dir", {}).get(name, name.replace(".", "/")) for name in cfg["packages"]
+    }
+    listed = {f.resolve() for f in folders.values()}
+    missing, unshipped = [], []
+    for top in ("cosim", "build_fmu"):
+        for init in (structure.ROOT / top).rglob("__init__.py"):
+            if init.parent.resolve() not in listed:
+                missing.append(str(init.parent.relative_to(structure.ROOT)))
+    tracked = set(structure.tracked_text_files())
+    for name, folder in folders.items():
+        patterns = cfg.get("package-data", {}).get(name, [])
+        for f in folder.rglob("*"):
+            if f.is_file() and f.suffix not in (".py", ".pyc") and f in tracked and "__pycache__" not in f.parts:
+                rel = f.relative_to(folder).as_posix()
+                # a file of a listed sub-package is that package's to ship
+                sub = any(g != folder and g.is_relative_to(folder) and f.is_relative_to(g) for g in folders.values())
+                if not sub and not any(fnmatch.fnmatch(rel, p) for p in patterns):
+                    unshipped.append(str(f.relative_to(structure.ROOT)))
+    assert missing == [] and unshipped == []
+
+
+def test_modules_and_functions_stay_within_the_house_limits():
+    big, long = structure.oversized(structure.modules())
+    assert (big, long) == (structure.OVERSIZED_MODULES, structure.OVERSIZED_FUNCTIONS)

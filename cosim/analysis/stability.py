@@ -16,7 +16,7 @@ sampled
 Modes are classed as inner (attitude) or outer (translation) by the nearest design pole;
 the ratio of the slowest inner to the slowest outer decay rate says whether the time-scale
 separation that Section 3 assumes holds (ratio > 1: the inner loop is faster).
-PAPER_NOTES section 4 gives the reference table: paper gains with ``reduced`` feedforward have a
+docs/paper.md, section 4 gives the reference table: paper gains with ``reduced`` feedforward have a
 real eigenvalue near +0.996 rad/s; with ``state`` feedforward they are stable with a slow inner
 mode near -0.28 rad/s.
 """
@@ -28,10 +28,11 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 from quadmodel import attitude, dynamics, gains, posture
-from quadmodel.params import get_preset
+from quadmodel.params import get_preset, preset_overrides
 
 from cosim.core.system import System
 from cosim.core.wiring import coerce
+from cosim.util.problems import ProblemsError
 
 #: Instances and FMUs the check understands (the project's quadcopter system).
 REQUIRED = {"posture": "PostureController", "attitude": "AttitudeController", "plant": "QuadcopterPlant"}
@@ -51,12 +52,8 @@ class TooCostly(NotApplicable):
     """The sampled check of this design would take too long (tiny steps, huge ``substeps``)."""
 
 
-class InvalidDesign(ValueError):
+class InvalidDesign(ProblemsError):
     """A design value is out of range (``problems`` lists every one); the run would fail too."""
-
-    def __init__(self, problems: list[str]):
-        self.problems = problems
-        super().__init__("; ".join(problems))
 
 
 def validate(d: Design) -> None:
@@ -136,7 +133,7 @@ def design_from_system(system: System, parameters: dict[str, dict], step_sizes: 
         h = step_sizes.get(inst, c.step_size) or lib.default_step
         values[inst]["__step"] = h
     p, a, q = values["posture"], values["attitude"], values["plant"]
-    overrides = {k: q[k] for k in ("m", "Jxx", "Jyy", "Jzz", "l", "k", "b") if q.get(k, 0.0) > 0.0}
+    overrides = preset_overrides(q)
     return Design(
         mu_x=p["mu_x"],
         mu_y=p["mu_y"],

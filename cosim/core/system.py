@@ -4,7 +4,7 @@ A :class:`System` is what the master runs: components (an FMU and an instance na
 parameter values), connections between their variables, and a default experiment. It is read from
 and written to the SSP 1.0 ``SystemStructure.ssd`` form, with each component's step size as an
 Open Simulation Platform ``StepSizeHint`` annotation and the OSP fixed-step algorithm on the
-default experiment, so that libcosim runs the same file (PITFALLS, libcosim).
+default experiment, so that libcosim runs the same file (docs/pitfalls.md, libcosim).
 
 The master steps components in the order the file lists them (the Gauss-Seidel order).
 """
@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import unquote, urlparse
 from xml.etree import ElementTree as ET
+
+from cosim.util.problems import ProblemsError
 
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -33,13 +35,12 @@ for _prefix, _uri in _NS.items():
 _SSV_TYPES = {bool: "Boolean", int: "Integer", float: "Real", str: "String"}
 
 
-class SystemFileError(ValueError):
+class SystemFileError(ProblemsError):
     """A system description is malformed; ``problems`` lists every problem found."""
 
     def __init__(self, path: str | Path, problems: list[str]):
         self.path = str(path)
-        self.problems = problems
-        super().__init__(f"{path}: " + "; ".join(problems))
+        super().__init__(problems, path)
 
 
 @dataclass(frozen=True)
