@@ -42,7 +42,9 @@ def test_check_exits_4_for_a_design_unstable_only_sampled(fmu_dir, capsys, tmp_p
 @pytest.fixture(scope="module")
 def finished_log(tmp_path_factory, fmu_dir):
     log = tmp_path_factory.mktemp("info") / "p.mcap"
-    assert run_cli(["run", "paper", "--stop-time", "2.5", "--out", str(log), "--no-plot", "--fmu-dir", str(fmu_dir)]) == 0
+    assert (
+        run_cli(["run", "paper", "--stop-time", "2.5", "--out", str(log), "--no-plot", "--fmu-dir", str(fmu_dir)]) == 0
+    )
     return log
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 
 import pytest
 
@@ -35,7 +34,9 @@ def test_events_and_scenario_event_files_get_a_log_of_their_own(here, fmu_dir, c
     assert plain == "logs/paper.mcap"
     with_event = run(capsys, fmu_dir, *SHORT, *EVENT)["log"]
     events_file = here / "events.json"
-    events_file.write_text(json.dumps({"events": [{"time": 0.02, "model": "plant", "variable": "payload_mass", "value": 0.05}]}))
+    events_file.write_text(
+        json.dumps({"events": [{"time": 0.02, "model": "plant", "variable": "payload_mass", "value": 0.05}]})
+    )
     from_file = run(capsys, fmu_dir, *SHORT, "--scenario-events", str(events_file))["log"]
     other = run(capsys, fmu_dir, *SHORT, "--event", "0.03:plant.payload_mass=0.05")["log"]
     assert len({plain, with_event, from_file, other} - {plain}) == 2  # the file's event is --event's
@@ -82,8 +83,19 @@ def test_a_failed_run_takes_the_old_figures_with_the_log_it_replaces(here, fmu_d
     capsys.readouterr()
     # rotor 1 at 60 % from the start: the vehicle rolls over and the state leaves its bounds
     code = run_cli(
-        ["run", "paper", "--stop-time", "15", "--out", "logs/f.mcap", "--force", "--fmu-dir", str(fmu_dir),
-         "--set", "plant.rotor_health_1=0.6"]
+        [
+            "run",
+            "paper",
+            "--stop-time",
+            "15",
+            "--out",
+            "logs/f.mcap",
+            "--force",
+            "--fmu-dir",
+            str(fmu_dir),
+            "--set",
+            "plant.rotor_health_1=0.6",
+        ]
     )
     err = capsys.readouterr().err
     assert code == 1, err
@@ -106,7 +118,11 @@ def test_sweep_run_ids_cover_event_fields(fmu_dir, tmp_path):
     from cosim.sweep.spec import spec_from_dict
 
     def ids(values):
-        data = {"scenario": "paper-motor-fault", "stop_time": 1.0, "grid": {"events.0.set.plant.rotor_health_1": values}}
+        data = {
+            "scenario": "paper-motor-fault",
+            "stop_time": 1.0,
+            "grid": {"events.0.set.plant.rotor_health_1": values},
+        }
         return [r.key for r in prepare(spec_from_dict(data), fmu_dir=fmu_dir).runs]
 
     first, second = ids([0.5, 0.9]), ids([0.6, 0.8])

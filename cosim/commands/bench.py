@@ -11,7 +11,9 @@ from .common import EXIT_USAGE, err
 def register(subparsers) -> None:
     be = subparsers.add_parser("bench", help="speed: co-simulation with and without logging, direct calls, floor")
     be.add_argument("--stop-time", type=float, default=10.0, metavar="S", help="simulated seconds per run (10)")
-    be.add_argument("--repeat", type=_repeat, default=2, metavar="N", help="repetitions, the best counts (2; at least 1)")
+    be.add_argument(
+        "--repeat", type=_repeat, default=2, metavar="N", help="repetitions, the best counts (2; at least 1)"
+    )
     be.add_argument("--json", action="store_true", help="print the result as one JSON object")
     be.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
     be.set_defaults(func=main)
