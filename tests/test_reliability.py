@@ -204,9 +204,12 @@ def test_sigkill_loses_at_most_the_last_second_and_recover_indexes_the_rest(tmp_
         p.kill()
     r = cosim("info", log)  # the target was never written: the message points at the partial file
     assert r.returncode == 2 and str(partial) in r.stderr
+    # the log writer outlives the run: it drains its ring and finishes the partial file
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not _complete(partial):
+        time.sleep(0.1)
     r = cosim("info", partial)
-    assert r.returncode == 0 and "NOT finished" in r.stdout
-    assert not summary_info(partial)["complete"]
+    assert r.returncode == 0 and "complete" in r.stdout and "NOT finished" not in r.stdout
     r = cosim("recover", partial)
     assert r.returncode == 0, r.stderr
     recovered = summary_info(tmp_path / "killed.recovered.mcap")
@@ -217,6 +220,13 @@ def test_sigkill_loses_at_most_the_last_second_and_recover_indexes_the_rest(tmp_
     before = partial.read_bytes()  # nor does the next run of the same --out overwrite what was left
     r = cosim("run", ssd, "--out", log, "--no-plot")
     assert r.returncode == 2 and "killed run left" in r.stderr and partial.read_bytes() == before
+
+
+def _complete(path) -> bool:
+    try:
+        return summary_info(path)["complete"]
+    except (OSError, ValueError):
+        return False
 
 
 def test_info_of_a_finished_log(tmp_path, fmu_dir):

@@ -55,6 +55,7 @@ global backend and figure state of the process alone.
 
 from __future__ import annotations
 
+import io
 import os
 import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -695,6 +696,15 @@ def plot_report(
     return plot_data(collect_log(path, columns=columns), out_dir, prefix=prefix)
 
 
+def _save_png(fig, target: Path) -> None:
+    """The figure as PNG at ``target``, created without following a link (CannotWrite, an OSError)."""
+    from cosim.log.files import write_atomically
+
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=_DPI, format="png")
+    write_atomically(target, buf.getvalue())
+
+
 def plot_data(data: FigureData, out_dir: str | os.PathLike[str], *, prefix: str | None = None) -> PlotReport:
     """Draw the figures from collected data (:func:`collect_log`, :class:`FigureObserver`)."""
     out = Path(out_dir)
@@ -710,7 +720,7 @@ def plot_data(data: FigureData, out_dir: str | os.PathLike[str], *, prefix: str 
             fig = draw(data)
             if data.events and name != "fig3_path.png":
                 _mark_events(fig, data.events)
-            fig.savefig(target, dpi=_DPI, format="png")
+            _save_png(fig, target)
             report.written.append(target)
         return report
     topics = [t for t in data.topics if _OUTPUTS.match(t)]
@@ -734,7 +744,7 @@ def plot_data(data: FigureData, out_dir: str | os.PathLike[str], *, prefix: str 
             continue
         out.mkdir(parents=True, exist_ok=True)
         target = out / f"{prefix or ''}{instance}_outputs.png"
-        _instance_figure(instance, data, topic, names, types).savefig(target, dpi=_DPI, format="png")
+        _save_png(_instance_figure(instance, data, topic, names, types), target)
         report.written.append(target)
     return report
 

@@ -30,6 +30,7 @@ __all__ = [
     "check_figures_dir",
     "err",
     "json_safe",
+    "moved_aside_note",
     "not_a_log",
     "print_warnings",
     "problems",
@@ -111,3 +112,12 @@ def not_a_log(path: Path, e: Exception) -> str:
             "wrote its first records; there is nothing to recover"
         )
     return str(e)
+
+
+def moved_aside_note(claim) -> None:
+    """Say where a killed run's partial file went when ``claim`` moved it aside (never deleted)."""
+    if claim is not None and claim.moved_aside is not None:
+        err(
+            f"note: {claim.partial} held what a killed run left; moved it to {claim.moved_aside} "
+            f"('cosim recover {claim.moved_aside}' indexes it)"
+        )

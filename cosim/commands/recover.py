@@ -50,6 +50,8 @@ def main(args) -> int:
     except OSError as e:
         err(f"cannot read {src}: {reason(e)}")
         return EXIT_USAGE
+    if info.get("moved_aside") is not None:
+        err(f"note: a partial file a killed process left beside {dst} was moved to {info['moved_aside']}")
     n = sum(info["topics"].values())
     end = info["end_ns"] / 1e9 if info["end_ns"] is not None else 0.0
     for d in info["skipped"]:

@@ -19,7 +19,16 @@ import sys
 from pathlib import Path
 
 from .check import validate
-from .common import EXIT_FAILED, EXIT_USAGE, check_figures_dir, err, json_safe, problems, scenario_problems
+from .common import (
+    EXIT_FAILED,
+    EXIT_USAGE,
+    check_figures_dir,
+    err,
+    json_safe,
+    moved_aside_note,
+    problems,
+    scenario_problems,
+)
 from .replay import add_live_options, live_sinks_and_observers
 
 
@@ -123,6 +132,7 @@ def main(args) -> int:
         if log is not None:
             # claimed before anything loads: a second writer of the same log fails at once
             claim = logfile.claim(log)
+            moved_aside_note(claim)
             _log_size_note(log, scenario.stop_time)
         return _run_claimed(args, scenario, log, figures, claim)
     except logfile.CannotWrite as e:  # the log cannot be claimed: a bad path or a busy log

@@ -55,6 +55,7 @@ def register(subparsers) -> None:
 def main(args) -> int:
     """``cosim sweep``: run a sweep; exit 0 done, 1 the sweep failed, 2 bad input."""
     from build_fmu import BuildError
+    from cosim.log.files import CannotWrite
     from cosim.util.extras import require
 
     if args.scheduler and args.workers is not None:
@@ -101,6 +102,9 @@ def main(args) -> int:
     except SweepRunError as e:
         err(f"sweep failed: {e}")
         return EXIT_FAILED
+    except CannotWrite as e:  # results.csv, sweep.json or a run's log: a link, a device, a folder
+        err(str(e))
+        return EXIT_USAGE
     except KeyboardInterrupt as e:
         progress.close()
         reason = getattr(e, "reason", "SIGINT")

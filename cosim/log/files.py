@@ -6,7 +6,15 @@ finishes, the partial file is fsynced and renamed onto the target, so a finished
 only by another finished one. A second writer of the same target finds the partial file locked
 and fails at once with :class:`LogBusyError`, which names the file and the process holding it.
 A killed writer leaves its ``.partial`` file (all complete chunks, readable by ``cosim
-recover``); the next writer of the same target takes it over.
+recover``); the next writer of the same target moves it aside to ``<stem>.killed-N<suffix>.partial``
+(:attr:`LogClaim.moved_aside`, for the command to say where) and never deletes it, unless it is
+empty.
+
+Every file the project writes is created by :func:`create_new` (``O_CREAT | O_EXCL |
+O_NOFOLLOW``: a new regular file, never a link followed, never an existing file opened) beside its
+destination, and moved onto a destination that :func:`check_destination` found absent or a
+regular file: a planted link, a device node or a FIFO is refused (:class:`CannotWrite`), also with
+``--force``. :func:`write_atomically` does both for a file written in one piece.
 
 Life cycle::
 
@@ -25,6 +33,7 @@ from __future__ import annotations
 import errno
 import fcntl
 import os
+import stat
 import threading
 from pathlib import Path
 
@@ -65,6 +74,123 @@ def reason(e: OSError) -> str:
     return e.strerror or str(e) or type(e).__name__
 
 
+def _kind(mode: int) -> str:
+    if stat.S_ISLNK(mode):
+        return "a symbolic link"
+    if stat.S_ISDIR(mode):
+        return "a folder"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device node"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def check_destination(path: str | os.PathLike) -> None:
+    """Refuse a destination that exists and is not a regular file (a link is not followed).
+
+    Raises :class:`CannotWrite` naming what it is: a symbolic link, a folder, a device node, a
+    FIFO, a socket.
+    """
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    except OSError as e:
+        raise CannotWrite(path, reason(e), e.errno) from None
+    if not stat.S_ISREG(st.st_mode):
+        what = _kind(st.st_mode)
+        raise CannotWrite(path, f"it is {what}, not a regular file; remove it or choose another path", errno.EEXIST)
+
+
+def create_new(path: str | os.PathLike, flags: int = os.O_WRONLY) -> int:
+    """A new regular file at ``path``, opened with ``flags``: ``O_CREAT | O_EXCL | O_NOFOLLOW``.
+
+    Never follows a link and never opens an existing file: raises FileExistsError if anything is
+    there (a link, a device, an old file), :class:`CannotWrite` for any other reason.
+    """
+    try:
+        return os.open(path, flags | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+    except FileExistsError:
+        raise
+    except OSError as e:
+        raise CannotWrite(path, reason(e), e.errno) from None
+
+
+def create_replacing_stale(path: str | os.PathLike, flags: int = os.O_WRONLY) -> int:
+    """:func:`create_new`, after removing a regular file left at ``path`` (a temporary copy a
+    killed process left; unlinking never follows a link). Anything else there is refused."""
+    try:
+        return create_new(path, flags)
+    except FileExistsError:
+        pass
+    check_destination(path)
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
+    except OSError as e:
+        raise CannotWrite(path, reason(e), e.errno) from None
+    try:
+        return create_new(path, flags)
+    except FileExistsError:
+        raise CannotWrite(path, "another process keeps creating it", errno.EEXIST) from None
+
+
+def write_atomically(path: str | os.PathLike, data: bytes | str) -> None:
+    """Write ``data`` to ``path`` in one piece: beside it as ``<path>.partial`` (created by
+    :func:`create_new`), fsynced, renamed onto ``path``; ``path`` must be absent or a regular
+    file (:func:`check_destination`). Raises :class:`CannotWrite`."""
+    path = Path(path)
+    check_destination(path)
+    partial = partial_path(path)
+    fd = create_replacing_stale(partial)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data.encode() if isinstance(data, str) else data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(partial, path)
+    except OSError as e:
+        try:
+            os.unlink(partial)
+        except OSError:
+            pass
+        raise CannotWrite(path, reason(e), e.errno) from None
+
+
+def _aside_name(target: Path, n: int) -> Path:
+    return target.with_name(f"{target.stem}.killed-{n}{target.suffix}{PARTIAL_SUFFIX}")
+
+
+def _move_aside(partial: Path, target: Path) -> Path:
+    """Rename ``partial`` to the first free ``<stem>.killed-N<suffix>.partial``; never replaces a file."""
+    for n in range(1, 10_000):
+        aside = _aside_name(target, n)
+        try:
+            os.link(partial, aside, follow_symlinks=False)  # fails if ``aside`` exists: no clobbering
+        except FileExistsError:
+            continue
+        except OSError as e:
+            if e.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.EXDEV, errno.EMLINK):
+                raise CannotWrite(target, f"cannot move {partial} aside: {reason(e)}", e.errno) from None
+            if os.path.lexists(aside):  # no hard links here: a rename onto a free name
+                continue
+            try:
+                os.rename(partial, aside)
+            except OSError as e2:
+                raise CannotWrite(target, f"cannot move {partial} aside: {reason(e2)}", e2.errno) from None
+            return aside
+        try:
+            os.unlink(partial)
+        except OSError as e:
+            raise CannotWrite(target, f"cannot move {partial} aside: {reason(e)}", e.errno) from None
+        return aside
+    raise CannotWrite(target, f"cannot move {partial} aside: every name up to {_aside_name(target, n)} is taken")
+
+
 def lock_holder(fd: int) -> str:
     """``process 1234 (cosim run paper)`` for the process holding a flock on ``fd``'s file (Linux)."""
     st = os.fstat(fd)
@@ -100,6 +226,7 @@ class LogClaim:
         self.file = None
         self.committed = False
         self.written = False  # set by the writer once it wrote its first bytes
+        self.moved_aside: Path | None = None  # where a killed run's partial file went
 
     def _open(self) -> None:
         target, partial = self.target, self.partial
@@ -113,36 +240,64 @@ class LogClaim:
                 blocker = partial.parent
             why = f"{blocker} is a file, not a folder" if blocker is not None else reason(e)
             raise CannotWrite(target, why, e.errno) from None
+        check_destination(target)
         for _ in range(10):
             try:
-                fd = os.open(partial, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-            except OSError as e:
-                raise CannotWrite(target, reason(e), e.errno) from None
+                fd = create_new(partial, os.O_RDWR)
+            except FileExistsError:
+                pass
+            else:
+                # nobody else can have it yet; a writer that opens it next finds the lock
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except OSError as e:
+                    os.close(fd)
+                    raise CannotWrite(target, reason(e), e.errno) from None
+                if _same_file(partial, fd):
+                    break
+                os.close(fd)
+                continue
+            self._take_over(target, partial)
+        else:  # pragma: no cover - ten lost races in a row
+            raise CannotWrite(target, "its partial file keeps changing under this process")
+        self.file = os.fdopen(fd, "wb")
+
+    def _take_over(self, target: Path, partial: Path) -> None:
+        """A partial file is there: busy (another writer holds its lock), a killed writer's (moved
+        aside if it holds anything, removed if empty) or not a regular file (refused)."""
+        try:
+            fd = os.open(partial, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+        except FileNotFoundError:
+            return  # gone meanwhile: try again
+        except OSError as e:
+            if e.errno == errno.ELOOP:
+                check_destination(partial)
+            raise CannotWrite(target, f"{partial}: {reason(e)}", e.errno) from None
+        try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                check_destination(partial)
+                raise CannotWrite(partial, "it is not a regular file; remove it or choose another path")
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
-                holder = lock_holder(fd)
-                os.close(fd)
-                raise LogBusyError(target, holder) from None
+                raise LogBusyError(target, lock_holder(fd)) from None
             except OSError as e:
-                os.close(fd)
                 raise CannotWrite(target, reason(e), e.errno) from None
-            # the file may have been renamed onto the target (or removed) between open and lock
-            try:
-                same = os.stat(partial).st_ino == os.fstat(fd).st_ino
-            except FileNotFoundError:
-                same = False
-            if same:
-                break
+            if not _same_file(partial, fd):
+                return  # renamed or replaced meanwhile: try again
+            if os.fstat(fd).st_size == 0:
+                try:
+                    os.unlink(partial)  # a killed writer's empty file: nothing to keep
+                except FileNotFoundError:
+                    pass
+                except OSError as e:
+                    raise CannotWrite(target, reason(e), e.errno) from None
+            else:
+                aside = _move_aside(partial, target)
+                if self.moved_aside is None:
+                    self.moved_aside = aside
+        finally:
             os.close(fd)
-        else:  # pragma: no cover - ten lost races in a row
-            raise CannotWrite(target, "its partial file keeps changing under this process")
-        try:
-            os.ftruncate(fd, 0)
-        except OSError as e:
-            os.close(fd)
-            raise CannotWrite(target, reason(e), e.errno) from None
-        self.file = os.fdopen(fd, "wb")
 
     def commit(self) -> None:
         """Flush, fsync and rename the partial file onto the target; then unlock."""
@@ -201,6 +356,16 @@ class LogClaim:
     @property
     def active(self) -> bool:
         return self.file is not None
+
+
+def _same_file(path: Path, fd: int) -> bool:
+    """Whether ``path`` still names the file open as ``fd`` (not renamed or replaced meanwhile)."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return False
+    fst = os.fstat(fd)
+    return (st.st_ino, st.st_dev) == (fst.st_ino, fst.st_dev)
 
 
 def _key(target: Path) -> str:

@@ -836,4 +836,5 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> dict[st
             claim.release()
     info = summary_info(dst)
     info["skipped"] = damage
+    info["moved_aside"] = claim.moved_aside
     return info

@@ -491,6 +491,7 @@ class McapRecorder(Observer):
                     src, idx = self._aux_att
                     f64[p + aux + 3 : p + aux + 6] = src[idx]
         rw.W = W = W + n
+        rw.head[0] = W  # committed: the writer drains up to here if this process dies
         if W - rw.published >= rw.publish_words or t_ns >= self._publish_at:
             # every publish_bytes, and every PUBLISH_NS of simulated time: a killed run's
             # writer has all but the last moments

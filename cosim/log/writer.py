@@ -51,9 +51,13 @@ Failures: an error inside the writer (a non-finite value, a full disk) is report
 simulation stops at its next hand-over with that error, and the writer finishes the log with
 what it had encoded before. A writer that dies (killed) is noticed at the next hand-over
 (:class:`LogWriterDied`); the recorder then finishes the log itself from the complete chunks
-the writer had written (:func:`salvage`). If the simulation's process dies instead, the
-writer sees its socket close, closes the chunk in progress and leaves the ``.partial`` file
-unfinished, as a killed run always did (``cosim recover`` indexes it).
+the writer had written (:func:`salvage`). If the simulation's process dies instead (killed,
+an FMU that ends the process, a segfault), the writer sees its socket close, takes every record
+the simulation committed to the ring (the simulation stores how far it has written in a word
+after the ring, :data:`HEAD_BYTES`, after each record, so the writer knows even what was never
+handed over), writes a last ``/log`` message that says so and finishes the file: the
+``.partial`` file is then a finished log (``cosim info`` reads it, ``cosim recover`` copies it)
+that keeps the name ``.partial``, since the run did not end.
 
 Channel to the writer: a Unix socket pair (positions of the ring one way, acknowledgements and
 errors the other, the log's file descriptor passed once with ``SCM_RIGHTS``), so a dead peer
@@ -96,6 +100,9 @@ WRAP = -1
 CALL = -2  # CALL - n: a pickled call of n bytes follows the header
 
 _Q = struct.Struct("<q")
+
+#: After the ring: the simulation's count of words committed (int64), stored after each record.
+HEAD_BYTES = 64
 
 
 class RecorderError(RuntimeError):
@@ -483,9 +490,9 @@ class WriterProcess:
         self.buffer_bytes = size
         self.words = size // 8
         self.publish_words = max(2, min(publish_bytes, size // 4) // 8)
-        fd = _ring_fd(size)
+        fd = _ring_fd(size + HEAD_BYTES)
         try:
-            self._map = mmap.mmap(fd, size)
+            self._map = mmap.mmap(fd, size + HEAD_BYTES)
             ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
             try:
                 env = dict(os.environ)
@@ -506,9 +513,11 @@ class WriterProcess:
         finally:
             os.close(fd)
         self.sock = ours
-        self.f64 = np.frombuffer(self._map, dtype=np.float64)
-        self.i64 = np.frombuffer(self._map, dtype=np.int64)
-        self.u8 = np.frombuffer(self._map, dtype=np.uint8)
+        self.f64 = np.frombuffer(self._map, dtype=np.float64, count=self.words)
+        self.i64 = np.frombuffer(self._map, dtype=np.int64, count=self.words)
+        self.u8 = np.frombuffer(self._map, dtype=np.uint8, count=size)
+        #: words committed, for the writer to drain if this process dies (set after each record)
+        self.head = np.frombuffer(self._map, dtype=np.int64, count=1, offset=size)
         self.W = 0  # words written (monotonic; position W % words)
         self.R = 0  # words the writer has acknowledged
         self.published = 0
@@ -574,6 +583,7 @@ class WriterProcess:
 
     def commit(self, n: int) -> None:
         self.W += n
+        self.head[0] = self.W
         if self.W - self.published >= self.publish_words:
             self.publish()
 
@@ -714,7 +724,7 @@ class WriterProcess:
         except subprocess.TimeoutExpired:  # pragma: no cover - a writer that hangs
             self.proc.kill()
             self.proc.wait()
-        self.f64 = self.i64 = self.u8 = None
+        self.f64 = self.i64 = self.u8 = self.head = None
         try:
             self._map.close()
         except BufferError:  # pragma: no cover - a view still held somewhere
@@ -746,7 +756,9 @@ def salvage(partial: Path, dest: Path, note: tuple[int, int, str, str] | None = 
     from mcap.writer import CompressionType, Writer
 
     n = 0
-    with open(partial, "rb") as src, open(dest, "wb") as out:
+    from cosim.log.files import create_replacing_stale
+
+    with open(partial, "rb") as src, os.fdopen(create_replacing_stale(dest), "wb") as out:
         w = Writer(out, compression=CompressionType.ZSTD)
         started = False
         schemas: dict[int, int] = {}
@@ -822,19 +834,25 @@ def _receive_plan(sock: socket.socket):
 
 
 def serve(sock: socket.socket, ring: mmap.mmap) -> int:
-    """The writer's loop: records from the ring into the Encoder until ``finish`` or the end."""
+    """The writer's loop: records from the ring into the Encoder until ``finish`` or the end.
+
+    If the simulation's process goes away before ``finish`` (its socket ends, or a send to it
+    fails), every record it committed to the ring is taken (:data:`HEAD_BYTES`), a last ``/log``
+    message says what happened and the file is finished (module docstring, "Failures").
+    """
     from mcap.writer import CompressionType
 
     fast_writer(io.BytesIO())  # its imports, before the simulation hands anything over
-    _send(sock, b"H", 0)
+    _try_send(sock, b"H", 0)  # the simulation may be gone already: its plan is still in the socket
     cpu0 = time.process_time()
     plan, fd = _receive_plan(sock)
     if plan is None:
         return 0  # the recorder never started
-    f64 = np.frombuffer(ring, dtype=np.float64)
-    i64 = np.frombuffer(ring, dtype=np.int64)
+    words = (len(ring) - HEAD_BYTES) // 8
+    f64 = np.frombuffer(ring, dtype=np.float64, count=words)
+    i64 = np.frombuffer(ring, dtype=np.int64, count=words)
+    head = np.frombuffer(ring, dtype=np.int64, count=1, offset=words * 8)
     u8 = memoryview(ring)
-    words = f64.size
     layout = record_layout(plan)
     # per instance, its own copy of the last record and the arrays the Encoder reads in it
     local = []
@@ -858,41 +876,29 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
     file = os.fdopen(fd, "wb")
     writer = fast_writer(file, chunk_size=plan.get("chunk_size", 4 * 1024 * 1024), compression=CompressionType.ZSTD)
     enc = Encoder(writer, plan, arrays, ref, att)
-    failed = False
+    state = {"failed": False, "R": 0, "t_ns": None}
     try:
         enc.open(after_header=file.flush)
     except Exception as e:
-        failed = True
+        state["failed"] = True
         _send_error(sock, e)
     lengths = [n for n, _, _ in layout]
-    R = 0
-    inbox = b""
-    while True:
-        data = sock.recv(65536)
-        if not data:  # the simulation's process went away without finishing: keep what is complete
-            if not failed:
-                try:
-                    writer.flush()
-                except Exception:
-                    pass
-            return 1
-        inbox += data
-        k = len(inbox) // 8 * 8
-        if k == 0:
-            continue
-        (W,) = _Q.unpack_from(inbox, k - 8)
-        inbox = inbox[k:]
+
+    def take(W: int):
+        """Records up to word ``W`` into the Encoder; the finish call's exit code when it comes."""
+        R = state["R"]
         while R < W:
             loc = R % words
             tag = int(i64[loc + 1])
             if tag >= 0:
                 n = lengths[tag]
-                if not failed:
+                if not state["failed"]:
                     local[tag][:] = f64[loc : loc + n]
                     try:
-                        enc.sample(tag, int(i64[loc]))
+                        state["t_ns"] = int(i64[loc])
+                        enc.sample(tag, state["t_ns"])
                     except Exception as e:
-                        failed = True  # later samples are dropped; calls still go in
+                        state["failed"] = True  # later samples are dropped; calls still go in
                         _send_error(sock, e)
                 R += n
             elif tag == WRAP:
@@ -902,6 +908,7 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
                 call = pickle.loads(u8[(loc + 2) * 8 : (loc + 2) * 8 + size])
                 n = 2 + (size + 7) // 8
                 R += n + (n & 1)
+                state["R"] = R
                 if call[0] == "finish":
                     try:
                         enc.finish()
@@ -909,16 +916,72 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
                     except Exception as e:
                         _send_error(sock, e, b"X")
                         return 1
-                    _send(sock, b"C", round((time.process_time() - cpu0) * 1e6))
-                    _send(sock, b"F", enc.messages)
+                    _try_send(sock, b"C", round((time.process_time() - cpu0) * 1e6))
+                    _try_send(sock, b"F", enc.messages)
                     return 0
                 try:
                     getattr(enc, call[0])(*call[1:])
                 except Exception as e:
-                    if not failed:
-                        failed = True
+                    if not state["failed"]:
+                        state["failed"] = True
                         _send_error(sock, e)
-        _send(sock, b"R", R)
+        state["R"] = R
+        return None
+
+    inbox = b""
+    while True:
+        try:
+            data = sock.recv(65536)
+        except OSError:
+            data = b""
+        if not data:
+            break  # the simulation's process went away without finishing
+        inbox += data
+        k = len(inbox) // 8 * 8
+        if k == 0:
+            continue
+        (W,) = _Q.unpack_from(inbox, k - 8)
+        inbox = inbox[k:]
+        code = take(W)
+        if code is not None:
+            return code
+        if not _try_send(sock, b"R", state["R"]):
+            break
+    # what the simulation committed, also what it never handed over: the process is gone, so
+    # every store it made to the ring is visible here
+    code = take(max(state["R"], int(head[0])))
+    if code is not None:
+        return code
+    if not state["failed"]:
+        try:
+            t = state["t_ns"] if state["t_ns"] is not None else enc.start_ns
+            enc.log(
+                t,
+                4,
+                "cosim",
+                f"the simulation's process ended before the run finished (last record at t = "
+                f"{(t - enc.start_ns) / NS:g} s); the log writer finished this file with every "
+                "record the simulation had committed",
+            )
+            enc.finish()
+            file.flush()
+            os.fsync(file.fileno())
+        except Exception:
+            try:
+                writer.flush()  # at least the complete chunks
+                file.flush()
+            except Exception:
+                pass
+    return 1
+
+
+def _try_send(sock: socket.socket, kind: bytes, value: int) -> bool:
+    """Send to the simulation; False if it is gone."""
+    try:
+        _send(sock, kind, value)
+        return True
+    except OSError:
+        return False
 
 
 def _send_error(sock: socket.socket, e: BaseException, kind: bytes = b"E") -> None:
@@ -937,7 +1000,7 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)
     sock = socket.socket(fileno=sock_fd)
-    ring = mmap.mmap(ring_fd, size)
+    ring = mmap.mmap(ring_fd, size + HEAD_BYTES)
     os.close(ring_fd)
     try:
         return serve(sock, ring)

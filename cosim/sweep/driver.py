@@ -9,6 +9,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from cosim.log.files import write_atomically
+
 from .cluster import _check_workers, _connect, _kill_local_workers, _start_local, _warm_up_workers
 from .plan import SweepPlan, cell
 from .results import (
@@ -290,9 +292,7 @@ def _row(run, out: dict, out_dir: Path, logs: bool) -> dict[str, str]:
     if logs:
         log = out_dir / LOGS_DIR / f"{run.run_id}.mcap"
         if "log_bytes" in out:  # written beside and moved into place: never half a log
-            partial = log.with_name(log.name + ".partial")
-            partial.write_bytes(out["log_bytes"])
-            os.replace(partial, log)
+            write_atomically(log, out["log_bytes"])
         row["log"] = f"{LOGS_DIR}/{log.name}" if log.exists() else ""
     return row
 

@@ -9,11 +9,14 @@ joined by a line and ringed in every panel.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from pathlib import Path
 
 import numpy as np
+
+from cosim.log.files import write_atomically
 
 X_METRIC = "rms_position_error_m"
 Y_METRIC = "energy_J"
@@ -203,7 +206,9 @@ def plot_sweep(folder: str | Path, out: str | Path | None = None, *, color: str 
     path = Path(out) if out is not None else folder / "tradeoff.png"
     path.parent.mkdir(parents=True, exist_ok=True)
     FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=dpi)
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi, format=path.suffix[1:].lower() or "png")
+    write_atomically(path, buf.getvalue())  # never through a link
     return path
 
 

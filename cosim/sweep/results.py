@@ -8,6 +8,8 @@ import json
 import os
 from pathlib import Path
 
+from cosim.log.files import write_atomically
+
 RESULTS_FILE = "results.csv"
 
 
@@ -60,13 +62,13 @@ class ResultsTable:
     def _rewrite(self) -> None:
         if self._file is not None:
             self._file.close()
-        partial = self.path.with_name(self.path.name + ".partial")
-        with open(partial, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=self.columns, restval="")
-            w.writeheader()
-            w.writerows(self.rows)
-        os.replace(partial, self.path)
-        self._file = open(self.path, "a", newline="")
+        text = io.StringIO(newline="")
+        w = csv.DictWriter(text, fieldnames=self.columns, restval="")
+        w.writeheader()
+        w.writerows(self.rows)
+        write_atomically(self.path, text.getvalue())  # never through a link, never onto a device
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_NOFOLLOW | os.O_CLOEXEC)
+        self._file = open(fd, "a", newline="")
         self._writer = csv.DictWriter(self._file, fieldnames=self.columns, restval="")
 
     def append(self, row: dict[str, str]) -> None:
@@ -107,6 +109,4 @@ def read_results(path: str | Path) -> tuple[list[str], list[dict[str, str]]]:
 
 
 def _write_json(path: Path, data: dict) -> None:
-    partial = path.with_name(path.name + ".partial")
-    partial.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(partial, path)
+    write_atomically(path, json.dumps(data, indent=2) + "\n")

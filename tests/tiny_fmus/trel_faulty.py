@@ -2,10 +2,12 @@
 
 ``mode``: ``none`` (behaves), ``raise`` (a Python exception in do_step: fmi2Error), ``discard``
 (do_step returns False: fmi2Discard), ``nan`` (its output becomes NaN), ``sleep`` (do_step
-blocks for ``sleep`` seconds of wall time, for interruption tests). Output ``y`` is its time.
+blocks for ``sleep`` seconds of wall time, for interruption tests), ``exit`` (the process ends at
+once with ``os._exit(7)``: no clean-up of any kind, as a crash). Output ``y`` is its time.
 """
 
 import math
+import os
 import time
 
 from pythonfmu.enums import Fmi2Status
@@ -18,7 +20,7 @@ class Faulty(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.declare("mode", "none", "parameter", description="none, raise, discard, nan or sleep")
+        self.declare("mode", "none", "parameter", description="none, raise, discard, nan, sleep or exit")
         self.declare("fault_time", 0.05, "parameter", unit="s", description="when to misbehave")
         self.declare("sleep", 60.0, "parameter", unit="s", description="how long to block in sleep mode")
         self.declare("u", 0.0, "input", description="an input (connected to a counter)")
@@ -39,5 +41,7 @@ class Faulty(Fmi2Slave):
                 return True
             if self.mode == "sleep":
                 time.sleep(self.sleep)
+            if self.mode == "exit":
+                os._exit(7)
         self.y = t + h
         return True

@@ -1,0 +1,244 @@
+"""Nothing the project writes follows a link or replaces what is not a regular file, and nothing a
+killed run left is deleted by the next one; the log writer keeps what reached its ring whenever the
+simulation's process goes away."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import stat
+import subprocess
+import time
+
+import pytest
+
+from cosim.log import files as logfile
+from cosim.log.files import CannotWrite, partial_path
+from cosim.log.reader import summary_info
+
+from .test_cli import COSIM, cosim
+from .test_reliability import _log_messages, faulty_fmus, faulty_system  # noqa: F401 (a fixture)
+
+PRECIOUS = b"precious: not a log\n"
+
+
+def _precious(tmp_path):
+    p = tmp_path / "precious.txt"
+    p.write_bytes(PRECIOUS)
+    return p
+
+
+def _small_log(path, n=50):
+    from mcap.writer import CompressionType, Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD, chunk_size=512)
+        w.start(profile="", library="test")
+        sid = w.register_schema("s", "jsonschema", b'{"type": "object"}')
+        ch = w.register_channel("/a", "json", sid)
+        for i in range(n):
+            w.add_message(ch, i * 1000, json.dumps({"i": i}).encode(), i * 1000)
+        w.finish()
+    return path
+
+
+# -- the helper ---------------------------------------------------------------------------------
+
+
+def test_claim_does_not_follow_a_link_planted_at_the_partial(tmp_path):
+    precious = _precious(tmp_path)
+    target = tmp_path / "y.mcap"
+    os.symlink(precious, partial_path(target))
+    with pytest.raises(CannotWrite, match="symbolic link"):
+        logfile.claim(target)
+    assert precious.read_bytes() == PRECIOUS
+    assert os.path.islink(partial_path(target))  # left as it was
+
+
+@pytest.mark.parametrize("kind", ["link", "fifo", "folder"])
+def test_claim_refuses_a_target_that_is_not_a_regular_file(tmp_path, kind):
+    target = tmp_path / "y.mcap"
+    precious = _precious(tmp_path)
+    if kind == "link":
+        os.symlink(precious, target)
+    elif kind == "fifo":
+        os.mkfifo(target)
+    else:
+        target.mkdir()
+    with pytest.raises(CannotWrite):
+        logfile.claim(target)
+    assert precious.read_bytes() == PRECIOUS
+    mode = os.lstat(target).st_mode
+    assert {"link": stat.S_ISLNK, "fifo": stat.S_ISFIFO, "folder": stat.S_ISDIR}[kind](mode)
+    assert not partial_path(target).exists()
+
+
+def test_write_atomically_refuses_links_at_the_file_and_at_its_partial(tmp_path):
+    precious = _precious(tmp_path)
+    a = tmp_path / "a.json"
+    os.symlink(precious, partial_path(a))
+    with pytest.raises(CannotWrite, match="symbolic link"):
+        logfile.write_atomically(a, "{}")
+    b = tmp_path / "b.json"
+    os.symlink(precious, b)
+    with pytest.raises(CannotWrite, match="symbolic link"):
+        logfile.write_atomically(b, "{}")
+    assert precious.read_bytes() == PRECIOUS
+    c = tmp_path / "c.json"
+    partial_path(c).write_text("a killed writer's copy")  # a regular leftover is replaced
+    logfile.write_atomically(c, "{}")
+    assert c.read_text() == "{}" and not partial_path(c).exists()
+
+
+def test_a_killed_runs_partial_is_moved_aside_never_deleted(tmp_path):
+    target = tmp_path / "y.mcap"
+    left = b"what a killed run left"
+    partial_path(target).write_bytes(left)
+    c = logfile.claim(target)
+    try:
+        aside = tmp_path / "y.killed-1.mcap.partial"
+        assert c.moved_aside == aside and aside.read_bytes() == left
+        c.file.write(b"new")
+        c.written = True
+        c.commit()
+    finally:
+        logfile.release_all()
+    assert target.read_bytes() == b"new"
+    partial_path(target).write_bytes(b"second")  # the next one takes the next free name
+    c = logfile.claim(target)
+    c.release()
+    assert (tmp_path / "y.killed-2.mcap.partial").read_bytes() == b"second"
+    assert (tmp_path / "y.killed-1.mcap.partial").read_bytes() == left
+
+
+# -- the writers of the project -----------------------------------------------------------------
+
+
+def test_sweep_results_and_manifest_do_not_follow_links(tmp_path):
+    from cosim.sweep.results import ResultsTable, _write_json
+
+    precious = _precious(tmp_path)
+    os.symlink(precious, tmp_path / "results.csv.partial")
+    with pytest.raises(CannotWrite, match="symbolic link"):
+        ResultsTable(tmp_path / "results.csv", ["a"])
+    os.symlink(precious, tmp_path / "sweep.json.partial")
+    with pytest.raises(CannotWrite, match="symbolic link"):
+        _write_json(tmp_path / "sweep.json", {"name": "x"})
+    assert precious.read_bytes() == PRECIOUS
+
+
+def test_recover_does_not_follow_links_at_its_destination(tmp_path):
+    src = _small_log(tmp_path / "src.mcap")
+    precious = _precious(tmp_path)
+    dst = tmp_path / "dst.mcap"
+    os.symlink(precious, partial_path(dst))
+    r = cosim("recover", src, "--out", dst)
+    assert r.returncode == 2 and "symbolic link" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    os.unlink(partial_path(dst))
+    os.symlink(precious, dst)  # the destination itself a link, with --force
+    r = cosim("recover", src, "--out", dst, "--force")
+    assert r.returncode == 2 and "symbolic link" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert precious.read_bytes() == PRECIOUS and os.path.islink(dst)
+
+
+def test_run_does_not_follow_a_link_at_the_partial_nor_replace_a_fifo(tmp_path, faulty_fmus):
+    ssd = faulty_system(tmp_path, faulty_fmus, mode="none", stop=0.1)
+    precious = _precious(tmp_path)
+    log = tmp_path / "y.mcap"
+    os.symlink(precious, partial_path(log))
+    r = cosim("run", ssd, "--out", log, "--no-plot", fmu_dir=tmp_path)
+    assert r.returncode == 2 and "symbolic link" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    # the default log too (logs/<scenario>.mcap beside the working folder)
+    (tmp_path / "logs").mkdir()
+    os.symlink(precious, tmp_path / "logs" / "none.mcap.partial")
+    r = cosim("run", ssd, "--no-plot", cwd=tmp_path, fmu_dir=tmp_path)
+    assert r.returncode == 2 and "symbolic link" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert precious.read_bytes() == PRECIOUS
+    fifo = tmp_path / "fifo.mcap"  # a node that is not a regular file is not replaced, also with --force
+    os.mkfifo(fifo)
+    r = cosim("run", ssd, "--out", fifo, "--force", "--no-plot", fmu_dir=tmp_path)
+    assert r.returncode == 2 and "FIFO" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
+
+
+def test_the_next_run_moves_a_killed_runs_partial_aside_and_says_where(tmp_path, faulty_fmus):
+    ssd = faulty_system(tmp_path, faulty_fmus, mode="none", stop=0.1)
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    left = _small_log(logs / "none.mcap.partial")  # what a killed run of the scenario left
+    before = left.read_bytes()
+    r = cosim("run", ssd, "--no-plot", cwd=tmp_path, fmu_dir=tmp_path)
+    assert r.returncode == 0, r.stderr
+    aside = logs / "none.killed-1.mcap.partial"
+    assert aside.read_bytes() == before
+    assert "moved it to logs/none.killed-1.mcap.partial" in r.stderr and "killed run" in r.stderr
+    assert summary_info(logs / "none.mcap")["complete"]
+
+
+# -- the writer process keeps what reached its ring ---------------------------------------------
+
+
+def _start(args, fmu_dir):
+    env = dict(os.environ, COSIM_FMU_DIR=str(fmu_dir))
+    return subprocess.Popen(
+        [*COSIM, *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
+
+
+def _counter_times(path):
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [m.log_time for _, _, m in make_reader(f).iter_messages(topics=["/counter/outputs"])]
+
+
+def _assert_every_tick_up_to(path, t_last_ns):
+    info = summary_info(path)
+    assert info["complete"], "the writer finishes the partial file"
+    times = _counter_times(path)
+    step = 1_000_000  # the counter's 1 ms step
+    assert times == list(range(0, t_last_ns + 1, step)), (len(times), times[-3:])
+    assert any("ended" in m for m in _log_messages(path))  # the writer says what happened
+
+
+def test_sigkill_of_the_simulation_keeps_every_tick_that_reached_the_ring(tmp_path, faulty_fmus):
+    """The run blocks in a sleeping FMU at t = 2.1 s and is killed: the writer process drains its
+    ring and finishes the partial file, with every tick from 0 to 2.1 s (the communication point
+    at which the step blocks is committed before that step; the last hand-over was at 2 s, every
+    quarter of a simulated second, so the last 0.1 s reached only the ring)."""
+    ssd = faulty_system(tmp_path, faulty_fmus, mode="sleep", fault_time=2.1, stop=10.0)
+    log = tmp_path / "killed.mcap"
+    p = _start(["run", ssd, "--out", log, "--no-plot"], tmp_path)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not (partial_path(log).exists() and partial_path(log).stat().st_size):
+            time.sleep(0.1)
+        time.sleep(4.0)  # well past t = 2 s of a system that runs far faster than real time
+        p.send_signal(signal.SIGKILL)
+        p.communicate(timeout=30)
+    finally:
+        p.kill()
+    deadline = time.monotonic() + 60  # the writer finishes after its peer died
+    while time.monotonic() < deadline and not _finished(partial_path(log)):
+        time.sleep(0.1)
+    _assert_every_tick_up_to(partial_path(log), 2_100_000_000)
+
+
+def test_an_fmu_that_exits_the_process_loses_nothing_that_reached_the_ring(tmp_path, faulty_fmus):
+    """``os._exit`` inside ``fmi2DoStep`` at t = 2.1 s: no Python clean-up runs in the simulation."""
+    ssd = faulty_system(tmp_path, faulty_fmus, mode="exit", fault_time=2.1, stop=10.0)
+    log = tmp_path / "exited.mcap"
+    r = cosim("run", ssd, "--out", log, "--no-plot", fmu_dir=tmp_path)
+    assert r.returncode == 7, r.stderr  # the FMU's exit status
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not _finished(partial_path(log)):
+        time.sleep(0.1)
+    _assert_every_tick_up_to(partial_path(log), 2_100_000_000)
+
+
+def _finished(path) -> bool:
+    try:
+        return summary_info(path)["complete"]
+    except Exception:
+        return False
