@@ -47,6 +47,10 @@ def main(args) -> int:
             + ("otherwise complete)" if info["complete"] else "also NOT finished)")
         )
     print(f"{path}: {state}")
+    if info["skipped_bytes"]:
+        print(f"skipped: {info['skipped_bytes']} bytes of damaged records, up to the next intact chunk")
+    if info["duplicates"]:
+        print(f"duplicates: {info['duplicates']} chunk(s) identical to an earlier one, dropped")
     if info["start_ns"] is not None:
         print(f"time range: {info['start_ns'] / 1e9:.6g} s to {info['end_ns'] / 1e9:.6g} s (simulation time)")
     print(f"{sum(info['topics'].values())} messages on {len(info['topics'])} topics:")

@@ -17,7 +17,7 @@ def register(subparsers) -> None:
 
 def main(args) -> int:
     from cosim.log.files import PARTIAL_SUFFIX, CannotWrite, reason
-    from cosim.log.reader import recover
+    from cosim.log.reader import NothingToRecover, recover, skipped_summary
 
     src = Path(args.file)
     problem = readable_log(src)
@@ -41,6 +41,9 @@ def main(args) -> int:
         return EXIT_USAGE
     try:
         info = recover(src, dst)
+    except NothingToRecover as e:
+        err(f"{e}; nothing written")
+        return EXIT_USAGE
     except ValueError as e:
         err(not_a_log(src, e))
         return EXIT_USAGE
@@ -55,7 +58,9 @@ def main(args) -> int:
     n = sum(info["topics"].values())
     end = info["end_ns"] / 1e9 if info["end_ns"] is not None else 0.0
     for d in info["skipped"]:
-        err(f"warning: skipped a damaged {d}")
+        err(f"warning: skipped a damaged {d}" if d.startswith("chunk") else f"warning: {d}")
     skipped = f", {len(info['skipped'])} damaged chunk(s) skipped" if info["skipped"] else ""
+    if info["skipped_bytes"] or info["duplicates"]:
+        skipped += f" ({skipped_summary(info['skipped']).split('; ', 1)[-1]})"
     print(f"{dst}: {n} messages up to t = {end:.6g} s, indexed and finished{skipped}")
     return 0

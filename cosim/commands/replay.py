@@ -207,6 +207,8 @@ def main(args: argparse.Namespace) -> int:
         err(f"replay stopped by {reason} after {result.messages} messages")
         return 143 if reason == "SIGTERM" else 130
     state = "" if result.complete else " (unfinished log: its complete chunks)"
+    if result.skipped:
+        err(f"warning: {path}: {result.skipped}; every intact chunk was replayed")
     print(
         f"replayed {result.messages} messages{state}, {result.log_s:.3f} s of log in {result.wall_s:.2f} s "
         f"({result.passes} pass{'es' if result.passes != 1 else ''}, {sink.clients} client(s))"

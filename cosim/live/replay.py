@@ -33,6 +33,8 @@ class ReplayResult:
         The file was finished (has a summary); an unfinished one is read by streaming.
     topics : list of str
         Topics advertised.
+    skipped : str
+        What the first pass passed over (damaged chunks, bytes, duplicated chunks), or ``""``.
     """
 
     messages: int
@@ -41,6 +43,7 @@ class ReplayResult:
     wall_s: float
     complete: bool
     topics: list[str]
+    skipped: str = ""
 
 
 def _open_log(path: Path):
@@ -66,7 +69,7 @@ def _open_log(path: Path):
     return f, summary, channels, start, end
 
 
-def _messages(f, summary):
+def _messages(f, summary, damage=None):
     """Messages of the file in file order (time order in cosim's logs), every intact chunk.
 
     A chunk that fails its CRC check or does not decompress is skipped, not the end of the pass
@@ -77,7 +80,7 @@ def _messages(f, summary):
     from cosim.log.reader import _records
 
     f.seek(0)
-    for record in _records(f):
+    for record in _records(f, damage):
         if isinstance(record, Message):
             yield record.channel_id, record
 
@@ -153,10 +156,13 @@ def replay(
         sink._waited = True  # the wait above replaces the sink's own
         wall_start = clock()
         t_first = start_ns
+        from cosim.log.reader import Damage, skipped_summary
+
+        damage = Damage()
         while True:
             passes += 1
             wall0 = clock()
-            for cid, m in _messages(f, summary):
+            for cid, m in _messages(f, summary, damage if passes == 1 else None):
                 if (stop is not None and stop.is_set()) or stop_requested():
                     break
                 sink_id = ids.get(cid)
@@ -189,4 +195,5 @@ def replay(
         wall_s=wall,
         complete=summary is not None,
         topics=[c.topic for c, _ in channels.values()],
+        skipped=skipped_summary(damage),
     )

@@ -13,13 +13,16 @@ Finished logs are read through their index (summary section). An unfinished log,
 that crashed or was killed, has no summary and has lost its last, open chunk; it is read by
 streaming through the file, which returns every complete chunk.
 
-Damaged chunks. Every chunk is decompressed and checked against its CRC (mcap's
-``breakup_chunk(chunk, validate_crc=True)``). A chunk that fails either is skipped, every intact
-one is kept, and the readers say what they skipped (:class:`DamagedLogWarning`, the ``damaged``
-count of :func:`summary_info`). In a finished file the chunks are found through the summary's
-chunk index (``ChunkIndex.chunk_start_offset``), so damage inside one chunk cannot hide the
-ones after it; an unfinished file is streamed (``StreamReader(emit_chunks=True)``) and reading
-stops at a record whose framing is broken (a truncated tail).
+Damaged chunks. Every chunk is decompressed (to at most its declared size, and at most
+:func:`max_chunk_bytes`: a chunk that claims or expands to more is damage, not a memory bomb) and
+checked against its CRC. A chunk that fails is skipped, every intact one is kept, and the readers
+say what they skipped (:class:`DamagedLogWarning`, the ``damaged``, ``skipped_bytes`` and
+``duplicates`` of :func:`summary_info`). In a finished file the chunks are found through the
+summary's chunk index (``ChunkIndex.chunk_start_offset``), so damage inside one chunk cannot hide
+the ones after it. An unfinished file is scanned (:func:`_scan`): after a record whose frame is
+broken (a flipped length, an overwritten opcode, garbage) the scan resumes at the next offset
+where a chunk's frame, size and CRC all check out, so one damaged record costs its own bytes and
+no chunk after it; a chunk identical to an earlier one (a duplicated range) is dropped and counted.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ import json
 import os
 import re
 import struct
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import IO, Any
@@ -38,7 +42,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, McapRecord, Message, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
+from mcap.stream_reader import StreamReader
 from mcap.summary import Summary
 
 try:  # zstandard is what the recorder compresses with; a truncated chunk fails inside it
@@ -59,6 +63,10 @@ _DECODE_BATCH = 20_000
 
 #: Messages per topic that :func:`iter_batches` holds before it decodes and yields them.
 STREAM_BATCH = 4096
+
+
+class NothingToRecover(ValueError):
+    """An MCAP file without a single intact message (``cosim recover`` exits 2)."""
 
 
 class DamagedLogWarning(UserWarning):
@@ -164,7 +172,7 @@ def read_topics(path: str | os.PathLike[str], topics: Iterable[str] | str | None
     else:
         explicit = list(dict.fromkeys(topics))
 
-    damage: list[str] = []
+    damage = Damage()
     with open(path, "rb") as f:
         _check_magic(f, path)
         channels, raw = _collect(f, explicit, damage)
@@ -234,7 +242,7 @@ def iter_batches(
     """
     wanted = {t: (None if f is None else list(f)) for t, f in topics.items()}
     batch = batch or STREAM_BATCH
-    damage: list[str] = []
+    damage = Damage()
     schemas: dict[int, Schema] = {}
     targets: dict[int, str] = {}
     strings: dict[str, tuple[str, ...]] = {}
@@ -355,7 +363,9 @@ def summary_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         channel without schema. ``fields`` (dict of str to dict): per topic with a JSON Schema,
         each property's JSON type (``number``, ``integer``, ``boolean``, ``string``) by name.
         ``chunks`` (int) and ``damaged`` (int): the chunks found and those that fail their CRC
-        check or do not decompress (every chunk is checked). ``size`` (int): the file's size in
+        check or do not decompress (every chunk is checked), each range of bytes skipped to find
+        the next intact chunk counted as one. ``skipped_bytes`` (int): the bytes of those ranges;
+        ``duplicates`` (int): chunks dropped as copies of an earlier one. ``size`` (int): the file's size in
         bytes. For an unfinished file the counts are those of the complete, intact chunks, found
         by streaming through the file.
 
@@ -364,7 +374,7 @@ def summary_info(path: str | os.PathLike[str]) -> dict[str, Any]:
     ValueError
         If the file is not MCAP.
     """
-    damage: list[str] = []
+    damage = Damage()
     with open(path, "rb") as f:
         _check_magic(f, path)
         size = f.seek(0, io.SEEK_END)
@@ -397,6 +407,8 @@ def summary_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         "fields": {t: f for t, (_, s) in channels.items() if (f := schema_field_types(s)) is not None},
         "chunks": n_chunks,
         "damaged": len(damage),
+        "skipped_bytes": damage.skipped_bytes,
+        "duplicates": damage.duplicates,
         "size": size,
     }
 
@@ -416,10 +428,29 @@ def schema_field_types(schema: Schema | None) -> dict[str, str] | None:
 
 def _damage_text(path, damage: list[str]) -> str:
     n = len(damage)
-    return (
+    text = (
         f"{os.fspath(path)}: {n} damaged chunk{'s' if n != 1 else ''} skipped "
         f"(its messages are lost, every intact chunk is kept): {damage[0]}" + (" ..." if n > 1 else "")
     )
+    return text + _skipped_text(damage)
+
+
+def _skipped_text(damage) -> str:
+    """``; 1234 bytes skipped, 1 duplicated chunk dropped`` (empty when neither)."""
+    parts = []
+    if getattr(damage, "skipped_bytes", 0):
+        parts.append(f"{damage.skipped_bytes} bytes skipped to the next intact chunk")
+    if getattr(damage, "duplicates", 0):
+        parts.append(f"{damage.duplicates} duplicated chunk{'s' if damage.duplicates != 1 else ''} dropped")
+    return "; " + ", ".join(parts) if parts else ""
+
+
+def skipped_summary(damage) -> str:
+    """One line of what a reader passed over: chunks, bytes, duplicates (empty if nothing)."""
+    if not damage and not getattr(damage, "duplicates", 0):
+        return ""
+    n = len(damage)
+    return f"{n} damaged chunk{'s' if n != 1 else ''} or range{'s' if n != 1 else ''} skipped" + _skipped_text(damage)
 
 
 def _read_chunk_at(f: IO[bytes], offset: int) -> Chunk:
@@ -434,7 +465,7 @@ def _read_chunk_at(f: IO[bytes], offset: int) -> Chunk:
 def _check_chunk(f: IO[bytes], ci) -> str:
     """'' if the chunk indexed by ``ci`` decompresses and matches its CRC, else what is wrong."""
     try:
-        get_chunk_data_stream(_read_chunk_at(f, ci.chunk_start_offset), validate_crc=True)
+        _chunk_data(_read_chunk_at(f, ci.chunk_start_offset))
     except (*_READ_ERRORS, StopIteration, MemoryError) as e:
         return f"chunk at byte {ci.chunk_start_offset}: {_describe(e)}"
     return ""
@@ -469,39 +500,28 @@ def _indexed_summary(f: IO[bytes]) -> Summary | None:
                 summary = make_reader(f).get_summary()
             except (*_READ_ERRORS, OSError):  # OSError: a tiny file ending in the magic (EINVAL)
                 summary = None
+    if summary is not None and not _index_fits(f, summary, size):
+        summary = None  # bytes inserted or removed before the summary: the file is scanned
     f.seek(0)
     return summary
 
 
-def _stream(f: IO[bytes], damage: list[str] | None = None, chunks: list[int] | None = None) -> Iterator[McapRecord]:
-    """Yield the records of `f` in file order, stopping quietly at a truncated tail.
+def _index_fits(f: IO[bytes], summary: Summary, size: int) -> bool:
+    """Whether every chunk index points at a chunk record of the indexed length (a frame check)."""
+    for ci in summary.chunk_indexes:
+        if ci.chunk_start_offset + ci.chunk_length > size or ci.chunk_length < 9:
+            return False
+        f.seek(ci.chunk_start_offset)
+        head = f.read(9)
+        if len(head) < 9 or head[0] != 0x06 or _U64.unpack_from(head, 1)[0] != ci.chunk_length - 9:
+            return False
+    return True
 
-    The records inside a chunk are yielded only once the whole chunk has been read,
-    decompressed and checked against its CRC, so a chunk cut by a crash contributes nothing
-    rather than garbage. A damaged chunk (CRC mismatch, decompression failure) is skipped and
-    described in ``damage``; the offsets of the intact chunks go to ``chunks``.
-    """
-    f.seek(0)
-    records = StreamReader(f, emit_chunks=True).records
-    while True:
-        try:
-            record = next(records)
-        except StopIteration:
-            return
-        except _READ_ERRORS:
-            return
-        if isinstance(record, Chunk):
-            try:
-                inner = breakup_chunk(record, validate_crc=True)
-            except (*_READ_ERRORS, MemoryError) as e:
-                if damage is not None:
-                    damage.append(f"chunk {len(damage) + len(chunks or ())} from the start: {_describe(e)}")
-                continue
-            if chunks is not None:
-                chunks.append(1)
-            yield from inner
-        else:
-            yield record
+
+def _stream(f: IO[bytes], damage: list[str] | None = None, chunks: list[int] | None = None) -> Iterator[McapRecord]:
+    """Yield the records of `f` in file order (:func:`_scan`: every intact chunk, resynchronizing
+    after a damaged record, stopping quietly at a truncated tail)."""
+    yield from _scan(f, damage, chunks)
 
 
 def _records(f: IO[bytes], damage: list[str] | None = None) -> Iterator[McapRecord]:
@@ -518,7 +538,7 @@ def _records(f: IO[bytes], damage: list[str] | None = None) -> Iterator[McapReco
     yield from summary.channels.values()
     for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
         try:
-            inner = breakup_chunk(_read_chunk_at(f, ci.chunk_start_offset), validate_crc=True)
+            inner = _chunk_records(_read_chunk_at(f, ci.chunk_start_offset))
         except (*_READ_ERRORS, StopIteration, MemoryError) as e:
             if damage is not None:
                 damage.append(f"chunk at byte {ci.chunk_start_offset}: {_describe(e)}")
@@ -536,14 +556,14 @@ _U16 = struct.Struct("<H")
 def _chunk_items(chunk: Chunk, topics: set[str], ids: set[int]) -> list:
     """The wanted messages of a chunk as (channel id, log_time, data), and its schemas and channels.
 
-    Decompressed and CRC-checked by mcap (``get_chunk_data_stream``); the records are cut out by
+    Decompressed and CRC-checked by :func:`_chunk_data`; the records are cut out by
     their opcode and length (MCAP spec: a Message is channel_id u16, sequence u32, log_time u64,
     publish_time u64, data). A channel of ``topics`` adds its id to ``ids`` as it is met, so a
     chunk that opens a channel delivers that channel's messages. Raises McapError when a record
     runs past the chunk's end.
     """
-    stream, n = get_chunk_data_stream(chunk, validate_crc=True)
-    data = stream.read(n) if n else b""
+    data = _chunk_data(chunk)
+    n = len(data)
     items: list = []
     u64, u16 = _U64.unpack_from, _U16.unpack_from
     i = 0
@@ -590,24 +610,8 @@ def _wanted_records(f: IO[bytes], topics: set[str], damage: list[str] | None = N
                 continue
             yield from (item for item in items if type(item) is tuple)
         return
-    f.seek(0)
-    records = StreamReader(f, emit_chunks=True).records
-    intact = 0
-    while True:
-        try:
-            record = next(records)
-        except (StopIteration, *_READ_ERRORS):
-            return
-        if isinstance(record, Chunk):
-            try:
-                items = _chunk_items(record, topics, ids)
-            except (*_READ_ERRORS, MemoryError) as e:
-                if damage is not None:
-                    damage.append(f"chunk {len(damage) + intact} from the start: {_describe(e)}")
-                continue
-            intact += 1
-            yield from items
-        elif isinstance(record, Channel):
+    for record in _scan(f, damage):
+        if isinstance(record, Channel):
             if record.topic in topics:
                 ids.add(record.id)
             yield record
@@ -759,6 +763,283 @@ def _frozen(t: np.ndarray, fields: dict[str, np.ndarray], strings: tuple[str, ..
     return Series(t=t, fields=fields, strings=strings)
 
 
+# -- reading chunks and unfinished files, with bounds and resynchronization ----------------------
+
+#: Largest decompressed chunk a reader accepts (bytes); ``COSIM_MAX_CHUNK`` changes it (``0``: none).
+DEFAULT_MAX_CHUNK = 512 * 1024 * 1024
+
+
+def max_chunk_bytes() -> int | None:
+    """The cap on one chunk's decompressed size [bytes] (``COSIM_MAX_CHUNK``: ``1G``, ``64M``, bytes,
+    ``0`` for none). Raises ValueError on a value that is not a size."""
+    raw = os.environ.get("COSIM_MAX_CHUNK", "").strip()
+    if not raw:
+        return DEFAULT_MAX_CHUNK
+    m = re.fullmatch(r"(\d+(?:\.\d+)?)\s*([kKmMgGtT]?)[bB]?", raw)
+    if not m:
+        raise ValueError(f"COSIM_MAX_CHUNK={raw!r} is not a size (e.g. 1G, 64M or a number of bytes)")
+    unit = m.group(2).lower()
+    return int(float(m.group(1)) * (1000 ** ("kmgt".index(unit) + 1) if unit else 1)) or None
+
+
+class Damage(list):
+    """What a reader skipped: one line per damaged chunk or skipped range (a list of str), and
+    ``skipped_bytes`` (bytes passed over to find the next intact record) and ``duplicates``
+    (chunks dropped because an identical one came before)."""
+
+    def __init__(self):
+        super().__init__()
+        self.skipped_bytes = 0
+        self.duplicates = 0
+
+
+def _chunk_data(chunk: Chunk) -> bytes:
+    """The chunk's records, decompressed: at most its declared size (and the cap), exactly that
+    size, matching its CRC. Raises McapError (or CRCValidationError, a ValueError) otherwise."""
+    n = chunk.uncompressed_size
+    cap = max_chunk_bytes()
+    if cap is not None and n > cap:
+        raise McapError(f"it declares {n} bytes decompressed, above the cap of {cap} (COSIM_MAX_CHUNK)")
+    if chunk.compression == "zstd":
+        import zstandard
+
+        parts, got = [], 0
+        with zstandard.ZstdDecompressor().stream_reader(chunk.data, read_across_frames=True) as r:
+            while got <= n:
+                part = r.read(n + 1 - got)
+                if not part:
+                    break
+                parts.append(part)
+                got += len(part)
+        data = b"".join(parts)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=n + 1)
+    elif chunk.compression == "":
+        data = bytes(chunk.data)
+    else:
+        raise McapError(f"unknown compression {chunk.compression[:40]!r}")
+    if len(data) != n:
+        raise McapError(f"it decompresses to {'more than ' if len(data) > n else ''}{len(data)} bytes, not the {n} it declares")
+    if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise McapError(f"CRC mismatch (declared {chunk.uncompressed_crc:#010x}, computed {zlib.crc32(data):#010x})")
+    return data
+
+
+def _chunk_records(chunk: Chunk) -> list[McapRecord]:
+    """Schemas, channels and messages of a chunk (:func:`_chunk_data`); McapError if a record runs
+    past the chunk's end or does not parse."""
+    data = _chunk_data(chunk)
+    n = len(data)
+    out: list[McapRecord] = []
+    u64, u16, u32 = _U64.unpack_from, _U16.unpack_from, _U32.unpack_from
+    i = 0
+    while i < n:
+        if n - i < 9:
+            raise McapError("a record header runs past the end of its chunk")
+        op = data[i]
+        start = i + 9
+        end = start + u64(data, i + 1)[0]
+        if end > n:
+            raise McapError(f"a record of length {end - start} runs past the end of its chunk")
+        if op == _MESSAGE:
+            if end - start < 22:
+                raise McapError("a message record shorter than its header")
+            out.append(
+                Message(
+                    channel_id=u16(data, start)[0],
+                    sequence=u32(data, start + 2)[0],
+                    log_time=u64(data, start + 6)[0],
+                    publish_time=u64(data, start + 14)[0],
+                    data=data[start + 22 : end],
+                )
+            )
+        elif op in (_CHANNEL, _SCHEMA):
+            try:
+                sub = ReadDataStream(io.BytesIO(data[start:end]))
+                out.append(Channel.read(sub) if op == _CHANNEL else Schema.read(sub))
+            except (*_READ_ERRORS, MemoryError) as e:
+                raise McapError(f"a {'channel' if op == _CHANNEL else 'schema'} record does not parse: {_describe(e)}") from None
+        i = end
+    return out
+
+
+_CHUNK_OP, _DATA_END, _FOOTER = 0x06, 0x0F, 0x02
+_KNOWN_OPS = frozenset(range(0x01, 0x10))
+_U32 = struct.Struct("<I")
+
+
+def _chunk_at(buf, p: int, n: int) -> tuple[Chunk, int] | None:
+    """The chunk whose frame starts at ``p`` if its fields are consistent (no decompression), and
+    where it ends; None otherwise."""
+    if n - p < 9 + 40 or buf[p] != _CHUNK_OP:
+        return None
+    length = _U64.unpack_from(buf, p + 1)[0]
+    end = p + 9 + length
+    if length < 40 or end > n:
+        return None
+    q = p + 9
+    start_t, end_t, size = struct.unpack_from("<QQQ", buf, q)
+    crc = _U32.unpack_from(buf, q + 24)[0]
+    clen = _U32.unpack_from(buf, q + 28)[0]
+    if clen > 16 or q + 32 + clen + 8 > end:
+        return None
+    comp = bytes(buf[q + 32 : q + 32 + clen])
+    if comp not in (b"", b"zstd", b"lz4"):
+        return None
+    rlen = _U64.unpack_from(buf, q + 32 + clen)[0]
+    if q + 32 + clen + 8 + rlen != end or start_t > end_t:
+        return None
+    data = bytes(buf[q + 40 + clen : end])
+    chunk = Chunk(
+        compression=comp.decode(),
+        data=data,
+        message_end_time=end_t,
+        message_start_time=start_t,
+        uncompressed_crc=crc,
+        uncompressed_size=size,
+    )
+    return chunk, end
+
+
+def _next_intact_chunk(buf, start: int, n: int):
+    """The first offset from ``start`` holding a chunk whose frame, size and CRC check out, with
+    that chunk's records and end; None if there is none."""
+    i = start
+    while True:
+        i = buf.find(b"\x06", i, n)
+        if i < 0:
+            return None
+        found = _chunk_at(buf, i, n)
+        if found is not None:
+            chunk, end = found
+            try:
+                return i, chunk, _chunk_records(chunk), end
+            except (*_READ_ERRORS, MemoryError):
+                pass
+        i += 1
+
+
+def _map(f: IO[bytes]):
+    """The file's bytes without reading them into memory (a read-only map), or its bytes."""
+    import mmap
+
+    try:
+        return mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    except (OSError, ValueError, io.UnsupportedOperation):  # an empty file, a pipe, an in-memory file
+        f.seek(0)
+        return f.read()
+
+
+def _scan(f: IO[bytes], damage: list[str] | None = None, chunks: list[int] | None = None) -> Iterator[McapRecord]:
+    """Every top-level record of an MCAP file's data section and the records of its intact chunks,
+    in file order, resynchronizing after damage.
+
+    A record whose frame does not hold (an unknown opcode, a length past the end, a chunk whose
+    fields disagree, a record that does not parse) is damage: the scan moves on to the next offset
+    where a chunk's frame, declared size and CRC all check out, and the bytes passed over are
+    counted (``damage.skipped_bytes``). A chunk whose frame holds but whose data does not
+    decompress to its declared size (at most :func:`max_chunk_bytes`) or fails its CRC is
+    skipped by its length. A chunk identical to one before (same times, sizes and CRC) is
+    dropped (``damage.duplicates``). What follows the last intact record and holds none is the
+    tail a crash cut short: not damage.
+    """
+    buf = _map(f)
+    n = len(buf)
+    seen: set[tuple] = set()
+    p = len(MCAP_MAGIC)
+
+    def note(text: str) -> None:
+        if damage is not None:
+            damage.append(text)
+
+    def add_skipped(k: int) -> None:
+        if isinstance(damage, Damage):
+            damage.skipped_bytes += k
+
+    def take_chunk(chunk: Chunk, records: list, at: int):
+        key = (chunk.message_start_time, chunk.message_end_time, chunk.uncompressed_size, chunk.uncompressed_crc, len(chunk.data))
+        if key in seen and chunk.uncompressed_crc != 0:
+            if isinstance(damage, Damage):
+                damage.duplicates += 1
+            return []
+        seen.add(key)
+        if chunks is not None:
+            chunks.append(at)
+        return records
+
+    try:
+        while p < n:
+            bad = None
+            if n - p >= 9 and buf[p] in _KNOWN_OPS:
+                op = buf[p]
+                end = p + 9 + _U64.unpack_from(buf, p + 1)[0]
+                if end > n:
+                    bad = "a record runs past the end of the file"
+                elif op == _CHUNK_OP:
+                    found = _chunk_at(buf, p, n)
+                    if found is None:
+                        bad = "a chunk whose fields do not agree"
+                    else:
+                        chunk, end = found
+                        try:
+                            records = _chunk_records(chunk)
+                        except (*_READ_ERRORS, MemoryError) as e:
+                            note(f"chunk at byte {p}: {_describe(e)}")
+                            p = end
+                            continue
+                        yield from take_chunk(chunk, records, p)
+                        p = end
+                        continue
+                elif op in (_DATA_END, _FOOTER):
+                    return  # the data section ends here
+                elif op in (0x01, _SCHEMA, _CHANNEL, _MESSAGE, 0x0C):
+                    try:
+                        sub = ReadDataStream(io.BytesIO(bytes(buf[p + 9 : end])))
+                        if op == 0x01:
+                            from mcap.records import Header
+
+                            yield Header.read(sub)
+                        elif op == _SCHEMA:
+                            yield Schema.read(sub)
+                        elif op == _CHANNEL:
+                            yield Channel.read(sub)
+                        elif op == 0x0C:
+                            from mcap.records import Metadata
+
+                            yield Metadata.read(sub)
+                        elif end - p - 9 >= 22:
+                            cid, seq, lt, pt = struct.unpack_from("<HIQQ", buf, p + 9)
+                            yield Message(channel_id=cid, sequence=seq, log_time=lt, publish_time=pt, data=bytes(buf[p + 31 : end]))
+                        else:
+                            raise McapError("a message record shorter than its header")
+                    except (*_READ_ERRORS, MemoryError):
+                        bad = "a record that does not parse"
+                    else:
+                        p = end
+                        continue
+                else:  # indexes, attachments, statistics: nothing a reader of the data needs
+                    p = end
+                    continue
+            else:
+                bad = "an unknown record" if n - p >= 9 else "a record cut short"
+            found = _next_intact_chunk(buf, p + 1, n)
+            if found is None:
+                return  # the tail a crash cut short (or garbage with no intact chunk after it)
+            q, chunk, records, end = found
+            add_skipped(q - p)
+            note(f"{q - p} bytes at byte {p} skipped ({bad}); reading resumed at the intact chunk at byte {q}")
+            yield from take_chunk(chunk, records, q)
+            p = end
+    finally:
+        if not isinstance(buf, bytes):
+            try:
+                buf.close()
+            except BufferError:  # pragma: no cover - a view still held
+                pass
+
+
 def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> dict[str, Any]:
     """Write an indexed, finished copy of a (possibly unfinished or damaged) MCAP file.
 
@@ -772,6 +1053,8 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> dict[st
 
     Raises
     ------
+    NothingToRecover
+        If ``src`` holds no intact message (nothing is written).
     ValueError
         If ``src`` is not an MCAP file, or ``dst`` (or its temporary file) is ``src`` itself,
         also through a symbolic or hard link.
@@ -798,7 +1081,7 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> dict[st
                     f"({target} is {os.fspath(src)}, also through a link)"
                 )
         claim = logfile.claim(dst)
-        damage: list[str] = []
+        damage = Damage()
         try:
             claim.written = True
             try:
@@ -806,6 +1089,7 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> dict[st
                 w.start(profile="", library="quadcopter-cosim recover")
                 schema_ids: dict[int, int] = {}
                 channel_ids: dict[int, int] = {}
+                copied = 0
                 for record in _records(f, damage):
                     if isinstance(record, Schema):
                         if record.id not in schema_ids:
@@ -819,6 +1103,7 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> dict[st
                                 record.metadata,
                             )
                     elif isinstance(record, Message) and record.channel_id in channel_ids:
+                        copied += 1
                         w.add_message(
                             channel_ids[record.channel_id],
                             record.log_time,
@@ -829,6 +1114,11 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> dict[st
                 w.finish()
             except OSError as e:
                 raise logfile.CannotWrite(dst, logfile.reason(e), e.errno) from None
+            if copied == 0:
+                raise NothingToRecover(
+                    f"{os.fspath(src)}: no intact message to recover"
+                    + (f" ({skipped_summary(damage)})" if skipped_summary(damage) else "")
+                )
             claim.commit()
         finally:
             if not claim.committed:
@@ -836,5 +1126,7 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> dict[st
             claim.release()
     info = summary_info(dst)
     info["skipped"] = damage
+    info["skipped_bytes"] = damage.skipped_bytes
+    info["duplicates"] = damage.duplicates
     info["moved_aside"] = claim.moved_aside
     return info
