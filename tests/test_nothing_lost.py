@@ -242,3 +242,68 @@ def _finished(path) -> bool:
         return summary_info(path)["complete"]
     except Exception:
         return False
+
+
+# -- stops that stop ----------------------------------------------------------------------------
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in os.listdir(f"/proc/{pid}/task"):
+        try:
+            with open(f"/proc/{pid}/task/{task}/children") as f:
+                out += [int(c) for c in f.read().split()]
+        except OSError:
+            pass
+    return out
+
+
+def _writer_pid(pid: int) -> int:
+    for child in _children(pid):
+        try:
+            with open(f"/proc/{child}/cmdline", "rb") as f:
+                if b"cosim.log.writer" in f.read():
+                    return child
+        except OSError:
+            pass
+    raise AssertionError("no log writer process")
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_stalled_writer_does_not_keep_the_run_alive_and_the_message_is_true(tmp_path, faulty_fmus, sig, code):
+    """The writer is stopped (SIGSTOP: a hung disk); one signal ends the run with its exit code,
+    and what stderr says about the log is what is on disk."""
+    ssd = faulty_system(tmp_path, faulty_fmus, mode="none", stop=1e6)
+    log = tmp_path / "stalled.mcap"
+    p = _start(["run", ssd, "--out", log, "--no-plot"], tmp_path)
+    writer = None
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not (
+            partial_path(log).exists() and partial_path(log).stat().st_size > 50_000
+        ):
+            time.sleep(0.1)
+        writer = _writer_pid(p.pid)
+        os.kill(writer, signal.SIGSTOP)
+        time.sleep(1.0)
+        p.send_signal(sig)
+        p.wait(timeout=60)  # before: never returned
+        with open(f"/proc/{writer}/stat") as f:  # the run ended its stopped writer (a zombie or gone)
+            assert f.read().split(") ")[1][0] in "ZX"
+    except FileNotFoundError:
+        pass
+    finally:
+        p.kill()
+        if writer is not None:
+            try:
+                os.kill(writer, signal.SIGKILL)  # the test's own clean-up: it holds the pipes
+            except ProcessLookupError:
+                pass
+    err = p.stderr.read()
+    assert p.returncode == code, err
+    assert "Traceback" not in err
+    if "finished and readable" in err or "is finished" in err:
+        assert summary_info(log)["complete"], err
+    else:
+        assert partial_path(log).exists() and str(partial_path(log)) in err, err
+    assert not list(tmp_path.glob("*.salvage"))

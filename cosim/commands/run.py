@@ -199,7 +199,7 @@ def _fly(args, scenario, log, claim, sinks, observers, *, figures: bool):
     from cosim.core.system import SystemFileError
     from cosim.log import files as logfile
     from cosim.log.recorder import RecorderError
-    from cosim.log.writer import LogWriterDied
+    from cosim.log.writer import LogWriterDied, LogWriterStalled
     from cosim.run import stopping
     from cosim.run.runner import run_scenario
     from cosim.scenario.load import ScenarioError
@@ -242,6 +242,13 @@ def _fly(args, scenario, log, claim, sinks, observers, *, figures: bool):
             err(str(e))
             return EXIT_USAGE
         return failed(str(e))
+    except LogWriterStalled as e:  # stopped, and the writer did not answer: it was killed
+        err(f"stopped by {e.reason}: {e}")
+        if claim is not None and claim.committed:
+            err(f"the log {log} is finished and holds what the log writer had written before it stalled")
+        elif claim is not None and claim.partial.exists():
+            err(f"the log could not be finished; what was written is in {claim.partial}")
+        return stopping.exit_code(e.reason)
     except (NonFiniteError, RecorderError, logfile.CannotWrite) as e:
         return failed(str(e), writer_died=isinstance(e, LogWriterDied))
     except OSError as e:  # the log's file system failed under the recorder (disk full, I/O error)

@@ -86,8 +86,16 @@ WRITER_ENV = "COSIM_LOG_WRITER"
 _active: weakref.WeakSet = weakref.WeakSet()
 
 
+#: Recorders inside finish (the watchdog says where their data is if they do not get done).
+_finishing: weakref.WeakSet = weakref.WeakSet()
+
+
 def active_recorders() -> list:
     return list(_active)
+
+
+def finishing_recorders() -> list:
+    return list(_finishing)
 
 
 class _Tee:
@@ -390,6 +398,7 @@ class McapRecorder(Observer):
                 return
             self.finished = True
             _active.discard(self)
+            _finishing.add(self)
             pending = None
             try:
                 try:
@@ -413,6 +422,7 @@ class McapRecorder(Observer):
                     self._rw.close()
                 if self._claim is not None:
                     self._claim.release()  # after a failure: unlocked, the partial file kept
+                _finishing.discard(self)
             if pending is not None:
                 raise pending
 
@@ -433,7 +443,7 @@ class McapRecorder(Observer):
             # replaces it, with a last /log message that says so
             level, text = self._final_message(ex, error or pending, message)
             claim = self._claim
-            copy = claim.partial.with_name(claim.partial.name + ".salvage")
+            copy = self._salvage_path()
             note = f"{text}; {died}: the log holds what it had written, finished by the recorder"
             try:
                 self.messages = salvage(claim.partial, copy, (ex.time_ns - ex.start_ns, 5, "cosim", note))
@@ -441,6 +451,21 @@ class McapRecorder(Observer):
             finally:
                 copy.unlink(missing_ok=True)
             return None if isinstance(error, LogWriterDied) else died  # the run's error, or a new one
+
+    def kill_writer(self) -> None:
+        """End the writer process at once (the watchdog, leaving): its file stays as written, a
+        finished copy in progress (:func:`salvage`) is removed."""
+        rw = self._rw
+        if rw is not None:
+            try:
+                rw.proc.kill()
+            except OSError:
+                pass
+        if self._claim is not None:
+            self._salvage_path().unlink(missing_ok=True)
+
+    def _salvage_path(self) -> Path:
+        return self._claim.partial.with_name(self._claim.partial.name + ".salvage")
 
     @property
     def committed(self) -> bool:

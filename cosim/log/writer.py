@@ -113,6 +113,33 @@ class LogWriterDied(RecorderError):
     """The log writer's process ended before the log was finished."""
 
 
+class LogWriterStalled(LogWriterDied):
+    """The log writer did not answer within the stop grace after a stop was requested (a hung
+    disk, a stopped process); it was killed, ``reason`` is the stop's (``SIGINT``, ``SIGTERM``)."""
+
+    def __init__(self, message: str, reason: str):
+        self.reason = reason
+        super().__init__(message)
+
+
+def _stop_reason() -> str | None:
+    """The stop the run was asked for (SIGINT, SIGTERM), if any (no import: the master's flag)."""
+    master = sys.modules.get("cosim.core.master")
+    request = getattr(master, "_stop_request", None) if master is not None else None
+    return request[0] if request else None
+
+
+def stall_grace() -> float:
+    """Seconds the simulation waits for a silent writer after a stop request: half of
+    ``COSIM_STOP_GRACE`` (default 1 s), so that the log is finished before the stop's watchdog
+    gives the run up."""
+    try:
+        value = float(os.environ.get("COSIM_STOP_GRACE", "1.0"))
+    except ValueError:
+        value = 1.0
+    return value / 2 if math.isfinite(value) and value >= 0 else 0.5
+
+
 EVENT_SCHEMA = json.dumps(
     {
         "title": "/events",
@@ -665,7 +692,7 @@ class WriterProcess:
             self._died()
         try:
             if block:
-                select.select([self.sock], [], [])
+                self._await_writer()
             data = self.sock.recv(65536, 0 if block else socket.MSG_DONTWAIT)
         except BlockingIOError:
             return
@@ -703,7 +730,42 @@ class WriterProcess:
                 raise RecorderError(f"the log writer sent {kind!r}")
         self._inbox = buf[k:]
 
+    def _await_writer(self) -> None:
+        """Wait until the writer has something to say. Unbounded while the run goes on (the
+        backpressure of a slow disk); once a stop is requested, at most :func:`stall_grace`
+        more seconds, then the writer is killed (:class:`LogWriterStalled`)."""
+        since = None
+        while True:
+            ready, _, _ = select.select([self.sock], [], [], 0.1)
+            if ready:
+                return
+            reason = _stop_reason()
+            if reason is None:
+                continue
+            now = time.monotonic()
+            if since is None:
+                since = now
+            elif now - since > stall_grace():
+                self._stalled(reason, now - since)
+
+    def _stalled(self, reason: str, waited: float):
+        self.dead = True
+        try:
+            self.proc.kill()  # also a stopped process
+            self.proc.wait(timeout=5)
+        except (OSError, subprocess.TimeoutExpired):
+            pass
+        self.error = LogWriterStalled(
+            f"the log writer (process {self.proc.pid}) did not answer for {waited:.1f} s after {reason} "
+            "(a hung disk or a stopped process) and was killed",
+            reason,
+        )
+        self._raised = True
+        raise self.error
+
     def _died(self):
+        if isinstance(self.error, LogWriterStalled):
+            raise self.error
         self.dead = True
         try:
             code = self.proc.wait(timeout=5)
@@ -719,9 +781,9 @@ class WriterProcess:
             self.sock.close()
         except OSError:
             pass
-        try:
-            self.proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:  # pragma: no cover - a writer that hangs
+        try:  # after a stop, a writer that does not leave is not waited for long
+            self.proc.wait(timeout=stall_grace() if _stop_reason() else 30)
+        except subprocess.TimeoutExpired:  # a writer that hangs
             self.proc.kill()
             self.proc.wait()
         self.f64 = self.i64 = self.u8 = self.head = None

@@ -116,7 +116,7 @@ def _watch(reason: str, grace: float) -> None:
 def abandon(reason: str, grace: float) -> None:
     """Finish every open log, say what was abandoned, clean up and leave with the signal's code."""
     from cosim.log import files as logfile
-    from cosim.log.recorder import active_recorders
+    from cosim.log.recorder import active_recorders, finishing_recorders
     from cosim.util import scratch
 
     lines = []
@@ -131,6 +131,13 @@ def abandon(reason: str, grace: float) -> None:
             lines.append(f"{msg}; the log {rec.path} is finished and readable" if rec.path else msg)
         except Exception as e:  # report and leave regardless
             lines.append(f"{msg}; the log could not be finished: {e}")
+    for rec in finishing_recorders():  # stuck finishing (a writer that does not answer)
+        rec.kill_writer()
+        claim = rec._claim
+        if claim is not None and claim.committed:
+            continue
+        where = f"; what was written is in {claim.partial} ('cosim recover {claim.partial}' indexes it)" if claim else ""
+        lines.append(f"stopped by {reason}: the log could not be finished within {grace:g} s{where}")
     if not lines:
         lines.append(f"stopped by {reason}: the command did not stop within {grace:g} s and was abandoned")
     for line in lines:
