@@ -25,11 +25,21 @@ command, each registering its parser; this module only assembles them).
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 
-from .commands.common import EXIT_MISSING_EXTRA, err
+from .run import stopping as _stopping
+
+# The ``cosim`` script (or ``python -c`` calling it): the signal handler before anything else is
+# imported, in deferred mode, so that a signal in the process's first moments is acted on once the
+# imports are done (no traceback, no half-imported module, no lost signal). Imported by another
+# program (the tests), nothing is installed here: run_cli installs its own.
+if os.path.basename(sys.argv[0] if sys.argv else "") in ("cosim", "-c"):
+    _stopping.install_early()
+
+import argparse  # noqa: E402
+
+from .commands.common import EXIT_MISSING_EXTRA, err  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -56,27 +66,33 @@ def run_cli(argv: list[str] | None = None) -> int:
     other commands are interrupted where they are. A step that does not return is abandoned
     after a second, the log finished first. A second signal stops at once.
     """
-    from cosim.core.master import RunInterrupted
     from cosim.run import stopping
-    from cosim.util.extras import MissingExtra
 
     previous = stopping.install()
     try:
-        args = build_parser().parse_args(argv)
+        with stopping.deferred():  # the imports and the parser: a signal is acted on after them
+            from cosim.core.master import RunInterrupted
+            from cosim.util.extras import MissingExtra
+
+            args = build_parser().parse_args(argv)
         if args.command == "replay":  # the replay loop polls for the stop request itself
             with stopping.cooperative():
                 return args.func(args)
         return args.func(args)
-    except MissingExtra as e:
-        err(str(e))
-        return EXIT_MISSING_EXTRA
-    except RunInterrupted as e:
-        err(f"{e}; the log, if any, is finished and readable")
-        return stopping.exit_code(e.reason)
     except KeyboardInterrupt as e:
         reason = getattr(e, "reason", "SIGINT")
         err(f"stopped by {reason}; the log, if any, is finished and readable")
         return stopping.exit_code(reason)
+    except Exception as e:
+        master = sys.modules.get("cosim.core.master")
+        extras = sys.modules.get("cosim.util.extras")
+        if extras is not None and isinstance(e, extras.MissingExtra):
+            err(str(e))
+            return EXIT_MISSING_EXTRA
+        if master is not None and isinstance(e, master.RunInterrupted):
+            err(f"{e}; the log, if any, is finished and readable")
+            return stopping.exit_code(e.reason)
+        raise
     finally:
         stopping.restore(previous)
 
@@ -116,9 +132,9 @@ def main(argv: list[str] | None = None) -> int:
         code = stopping.exit_code(getattr(e, "reason", "SIGINT"))
     finally:
         stopping.restore(previous)
-    from cosim.core.fmi import FmuLibrary
-
-    if FmuLibrary.needs_hard_exit():
+    fmi = sys.modules.get("cosim.core.fmi")  # no import here: only a loaded FMI library matters
+    library = getattr(fmi, "FmuLibrary", None) if fmi is not None else None
+    if library is not None and library.needs_hard_exit():
         for stream in (sys.stdout, sys.stderr):
             try:
                 if stream is not None:

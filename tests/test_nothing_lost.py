@@ -307,3 +307,38 @@ def test_a_stalled_writer_does_not_keep_the_run_alive_and_the_message_is_true(tm
     else:
         assert partial_path(log).exists() and str(partial_path(log)) in err, err
     assert not list(tmp_path.glob("*.salvage"))
+
+
+def _before_cosim(err: str) -> bool:
+    import re
+
+    frames = re.findall(r'File "[^"]*/cosim/([^"]+)", line \d+, in (\S+)', err)
+    return all(f in ("cli.py", "__init__.py", "run/__init__.py") and fn == "<module>" for f, fn in frames)
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_in_the_first_moments_stops_with_its_code_and_no_traceback(tmp_path, faulty_fmus, sig, code):
+    """Signals from the first instant of the process on (the imports, the parser, the loading):
+    never a traceback, never lost (the run would go on to its stop time otherwise)."""
+    ssd = faulty_system(tmp_path, faulty_fmus, mode="none", stop=1e6)
+    results = []
+    for delay in (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.7, 1.0, 1.5):
+        p = _start(["run", ssd, "--no-log", "--no-plot"], tmp_path)
+        time.sleep(delay)
+        p.send_signal(sig)
+        try:
+            _, err = p.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            err = "HUNG: " + p.communicate()[1]
+        finally:
+            p.kill()
+        results.append((delay, p.returncode, "Traceback" in err, err))
+    # before cosim's handler is in place, the interpreter's own start-up (its site module, about
+    # the first 60-100 ms here) and the first import lines of cosim.cli answer with Python's
+    # default: killed by the signal, or a traceback through module-level import lines only;
+    # nothing was started, nothing is lost
+    early = [r for r in results if r[1] != code and not r[3].startswith("HUNG") and _before_cosim(r[3])]
+    bad = [r[:3] + (r[3][-400:],) for r in results if r not in early and (r[1] != code or r[2])]
+    assert not bad, bad
+    assert sum(r[1] == code for r in results) >= 5, [r[:2] for r in results]  # most land in cosim

@@ -11,6 +11,13 @@ cooperative (inside :func:`cooperative`: a run, a replay)
     it into fmi2Fatal, so the handler only asks the master to stop at its next tick
     (:func:`cosim.core.master.request_stop`); the master unwinds and the recorder finishes the log.
 
+deferred (inside :func:`deferred`: the start-up's imports and the parser)
+    The handler only notes the signal (and asks a master to stop); it is raised as
+    :class:`Interrupted` when the block ends, so no import is cut in half (a half-imported
+    extension module cannot be imported again in the same process) and no signal is lost in
+    code that swallows exceptions. The command line installs the handler in this mode as its
+    very first statement.
+
 Either way a watchdog thread starts with the first signal. If the command has not returned
 after :data:`GRACE_S` (cooperative; an FMU step that does not return) or :data:`CLEANUP_S`
 (immediate; a cleanup that hangs), it finishes every open log itself, saying in ``/log`` which
@@ -39,6 +46,8 @@ GRACE_S = float(os.environ.get("COSIM_STOP_GRACE", "1.0"))
 CLEANUP_S = float(os.environ.get("COSIM_STOP_CLEANUP", "5.0"))
 
 _cooperative = 0
+_deferred = 0
+_early = [False]  # install_early's deferral is pending
 _signals: list[str] = []
 _done = threading.Event()
 _watchdog: threading.Thread | None = None
@@ -67,14 +76,36 @@ def cooperative():
         _cooperative -= 1
 
 
+@contextlib.contextmanager
+def deferred():
+    """While inside, a signal is noted, not raised; it is raised when the block ends."""
+    global _deferred
+    _deferred += 1
+    try:
+        yield
+    finally:
+        _deferred -= 1
+        if _early[0]:  # the command line's start-up deferral ends with its first block
+            _early[0] = False
+            _deferred -= 1
+    if _signals and not _deferred and not _cooperative:
+        raise Interrupted(_signals[0])
+
+
+_NAMES = {signal.SIGINT: "SIGINT", signal.SIGTERM: "SIGTERM"}
+
+
 def handler(signum, frame) -> None:
     """The SIGINT / SIGTERM handler of ``cosim`` (module docstring)."""
-    name = signal.Signals(signum).name
+    name = _NAMES.get(signum) or f"signal {signum}"
     first = not _signals
     _signals.append(name)
     master = sys.modules.get("cosim.core.master")
-    if master is not None and hasattr(master, "request_stop"):
-        master.request_stop(name)
+    request = getattr(master, "request_stop", None) if master is not None else None
+    if request is not None:
+        request(name)
+    if _deferred and len(_signals) == 1:
+        return  # raised when the start-up's block ends
     if first:
         _start_watchdog(name, GRACE_S if _cooperative else CLEANUP_S)
         if _cooperative:
@@ -82,8 +113,26 @@ def handler(signum, frame) -> None:
     raise Interrupted(name)
 
 
+def install_early() -> None:
+    """The handler, at once, in deferred mode (the command line's first statement)."""
+    global _deferred
+    if signal.getsignal(signal.SIGINT) is handler:
+        return
+    _deferred += 1  # until the end of the first :func:`deferred` block (run_cli's)
+    _early[0] = True
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, handler)
+
+
 def install() -> dict:
-    """Install the handler for SIGINT and SIGTERM; return the previous handlers."""
+    """Install the handler for SIGINT and SIGTERM; return the previous handlers.
+
+    Already installed (:func:`install_early`, or the command line's ``main`` before ``run_cli``):
+    a signal that came meanwhile is kept, not cleared, and stays deferred until the caller's
+    :func:`deferred` block ends.
+    """
+    if signal.getsignal(signal.SIGINT) is handler and signal.getsignal(signal.SIGTERM) is handler:
+        return {s: handler for s in (signal.SIGINT, signal.SIGTERM)}
     master = sys.modules.get("cosim.core.master")
     if master is not None and hasattr(master, "clear_stop_request"):
         master.clear_stop_request()
