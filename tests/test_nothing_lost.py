@@ -342,3 +342,36 @@ def test_a_signal_in_the_first_moments_stops_with_its_code_and_no_traceback(tmp_
     bad = [r[:3] + (r[3][-400:],) for r in results if r not in early and (r[1] != code or r[2])]
     assert not bad, bad
     assert sum(r[1] == code for r in results) >= 5, [r[:2] for r in results]  # most land in cosim
+
+
+# -- bounds on what is read ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["scenario", "events", "ssd", "component", "sweep"])
+def test_a_configuration_file_that_is_a_device_is_refused_at_once(tmp_path, faulty_fmus, kind):
+    """A link to /dev/zero (only ever read here) where a configuration file is expected: exit 2
+    with a line naming it; before, the reader read until memory ran out."""
+    zero = tmp_path / {"scenario": "s.toml", "events": "e.json", "ssd": "z.ssd", "component": "Z.fmu", "sweep": "w.toml"}[kind]
+    os.symlink("/dev/zero", zero)
+    if kind == "scenario":
+        r = cosim("run", zero, "--no-log", fmu_dir=tmp_path)
+    elif kind == "events":
+        r = cosim("run", "paper", "--scenario-events", zero, "--no-log", fmu_dir=tmp_path)
+    elif kind == "ssd":
+        r = cosim("run", zero, "--no-log", fmu_dir=tmp_path)
+    elif kind == "sweep":
+        r = cosim("sweep", zero, "--dry-run", fmu_dir=tmp_path)
+    else:
+        ssd = faulty_system(tmp_path, dict(faulty_fmus, Faulty=zero), mode="none")
+        r = cosim("run", ssd, "--no-log", fmu_dir=tmp_path)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "not a regular file" in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
+
+
+def test_a_configuration_file_above_the_cap_is_refused(tmp_path):
+    big = tmp_path / "big.toml"
+    big.write_text("# " + "x" * 5000 + "\nstop_time = 1.0\n")
+    env = dict(os.environ, COSIM_MAX_CONFIG="4k")
+    r = subprocess.run([*COSIM, "run", str(big), "--no-log"], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 2 and "COSIM_MAX_CONFIG" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert f"{big}: 5019 bytes, above the cap of 4000 bytes" in r.stderr, r.stderr

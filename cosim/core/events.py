@@ -165,9 +165,13 @@ def load_libcosim(path) -> tuple[list[Event], list[str]]:
     import json
     from pathlib import Path
 
+    from cosim.util.limits import ConfigFileError, read_config
+
     path = Path(path)
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(read_config(path, "a libcosim scenario (.json)").decode())
+    except ConfigFileError as e:
+        return [], [f"{path}: {e}"]
     except (OSError, UnicodeDecodeError) as e:
         return [], [f"{path}: cannot read the scenario events: {e}"]
     except json.JSONDecodeError as e:

@@ -18,6 +18,8 @@ from pathlib import Path
 from urllib.parse import unquote, urlparse
 from xml.etree import ElementTree as ET
 
+from cosim.util.limits import ConfigFileError, read_config
+
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
@@ -283,8 +285,8 @@ def _parameter_set_file(base: Path, source: str, where: str, problems: list[str]
         source = unquote(urlparse(source).path)
     path = (base / source).resolve()
     try:
-        root = ET.parse(path).getroot()
-    except (ET.ParseError, OSError) as e:
+        root = ET.fromstring(read_config(path, "a parameter values (.ssv)"))
+    except (ET.ParseError, OSError, ConfigFileError) as e:
         problems.append(f"{where} source={source!r}: cannot read the parameter values file {path}: {e}")
         return []
     if root.tag != _q("ssv", "ParameterSet"):
@@ -325,10 +327,11 @@ def read_ssd(path: str | Path, *, resources: str | Path | None = None) -> System
     path = Path(path)
     base = Path(resources) if resources is not None else path.parent
     try:
-        tree = ET.parse(path)
+        root = ET.fromstring(read_config(path, "a system (.ssd)"))
+    except ConfigFileError as e:
+        raise SystemFileError(path, [str(e)]) from None
     except (ET.ParseError, OSError) as e:
         raise SystemFileError(path, [f"cannot read the system file: {e}"]) from None
-    root = tree.getroot()
     problems: list[str] = []
     if root.tag != _q("ssd", "SystemStructureDescription"):
         raise SystemFileError(path, [f"root element is {root.tag}, not ssd:SystemStructureDescription"])
@@ -347,6 +350,8 @@ def read_ssd(path: str | Path, *, resources: str | Path | None = None) -> System
         fmu = (base / source).resolve()
         if not fmu.exists():
             problems.append(f"component {name!r}: FMU file {fmu} does not exist")
+        elif not fmu.is_file():  # a device (/dev/zero), a FIFO: never read as an archive
+            problems.append(f"component {name!r}: FMU file {fmu} is not a regular file; give an .fmu file")
         step = None
         for hint in node.iterfind("ssd:Annotations/ssc:Annotation/osp:StepSizeHint", _NS):
             step = _positive_float(hint.get("value"), f"component {name!r} StepSizeHint", problems)

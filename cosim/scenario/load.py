@@ -34,6 +34,8 @@ import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from cosim.util.limits import ConfigFileError, read_config
+
 BUILTIN_DIR = Path(__file__).resolve().parent / "builtin"
 KEYS = {"name", "description", "system", "stop_time", "coupling", "step_sizes", "parameters", "events"}
 COUPLINGS = ("gauss-seidel", "jacobi")
@@ -230,7 +232,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if not path.exists():
         raise ScenarioError(text, [f"no such scenario file {path}"])
     try:
-        text = path.read_text()
+        text = read_config(path, "a scenario (.toml)").decode()
+    except ConfigFileError as e:
+        raise ScenarioError(str(path), [str(e)]) from None
     except (OSError, UnicodeDecodeError) as e:
         raise ScenarioError(str(path), [f"cannot read the scenario: {e}"]) from None
     try:

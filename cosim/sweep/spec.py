@@ -7,6 +7,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cosim.util.limits import ConfigFileError, read_config
+
 BUILTIN_DIR = Path(__file__).resolve().parent.parent / "scenario" / "sweeps"
 
 
@@ -291,7 +293,9 @@ def load_spec(name_or_path: str | Path) -> SweepSpec:
     if not path.exists():
         raise SweepError(text, [f"no such sweep file (built-in sweeps: {', '.join(builtin_sweeps()) or 'none'})"])
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(read_config(path, "a sweep (.toml)").decode())
+    except ConfigFileError as e:
+        raise SweepError(str(path), [str(e)]) from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise SweepError(str(path), [f"not valid TOML: {e}"]) from None
     except OSError as e:
