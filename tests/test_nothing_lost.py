@@ -375,3 +375,27 @@ def test_a_configuration_file_above_the_cap_is_refused(tmp_path):
     r = subprocess.run([*COSIM, "run", str(big), "--no-log"], capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 2 and "COSIM_MAX_CONFIG" in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert f"{big}: 5019 bytes, above the cap of 4000 bytes" in r.stderr, r.stderr
+
+
+def test_the_archive_cap_is_per_run_not_per_archive(tmp_path, fmu_dir):
+    """An .ssp whose FMUs each stay under the cap but together do not: refused, exit 2."""
+    import zipfile
+
+    bomb = tmp_path / "bombs.ssp"
+    with zipfile.ZipFile(fmu_dir / "quadcopter.ssp") as src, zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as out:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename.endswith(".fmu"):
+                inner = tmp_path / "inner.fmu"
+                inner.write_bytes(data)
+                with zipfile.ZipFile(inner, "a", zipfile.ZIP_DEFLATED) as z:
+                    z.writestr("resources/zeros.bin", b"\0" * 12_000_000)  # 12 MB in about 12 kB
+                data = inner.read_bytes()
+            out.writestr(info, data)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = dict(os.environ, COSIM_FMU_DIR=str(fmu_dir), TMPDIR=str(tmp), COSIM_MAX_EXTRACT="20M")
+    r = subprocess.run([*COSIM, "run", str(bomb), "--no-log", "--stop-time", "0.1"], capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "cap of 20 MB" in r.stderr and "already" in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert list(tmp.iterdir()) == []

@@ -5,8 +5,8 @@ Everything a run unpacks (the FMUs, an .ssp archive) goes below one folder,
 (also after errors, signals and an abandoned step) and by ``atexit`` for other callers. Folders
 of processes that no longer exist (killed with SIGKILL) are removed when the next one is created.
 
-An archive is extracted only if the uncompressed sizes its directory declares add up to at
-most :func:`max_extract_bytes` (default 1 GB; ``COSIM_MAX_EXTRACT=2G``, ``500M`` or a number of
+An archive is extracted only if the uncompressed sizes its directory declares, added to what the
+process's folder already holds (the run's other archives), come to at most :func:`max_extract_bytes` (default 1 GB; ``COSIM_MAX_EXTRACT=2G``, ``500M`` or a number of
 bytes changes it, ``0`` lifts the cap). Python's zipfile never writes more than a member's
 declared size, so the declared sum bounds what lands on disk.
 """
@@ -98,14 +98,35 @@ def cleanup() -> None:
 atexit.register(cleanup)
 
 
+def _held_bytes() -> int:
+    """Bytes of the files below this process's temporary folder (what it has unpacked and holds)."""
+    with _lock:
+        d = _dir if _owner == os.getpid() else None
+    total = 0
+    if d is None:
+        return 0
+    for root, _, files in os.walk(d):
+        for name in files:
+            try:
+                total += os.lstat(os.path.join(root, name)).st_size
+            except OSError:
+                pass
+    return total
+
+
 def check_archive(z: zipfile.ZipFile, what: str) -> int:
-    """The declared uncompressed size of ``z`` [bytes]; ArchiveTooLarge above the cap."""
+    """The declared uncompressed size of ``z`` [bytes]; ArchiveTooLarge when it, together with
+    what the process already holds unpacked (the other FMUs of the run), is above the cap."""
     total = sum(i.file_size for i in z.infolist())
     cap = max_extract_bytes()
-    if cap is not None and total > cap:
+    if cap is None:
+        return total
+    held = _held_bytes() if total <= cap else 0
+    if total + held > cap:
+        besides = f" besides the {held / 1e6:.0f} MB this run has unpacked already" if held else ""
         raise ArchiveTooLarge(
-            f"{what} would expand to {total / 1e6:.0f} MB, more than the cap of {cap / 1e6:.0f} MB "
-            "(set COSIM_MAX_EXTRACT, e.g. COSIM_MAX_EXTRACT=4G, to allow more)"
+            f"{what} would expand to {total / 1e6:.0f} MB{besides}, more than the cap of {cap / 1e6:.0f} MB "
+            "for a run (set COSIM_MAX_EXTRACT, e.g. COSIM_MAX_EXTRACT=4G, to allow more)"
         )
     return total
 
