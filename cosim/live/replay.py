@@ -33,9 +33,8 @@ class ReplayResult:
         The file was finished (has a summary); an unfinished one is read by streaming.
     topics : list of str
         Topics advertised.
-    damaged : int
-        Chunks skipped in a pass because they fail their CRC check or do not decompress (the
-        count the log reader reports; their messages were not published).
+    skipped : str
+        What the first pass passed over (damaged chunks, bytes, duplicated chunks), or ``""``.
     """
 
     messages: int
@@ -44,7 +43,7 @@ class ReplayResult:
     wall_s: float
     complete: bool
     topics: list[str]
-    damaged: int = 0
+    skipped: str = ""
 
 
 def _open_log(path: Path):
@@ -70,7 +69,7 @@ def _open_log(path: Path):
     return f, summary, channels, start, end
 
 
-def _messages(f, summary, damage: list[str] | None = None):
+def _messages(f, summary, damage=None):
     """Messages of the file in file order (time order in cosim's logs), every intact chunk.
 
     A chunk that fails its CRC check or does not decompress is skipped, not the end of the pass
@@ -158,11 +157,13 @@ def replay(
         sink._waited = True  # the wait above replaces the sink's own
         wall_start = clock()
         t_first = start_ns
+        from cosim.log.reader import Damage, skipped_summary
+
+        damage = Damage()
         while True:
             passes += 1
             wall0 = clock()
-            damage: list[str] = []  # one pass's skipped chunks (every pass skips the same)
-            for cid, m in _messages(f, summary, damage):
+            for cid, m in _messages(f, summary, damage if passes == 1 else None):
                 if (stop is not None and stop.is_set()) or stop_requested():
                     break
                 sink_id = ids.get(cid)
@@ -195,5 +196,5 @@ def replay(
         wall_s=wall,
         complete=summary is not None,
         topics=[c.topic for c, _ in channels.values()],
-        damaged=len(damage),
+        skipped=skipped_summary(damage),
     )
