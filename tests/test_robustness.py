@@ -157,7 +157,8 @@ def test_the_log_has_its_header_on_disk_at_once(tmp_path, faulty_fmus):  # noqa:
     finally:
         p.kill()
     r = cosim("info", partial_path(log))  # MCAP: unfinished, or finished by the log writer meanwhile
-    assert r.returncode == 0 and ("NOT finished" in r.stdout or "complete" in r.stdout), r.stderr
+    unfinished = "NOT finished" in r.stdout
+    assert r.returncode == (5 if unfinished else 0) and (unfinished or "complete" in r.stdout), r.stderr
 
 
 # -- 2. recover onto its own source ----------------------------------------------------------
