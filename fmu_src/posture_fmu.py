@@ -154,12 +154,17 @@ class PostureController(Fmi2Slave):
         )
         self._gains = (0.0,) * 6
 
-    def prepare(self):
+    def check_parameters(self):
+        # the checks of prepare without the gains (the host's value check runs this)
         problems = posture_gain_problems(self.mu_x, self.mu_y, self.mu_z)
         if self.feedforward not in FEEDFORWARD_MODES:
             problems.append(f"feedforward = {self.feedforward!r} must be one of {', '.join(FEEDFORWARD_MODES)}")
         if self.thrust_angles not in THRUST_ANGLE_MODES:
             problems.append(f"thrust_angles = {self.thrust_angles!r} must be one of {', '.join(THRUST_ANGLE_MODES)}")
+        return problems
+
+    def prepare(self):
+        problems = self.check_parameters()
         if problems:
             return problems
         gains = posture_gains(self.mu_x, self.mu_y, self.mu_z)

@@ -12,7 +12,8 @@ What is checked, per instance:
 - the project's four FMUs (recognised by model name and author): the declared bounds and
   allowed strings of :meth:`quadfmu.QuadSlave.declare` (the same ``min``/``max`` the FMUs'
   modelDescription.xml carries), then the model package's own rules, by running the slave's
-  ``prepare`` on the values in this process without an FMU (presets, enumerations, open
+  ``check_parameters`` (its ``prepare`` without what is computed from the values, such as the
+  posture's LQR gains) on the values in this process without an FMU (presets, enumerations, open
   intervals such as rho in (0, 1), w_min below w_max, waypoints that parse, ...).
 
 :data:`CHECKS` is the one entry point: a list of functions ``(component, library, values) ->
@@ -129,7 +130,7 @@ def model_problems(model: str, instance: str, values: dict[str, object]) -> list
                 out_of_bounds[name] = f"{name} = {value!r}{unit} must be {rng}"
         setattr(slave, name, value)
     try:
-        found = slave.prepare()
+        found = slave.check_parameters()
     except Exception as e:  # a model function that raises instead of returning its problems
         found = [f"{type(e).__name__}: {e}"]
     names = sorted(decls, key=len, reverse=True)

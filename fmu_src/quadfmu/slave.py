@@ -102,7 +102,8 @@ class QuadSlave(Fmi2Slave):
     Subclasses declare variables in ``__init__`` with :meth:`declare` and override:
 
     - :meth:`prepare`: validate parameters and compute what depends on them only (gains);
-      return a list of problems (empty when valid);
+      return a list of problems (empty when valid); :meth:`check_parameters` when the
+      validation alone is cheaper;
     - :meth:`evaluate`: compute the outputs from the current inputs and internal state;
     - :meth:`step`: advance internal state from ``t`` to ``t + h``.
 
@@ -246,6 +247,15 @@ class QuadSlave(Fmi2Slave):
     def prepare(self) -> list[str]:
         """Validate parameters, compute parameter-only quantities; return problems."""
         return []
+
+    def check_parameters(self) -> list[str]:
+        """The problems :meth:`prepare` would return, without computing anything from the values.
+
+        The host checks a run's values with it before any FMU is loaded; a slave whose
+        ``prepare`` computes something costly (the posture's LQR gains) overrides it with its
+        checks alone. The default runs :meth:`prepare`.
+        """
+        return self.prepare()
 
     def evaluate(self) -> None:
         """Compute the outputs from the current inputs and state."""

@@ -1,0 +1,196 @@
+"""Start-up: what a command imports and does before its own work.
+
+A command imports what it needs when it needs it: ``cosim --help`` and ``cosim info`` load no
+numerical library, the check of a run's values does not import python-control, and a run
+resolves its system (build check, system file, values) once. The build's Python is named one
+way, so that starting ``cosim`` as ``python -m cosim.cli`` or through the ``cosim`` script does
+not rebuild the FMUs each time the other one ran.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+#: Libraries a command that neither simulates nor draws has no use for.
+HEAVY = ("numpy", "scipy", "fmpy", "matplotlib", "control", "dask", "lxml")
+
+
+def _imported_after(code: str, *, cwd: Path | None = None, env: dict | None = None) -> set[str]:
+    """The heavy top-level modules in ``sys.modules`` after ``code`` ran in a fresh interpreter."""
+    probe = (
+        "import sys\n"
+        + code
+        + "\nimport json\n"
+        + f"print(json.dumps(sorted(m for m in {HEAVY!r} if m in sys.modules)))\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", probe],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env={**os.environ, **(env or {})},
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    return set(json.loads(r.stdout.strip().splitlines()[-1]))
+
+
+def test_help_imports_no_numerical_library():
+    code = (
+        "from cosim.cli import run_cli\n"
+        "import contextlib, io\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        "    try:\n"
+        "        run_cli(['--help'])\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+    )
+    assert _imported_after(code) == set()
+
+
+def test_a_commands_help_imports_no_numerical_library():
+    code = (
+        "from cosim.cli import run_cli\n"
+        "import contextlib, io\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        "    for command in ('run', 'sweep', 'replay', 'bench', 'plot'):\n"
+        "        try:\n"
+        "            run_cli([command, '--help'])\n"
+        "        except SystemExit:\n"
+        "            pass\n"
+    )
+    assert _imported_after(code) == set()
+
+
+def _small_log(path: Path) -> Path:
+    from mcap.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        schema = w.register_schema("s", "jsonschema", b'{"type": "object"}')
+        channel = w.register_channel("/plant/outputs", "json", schema)
+        for i in range(3):
+            w.add_message(channel, log_time=i * 1000, data=b'{"x": 1.0}', publish_time=i * 1000)
+        w.finish()
+    return path
+
+
+def test_info_imports_no_numerical_library(tmp_path):
+    log = _small_log(tmp_path / "small.mcap")
+    code = (
+        "from cosim.cli import run_cli\n"
+        "import contextlib, io\n"
+        "out = io.StringIO()\n"
+        "with contextlib.redirect_stdout(out):\n"
+        f"    code = run_cli(['info', {str(log)!r}, '--json'])\n"
+        "assert code == 0, code\n"
+        "assert json.loads(out.getvalue())['topics'] == {'/plant/outputs': 3}, out.getvalue()\n"
+    )
+    code = "import json\n" + code
+    assert _imported_after(code) == set()
+
+
+def test_checking_the_posture_values_does_not_import_python_control():
+    code = (
+        "from cosim.scenario.validate import model_problems\n"
+        "assert model_problems('PostureController', 'posture', {'mu_x': 2.0, 'feedforward': 'state'}) == []\n"
+        "bad = model_problems('PostureController', 'posture', {'mu_x': -1.0, 'feedforward': 'bogus'})\n"
+        "assert {p.name for p in bad} == {'mu_x', 'feedforward'}, bad\n"
+    )
+    assert "control" not in _imported_after(code)
+
+
+def test_the_posture_fmu_still_computes_its_gains_in_prepare():
+    """The value check is prepare without the gains; prepare itself still sets them."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "fmu_src"))
+    try:
+        from posture_fmu import PostureController
+    finally:
+        sys.path.pop(0)
+    slave = PostureController(instance_name="posture")
+    assert slave.check_parameters() == []
+    assert slave.k1_x == 0.0  # the check computes nothing
+    assert slave.prepare() == []
+    assert slave.k1_x == pytest.approx(0.70710678, abs=1e-8)
+    slave.mu_y = 0.0
+    assert slave.prepare() == slave.check_parameters() != []
+
+
+def test_the_build_python_is_named_one_way_whichever_name_started_it(tmp_path, monkeypatch):
+    """A virtual environment's python, python3 and python3.X are one interpreter: one library hash."""
+    from build_fmu import bridge
+
+    real = tmp_path / "real" / "python-real"
+    real.parent.mkdir()
+    real.write_text("")
+    venv = tmp_path / "venv" / "bin"
+    venv.mkdir(parents=True)
+    minor = f"python{sys.version_info[0]}.{sys.version_info[1]}"
+    (venv / "python3").symlink_to(real)
+    (venv / "python").symlink_to("python3")
+    (venv / minor).symlink_to("python3")
+    seen = set()
+    for name in ("python", "python3", minor):
+        monkeypatch.setattr(sys, "executable", str(venv / name))
+        seen.add((bridge.build_executable(), bridge.library_hash()))
+    assert len(seen) == 1, seen
+    (exe, _), = seen
+    assert Path(exe).parent == venv  # the environment's own name, not the interpreter it links to
+    # another interpreter is another build
+    other = tmp_path / "other" / "python3"
+    other.parent.mkdir()
+    other.write_text("")
+    monkeypatch.setattr(sys, "executable", str(other))
+    assert bridge.library_hash() not in {h for _, h in seen}
+
+
+@pytest.fixture
+def here(tmp_path, monkeypatch, fmu_dir):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("COSIM_FMU_DIR", str(fmu_dir))
+    return tmp_path
+
+
+def test_a_run_resolves_its_system_once(here, monkeypatch, capsys):
+    """The checks, the stability analysis and the master share one resolved system."""
+    import build_fmu
+    from cosim.core import system as system_module
+    from cosim.cli import run_cli
+
+    calls = {"build": 0, "load_system": 0}
+    real_build, real_load = build_fmu.build, system_module.load_system
+
+    def counting_build(*a, **k):
+        calls["build"] += 1
+        return real_build(*a, **k)
+
+    def counting_load(*a, **k):
+        calls["load_system"] += 1
+        return real_load(*a, **k)
+
+    monkeypatch.setattr(build_fmu, "build", counting_build)
+    monkeypatch.setattr(system_module, "load_system", counting_load)
+    monkeypatch.setattr("cosim.scenario.resolve.load_system", counting_load)
+    assert run_cli(["run", "paper", "--stop-time", "0.01", "--no-plot", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["stability"]["stable"] is True  # the design analysis ran on it
+    assert calls == {"build": 1, "load_system": 1}
+
+
+def test_check_resolves_its_system_once(here, monkeypatch, capsys):
+    import build_fmu
+    from cosim.cli import run_cli
+
+    calls = []
+    real_build = build_fmu.build
+    monkeypatch.setattr(build_fmu, "build", lambda *a, **k: calls.append(1) or real_build(*a, **k))
+    assert run_cli(["check", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["stable"] is True
+    assert len(calls) == 1
