@@ -75,6 +75,28 @@ def unsupported_reason() -> str | None:
     return None
 
 
+def build_executable() -> str:
+    """The build's Python executable, named the same whichever of its names started this process.
+
+    A virtual environment's ``python``, ``python3`` and ``python3.X`` are links to one
+    interpreter; the library records the executable (and its hash covers it), so without one
+    name a ``python -m cosim.cli`` after a ``cosim`` (whose script names ``python3``) would
+    rebuild the FMUs, and the next ``cosim`` again. The folder is kept (a virtual environment
+    is found from it), only the name within it is chosen: ``python3.X``, ``python3`` or
+    ``python``, the first that is the same file as the running one.
+    """
+    exe = Path(sys.executable)
+    major, minor = sys.version_info[:2]
+    for name in (f"python{major}.{minor}", f"python{major}", "python"):
+        candidate = exe.with_name(name)
+        try:
+            if candidate.exists() and os.path.samefile(candidate, exe):
+                return str(candidate)
+        except OSError:
+            continue
+    return str(exe)
+
+
 def _command(out: Path) -> list[str]:
     include = sysconfig.get_paths()["include"]
     cmd = shlex.split(compiler() or "cc") + [
@@ -85,7 +107,7 @@ def _command(out: Path) -> list[str]:
         "-fvisibility=hidden",
         "-Wall",
         f"-I{include}",
-        f'-DCOSIM_BUILD_EXECUTABLE="{sys.executable}"',
+        f'-DCOSIM_BUILD_EXECUTABLE="{build_executable()}"',
     ]
     lib = _libpython()
     if lib is not None:
