@@ -56,7 +56,6 @@ def run_cli(argv: list[str] | None = None) -> int:
     other commands are interrupted where they are. A step that does not return is abandoned
     after a second, the log finished first. A second signal stops at once.
     """
-    from cosim.core.master import RunInterrupted
     from cosim.run import stopping
     from cosim.util.extras import MissingExtra
 
@@ -70,7 +69,9 @@ def run_cli(argv: list[str] | None = None) -> int:
     except MissingExtra as e:
         err(str(e))
         return EXIT_MISSING_EXTRA
-    except RunInterrupted as e:
+    except Exception as e:
+        if not _run_interrupted(e):
+            raise
         err(f"{e}; the log, if any, is finished and readable")
         return stopping.exit_code(e.reason)
     except KeyboardInterrupt as e:
@@ -79,6 +80,16 @@ def run_cli(argv: list[str] | None = None) -> int:
         return stopping.exit_code(reason)
     finally:
         stopping.restore(previous)
+
+
+def _run_interrupted(e: Exception) -> bool:
+    """Whether ``e`` is the master's :class:`~cosim.core.master.RunInterrupted`.
+
+    Looked up, not imported: only a command that loaded the master can raise it, and importing
+    it here would load numpy and fmpy for every command (``cosim --help`` included).
+    """
+    master = sys.modules.get("cosim.core.master")
+    return master is not None and isinstance(e, master.RunInterrupted)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -116,9 +127,8 @@ def main(argv: list[str] | None = None) -> int:
         code = stopping.exit_code(getattr(e, "reason", "SIGINT"))
     finally:
         stopping.restore(previous)
-    from cosim.core.fmi import FmuLibrary
-
-    if FmuLibrary.needs_hard_exit():
+    fmi = sys.modules.get("cosim.core.fmi")  # not imported: a command that loaded no FMU has none to fear
+    if fmi is not None and fmi.FmuLibrary.needs_hard_exit():
         for stream in (sys.stdout, sys.stderr):
             try:
                 if stream is not None:

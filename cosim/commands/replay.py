@@ -14,12 +14,13 @@ import argparse
 import math
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from cosim.core.master import Observer
-
-from ..live import DEFAULT_HOST, DEFAULT_PORT, LiveError, LiveSink, RealtimePacer, replay
-from ..live.server import stop_requested
+from ..live.server import DEFAULT_HOST, DEFAULT_PORT
 from .common import EXIT_USAGE, err
+
+if TYPE_CHECKING:  # the master brings numpy and fmpy: imported by the run that uses it, not by --help
+    from cosim.core.master import Observer
 
 
 def _port(text: str) -> int:
@@ -130,6 +131,8 @@ def live_sinks_and_observers(args: argparse.Namespace) -> tuple[list, list[Obser
     LiveError
         If the server cannot start (foxglove-sdk missing, address in use).
     """
+    from ..live import LiveSink, RealtimePacer
+
     sinks: list = []
     observers: list[Observer] = []
     sink = None
@@ -168,6 +171,9 @@ def live_sinks_and_observers(args: argparse.Namespace) -> tuple[list, list[Obser
 
 def main(args: argparse.Namespace) -> int:
     """``cosim replay FILE.mcap``: serve a log to Foxglove / Lichtblick; exit 0, or 2 on bad input."""
+    from ..live import LiveError, LiveSink, replay
+    from ..live.server import stop_requested
+
     path = Path(args.file)
     if not path.is_file():
         err(f"no such file {path} (give the .mcap log of a run, e.g. logs/paper.mcap)")

@@ -37,9 +37,29 @@ Modules: :mod:`~cosim.live.server` (the WebSocket server as an mcap writer),
 :mod:`~cosim.live.pacing` (real time), :mod:`~cosim.live.replay` (a log served again).
 """
 
-from .pacing import RealtimePacer
-from .replay import ReplayResult, replay
-from .server import DEFAULT_HOST, DEFAULT_PORT, SUBPROTOCOL, LiveError, LiveSink
+import importlib
+
+#: Where each name of the package lives: imported on first use (PEP 562), so that the command
+#: line's options (the server's defaults) do not load the master and numpy.
+_HOMES = {
+    "RealtimePacer": "pacing",
+    "ReplayResult": "replay",
+    "replay": "replay",
+    "DEFAULT_HOST": "server",
+    "DEFAULT_PORT": "server",
+    "SUBPROTOCOL": "server",
+    "LiveError": "server",
+    "LiveSink": "server",
+}
+
+
+def __getattr__(name: str):
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{home}"), name)
+    globals()[name] = value
+    return value
 
 __all__ = [
     "DEFAULT_HOST",

@@ -7,11 +7,10 @@ docstring (:mod:`cosim.live`) says what a viewer sees and how waiting and linger
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 
-from cosim.core import master as _master
-from cosim.core.master import NS
 
 #: Loopback only, unless the user asks for another address.
 DEFAULT_HOST = "127.0.0.1"
@@ -27,7 +26,9 @@ class LiveError(RuntimeError):
 
 def stop_requested() -> str | None:
     """The reason of a pending stop request (``cosim.core.master.request_stop``: SIGINT, SIGTERM)."""
-    pending = getattr(_master, "_stop_request", None)
+    # the master's module is looked up, not imported: a process that never loaded it has no
+    # stop request in it (and the command line's help and options stay free of numpy)
+    pending = getattr(sys.modules.get("cosim.core.master"), "_stop_request", None)
     return pending[-1] if pending else None
 
 
@@ -160,6 +161,8 @@ class LiveSink:
         self.host = host
         self.wait = wait
         self.settle = settle
+        from cosim.core.master import NS
+
         self.time_interval_ns = round(time_interval * NS)
         self._context = foxglove.Context()
         self._listener = _listener_class(listener_base)()

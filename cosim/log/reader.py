@@ -31,15 +31,17 @@ import re
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
-import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, McapRecord, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 from mcap.summary import Summary
+
+if TYPE_CHECKING:  # numpy is imported where the series are built: cosim info reads none
+    import numpy as np
 
 try:  # zstandard is what the recorder compresses with; a truncated chunk fails inside it
     from zstandard import ZstdError as _ZstdError
@@ -232,6 +234,8 @@ def iter_batches(
     back to ``json.loads``. A :class:`DamagedLogWarning` is issued at the end if chunks were
     skipped.
     """
+    import numpy as np
+
     wanted = {t: (None if f is None else list(f)) for t, f in topics.items()}
     batch = batch or STREAM_BATCH
     damage: list[str] = []
@@ -294,6 +298,7 @@ def _decode(
     topic: str, datas: list[bytes], wanted: list[str] | None, strings: tuple[str, ...]
 ) -> dict[str, np.ndarray]:
     """One batch of JSON messages as float64 columns (the wanted fields, or every numeric one)."""
+    import numpy as np
     import orjson
 
     joined = b"[" + b",".join(datas) + b"]"
@@ -681,6 +686,8 @@ def _is_wanted(channel: Channel, explicit: list[str] | None) -> bool:
 
 def _to_series(topic: str, times: list[int], chunks: list[bytes], schema: Schema | None) -> Series:
     """Decode one topic's raw JSON messages into a Series; ValueError naming `topic` if not flat."""
+    import numpy as np
+
     n = len(chunks)
     if n == 0:
         return _frozen(np.empty(0), {k: np.empty(0) for k in _schema_fields(schema)})
@@ -719,6 +726,8 @@ def _to_series(topic: str, times: list[int], chunks: list[bytes], schema: Schema
 
 def _batch_columns(topic: str, decoded: list[Any]) -> Iterator[tuple[str, np.ndarray]]:
     """Yield (field, float64 array) for one decoded batch; ValueError if not flat numbers."""
+    import numpy as np
+
     for m in decoded:
         if type(m) is not dict:
             raise ValueError(f"topic {topic!r}: a message is not a JSON object")
@@ -752,6 +761,8 @@ def _schema_fields(schema: Schema | None) -> list[str]:
 
 
 def _frozen(t: np.ndarray, fields: dict[str, np.ndarray], strings: tuple[str, ...] = ()) -> Series:
+    import numpy as np
+
     t = np.ascontiguousarray(t, dtype=np.float64)
     t.flags.writeable = False
     for arr in fields.values():
