@@ -376,11 +376,15 @@ def check(design: Design) -> Stability:
     )
 
 
-def check_scenario(scenario, fmu_dir=None) -> Stability:
-    """:func:`check` of the design a scenario runs (NotApplicable for other systems)."""
-    from cosim.scenario.resolve import resolve_system
+def check_scenario(scenario, fmu_dir=None, *, system: System | None = None) -> Stability:
+    """:func:`check` of the design a scenario runs (NotApplicable for other systems).
 
-    system = resolve_system(scenario, fmu_dir)
+    ``system``: the scenario's system when the caller resolved it already (else resolved here).
+    """
+    if system is None:
+        from cosim.scenario.resolve import resolve_system
+
+        system = resolve_system(scenario, fmu_dir)
     return check(design_from_system(system, scenario.parameters, scenario.step_sizes))
 
 

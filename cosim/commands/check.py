@@ -1,6 +1,7 @@
 """``cosim check [SCENARIO] [--set NAME=VALUE ...] [--json] [--fmu-dir DIR]``: stability of a design.
 
-Also :func:`validate`, the check of every value before a run, which ``cosim run`` shares.
+Also :func:`resolve`, the system resolved and every value checked before a run, once per
+command, which ``cosim run`` shares.
 """
 
 from __future__ import annotations
@@ -36,10 +37,10 @@ def main(args) -> int:
 
     try:
         scenario = with_overrides(load_scenario(args.scenario), sets=args.set)
-        code = validate(scenario, args.fmu_dir)
-        if code:
-            return code
-        st = check_scenario(scenario, args.fmu_dir)
+        resolved = resolve(scenario, args.fmu_dir)
+        if isinstance(resolved, int):
+            return resolved
+        st = check_scenario(scenario, args.fmu_dir, system=resolved.system)
     except ScenarioError as e:
         scenario_problems(e)
         return EXIT_USAGE
@@ -60,23 +61,23 @@ def main(args) -> int:
     return 0
 
 
-def validate(scenario, fmu_dir) -> int:
+def resolve(scenario, fmu_dir):
     """Resolve the system (building the FMUs if needed, said on stderr) and check every value.
 
-    Returns 0 when the run can go ahead, else the exit code after printing every problem.
+    Returns the :class:`~cosim.scenario.resolve.ResolvedRun` when the run can go ahead (the
+    command hands it on: nothing resolves the system again), else the exit code after printing
+    every problem.
     """
     from build_fmu import BuildError
     from cosim.core.system import SystemFileError
-    from cosim.scenario.resolve import resolve_system
-    from cosim.scenario.validate import ValidationError, validate_scenario
+    from cosim.scenario.resolve import resolve_run
+    from cosim.scenario.validate import ValidationError
 
     try:
-        system = resolve_system(scenario, fmu_dir, announce=err)
-        validate_scenario(scenario, system)
+        return resolve_run(scenario, fmu_dir, announce=err)
     except (ValidationError, SystemFileError) as e:
         problems(e)
         return EXIT_USAGE
     except BuildError as e:
         err(str(e))
         return EXIT_FAILED
-    return 0

@@ -7,9 +7,9 @@
                        [--no-plot] [--fmu-dir DIR] [--live [--realtime] [--host H] [--port P] ...]
 
 Exit codes as every command's (:mod:`cosim.commands.common`). Before anything is instantiated:
-every value is checked (:func:`cosim.commands.check.validate`), the design's stability is
-checked (a warning, not an error), and the log is claimed (a second writer of the same log
-stops at once).
+the system is resolved and every value checked, once (:func:`cosim.commands.check.resolve`: the
+stability check and the master get that system), the design's stability is checked (a warning,
+not an error), and the log is claimed (a second writer of the same log stops at once).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import json
 import sys
 from pathlib import Path
 
-from .check import validate
+from .check import resolve
 from .common import EXIT_FAILED, EXIT_USAGE, check_figures_dir, err, json_safe, problems, scenario_problems
 from .replay import add_live_options, live_sinks_and_observers
 
@@ -95,9 +95,9 @@ def main(args) -> int:
     except ScenarioError as e:
         scenario_problems(e)
         return EXIT_USAGE
-    code = validate(scenario, args.fmu_dir)
-    if code:
-        return code
+    resolved = resolve(scenario, args.fmu_dir)
+    if isinstance(resolved, int):
+        return resolved
     # a run with overrides gets a log of its own: it never replaces the scenario's own log
     tag = override_tag(args.set, args.stop_time)
     log = None if args.no_log else Path(args.out) if args.out else default_log_path(scenario, tag=tag)
@@ -124,7 +124,7 @@ def main(args) -> int:
             # claimed before anything loads: a second writer of the same log fails at once
             claim = logfile.claim(log)
             _log_size_note(log, scenario.stop_time)
-        return _run_claimed(args, scenario, log, figures, claim)
+        return _run_claimed(args, resolved, log, figures, claim)
     except logfile.CannotWrite as e:  # the log cannot be claimed: a bad path or a busy log
         err(str(e))
         return EXIT_USAGE
@@ -132,7 +132,7 @@ def main(args) -> int:
         logfile.release_all()
 
 
-def _run_claimed(args, scenario, log, figures, claim) -> int:
+def _run_claimed(args, resolved, log, figures, claim) -> int:
     """Check the design, start the live view, fly, then draw the figures and print the summary."""
     from cosim.analysis.stability import InvalidDesign
     from cosim.core.fmi import FmuError
@@ -141,8 +141,9 @@ def _run_claimed(args, scenario, log, figures, claim) -> int:
 
     from ..live import LiveError
 
+    scenario = resolved.scenario
     try:
-        stability = _stability_warnings(scenario, args.fmu_dir)
+        stability = _stability_warnings(scenario, args.fmu_dir, resolved.system)
     except InvalidDesign as e:
         for p in e.problems:
             err(f"invalid design: {p}")
@@ -157,7 +158,7 @@ def _run_claimed(args, scenario, log, figures, claim) -> int:
         return EXIT_USAGE
     live = None
     try:
-        result = _fly(args, scenario, log, claim, sinks, live_observers, figures=figures is not None)
+        result = _fly(args, resolved, log, claim, sinks, live_observers, figures=figures is not None)
     finally:
         live = close_live()
     if isinstance(result, int):
@@ -181,7 +182,7 @@ def _run_claimed(args, scenario, log, figures, claim) -> int:
     return 0
 
 
-def _fly(args, scenario, log, claim, sinks, observers, *, figures: bool):
+def _fly(args, resolved, log, claim, sinks, observers, *, figures: bool):
     """The run itself: its result, or the exit code after saying why it failed and what the log holds."""
     from build_fmu import BuildError
     from cosim.core.fmi import FmuError
@@ -210,7 +211,8 @@ def _fly(args, scenario, log, claim, sinks, observers, *, figures: bool):
     try:
         with stopping.cooperative():  # FMU code runs here: a signal stops the run at its next tick
             return run_scenario(
-                scenario,
+                resolved.scenario,
+                system=resolved.system,
                 log=log,
                 record=log is not None,
                 fmu_dir=args.fmu_dir,
@@ -258,7 +260,7 @@ def _complete_summary(summary: dict, live: dict | None, stability: dict | None) 
         summary["stability"] = stability
 
 
-def _stability_warnings(scenario, fmu_dir) -> dict | None:
+def _stability_warnings(scenario, fmu_dir, system=None) -> dict | None:
     """Check the design before flying it; print a warning when a loop is unstable.
 
     Raises InvalidDesign for values out of range (the run would fail on them too), and
@@ -268,7 +270,7 @@ def _stability_warnings(scenario, fmu_dir) -> dict | None:
     from cosim.core.system import SystemFileError
 
     try:
-        st = check_scenario(scenario, fmu_dir)
+        st = check_scenario(scenario, fmu_dir, system=system)
     except TooCostly as e:
         err(f"note: {e}")
         return None

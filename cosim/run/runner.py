@@ -16,6 +16,7 @@ from pathlib import Path
 
 from cosim.analysis.metrics import TrackingMetrics
 from cosim.core.master import ConfigurationError, Execution, Observer
+from cosim.core.system import System
 from cosim.scenario.load import Scenario
 from cosim.scenario.resolve import resolve_system
 
@@ -97,6 +98,7 @@ def run_scenario(
     figures: bool = False,
     log_writer: str | None = None,
     log_buffer: int | None = None,
+    system: System | None = None,
 ) -> RunResult:
     """Co-simulate ``scenario`` and return its summary.
 
@@ -129,13 +131,17 @@ def run_scenario(
         the file is the same); None: ``$COSIM_LOG_WRITER``, else beside the simulation.
     log_buffer : int, optional
         Bytes of the ring between the simulation and the writer process (default 8 MiB).
+    system : System, optional
+        The scenario's system when the caller resolved it already
+        (:func:`cosim.scenario.resolve.resolve_run`); else it is resolved here.
 
     Raises
     ------
     ConfigurationError, FmuError, NonFiniteError, ScenarioError, SystemFileError
         On bad input or a failed run; the log, if any, is finished and readable first.
     """
-    system = resolve_system(scenario, fmu_dir)
+    if system is None:
+        system = resolve_system(scenario, fmu_dir)
     observers: list[Observer] = []
     metrics = TrackingMetrics()
     observers.append(metrics)
