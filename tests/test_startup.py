@@ -194,3 +194,60 @@ def test_check_resolves_its_system_once(here, monkeypatch, capsys):
     assert run_cli(["check", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["stable"] is True
     assert len(calls) == 1
+
+
+def _watch_writer_and_resolve(monkeypatch) -> tuple[list, list]:
+    """Record the order in which the writer process starts and the system is resolved."""
+    import cosim.scenario.resolve as resolve
+    from cosim.log import writer as writer_module
+
+    order: list[str] = []
+    started: list = []
+    real_init, real_resolve = writer_module.WriterProcess.__init__, resolve.resolve_system
+
+    def init(self, *a, **k):
+        order.append("writer")
+        started.append(self)
+        real_init(self, *a, **k)
+
+    def resolve_system(*a, **k):
+        order.append("resolve")
+        return real_resolve(*a, **k)
+
+    monkeypatch.setattr(writer_module.WriterProcess, "__init__", init)
+    monkeypatch.setattr(resolve, "resolve_system", resolve_system)
+    return order, started
+
+
+def test_the_writer_process_starts_before_the_system_is_resolved(here, monkeypatch, capsys):
+    """Its start-up (imports) overlaps the checks and the loading of the FMUs; one process."""
+    from cosim.cli import run_cli
+    from cosim.log.reader import summary_info
+
+    order, started = _watch_writer_and_resolve(monkeypatch)
+    assert run_cli(["run", "paper", "--stop-time", "0.05", "--no-plot", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert order == ["writer", "resolve"]
+    assert summary["log_writer"]["mode"] == "process"
+    assert started[0].proc.poll() == 0  # it wrote the log and left
+    info = summary_info(summary["log"])
+    assert info["complete"] and info["topics"]["/plant/outputs"] == 51
+
+
+def test_bad_input_ends_the_early_writer_process(here, monkeypatch, capsys):
+    from cosim.cli import run_cli
+
+    order, started = _watch_writer_and_resolve(monkeypatch)
+    assert run_cli(["run", "paper", "--set", "attitude.rho=2", "--no-plot"]) == 2
+    assert "attitude.rho" in capsys.readouterr().err
+    assert len(started) == 1 and started[0].proc.poll() is not None  # no process left behind
+    assert not (here / "logs" / "paper.mcap").exists()
+
+
+@pytest.mark.parametrize("option", [["--log-writer", "inline"], ["--no-log"]])
+def test_no_writer_process_where_none_is_used(here, monkeypatch, capsys, option):
+    from cosim.cli import run_cli
+
+    order, started = _watch_writer_and_resolve(monkeypatch)
+    assert run_cli(["run", "paper", "--stop-time", "0.01", "--no-plot", "--json", *option]) == 0
+    assert started == [] and order == ["resolve"]

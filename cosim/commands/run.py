@@ -75,8 +75,6 @@ def register(subparsers) -> None:
 
 
 def main(args) -> int:
-    from cosim.log import files as logfile
-    from cosim.run.runner import default_log_path, override_tag
     from cosim.scenario.load import ScenarioError, load_scenario, with_overrides
 
     try:
@@ -95,6 +93,25 @@ def main(args) -> int:
     except ScenarioError as e:
         scenario_problems(e)
         return EXIT_USAGE
+    # the log writer process starts first: its start-up (imports) overlaps the checks, the
+    # stability analysis and the loading of the FMUs; every way out of here closes it
+    writer = None
+    if not args.no_log and not getattr(args, "live", False):
+        from cosim.log.writer import start_writer_process  # not the recorder: it brings the master
+
+        writer = start_writer_process(getattr(args, "log_writer", None))
+    try:
+        return _checked_run(args, scenario, writer)
+    finally:
+        if writer is not None:
+            writer.close()
+
+
+def _checked_run(args, scenario, writer) -> int:
+    """Resolve and check the run, find its log and figures folder, claim the log, fly."""
+    from cosim.log import files as logfile
+    from cosim.run.runner import default_log_path, override_tag
+
     resolved = resolve(scenario, args.fmu_dir)
     if isinstance(resolved, int):
         return resolved
@@ -124,7 +141,7 @@ def main(args) -> int:
             # claimed before anything loads: a second writer of the same log fails at once
             claim = logfile.claim(log)
             _log_size_note(log, scenario.stop_time)
-        return _run_claimed(args, resolved, log, figures, claim)
+        return _run_claimed(args, resolved, log, figures, claim, writer)
     except logfile.CannotWrite as e:  # the log cannot be claimed: a bad path or a busy log
         err(str(e))
         return EXIT_USAGE
@@ -132,7 +149,7 @@ def main(args) -> int:
         logfile.release_all()
 
 
-def _run_claimed(args, resolved, log, figures, claim) -> int:
+def _run_claimed(args, resolved, log, figures, claim, writer=None) -> int:
     """Check the design, start the live view, fly, then draw the figures and print the summary."""
     from cosim.analysis.stability import InvalidDesign
     from cosim.core.fmi import FmuError
@@ -158,7 +175,7 @@ def _run_claimed(args, resolved, log, figures, claim) -> int:
         return EXIT_USAGE
     live = None
     try:
-        result = _fly(args, resolved, log, claim, sinks, live_observers, figures=figures is not None)
+        result = _fly(args, resolved, log, claim, sinks, live_observers, figures=figures is not None, writer=writer)
     finally:
         live = close_live()
     if isinstance(result, int):
@@ -182,7 +199,7 @@ def _run_claimed(args, resolved, log, figures, claim) -> int:
     return 0
 
 
-def _fly(args, resolved, log, claim, sinks, observers, *, figures: bool):
+def _fly(args, resolved, log, claim, sinks, observers, *, figures: bool, writer=None):
     """The run itself: its result, or the exit code after saying why it failed and what the log holds."""
     from build_fmu import BuildError
     from cosim.core.fmi import FmuError
@@ -222,6 +239,7 @@ def _fly(args, resolved, log, claim, sinks, observers, *, figures: bool):
                 announce=err,
                 figures=figures,
                 log_writer=getattr(args, "log_writer", None),
+                writer_process=writer,
             )
     except (ScenarioError, SystemFileError, ConfigurationError) as e:
         problems(e)

@@ -46,7 +46,6 @@ from the complete chunks the writer had written.
 from __future__ import annotations
 
 import math
-import os
 import threading
 import weakref
 from pathlib import Path
@@ -64,10 +63,14 @@ from cosim.log.writer import (  # noqa: F401 (EVENT_SCHEMA, JSON_TYPES, PATH_POI
     Encoder,
     LogWriterDied,
     RecorderError,
+    WRITER_ENV,
+    WRITER_MODES,
     WriterProcess,
     plan_of,
     record_layout,
     salvage,
+    start_writer_process,
+    writer_mode,
 )
 
 VEHICLE_POSE = ("x", "y", "z", "phi", "theta", "psi")
@@ -76,11 +79,6 @@ DESIRED_ATTITUDE = ("phi_d", "theta_d", "psi_d")
 ROTORS = ("w1", "w2", "w3", "w4")
 
 LOG_LEVELS = {"OK": 2, "Warning": 3, "Discard": 3, "Error": 4, "Fatal": 5, "Pending": 2}
-
-#: Where encoding and writing run: "process" (beside the simulation) or "inline" (in its loop).
-WRITER_MODES = ("process", "inline")
-WRITER_ENV = "COSIM_LOG_WRITER"
-
 
 #: Recorders between start and finish (the stop watchdog finishes them when a step hangs).
 _active: weakref.WeakSet = weakref.WeakSet()
@@ -173,6 +171,10 @@ class McapRecorder(Observer):
         where the ring or the process cannot be created (``writer_stats["fallback"]`` says why).
     buffer_bytes : int
         Size of the shared ring of the writer process; when it is full the simulation waits.
+    writer_process : WriterProcess, optional
+        A writer process the caller started earlier (:func:`start_writer_process`), so that its
+        start-up overlaps the caller's own checks: used instead of starting one (its ring size
+        counts, not ``buffer_bytes``); closed at once if this log is written inline.
 
     Attributes
     ----------
@@ -197,6 +199,7 @@ class McapRecorder(Observer):
         sinks: list | None = None,
         writer: str | None = None,
         buffer_bytes: int = 8 * 1024 * 1024,
+        writer_process: WriterProcess | None = None,
     ):
         self.path = Path(path) if path is not None else None
         self.sinks = list(sinks or [])
@@ -206,22 +209,26 @@ class McapRecorder(Observer):
         self.point_ns = NS // 10
         self.chunk_size = chunk_size
         self.metadata = metadata or {}
-        mode = writer if writer is not None else (os.environ.get(WRITER_ENV) or "process")
-        if mode not in WRITER_MODES:
-            raise ValueError(f"log writer {mode!r}: expected one of {', '.join(WRITER_MODES)}")
+        mode = writer_mode(writer)
         self._claim = None
         self._writer = None
         self._enc: Encoder | None = None
         self._rw: WriterProcess | None = None
         self._fallback = None
         if mode == "process" and self.path is not None and not self.sinks:
-            # started now, so that its imports overlap the loading of the FMUs
-            try:
-                self._rw = WriterProcess(buffer_bytes)
-            except OSError as e:  # no shared memory or no process to be had (a file size limit)
-                self._fallback = f"no writer process: {logfile.reason(e)}"
-            else:
+            if writer_process is not None:  # started by the caller, earlier still
+                self._rw = writer_process
                 weakref.finalize(self, WriterProcess.close, self._rw)
+            else:
+                # started now, so that its imports overlap the loading of the FMUs
+                try:
+                    self._rw = WriterProcess(buffer_bytes)
+                except OSError as e:  # no shared memory or no process to be had (a file size limit)
+                    self._fallback = f"no writer process: {logfile.reason(e)}"
+                else:
+                    weakref.finalize(self, WriterProcess.close, self._rw)
+        elif writer_process is not None:
+            writer_process.close()
         self.messages = 0
         self.finished = False
         self._started = False

@@ -721,6 +721,35 @@ class WriterProcess:
             pass
 
 
+#: Where a log is encoded and written (:class:`~cosim.log.recorder.McapRecorder`'s ``writer``):
+#: "process" (beside the simulation) or "inline" (in its loop).
+WRITER_MODES = ("process", "inline")
+WRITER_ENV = "COSIM_LOG_WRITER"
+
+
+def writer_mode(writer: str | None = None) -> str:
+    """Where a log is written: ``writer``, else ``$COSIM_LOG_WRITER``, else ``"process"``."""
+    mode = writer if writer is not None else (os.environ.get(WRITER_ENV) or "process")
+    if mode not in WRITER_MODES:
+        raise ValueError(f"log writer {mode!r}: expected one of {', '.join(WRITER_MODES)}")
+    return mode
+
+
+def start_writer_process(writer: str | None = None, buffer_bytes: int = DEFAULT_BUFFER) -> WriterProcess | None:
+    """A writer process started now, for a :class:`~cosim.log.recorder.McapRecorder` made later (``writer_process``).
+
+    None where the log would be written inline (``writer_mode``) or no process can be had (the
+    recorder then says why). The caller closes it (:meth:`WriterProcess.close`, which may be
+    called again) when it leaves without a recorder having taken it.
+    """
+    if writer_mode(writer) != "process":
+        return None
+    try:
+        return WriterProcess(buffer_bytes)
+    except OSError:
+        return None
+
+
 def _rebuild_error(err: tuple) -> BaseException:
     kind, args = err
     if kind == "RecorderError":

@@ -99,6 +99,7 @@ def run_scenario(
     log_writer: str | None = None,
     log_buffer: int | None = None,
     system: System | None = None,
+    writer_process=None,
 ) -> RunResult:
     """Co-simulate ``scenario`` and return its summary.
 
@@ -134,6 +135,9 @@ def run_scenario(
     system : System, optional
         The scenario's system when the caller resolved it already
         (:func:`cosim.scenario.resolve.resolve_run`); else it is resolved here.
+    writer_process : cosim.log.writer.WriterProcess, optional
+        A log writer process the caller started earlier (:func:`cosim.log.recorder.start_writer_process`),
+        for the recorder; closed if the log is not written by a process.
 
     Raises
     ------
@@ -153,6 +157,8 @@ def run_scenario(
         if record:
             log_path = Path(log) if log is not None else default_log_path(scenario)
         more = {"buffer_bytes": log_buffer} if log_buffer is not None else {}
+        if writer_process is not None:
+            more["writer_process"] = writer_process
         recorder = McapRecorder(
             log_path,
             sinks=sinks,
@@ -165,6 +171,8 @@ def run_scenario(
             },
         )
         observers.append(recorder)
+    elif writer_process is not None:  # nothing to write
+        writer_process.close()
     figure_observer = None
     if figures:
         from cosim.analysis.plot import FigureObserver
