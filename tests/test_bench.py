@@ -46,6 +46,11 @@ def test_bench_json_has_every_key_and_equal_work(fmu_dir, tmp_path):
     # run 1 logs through the writer process; libcosim ran the same system over the same time
     assert d["log_writer"] == "process" and d["log_waits"] >= 0 and d["log_writer_cpu_s"] > 0
     assert set(d["cpu_s"]) == set(work)
+    # the pipeline's cost over the model's own (direct calls): the pipeline_ratio
+    assert d["pipeline_ratio"] == pytest.approx(d["wall_s"]["logged"] / d["wall_s"]["direct"])
+    # a whole 0.01 s cosim run in a fresh process, and the paper's four figures of a run
+    assert isinstance(d["startup_s"], float) and d["startup_s"] > 0
+    assert isinstance(d["figures_s"], float) and d["figures_s"] > 0 and d["figures_drawn"] == 4
     if bench_has_libcosim():
         assert d["libcosim_ratio"] > 0 and d["libcosim_ratio_no_log"] > 0
         assert d["libcosim_ratio"] == pytest.approx(d["libcosim_wall_s"] / d["wall_s"]["logged"])
@@ -95,9 +100,28 @@ def test_bench_discards_a_warm_up_round_and_keeps_the_best_of_the_rest(fmu_dir, 
 
     monkeypatch.setattr(bench, "_round", fake_round)
     monkeypatch.setattr(bench, "build_null_fmus", lambda out: tmp_path / "null.ssd")
+    startups = iter([0.7, 0.5, 0.9])
+    monkeypatch.setattr(bench, "startup_run", lambda fmu_dir, out: {"wall_s": next(startups)})
+    figures = iter([1.2, 1.4, 1.1])
+    monkeypatch.setattr(bench, "figures_run", lambda t, fmu_dir, out: {"wall_s": next(figures), "figures": 4})
     r = bench.run_bench(1.0, repeat=3, fmu_dir=fmu_dir)
     assert len(calls) == 4
     assert r["wall_s"]["logged"] == 3.0
+    assert r["startup_s"] == 0.5 and r["figures_s"] == 1.1  # the best of repeat, like the runs
+
+
+def test_the_startup_run_is_a_whole_cosim_run_in_a_fresh_process(fmu_dir, tmp_path):
+    from cosim.bench import pipeline as bench
+    from cosim.log.reader import summary_info
+
+    r = bench.startup_run(fmu_dir, tmp_path)
+    assert r["wall_s"] > 0
+    log = tmp_path / "startup.mcap"
+    assert summary_info(log)["topics"]["/plant/outputs"] == 11  # 0.01 s at 1 kHz, start and stop included
+    assert not (tmp_path / "startup_figures").exists()  # --no-plot
+    # a run that fails is an error, not a time
+    with pytest.raises(RuntimeError, match="exit 2"):
+        bench.startup_run(fmu_dir, tmp_path, args=("--set", "attitude.rho=2"))
 
 
 def test_direct_loop_counts_its_work_and_matches_the_cosimulation(fmu_dir):

@@ -40,7 +40,15 @@ process (less disturbed than wall time by other load on a shared machine; report
 asserted). Run 1's wall time ends when its log is finished: what the writer still had to do
 when the simulation reached the stop time counts.
 
-Ratios: FMI overhead 2 / 3, logging overhead 1 / 2, floor 2 / 4. The cost of single FMI calls
+Ratios: FMI overhead 2 / 3, logging overhead 1 / 2, floor 2 / 4, pipeline 1 / 3
+(``pipeline_ratio``: everything between the model's own Python and the logged run).
+
+Beyond the loops, measured after the rounds, each ``repeat`` times (the best counts):
+``startup_s``, the wall time of a whole ``cosim run paper --stop-time 0.01 --no-plot`` in a fresh
+process (its log in a temporary folder): what a user waits for before anything is simulated;
+``figures_s``, the time to draw the paper's four figures after a run of ``stop_time`` (the run
+itself untimed, in a fresh process, so that the drawing library's import counts as it does
+after ``cosim run``). The cost of single FMI calls
 (``fmi_get_real_60_us``, ``fmi_set_real_4_us``, ``fmi_do_step_overhead_us``) comes from
 :mod:`cosim.bench.fmi_calls`, measured after the runs in the same process. Peak memory is the process's
 peak resident set size; MCAP bytes per simulated second come from run 1's file. Wall times are
@@ -262,6 +270,51 @@ def _libcosim(stop_time: float, *, fmu_dir: Path) -> dict:
     return {"wall_s": r["wall_s"], "plant_outputs": r["plant_outputs"], "work": {"plant": r["plant_samples"]}}
 
 
+def _child(code_or_args: list[str], what: str) -> str:
+    import os
+    import subprocess
+
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parents[2])  # the child imports this cosim
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    proc = subprocess.run([sys.executable, *code_or_args], capture_output=True, text=True, timeout=600, env=env)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{what} failed (exit {proc.returncode}): {proc.stderr.strip()[-2000:]}")
+    return proc.stdout
+
+
+def startup_run(fmu_dir, out: Path, args: tuple[str, ...] = ()) -> dict:
+    """``cosim run paper --stop-time 0.01 --no-plot`` in a fresh process: its wall time (``startup_s``)."""
+    log = Path(out) / "startup.mcap"
+    argv = ["-m", "cosim.cli", "run", "paper", "--stop-time", "0.01", "--no-plot", "--json", "--force"]
+    argv += ["--out", str(log), "--fmu-dir", str(fmu_dir), *args]
+    t0 = time.perf_counter()
+    _child(argv, "the start-up run (cosim run paper --stop-time 0.01)")
+    return {"wall_s": time.perf_counter() - t0}
+
+
+_FIGURES = """
+import json, sys, time
+from cosim.run.runner import run_scenario
+from cosim.scenario.load import load_scenario, with_overrides
+
+stop, fmu_dir, out = float(sys.argv[1]), sys.argv[2], sys.argv[3]
+result = run_scenario(with_overrides(load_scenario("paper"), stop_time=stop), record=False, figures=True, fmu_dir=fmu_dir)
+t0 = time.perf_counter()
+from cosim.analysis.plot import plot_data
+written = plot_data(result.figures, out).written
+print(json.dumps({"wall_s": time.perf_counter() - t0, "figures": len(written)}))
+"""
+
+
+def figures_run(stop_time: float, fmu_dir, out: Path) -> dict:
+    """The paper's figures after a run of ``stop_time``, in a fresh process: the drawing's wall time."""
+    import json
+
+    stdout = _child(["-c", _FIGURES, repr(stop_time), str(fmu_dir), str(Path(out) / "figures")], "the figures run")
+    return json.loads(stdout.strip().splitlines()[-1])
+
+
 def _round(stop_time: float, *, log: Path, fmu_dir, null_system: Path, libcosim: bool = False) -> dict[str, dict]:
     runs = {"logged": _cosim(stop_time, log=log, fmu_dir=fmu_dir, writer="process")}
     if libcosim:
@@ -292,6 +345,9 @@ def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path |
                 if name not in best or result["wall_s"] < best[name]["wall_s"]:
                     best[name] = result
         mcap_bytes = log.stat().st_size
+        startup = min(startup_run(fmu_dir, tmp)["wall_s"] for _ in range(max(1, repeat)))
+        drawn = [figures_run(stop_time, fmu_dir, tmp) for _ in range(max(1, repeat))]
+        figures = min(drawn, key=lambda d: d["wall_s"])
     from cosim.bench.fmi_calls import fmi_call_costs
 
     calls = fmi_call_costs(fmu_dir)
@@ -321,6 +377,10 @@ def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path |
         "real_time_factor_inline_log": rtf["logged_inline"],
         "logging_overhead_ratio_inline": best["logged_inline"]["wall_s"] / best["no_log"]["wall_s"],
         "floor_ratio": best["no_log"]["wall_s"] / best["floor"]["wall_s"],
+        "pipeline_ratio": best["logged"]["wall_s"] / best["direct"]["wall_s"],
+        "startup_s": startup,
+        "figures_s": figures["wall_s"],
+        "figures_drawn": figures["figures"],
         "peak_rss_mb": peak_kb / 1024.0,
         "mcap_bytes_per_sim_s": mcap_bytes / stop_time,
         "log_messages_per_sim_s": best["logged"]["log_messages"] / stop_time,
@@ -360,6 +420,10 @@ def format_bench(r: dict) -> str:
         f"logging overhead ratio (1/2)  {r['logging_overhead_ratio']:.2f} (inline, 1b/2: "
         f"{r['logging_overhead_ratio_inline']:.2f})",
         f"floor ratio (2/4)             {r['floor_ratio']:.2f}",
+        f"pipeline ratio (1/3)          {r['pipeline_ratio']:.2f}",
+        f"start-up                      {r['startup_s']:.2f} s (cosim run paper --stop-time 0.01 --no-plot, fresh process)",
+        f"figures                       {r['figures_s']:.2f} s for the paper's {r['figures_drawn']} after a "
+        f"{r['stop_time']:g} s run",
         f"log writer ({r['log_writer']})          run 1 waited {r['log_wait_s']:.3f} s for it ({r['log_waits']} times); "
         f"its CPU {r['log_writer_cpu_s']:.2f} s, run 1's own {r['cpu_s']['logged']:.2f} s, run 2's {r['cpu_s']['no_log']:.2f} s",
         f"peak memory                   {r['peak_rss_mb']:.0f} MB",
