@@ -382,3 +382,57 @@ def test_the_figure_pass_holds_the_same_whatever_the_length_of_the_log(tmp_path,
     assert a.held <= bound and b.held <= bound
     # measured: four times the messages, not four times the memory (decoding all at once: ~4x)
     assert peak_long < 1.3 * peak_short, (peak_short, peak_long)
+
+
+def test_the_papers_figures_are_each_drawn_once(complete_log, tmp_path, monkeypatch):
+    """Fixed margins: no layout pass that draws a figure once more before it is saved."""
+    from matplotlib.figure import Figure
+
+    from cosim.analysis.plot import collect_log, plot_data
+
+    data = collect_log(complete_log[0])
+    draws = []
+    real_draw = Figure.draw
+
+    def draw(self, renderer):
+        draws.append(self)
+        return real_draw(self, renderer)
+
+    monkeypatch.setattr(Figure, "draw", draw)
+    written = plot_data(data, tmp_path).written
+    assert len(written) == 4
+    assert len(draws) == 4 and len(set(map(id, draws))) == 4
+
+
+@pytest.mark.parametrize("source", ["synthetic", "paper"])
+def test_the_papers_figure_texts_stay_inside_the_figure(complete_log, source, request):
+    """Every title, label, tick label and legend text of figures 3-6 is inside its canvas."""
+    from matplotlib.text import Text
+
+    from cosim.analysis.plot import FIGURES, collect_log
+
+    if source == "paper":  # the paper's own run: its tick labels (-0.0125 N m) are the widest
+        _, log, _ = request.getfixturevalue("paper_run")
+    else:
+        log = complete_log[0]
+    data = collect_log(log)
+    for name, draw, _ in FIGURES:
+        fig = draw(data)
+        fig.canvas.draw()
+        renderer = fig.canvas.get_renderer()
+        width, height = fig.canvas.get_width_height()
+        # an axis keeps the labels of ticks outside its view (a 3D one places them far off): not drawn
+        off_view = {
+            id(label)
+            for ax in fig.axes
+            for axis in (ax.xaxis, ax.yaxis, getattr(ax, "zaxis", ax.yaxis))
+            for tick in axis.get_major_ticks() + axis.get_minor_ticks()
+            if not axis.get_view_interval().min() <= tick.get_loc() <= axis.get_view_interval().max()
+            for label in (tick.label1, tick.label2)
+        }
+        for text in fig.findobj(Text):
+            if not text.get_visible() or not text.get_text().strip() or id(text) in off_view:
+                continue
+            box = text.get_window_extent(renderer)
+            inside = box.x0 >= -1 and box.y0 >= -1 and box.x1 <= width + 1 and box.y1 <= height + 1
+            assert inside, f"{name}: {text.get_text()!r} at {box.bounds} outside {width} x {height}"

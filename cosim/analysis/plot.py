@@ -496,7 +496,7 @@ def _event_label(variable: str, value: object) -> str:
 def _fig3(data: FigureData) -> Figure:
     _, flown = data.points(PLANT_OUT, "x, y, z")
     _, desired = data.points(TRAJ_OUT, "x_d, y_d, z_d")
-    fig = _figure((7.0, 6.0))
+    fig = _figure((7.0, 6.0), margins={"left": 0.0, "right": 1.0, "bottom": 0.03, "top": 0.93})
     ax = fig.add_subplot(projection="3d")
     ax.plot(flown[:, 0], flown[:, 1], flown[:, 2], label="flown (x, y, z)", **_ACTUAL)
     ax.plot(desired[:, 0], desired[:, 1], desired[:, 2], label="desired (x_d, y_d, z_d)", **_DESIRED)
@@ -510,7 +510,7 @@ def _fig3(data: FigureData) -> Figure:
 
 
 def _fig4(data: FigureData) -> Figure:
-    fig = _figure((10.0, 7.5))
+    fig = _figure((10.0, 7.5), margins=_GRID_3X2)
     axes = fig.subplots(3, 2, sharex=True)
     rows = [
         (("x", "m", TRAJ_OUT, "x_d"), ("phi", "rad", POSTURE_OUT, "phi_d")),
@@ -533,7 +533,7 @@ def _fig4(data: FigureData) -> Figure:
 
 
 def _fig5(data: FigureData) -> Figure:
-    fig = _figure((10.0, 7.5))
+    fig = _figure((10.0, 7.5), margins=_GRID_3X2)
     axes = fig.subplots(3, 2, sharex=True)
     rows = [(("x", "m"), ("phi", "rad")), (("y", "m"), ("theta", "rad")), (("z", "m"), ("psi", "rad"))]
     for row, cells in zip(axes, rows, strict=True):
@@ -552,7 +552,7 @@ def _fig5(data: FigureData) -> Figure:
 
 
 def _fig6(data: FigureData) -> Figure:
-    fig = _figure((9.0, 10.0))
+    fig = _figure((9.0, 10.0), margins={"left": 0.13, "right": 0.98, "bottom": 0.05, "top": 0.95, "hspace": 0.1})
     ax_f, ax_tau, ax_w, ax_dw = fig.subplots(4, 1, sharex=True)
     ax_f.plot(*data.line(POSTURE_OUT, "F"), label="F", **_ACTUAL)
     ax_f.set_ylabel("thrust F [N]")
@@ -710,7 +710,7 @@ def plot_data(data: FigureData, out_dir: str | os.PathLike[str], *, prefix: str 
             fig = draw(data)
             if data.events and name != "fig3_path.png":
                 _mark_events(fig, data.events)
-            fig.savefig(target, dpi=_DPI, format="png")
+            fig.savefig(target, dpi=_DPI, format="png", pil_kwargs=_PNG)
             report.written.append(target)
         return report
     topics = [t for t in data.topics if _OUTPUTS.match(t)]
@@ -810,10 +810,28 @@ def _mark_events(fig: Figure, events: Iterable[tuple[float, str]]) -> None:
                 )
 
 
-def _figure(size: tuple[float, float]) -> Figure:
-    fig = Figure(figsize=size, layout="constrained")
+def _figure(size: tuple[float, float], margins: dict[str, float] | None = None) -> Figure:
+    """A figure on the Agg canvas: with ``margins`` (``subplots_adjust``'s) fixed, else laid out.
+
+    The paper's figures have fixed margins, chosen once for their fixed labels: matplotlib's
+    constrained layout measures every label by drawing the figure once more before it is
+    saved, half of the drawing time (tests/test_plot.py checks that the labels stay inside).
+    The per-instance figures of other systems, whose labels are the variables' names, are laid
+    out by it.
+    """
+    fig = Figure(figsize=size, layout=None if margins is not None else "constrained")
+    if margins is not None:
+        fig.subplots_adjust(**margins)
     FigureCanvasAgg(fig)
     return fig
+
+
+#: The margins of the paper's 3 x 2 grids of time plots (figures 4 and 5).
+_GRID_3X2 = {"left": 0.1, "right": 0.98, "bottom": 0.07, "top": 0.9, "wspace": 0.25, "hspace": 0.12}
+
+#: PNG compression of the figures: zlib level 1 (the default, 6, took a fifth of the drawing
+#: time for files 0 to 20 % smaller: the paper's four, 524 kB against 580 kB).
+_PNG = {"compress_level": 1}
 
 
 _GREEK = {"phi": "φ", "theta": "θ", "psi": "ψ", "tau": "τ"}
