@@ -13,7 +13,8 @@
    binary and make it load in hosts that are not Python processes (a DT_NEEDED entry on the
    build's libpython and two resource modules, :mod:`build_fmu.native`); pythonfmu's binaries
    for other platforms (win64) stay as they are either way;
-4. validate each FMU with fmpy's validator and fail on any problem;
+4. validate each FMU with fmpy's validator and fail on any problem (the stamp records which
+   fmpy validated them; a run does not validate again);
 5. write ``quadcopter.ssd`` beside the FMUs, and ``quadcopter.ssp`` (the same system as an SSP
    archive with the FMUs under ``resources/``);
 6. with ``container=True``, also ``QuadcopterSystem.fmu``: the four FMUs and their connections
@@ -151,7 +152,23 @@ def _is_current(out_dir: Path, digest: str) -> bool:
     except (OSError, ValueError):
         return False
     files = [out_dir / f"{m}.fmu" for m in SLAVES] + [out_dir / SYSTEM_FILE, out_dir / ARCHIVE_FILE]
-    return recorded.get("source_hash") == digest and all(f.exists() for f in files)
+    return (
+        recorded.get("source_hash") == digest
+        and recorded.get("validated") == _validation_record(0)
+        and all(f.exists() for f in files)
+    )
+
+
+def _validation_record(problems: int) -> dict:
+    """What the stamp says of fmpy's validation at the build: which fmpy, how many problems.
+
+    fmpy's validator (schema, every variable name with its grammar, ModelStructure, units) runs
+    when the FMUs are built, never at a run: a run trusts a stamp of the same sources validated
+    by the same fmpy (another fmpy version builds and validates again).
+    """
+    import fmpy
+
+    return {"by": f"fmpy {fmpy.__version__}", "problems": problems}
 
 
 def choose_bridge(kind: str = "auto") -> str:
@@ -273,7 +290,10 @@ def build(
         write_ssd(quadcopter.system(out_dir), system_path)
         _write_ssp(out_dir / ARCHIVE_FILE, fmus)
         (out_dir / STAMP_FILE).write_text(
-            json.dumps({"source_hash": digest, "fmus": sorted(SLAVES), "bridge": kind}, indent=2)
+            json.dumps(
+                {"source_hash": digest, "fmus": sorted(SLAVES), "bridge": kind, "validated": _validation_record(0)},
+                indent=2,
+            )
         )
         if container:
             from .container import ensure_container

@@ -251,3 +251,26 @@ def test_no_writer_process_where_none_is_used(here, monkeypatch, capsys, option)
     order, started = _watch_writer_and_resolve(monkeypatch)
     assert run_cli(["run", "paper", "--stop-time", "0.01", "--no-plot", "--json", *option]) == 0
     assert started == [] and order == ["resolve"]
+
+
+def test_the_build_stamp_records_fmpys_validation_and_a_run_does_not_repeat_it(fmu_dir, tmp_path, monkeypatch):
+    """fmpy validates an FMU when it is built; the stamp says by which fmpy; a run checks the stamp only."""
+    import shutil
+
+    import fmpy
+
+    import build_fmu
+    from build_fmu import builder
+
+    out = tmp_path / "fmus"
+    shutil.copytree(fmu_dir, out, ignore=shutil.ignore_patterns(".build.lock", "cosim-build-*"))
+    stamp = json.loads((out / builder.STAMP_FILE).read_text())
+    assert stamp["validated"] == {"by": f"fmpy {fmpy.__version__}", "problems": 0}
+    validated = []
+    monkeypatch.setattr(builder, "validate", lambda path: validated.append(path) or [])
+    assert build_fmu.build(out).rebuilt is False and validated == []
+    # a stamp from another fmpy (or none) is not trusted: the FMUs are built and validated again
+    stamp["validated"]["by"] = "fmpy 0.0.1"
+    (out / builder.STAMP_FILE).write_text(json.dumps(stamp))
+    assert build_fmu.build(out).rebuilt is True and len(validated) == 4
+    assert json.loads((out / builder.STAMP_FILE).read_text())["validated"]["by"] == f"fmpy {fmpy.__version__}"

@@ -32,11 +32,19 @@ def main(args) -> int:
     except BuildError as e:
         err(str(e))
         return EXIT_FAILED
+    import json
+
+    from build_fmu.builder import STAMP_FILE
+
     state = "built" if result.rebuilt else "up to date (sources unchanged)"
+    try:  # fmpy validated them when they were built (the stamp says which fmpy)
+        by = json.loads((result.out_dir / STAMP_FILE).read_text()).get("validated", {}).get("by", "fmpy")
+    except (OSError, ValueError):
+        by = "fmpy"
     library = {"native": "the project's FMI library", "pythonfmu": "pythonfmu's FMI library (fallback)"}
     print(f"FMUs {state} in {result.out_dir}, Linux binaries: {library[result.bridge]}:")
     for path in result.fmus.values():
-        print(f"  {path.name:<26} {path.stat().st_size / 1e3:8.0f} kB  validated by fmpy: no problems")
+        print(f"  {path.name:<26} {path.stat().st_size / 1e3:8.0f} kB  validated by {by} when built: no problems")
     print(f"  {result.system.name:<26} system description (SSP, OSP step-size hints)")
     print(f"  {result.system.with_suffix('.ssp').name:<26} the same system as an SSP archive with the FMUs")
     if args.container:
