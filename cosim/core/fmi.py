@@ -329,6 +329,7 @@ class FmuInstance:
         self._freed = False
         self._initialized = False
         self.fatal = False
+        self.failed = False  # a call returned fmi2Error or worse: not reused (InstancePool)
         self.on_log = None  # optional callable(instance, status, category, message)
         self._slave = library.new_slave(name)
         if logging_on is None:  # debug messages only when asked for; pythonfmu's binary needs it on
@@ -380,6 +381,7 @@ class FmuInstance:
     def _check(self, status: int, call: str) -> None:
         """The one place where an FMI status becomes an exception."""
         if status > 1:
+            self.failed = True
             if status == 4:
                 self.fatal = True  # FMI 2.0: no further call to this FMU, not even freeInstance
             label = STATUS[status] if status < len(STATUS) else str(status)
@@ -438,6 +440,20 @@ class FmuInstance:
         if not self._terminated and not self._freed and not self.fatal:
             self._terminated = True
             self._call("fmi2Terminate")
+
+    def reset(self) -> None:
+        """fmi2Reset: the instance as after fmi2Instantiate (start values), for another run.
+
+        FMI 2.0 allows it in every state but after fmi2Fatal (a run stopped in initialization
+        mode too, where fmi2Terminate is not allowed). Raises FmuError when the FMU refuses.
+        """
+        if self._freed or self.fatal or self.failed:
+            raise FmuError(self.name, "fmi2Reset", "Error", self.time, list(self.log), "instance not reusable")
+        self._call("fmi2Reset")
+        self.time = None
+        self._terminated = False
+        self._initialized = False
+        self.log.clear()
 
     def free(self) -> None:
         """fmi2FreeInstance (the library stays loaded)."""
@@ -516,3 +532,52 @@ class FmuInstance:
                 self._check(max(e.status, 2), f"fmi2{call[0].upper()}{call[1:]}")
             out[name] = value.decode() if isinstance(value, bytes) else value
         return out
+
+
+class InstancePool:
+    """FMU instances kept between runs in one process, reset (fmi2Reset) instead of freed.
+
+    A sweep worker runs the same FMUs many times: :meth:`take` gives an idle instance of the
+    same library and name (reset when it was given back) or instantiates one; :meth:`give`
+    resets an instance and keeps it, or frees it when it failed (an fmi2Error or worse) or the
+    FMU refuses the reset. Only FMUs with the project's FMI library are kept (pythonfmu's own
+    binary is freed as before). ``created`` and ``reused`` count what happened.
+    """
+
+    def __init__(self):
+        self._idle: dict[tuple, list[FmuInstance]] = {}
+        self.created = 0
+        self.reused = 0
+
+    def take(self, library: FmuLibrary, name: str, *, logging_on: bool | None = None) -> FmuInstance:
+        idle = self._idle.get((library, name, logging_on))
+        if idle:
+            self.reused += 1
+            return idle.pop()
+        self.created += 1
+        inst = FmuInstance(library, name, logging_on=logging_on)
+        inst._pool_key = (library, name, logging_on)
+        return inst
+
+    def give(self, inst: FmuInstance) -> None:
+        key = getattr(inst, "_pool_key", None)
+        if key is None or not inst.library.native or inst.failed or inst.fatal:
+            inst.free()
+            return
+        try:
+            inst.reset()
+        except FmuError:
+            inst.free()
+            return
+        self._idle.setdefault(key, []).append(inst)
+
+    def idle(self) -> int:
+        """How many instances are kept."""
+        return sum(len(v) for v in self._idle.values())
+
+    def close(self) -> None:
+        """Free every kept instance."""
+        for insts in self._idle.values():
+            for inst in insts:
+                inst.free()
+        self._idle.clear()

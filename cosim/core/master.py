@@ -70,12 +70,13 @@ from __future__ import annotations
 import ctypes
 import enum
 import math
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from cosim.core.fmi import Batch, FmuError, FmuInstance, StepDiscarded
+from cosim.core.fmi import Batch, FmuError, FmuInstance, InstancePool, StepDiscarded
 from cosim.core.system import System
 from cosim.core.wiring import (
     NS,
@@ -284,8 +285,10 @@ class Execution:
         progress_interval: float = 0.1,
         check_finite: bool = True,
         fmu_logging: bool | None = None,
+        pool: InstancePool | None = None,
     ):
         self.system = system
+        self.pool = pool  # instances taken from it and given back (reset) by close()
         self.coupling = Coupling(coupling)
         self.observers = list(observers or [])
         self.manipulators = list(manipulators or [])
@@ -296,6 +299,7 @@ class Execution:
         self._closed = False
         self.error: BaseException | None = None
         self.terminated: StepDiscarded | None = None  # set when an FMU asked to end the run (fmi2Terminated)
+        self.loop_s: float | None = None  # wall time of run()'s tick loop (not loading nor initializing)
 
         # Check and lay out everything before any instance exists (cosim.core.wiring).
         stop = stop_time if stop_time is not None else system.stop_time
@@ -326,7 +330,10 @@ class Execution:
         }
         try:  # instances are freed by close() whatever happens next
             for i, c in enumerate(system.components):
-                inst = FmuInstance(libraries[c.name], c.name, logging_on=fmu_logging)
+                if pool is not None:
+                    inst = pool.take(libraries[c.name], c.name, logging_on=fmu_logging)
+                else:
+                    inst = FmuInstance(libraries[c.name], c.name, logging_on=fmu_logging)
                 self.slots.append(self._make_slot(i, c.name, inst, w))
         except BaseException:
             self.close()
@@ -523,6 +530,7 @@ class Execution:
                 started.append(o)
             if not self._initialized:
                 self.initialize()
+            loop0 = time.perf_counter()
             try:
                 if self.coupling is Coupling.GAUSS_SEIDEL:
                     self._run_gauss_seidel(samplers, progress)
@@ -536,6 +544,7 @@ class Execution:
                 self.terminated = e
                 for o in progress:
                     o.advanced(self, self.time_ns)
+            self.loop_s = time.perf_counter() - loop0
         except BaseException as e:
             error = e
             self.error = e
@@ -695,6 +704,9 @@ class Execution:
             return
         self._closed = True
         for s in self.slots:
+            if self.pool is not None:  # reset for the next run (from any state), or freed
+                self.pool.give(s.instance)
+                continue
             try:
                 if self._initialized:
                     s.instance.terminate()

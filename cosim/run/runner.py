@@ -100,6 +100,7 @@ def run_scenario(
     log_buffer: int | None = None,
     system: System | None = None,
     writer_process=None,
+    instance_pool=None,
 ) -> RunResult:
     """Co-simulate ``scenario`` and return its summary.
 
@@ -138,6 +139,9 @@ def run_scenario(
     writer_process : cosim.log.writer.WriterProcess, optional
         A log writer process the caller started earlier (:func:`cosim.log.recorder.start_writer_process`),
         for the recorder; closed if the log is not written by a process.
+    instance_pool : cosim.core.fmi.InstancePool, optional
+        FMU instances to reuse (reset, not instantiated again) and to give back after the run
+        (a sweep worker's); None: instantiated and freed.
 
     Raises
     ------
@@ -204,6 +208,7 @@ def run_scenario(
         parameters=scenario.parameters,
         observers=observers,
         manipulators=manipulators,
+        pool=instance_pool,
     )
     if events is not None:
         from cosim.core.events import check_events, late_events
@@ -234,6 +239,7 @@ def run_scenario(
         "metrics": metrics.result(stop),
         "wall_s": wall,
         "real_time_factor": stop / wall if wall > 0 else math.inf,
+        "loop_s": ex.loop_s,  # the tick loop alone: wall_s also holds instantiation and initialization
     }
     if events is not None:
         summary["events"] = [a.as_dict() for a in events.applied]

@@ -19,6 +19,18 @@ from .results import STATUS_FAILED, STATUS_OK
 
 _RUN_LOCK = threading.Lock()
 
+#: The worker's FMU instances, reset between its runs instead of loaded and instantiated again
+#: (made at the first run: importing this module loads no FMI library).
+_POOL = []
+
+
+def _pool():
+    if not _POOL:
+        from cosim.core.fmi import InstancePool
+
+        _POOL.append(InstancePool())
+    return _POOL[0]
+
 
 _MATERIALIZED: dict[str, Path] = {}
 
@@ -198,7 +210,9 @@ def execute_run(bundle: FmuBundle, scenario: Scenario, *, logs: bool = False, lo
                     os.close(fd)
                     log = Path(name)
             # the workers fill the cores already: a writer process per run would compete with them
-            result = run_scenario(replace(scenario, system=ssd), log=log, record=logs, log_writer="inline")
+            result = run_scenario(
+                replace(scenario, system=ssd), log=log, record=logs, log_writer="inline", instance_pool=_pool()
+            )
             out.update(status=STATUS_OK, error="", metrics=result.summary["metrics"])
         except Exception as e:
             out.update(status=STATUS_FAILED, error=describe_error(e), metrics={})
