@@ -53,10 +53,13 @@ def test_the_sweep_benchmark_reports_progress(monkeypatch):
 
     monkeypatch.setattr(bench, "run_sweep", fake_run_sweep)
     monkeypatch.setattr(bench, "_bare_processes", lambda scenarios, n, tmp: 1.0)
+    monkeypatch.setattr(
+        bench, "fixed_costs", lambda scenarios, tmp: {"fixed_per_run_s": 0.1, "fixed_fraction_of_60s_loop": 0.01}
+    )
     monkeypatch.setattr("cosim.run.runner.run_scenario", lambda *a, **k: None)
     bench.benchmark_sweep(n_runs=2, stop_time=0.1, worker_counts=(2, 1), progress=said.append)
     assert said[0] == "round 1/1: 2 runs of 0.1 s on 2 worker(s)"
-    assert len(said) == 3 and "plain processes" in said[-1]
+    assert len(said) == 4 and "plain processes" in said[-2] and "fixed cost" in said[-1]
 
 
 def test_the_live_speed_does_not_count_the_wait_for_a_viewer(here, capsys):

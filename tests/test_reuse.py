@@ -99,3 +99,17 @@ def test_the_summary_gives_the_tick_loop_apart(fmu_dir):
 
     s = run_scenario(with_overrides(load_scenario("paper"), stop_time=0.2), record=False, fmu_dir=fmu_dir).summary
     assert 0 < s["loop_s"] < s["wall_s"]  # wall_s also holds instantiation and initialization
+
+
+def test_the_sweep_benchmark_measures_each_runs_fixed_cost_on_reused_instances(fmu_dir, tmp_path):
+    from dataclasses import replace
+
+    from cosim.bench.sweep import fixed_costs
+
+    paper = with_overrides(load_scenario("paper"), stop_time=0.2)
+    system = resolve_system(paper, fmu_dir)
+    scenarios = [replace(with_overrides(paper, sets=[f"posture.mu_x={mu}"]), system=system.path) for mu in (1.5, 2.5)]
+    r = fixed_costs(scenarios, tmp_path)
+    assert r["instances_created"] == 4 and r["instances_reused"] == 8  # the warm-up run made them
+    assert r["fixed_per_run_s"] > 0 and r["loop_per_run_s"] > 0
+    assert r["fixed_fraction_of_60s_loop"] == pytest.approx(r["fixed_per_run_s"] / (r["loop_per_run_s"] / 0.2 * 60))

@@ -68,6 +68,57 @@ def _bare_processes(scenarios: list[Scenario], n: int, tmp: Path) -> float:
             p.wait(timeout=60)
 
 
+_FIXED_CHILD = """
+import json, os, pickle, sys, time
+from cosim.core.fmi import FmuLibrary, InstancePool
+from cosim.run.runner import run_scenario
+with open(sys.argv[1], "rb") as f:
+    scenarios = pickle.load(f)
+pool = InstancePool()  # as a sweep worker: instances reset between runs
+out = []
+for s in [scenarios[0]] + scenarios:  # the first warms up (imports, unpacking, first load): not counted
+    t0 = time.perf_counter()
+    summary = run_scenario(s, record=False, instance_pool=pool).summary
+    out.append([time.perf_counter() - t0, summary["loop_s"]])
+print(json.dumps({"runs": out[1:], "created": pool.created, "reused": pool.reused}), flush=True)
+if FmuLibrary.needs_hard_exit():
+    os._exit(0)
+"""
+
+
+def fixed_costs(scenarios: list[Scenario], tmp: Path) -> dict:
+    """Each run's cost beyond its tick loop, in one plain process that runs them as a sweep worker does.
+
+    Per run: its whole ``run_scenario`` (building the master, instances taken from the worker's
+    pool and reset, initialization, the loop, the summary) minus its tick loop (``loop_s``).
+    Returns medians: ``fixed_per_run_s``, ``loop_per_run_s``, and ``fixed_fraction_of_60s_loop``
+    (the fixed cost over the loop of a 60 s run at the same speed), with ``instances_created`` and
+    ``instances_reused``.
+    """
+    import json
+    import pickle
+    import statistics
+    import subprocess
+
+    part = tmp / "fixed.pkl"
+    part.write_bytes(pickle.dumps(scenarios))
+    proc = subprocess.run([sys.executable, "-c", _FIXED_CHILD, str(part)], capture_output=True, text=True, timeout=3600)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"the fixed-cost process failed (exit {proc.returncode}): {proc.stderr.strip()[-2000:]}")
+    r = json.loads(lines[-1])
+    fixed = statistics.median(total - loop for total, loop in r["runs"])
+    loop = statistics.median(loop for _, loop in r["runs"])
+    stop = scenarios[0].stop_time
+    return {
+        "fixed_per_run_s": fixed,
+        "loop_per_run_s": loop,
+        "fixed_fraction_of_60s_loop": fixed / (loop / stop * 60.0),
+        "instances_created": r["created"],
+        "instances_reused": r["reused"],
+    }
+
+
 def _require_all_ok(result, n_runs: int, where: str) -> None:
     """A benchmark of a sweep with a failed run would time different work: refuse it."""
     if result.n_ok != n_runs or result.n_failed:
@@ -113,7 +164,9 @@ def benchmark_sweep(
         the fewest over the most workers, per round), ``speedup_wall`` (the same including
         setup), ``speedup_bare_processes`` (bare_s over bare_parallel_s: the machine's own
         ceiling), ``overhead_per_run_s`` (run_s on one worker minus bare_s, per run) and
-        ``overhead_fraction`` (that over bare_per_run_s).
+        ``overhead_fraction`` (that over bare_per_run_s); ``runs_per_hour`` per worker count (from
+        run_s) and each run's fixed cost beyond its loop (:func:`fixed_costs`: ``fixed_per_run_s``,
+        ``loop_per_run_s``, ``fixed_fraction_of_60s_loop``).
     """
     import statistics
 
@@ -149,6 +202,8 @@ def benchmark_sweep(
             rnd["bare_parallel_s"] = _bare_processes(scenarios, hi, Path(tmp))
             rnd["bare_s"] = _bare_processes(scenarios, 1, Path(tmp))
             rounds.append(rnd)
+        say(f"each run's fixed cost: the {n_runs} runs in one plain process reusing its instances")
+        fixed = fixed_costs(scenarios, Path(tmp))
     med = statistics.median
     out: dict = {"n_runs": n_runs, "stop_time": stop_time, "repeats": repeats, "rounds": rounds}
     for key in ("run_s", "wall_s", "setup_s", "task_s", "scheduling_per_run_s"):
@@ -156,6 +211,8 @@ def benchmark_sweep(
     out["bare_s"] = med(r["bare_s"] for r in rounds)
     out["bare_parallel_s"] = med(r["bare_parallel_s"] for r in rounds)
     out["bare_per_run_s"] = out["bare_s"] / n_runs
+    out["runs_per_hour"] = {n: 3600.0 * n_runs / out["run_s"][n] for n in worker_counts}
+    out.update(fixed)
     out["speedup"] = med(r[lo]["run_s"] / r[hi]["run_s"] for r in rounds)
     out["speedup_wall"] = med(r[lo]["wall_s"] / r[hi]["wall_s"] for r in rounds)
     out["speedup_bare_processes"] = med(r["bare_s"] / r["bare_parallel_s"] for r in rounds)
