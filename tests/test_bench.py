@@ -51,6 +51,7 @@ def test_bench_json_has_every_key_and_equal_work(fmu_dir, tmp_path):
     # a whole 0.01 s cosim run in a fresh process, and the paper's four figures of a run
     assert isinstance(d["startup_s"], float) and d["startup_s"] > 0
     assert isinstance(d["figures_s"], float) and d["figures_s"] > 0 and d["figures_drawn"] == 4
+    assert d["startup_cpu_s"] > 0 and d["figures_cpu_s"] > 0
     if bench_has_libcosim():
         assert d["libcosim_ratio"] > 0 and d["libcosim_ratio_no_log"] > 0
         assert d["libcosim_ratio"] == pytest.approx(d["libcosim_wall_s"] / d["wall_s"]["logged"])
@@ -115,7 +116,7 @@ def test_the_startup_run_is_a_whole_cosim_run_in_a_fresh_process(fmu_dir, tmp_pa
     from cosim.log.reader import summary_info
 
     r = bench.startup_run(fmu_dir, tmp_path)
-    assert r["wall_s"] > 0
+    assert r["wall_s"] > 0 and r["cpu_s"] > 0
     log = tmp_path / "startup.mcap"
     assert summary_info(log)["topics"]["/plant/outputs"] == 11  # 0.01 s at 1 kHz, start and stop included
     assert not (tmp_path / "startup_figures").exists()  # --no-plot

@@ -47,8 +47,9 @@ Beyond the loops, measured after the rounds, each ``repeat`` times (the best cou
 ``startup_s``, the wall time of a whole ``cosim run paper --stop-time 0.01 --no-plot`` in a fresh
 process (its log in a temporary folder): what a user waits for before anything is simulated;
 ``figures_s``, the time to draw the paper's four figures after a run of ``stop_time`` (the run
-itself untimed, in a fresh process, so that the drawing library's import counts as it does
-after ``cosim run``). The cost of single FMI calls
+itself untimed, in a fresh process, as after ``cosim run``); ``startup_cpu_s`` and
+``figures_cpu_s`` are their CPU times (the start-up's with its log writer process), which a
+shared machine disturbs less than their wall times. The cost of single FMI calls
 (``fmi_get_real_60_us``, ``fmi_set_real_4_us``, ``fmi_do_step_overhead_us``) comes from
 :mod:`cosim.bench.fmi_calls`, measured after the runs in the same process. Peak memory is the process's
 peak resident set size; MCAP bytes per simulated second come from run 1's file. Wall times are
@@ -288,9 +289,13 @@ def startup_run(fmu_dir, out: Path, args: tuple[str, ...] = ()) -> dict:
     log = Path(out) / "startup.mcap"
     argv = ["-m", "cosim.cli", "run", "paper", "--stop-time", "0.01", "--no-plot", "--json", "--force"]
     argv += ["--out", str(log), "--fmu-dir", str(fmu_dir), *args]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     _child(argv, "the start-up run (cosim run paper --stop-time 0.01)")
-    return {"wall_s": time.perf_counter() - t0}
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)  # the run and its log writer, both reaped
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {"wall_s": wall, "cpu_s": cpu}
 
 
 _FIGURES = """
@@ -300,10 +305,11 @@ from cosim.scenario.load import load_scenario, with_overrides
 
 stop, fmu_dir, out = float(sys.argv[1]), sys.argv[2], sys.argv[3]
 result = run_scenario(with_overrides(load_scenario("paper"), stop_time=stop), record=False, figures=True, fmu_dir=fmu_dir)
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 from cosim.analysis.plot import plot_data
 written = plot_data(result.figures, out).written
-print(json.dumps({"wall_s": time.perf_counter() - t0, "figures": len(written)}))
+wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+print(json.dumps({"wall_s": wall, "cpu_s": cpu, "figures": len(written)}))
 """
 
 
@@ -345,7 +351,7 @@ def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path |
                 if name not in best or result["wall_s"] < best[name]["wall_s"]:
                     best[name] = result
         mcap_bytes = log.stat().st_size
-        startup = min(startup_run(fmu_dir, tmp)["wall_s"] for _ in range(max(1, repeat)))
+        startup = min((startup_run(fmu_dir, tmp) for _ in range(max(1, repeat))), key=lambda d: d["wall_s"])
         drawn = [figures_run(stop_time, fmu_dir, tmp) for _ in range(max(1, repeat))]
         figures = min(drawn, key=lambda d: d["wall_s"])
     from cosim.bench.fmi_calls import fmi_call_costs
@@ -378,8 +384,10 @@ def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path |
         "logging_overhead_ratio_inline": best["logged_inline"]["wall_s"] / best["no_log"]["wall_s"],
         "floor_ratio": best["no_log"]["wall_s"] / best["floor"]["wall_s"],
         "pipeline_ratio": best["logged"]["wall_s"] / best["direct"]["wall_s"],
-        "startup_s": startup,
+        "startup_s": startup["wall_s"],
+        "startup_cpu_s": startup.get("cpu_s"),
         "figures_s": figures["wall_s"],
+        "figures_cpu_s": figures.get("cpu_s"),
         "figures_drawn": figures["figures"],
         "peak_rss_mb": peak_kb / 1024.0,
         "mcap_bytes_per_sim_s": mcap_bytes / stop_time,
@@ -421,9 +429,10 @@ def format_bench(r: dict) -> str:
         f"{r['logging_overhead_ratio_inline']:.2f})",
         f"floor ratio (2/4)             {r['floor_ratio']:.2f}",
         f"pipeline ratio (1/3)          {r['pipeline_ratio']:.2f}",
-        f"start-up                      {r['startup_s']:.2f} s (cosim run paper --stop-time 0.01 --no-plot, fresh process)",
-        f"figures                       {r['figures_s']:.2f} s for the paper's {r['figures_drawn']} after a "
-        f"{r['stop_time']:g} s run",
+        f"start-up                      {r['startup_s']:.2f} s, CPU {r['startup_cpu_s']:.2f} s "
+        "(cosim run paper --stop-time 0.01 --no-plot, fresh process)",
+        f"figures                       {r['figures_s']:.2f} s, CPU {r['figures_cpu_s']:.2f} s for the paper's "
+        f"{r['figures_drawn']} after a {r['stop_time']:g} s run",
         f"log writer ({r['log_writer']})          run 1 waited {r['log_wait_s']:.3f} s for it ({r['log_waits']} times); "
         f"its CPU {r['log_writer_cpu_s']:.2f} s, run 1's own {r['cpu_s']['logged']:.2f} s, run 2's {r['cpu_s']['no_log']:.2f} s",
         f"peak memory                   {r['peak_rss_mb']:.0f} MB",
