@@ -137,6 +137,42 @@ def _build_one(model: str, script: str, dest: Path) -> Path:
     return path
 
 
+def _add_bytecode(fmu: Path) -> None:
+    """Put bytecode of every Python file under ``resources/`` into ``fmu``, for the build's Python.
+
+    A host unpacks an FMU into a fresh folder for each process, so without it every run
+    compiles the slaves' Python (about a hundred modules over the four FMUs). The ``.pyc`` files
+    are unchecked hash-based (PEP 552): valid whatever times the unpacked files get, which is
+    right for an archive whose sources never change; another Python ignores them (its own cache
+    tag) and compiles as before.
+    """
+    import importlib.util
+    import py_compile
+    import zipfile
+
+    partial = fmu.with_name(fmu.name + ".partial")
+    with tempfile.TemporaryDirectory(prefix="cosim-pyc-") as tmp, zipfile.ZipFile(fmu) as src:
+        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
+            for info in src.infolist():
+                data = src.read(info.filename)
+                dst.writestr(info, data, compress_type=info.compress_type)
+                if not (info.filename.startswith("resources/") and info.filename.endswith(".py")):
+                    continue
+                source = Path(tmp) / info.filename
+                source.parent.mkdir(parents=True, exist_ok=True)
+                source.write_bytes(data)
+                compiled = Path(tmp) / "out.pyc"
+                py_compile.compile(
+                    str(source),
+                    cfile=str(compiled),
+                    dfile=info.filename,
+                    doraise=True,
+                    invalidation_mode=py_compile.PycInvalidationMode.UNCHECKED_HASH,
+                )
+                dst.write(compiled, importlib.util.cache_from_source(info.filename))
+    os.replace(partial, fmu)
+
+
 def _pythonfmu_origin() -> str:
     import pythonfmu
 
@@ -280,6 +316,7 @@ def build(
             for model, script in SLAVES.items():
                 path = _build_one(model, script, tmp)
                 _place_library(model, path, kind, library)
+                _add_bytecode(path)
                 problems += [f"{model}.fmu: {p}" for p in validate(path)]
             if problems:
                 raise BuildError("FMU validation failed:\n  " + "\n  ".join(problems))

@@ -274,3 +274,22 @@ def test_the_build_stamp_records_fmpys_validation_and_a_run_does_not_repeat_it(f
     (out / builder.STAMP_FILE).write_text(json.dumps(stamp))
     assert build_fmu.build(out).rebuilt is True and len(validated) == 4
     assert json.loads((out / builder.STAMP_FILE).read_text())["validated"]["by"] == f"fmpy {fmpy.__version__}"
+
+
+def test_the_fmus_carry_their_python_compiled(fmu_dir):
+    """Each FMU's Python comes with bytecode for the build's Python, valid whatever the unpacked
+    files' times (unchecked hash-based .pyc): a run unpacks the FMUs afresh and compiles nothing."""
+    import importlib.util
+    import zipfile
+
+    for fmu in sorted(Path(fmu_dir).glob("*.fmu")):
+        with zipfile.ZipFile(fmu) as z:
+            names = set(z.namelist())
+            sources = [n for n in names if n.startswith("resources/") and n.endswith(".py")]
+            assert sources, fmu.name
+            for src in sources:
+                pyc = importlib.util.cache_from_source(src)
+                assert pyc in names, (fmu.name, src)
+                head = z.read(pyc)[:16]
+                assert head[:4] == importlib.util.MAGIC_NUMBER
+                assert int.from_bytes(head[4:8], "little") == 0b01, (fmu.name, pyc)  # hash-based, unchecked
