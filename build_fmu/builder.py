@@ -16,7 +16,8 @@
    binary and make it load in hosts that are not Python processes (a DT_NEEDED entry on the
    build's libpython and two resource modules, :mod:`build_fmu.native`); pythonfmu's binaries
    for other platforms (win64) stay as they are either way;
-4. validate each FMU with fmpy's validator and fail on any problem;
+4. validate each FMU with fmpy's validator and fail on any problem (the stamp records which
+   fmpy validated them; a run does not validate again);
 5. write ``quadcopter.ssd`` beside the FMUs, and ``quadcopter.ssp`` (the same system as an SSP
    archive with the FMUs under ``resources/``);
 6. with ``container=True``, also ``QuadcopterSystem.fmu``: the four FMUs and their connections
@@ -192,6 +193,42 @@ def _build_one(model: str, script: str, dest: Path) -> Path:
     return path
 
 
+def _add_bytecode(fmu: Path) -> None:
+    """Put bytecode of every Python file under ``resources/`` into ``fmu``, for the build's Python.
+
+    A host unpacks an FMU into a fresh folder for each process, so without it every run
+    compiles the slaves' Python (about a hundred modules over the four FMUs). The ``.pyc`` files
+    are unchecked hash-based (PEP 552): valid whatever times the unpacked files get, which is
+    right for an archive whose sources never change; another Python ignores them (its own cache
+    tag) and compiles as before.
+    """
+    import importlib.util
+    import py_compile
+    import zipfile
+
+    partial = fmu.with_name(fmu.name + ".partial")
+    with tempfile.TemporaryDirectory(prefix="cosim-pyc-") as tmp, zipfile.ZipFile(fmu) as src:
+        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
+            for info in src.infolist():
+                data = src.read(info.filename)
+                dst.writestr(info, data, compress_type=info.compress_type)
+                if not (info.filename.startswith("resources/") and info.filename.endswith(".py")):
+                    continue
+                source = Path(tmp) / info.filename
+                source.parent.mkdir(parents=True, exist_ok=True)
+                source.write_bytes(data)
+                compiled = Path(tmp) / "out.pyc"
+                py_compile.compile(
+                    str(source),
+                    cfile=str(compiled),
+                    dfile=info.filename,
+                    doraise=True,
+                    invalidation_mode=py_compile.PycInvalidationMode.UNCHECKED_HASH,
+                )
+                dst.write(compiled, importlib.util.cache_from_source(info.filename))
+    os.replace(partial, fmu)
+
+
 def _pythonfmu_origin() -> str:
     import pythonfmu
 
@@ -212,7 +249,23 @@ def _is_current(out_dir: Path, digest: str) -> bool:
     if not recorded:
         return False
     files = [out_dir / f"{m}.fmu" for m in SLAVES] + [out_dir / SYSTEM_FILE, out_dir / ARCHIVE_FILE]
-    return recorded.get("source_hash") == digest and all(f.exists() for f in files)
+    return (
+        recorded.get("source_hash") == digest
+        and recorded.get("validated") == _validation_record(0)
+        and all(f.exists() for f in files)
+    )
+
+
+def _validation_record(problems: int) -> dict:
+    """What the stamp says of fmpy's validation at the build: which fmpy, how many problems.
+
+    fmpy's validator (schema, every variable name with its grammar, ModelStructure, units) runs
+    when the FMUs are built, never at a run: a run trusts a stamp of the same sources validated
+    by the same fmpy (another fmpy version builds and validates again).
+    """
+    import fmpy
+
+    return {"by": f"fmpy {fmpy.__version__}", "problems": problems}
 
 
 def choose_bridge(kind: str = "auto") -> str:
@@ -354,6 +407,7 @@ def build(
             for model, script in SLAVES.items():
                 path = _build_one(model, script, tmp)
                 _place_library(model, path, kind, library, standalone_fmus)
+                _add_bytecode(path)
                 problems += [f"{model}.fmu: {p}" for p in validate(path)]
             if problems:
                 raise BuildError("FMU validation failed:\n  " + "\n  ".join(problems))
@@ -372,6 +426,7 @@ def build(
                     "requested": bridge_kind,
                     "standalone": standalone_fmus,
                     "inputs": inputs,
+                    "validated": _validation_record(0),
                 },
                 indent=2,
             )

@@ -147,7 +147,7 @@ def run_cli(argv: list[str] | None = None) -> int:
         reason = getattr(e, "reason", "SIGINT")
         err(f"stopped by {reason}; the log, if any, is finished and readable")
         return stopping.exit_code(reason)
-    except Exception as e:
+    except Exception as e:  # looked up, not imported: importing would load numpy for every command
         master = sys.modules.get("cosim.core.master")
         extras = sys.modules.get("cosim.util.extras")
         if extras is not None and isinstance(e, extras.MissingExtra):
@@ -196,9 +196,8 @@ def main(argv: list[str] | None = None) -> int:
         code = stopping.exit_code(getattr(e, "reason", "SIGINT"))
     finally:
         stopping.restore(previous)
-    fmi = sys.modules.get("cosim.core.fmi")  # no import here: only a loaded FMI library matters
-    library = getattr(fmi, "FmuLibrary", None) if fmi is not None else None
-    if library is not None and library.needs_hard_exit():
+    fmi = sys.modules.get("cosim.core.fmi")  # not imported: a command that loaded no FMU has none to fear
+    if fmi is not None and fmi.FmuLibrary.needs_hard_exit():
         for stream in (sys.stdout, sys.stderr):
             try:
                 if stream is not None:

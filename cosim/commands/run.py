@@ -7,9 +7,9 @@
                        [--no-plot] [--fmu-dir DIR] [--live [--realtime] [--host H] [--port P] ...]
 
 Exit codes as every command's (:mod:`cosim.commands.common`). Before anything is instantiated:
-every value is checked (:func:`cosim.commands.check.validate`), the design's stability is
-checked (a warning, not an error), and the log is claimed (a second writer of the same log
-stops at once).
+the system is resolved and every value checked, once (:func:`cosim.commands.check.resolve`: the
+stability check and the master get that system), the design's stability is checked (a warning,
+not an error), and the log is claimed (a second writer of the same log stops at once).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import json
 import sys
 from pathlib import Path
 
-from .check import validate
+from .check import resolve
 from .common import (
     EXIT_FAILED,
     EXIT_USAGE,
@@ -84,11 +84,7 @@ def register(subparsers) -> None:
 
 
 def main(args) -> int:
-    from cosim.log import files as logfile
-    from cosim.run.runner import default_log_path
-    from cosim.scenario.identity import log_tag
     from cosim.scenario.load import ScenarioError, load_scenario, with_overrides
-    from cosim.scenario.resolve import resolve_system
 
     try:
         base = load_scenario(args.scenario)
@@ -105,13 +101,32 @@ def main(args) -> int:
     except ScenarioError as e:
         scenario_problems(e)
         return EXIT_USAGE
-    code = validate(scenario, args.fmu_dir)
-    if code:
-        return code
+    # the log writer process starts first: its start-up (imports) overlaps the checks, the
+    # stability analysis and the loading of the FMUs; every way out of here closes it
+    writer = None
+    if not args.no_log and not getattr(args, "live", False):
+        from cosim.log.writer import start_writer_process  # not the recorder: it brings the master
+
+        writer = start_writer_process(getattr(args, "log_writer", None))
+    try:
+        return _checked_run(args, base, scenario, writer)
+    finally:
+        if writer is not None:
+            writer.close()
+
+
+def _checked_run(args, base, scenario, writer) -> int:
+    """Resolve and check the run, find its log and figures folder, claim the log, fly."""
+    from cosim.log import files as logfile
+    from cosim.run.runner import default_log_path
+    from cosim.scenario.identity import log_tag
+
+    resolved = resolve(scenario, args.fmu_dir)
+    if isinstance(resolved, int):
+        return resolved
     # a run of another configuration (overrides, events) gets a log of its own: it never replaces
-    # the scenario's own log; the FMUs are built by now (validate), so this only reads them
-    system = resolve_system(scenario, args.fmu_dir)
-    tag = None if args.out or args.no_log else log_tag(base, scenario, system)
+    # the scenario's own log
+    tag = None if args.out or args.no_log else log_tag(base, scenario, resolved.system)
     log = None if args.no_log else Path(args.out) if args.out else default_log_path(scenario, tag=tag)
     if args.out and log.exists() and not args.force:
         # a file the user named is never overwritten silently; the default logs/<name>.mcap is
@@ -138,7 +153,7 @@ def main(args) -> int:
             claim = logfile.claim(log)
             moved_aside_note(claim)
             _log_size_note(log, scenario.stop_time)
-        return _run_claimed(args, scenario, log, figures, claim, figures_dir, system.names)
+        return _run_claimed(args, resolved, log, figures, claim, writer, figures_dir, resolved.system.names)
     except logfile.CannotWrite as e:  # the log cannot be claimed: a bad path or a busy log
         err(str(e))
         return EXIT_USAGE
@@ -146,7 +161,7 @@ def main(args) -> int:
         logfile.release_all()
 
 
-def _run_claimed(args, scenario, log, figures, claim, figures_dir=None, instances=()) -> int:
+def _run_claimed(args, resolved, log, figures, claim, writer=None, figures_dir=None, instances=()) -> int:
     """Check the design, start the live view, fly, then draw the figures and print the summary.
 
     Once the run has replaced the log, the figures of the log it replaced go (``figures_dir``):
@@ -159,8 +174,9 @@ def _run_claimed(args, scenario, log, figures, claim, figures_dir=None, instance
 
     from ..live import LiveError
 
+    scenario = resolved.scenario
     try:
-        stability = _stability_warnings(scenario, args.fmu_dir)
+        stability = _stability_warnings(scenario, args.fmu_dir, resolved.system)
     except InvalidDesign as e:
         for p in e.problems:
             err(f"invalid design: {p}")
@@ -175,7 +191,7 @@ def _run_claimed(args, scenario, log, figures, claim, figures_dir=None, instance
         return EXIT_USAGE
     live = None
     try:
-        result = _fly(args, scenario, log, claim, sinks, live_observers, figures=figures is not None)
+        result = _fly(args, resolved, log, claim, sinks, live_observers, figures=figures is not None, writer=writer)
     finally:
         live = close_live()
     if claim is not None and claim.committed and figures_dir is not None:
@@ -201,7 +217,7 @@ def _run_claimed(args, scenario, log, figures, claim, figures_dir=None, instance
     return 0
 
 
-def _fly(args, scenario, log, claim, sinks, observers, *, figures: bool):
+def _fly(args, resolved, log, claim, sinks, observers, *, figures: bool, writer=None):
     """The run itself: its result, or the exit code after saying why it failed and what the log holds."""
     from build_fmu import BuildError
     from cosim.core.fmi import FmuError
@@ -230,7 +246,8 @@ def _fly(args, scenario, log, claim, sinks, observers, *, figures: bool):
     try:
         with stopping.cooperative():  # FMU code runs here: a signal stops the run at its next tick
             return run_scenario(
-                scenario,
+                resolved.scenario,
+                system=resolved.system,
                 log=log,
                 record=log is not None,
                 fmu_dir=args.fmu_dir,
@@ -240,6 +257,7 @@ def _fly(args, scenario, log, claim, sinks, observers, *, figures: bool):
                 announce=err,
                 figures=figures,
                 log_writer=getattr(args, "log_writer", None),
+                writer_process=writer,
             )
     except (ScenarioError, SystemFileError, ConfigurationError) as e:
         problems(e)
@@ -285,7 +303,7 @@ def _complete_summary(summary: dict, live: dict | None, stability: dict | None) 
         summary["stability"] = stability
 
 
-def _stability_warnings(scenario, fmu_dir) -> dict | None:
+def _stability_warnings(scenario, fmu_dir, system=None) -> dict | None:
     """Check the design before flying it; print a warning when a loop is unstable.
 
     Raises InvalidDesign for values out of range (the run would fail on them too), and
@@ -295,7 +313,7 @@ def _stability_warnings(scenario, fmu_dir) -> dict | None:
     from cosim.core.system import SystemFileError
 
     try:
-        st = check_scenario(scenario, fmu_dir)
+        st = check_scenario(scenario, fmu_dir, system=system)
     except TooCostly as e:
         err(f"note: {e}")
         return None

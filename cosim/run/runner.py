@@ -16,6 +16,7 @@ from pathlib import Path
 
 from cosim.analysis.metrics import TrackingMetrics
 from cosim.core.master import ConfigurationError, Execution, Observer
+from cosim.core.system import System
 from cosim.scenario.load import Scenario
 from cosim.scenario.resolve import resolve_system
 
@@ -80,6 +81,9 @@ def run_scenario(
     figures: bool = False,
     log_writer: str | None = None,
     log_buffer: int | None = None,
+    system: System | None = None,
+    writer_process=None,
+    instance_pool=None,
 ) -> RunResult:
     """Co-simulate ``scenario`` and return its summary.
 
@@ -112,13 +116,23 @@ def run_scenario(
         the file is the same); None: ``$COSIM_LOG_WRITER``, else beside the simulation.
     log_buffer : int, optional
         Bytes of the ring between the simulation and the writer process (default 8 MiB).
+    system : System, optional
+        The scenario's system when the caller resolved it already
+        (:func:`cosim.scenario.resolve.resolve_run`); else it is resolved here.
+    writer_process : cosim.log.writer.WriterProcess, optional
+        A log writer process the caller started earlier (:func:`cosim.log.recorder.start_writer_process`),
+        for the recorder; closed if the log is not written by a process.
+    instance_pool : cosim.core.fmi.InstancePool, optional
+        FMU instances to reuse (reset, not instantiated again) and to give back after the run
+        (a sweep worker's); None: instantiated and freed.
 
     Raises
     ------
     ConfigurationError, FmuError, NonFiniteError, ScenarioError, SystemFileError
         On bad input or a failed run; the log, if any, is finished and readable first.
     """
-    system = resolve_system(scenario, fmu_dir)
+    if system is None:
+        system = resolve_system(scenario, fmu_dir)
     observers: list[Observer] = []
     metrics = TrackingMetrics()
     observers.append(metrics)
@@ -130,6 +144,8 @@ def run_scenario(
         if record:
             log_path = Path(log) if log is not None else default_log_path(scenario)
         more = {"buffer_bytes": log_buffer} if log_buffer is not None else {}
+        if writer_process is not None:
+            more["writer_process"] = writer_process
         recorder = McapRecorder(
             log_path,
             sinks=sinks,
@@ -143,6 +159,8 @@ def run_scenario(
             },
         )
         observers.append(recorder)
+    elif writer_process is not None:  # nothing to write
+        writer_process.close()
     figure_observer = None
     if figures:
         from cosim.analysis.plot import FigureObserver
@@ -174,6 +192,7 @@ def run_scenario(
         parameters=scenario.parameters,
         observers=observers,
         manipulators=manipulators,
+        pool=instance_pool,
     )
     if events is not None:
         from cosim.core.events import check_events, late_events
@@ -204,6 +223,7 @@ def run_scenario(
         "metrics": metrics.result(duration),
         "wall_s": wall,
         "real_time_factor": duration / wall if wall > 0 else math.inf,
+        "loop_s": ex.loop_s,  # the tick loop alone: wall_s also holds instantiation and initialization
     }
     if events is not None:
         summary["events"] = [a.as_dict() for a in events.applied]
