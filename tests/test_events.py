@@ -61,6 +61,10 @@ def test_an_event_acts_at_the_first_tick_at_or_after_its_time(fmu_dir, tmp_path,
     ]
     logged = [m["message"] for _, m in _messages(log, "/log") if m["message"].startswith("event:")]
     assert logged == ["event: plant.rotor_health_1 = 0.6 at t = 0.011 s (scheduled 0.0105 s)"]
+    with open(log, "rb") as f:  # the channel's schema name is part of the log format
+        summary = make_reader(f).get_summary()
+    (channel,) = [c for c in summary.channels.values() if c.topic == "/events"]
+    assert summary.schemas[channel.schema_id].name == "cosim.events"
 
 
 def test_a_ramp_moves_the_value_at_every_tick(fmu_dir):

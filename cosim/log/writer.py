@@ -438,7 +438,7 @@ class Encoder:
     def event(self, t_ns: int, message: dict) -> None:
         """One applied scenario event on ``/events`` (the ``/log`` line is the recorder's)."""
         if self._events_ch is None:
-            sid = self.w.register_schema(name="cosim.core.events", encoding="jsonschema", data=EVENT_SCHEMA)
+            sid = self.w.register_schema(name="cosim.events", encoding="jsonschema", data=EVENT_SCHEMA)
             self._events_ch = self.w.register_channel("/events", "json", sid)
         self._write(self._events_ch, t_ns, json.dumps(message).encode())
 
