@@ -42,7 +42,7 @@ from pathlib import Path
 from pythonfmu.builder import FmuBuilder  # import early: loaded FMUs put their own copy first on sys.path
 
 from . import bridge, isolate, native, quadcopter, standalone
-from .validation import BuildError, validate
+from .validation import BuildError, check_fmu
 
 FMU_SRC = Path(__file__).resolve().parent.parent / "fmu_src"
 SLAVES = {
@@ -408,7 +408,7 @@ def build(
                 path = _build_one(model, script, tmp)
                 _place_library(model, path, kind, library, standalone_fmus)
                 _add_bytecode(path)
-                problems += [f"{model}.fmu: {p}" for p in validate(path)]
+                problems += [f"{model}.fmu: {p}" for p in check_fmu(path)]
             if problems:
                 raise BuildError("FMU validation failed:\n  " + "\n  ".join(problems))
             for model in SLAVES:

@@ -171,7 +171,7 @@ def build_container(system: System, dest: str | Path, *, name: str = CONTAINER_F
 
         raise MissingExtra("interop", str(e)) from None
 
-    from .validation import validate
+    from .validation import check_fmu
 
     dest = Path(dest)
     step = container_step(system)
@@ -221,7 +221,7 @@ def build_container(system: System, dest: str | Path, *, name: str = CONTAINER_F
                 raise ContainerError([f"fmu-manipulation-toolbox: {m}" for m in errors])
             built = work / name
             _fix_string_starts(built)
-            problems = [f"{name}: {p}" for p in validate(built)]
+            problems = [f"{name}: {p}" for p in check_fmu(built)]
             if problems:
                 raise ContainerError(problems)
             dest.mkdir(parents=True, exist_ok=True)

@@ -36,7 +36,8 @@ import numpy as np
 import pytest
 
 from build_fmu import native, quadcopter
-from build_fmu.builder import SLAVES, validate
+from build_fmu.builder import SLAVES
+from build_fmu.validation import check_fmu
 
 from .helpers import unavailable
 
@@ -86,7 +87,7 @@ def _master_plant(fmu_dir, **changes) -> tuple[np.ndarray, np.ndarray]:
 
 def test_every_fmu_validates(fmu_dir):
     for model in SLAVES:
-        assert validate(fmu_dir / f"{model}.fmu") == [], model
+        assert check_fmu(fmu_dir / f"{model}.fmu") == [], model
 
 
 def test_ssp_opens_in_fmpy_ssp(fmu_dir):
@@ -392,7 +393,7 @@ def container_fmu(fmu_dir):
 def test_container_validates_and_declares_the_loop(container_fmu):
     from fmpy import read_model_description
 
-    assert validate(container_fmu) == []
+    assert check_fmu(container_fmu) == []
     md = read_model_description(str(container_fmu))
     names = {v.name: v for v in md.modelVariables}
     assert {"plant.x", "plant.y", "plant.z", "attitude.w1", "trajectory.x_d"} <= set(names)

@@ -56,7 +56,7 @@ class InvalidDesign(ProblemsError):
     """A design value is out of range (``problems`` lists every one); the run would fail too."""
 
 
-def validate(d: Design) -> None:
+def check_design(d: Design) -> None:
     """Raise InvalidDesign for values the loop cannot be built from, TooCostly when too slow."""
     problems = []
     if isinstance(d.substeps, bool) or not isinstance(d.substeps, int) or d.substeps < 1:
@@ -341,7 +341,7 @@ def check(design: Design) -> Stability:
     Raises InvalidDesign (a value out of range) or TooCostly (the sampled map would take more
     than :data:`MAX_PERIOD_SUBSTEPS` plant sub-steps) before any work is done.
     """
-    validate(design)
+    check_design(design)
     loop = _Loop(design)
     x0 = loop.equilibrium()
     A = _jacobian(loop.rhs, x0)
