@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from quadmodel.params import ROTORS
+
 from cosim.core.system import Component, Connection, Connector, System
 
 #: instance -> (FMU model identifier, default step size [s]).
@@ -26,7 +28,6 @@ PLANT_TO_ATTITUDE = ["phi", "theta", "psi", "phi_dot", "theta_dot", "psi_dot"] +
     f"airframe_{n}" for n in ("Jxx", "Jyy", "Jzz", "l", "k", "b")
 ]
 POSTURE_TO_ATTITUDE = [f"{a}_d{s}" for s in ("", "1", "2") for a in ("phi", "theta", "psi")] + ["F", "t_sample"]
-ROTORS = ["w1", "w2", "w3", "w4"]
 
 #: The paper's design (Section 4), written into the system file so that it says what it runs.
 PAPER_PARAMETERS = {

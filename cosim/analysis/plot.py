@@ -65,6 +65,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from quadmodel.params import ROTORS
 
 from cosim.log.decimate import COLUMNS, Envelope
 from cosim.log.reader import IO_TOPIC, Series, iter_batches, summary_info
@@ -100,7 +101,6 @@ ROTOR_STYLES = (
     {"color": "tab:purple", "linestyle": "-.", "linewidth": 1.4},
 )
 _ACTUAL = {"linewidth": 1.2}
-ROTORS = ("w1", "w2", "w3", "w4")
 
 
 # ------------------------------------------------------------------------------------------------

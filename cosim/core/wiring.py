@@ -18,8 +18,7 @@ from dataclasses import dataclass
 from cosim.core.fmi import INT32_MAX, INT32_MIN, FmuError, FmuLibrary, Variable
 from cosim.core.system import System
 from cosim.util.problems import ProblemsError, with_article
-
-NS = 1_000_000_000
+from cosim.util.units import NS
 
 #: The FMI 2 transfer types other than Real, in the order their batches are handled.
 OTHER_TYPES = ("Integer", "Boolean", "String")

@@ -52,6 +52,7 @@ from pathlib import Path
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
+from quadmodel.params import ROTORS
 
 from cosim.core.master import NS, Execution, Observer, RunInterrupted, Slot
 from cosim.log import files as logfile
@@ -76,7 +77,6 @@ from cosim.log.writer import (  # noqa: F401 (EVENT_SCHEMA, JSON_TYPES, PATH_POI
 VEHICLE_POSE = ("x", "y", "z", "phi", "theta", "psi")
 REFERENCE_POSITION = ("x_d", "y_d", "z_d")
 DESIRED_ATTITUDE = ("phi_d", "theta_d", "psi_d")
-ROTORS = ("w1", "w2", "w3", "w4")
 
 #: The foxglove.LogLevel of an FMU message by its FMI status (foxglove.LOG_LEVELS names the levels).
 STATUS_LOG_LEVELS = {"OK": 2, "Warning": 3, "Discard": 3, "Error": 4, "Fatal": 5, "Pending": 2}

@@ -87,8 +87,8 @@ import numpy as np
 import orjson
 
 from cosim.log import foxglove
+from cosim.util.units import NS
 
-NS = 1_000_000_000
 PATH_POINTS = 2000
 DEFAULT_BUFFER = 8 * 1024 * 1024
 MIN_BUFFER = 64 * 1024

@@ -34,9 +34,10 @@ import signal
 import sys
 import threading
 
+from cosim.util.units import NS
+
 # cosim.core.master (numpy) is imported lazily: the handler is installed first thing in ``cosim``'s
 # main, and a signal during the imports that follow must not meet a half-imported module.
-NS = 1_000_000_000
 
 EXIT_CODES = {"SIGINT": 130, "SIGTERM": 143}
 

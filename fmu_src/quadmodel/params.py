@@ -224,6 +224,9 @@ PRESETS: dict[str, Airframe] = {
 DEFAULT_PRESET = "f450"
 
 
+#: The plant's rotor speed inputs [rad/s], rotors 1 to 4 (the attitude controller's outputs (32)).
+ROTORS = ("w1", "w2", "w3", "w4")
+
 #: The airframe values a plant parameter may set instead of its preset's.
 AIRFRAME_NAMES = (
     "m",
