@@ -15,7 +15,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cosim.log.reader import NothingToRecover, iter_batches, recover, summary_info
+from cosim.log.reader import iter_batches, summary_info
+from cosim.log.mcapio import NothingToRecover, recover
 
 from .test_cli import cosim
 

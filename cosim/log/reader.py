@@ -52,7 +52,7 @@ try:  # zstandard is what the recorder compresses with; a truncated chunk fails 
 except ImportError:  # pragma: no cover - mcap itself then refuses zstd chunks
     _ZstdError = McapError
 
-__all__ = ["DamagedLogWarning", "Series", "iter_batches", "read_topics", "recover", "summary_info"]
+__all__ = ["DamagedLogWarning", "Series", "iter_batches", "read_topics", "summary_info"]
 
 #: The 8 bytes every MCAP file starts and (when finished) ends with.
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -65,10 +65,6 @@ _DECODE_BATCH = 20_000
 
 #: Messages per topic that :func:`iter_batches` holds before it decodes and yields them.
 STREAM_BATCH = 4096
-
-
-class NothingToRecover(ValueError):
-    """An MCAP file without a single intact message (``cosim recover`` exits 2)."""
 
 
 class DamagedLogWarning(UserWarning):
@@ -1065,95 +1061,3 @@ def _scan(f: IO[bytes], damage: list[str] | None = None, chunks: list[int] | Non
                 buf.close()
             except BufferError:  # pragma: no cover - a view still held
                 pass
-
-
-def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> dict[str, Any]:
-    """Write an indexed, finished copy of a (possibly unfinished or damaged) MCAP file.
-
-    Every intact chunk of ``src`` is read in file order (a chunk cut by a crash is lost whole, a
-    chunk that fails its CRC check or does not decompress is skipped) and its schemas, channels
-    and messages are written to ``dst`` with zstd chunks, indexes and a summary. The source is
-    checked before the destination is touched; the copy is written to ``dst.partial`` under a
-    lock and renamed onto ``dst`` when finished (:mod:`cosim.log.files`), so a failed recovery
-    never truncates anything. Returns ``summary_info(dst)`` with ``skipped``, the list of the
-    damaged chunks left out.
-
-    Raises
-    ------
-    NothingToRecover
-        If ``src`` holds no intact message (nothing is written).
-    ValueError
-        If ``src`` is not an MCAP file, or ``dst`` (or its temporary file) is ``src`` itself,
-        also through a symbolic or hard link.
-    FileNotFoundError
-        If ``src`` does not exist.
-    cosim.log.files.CannotWrite
-        If ``dst`` cannot be written (the source is untouched, ``dst`` too).
-    """
-    from mcap.writer import CompressionType, Writer
-
-    from cosim.log import files as logfile
-
-    dst = os.fspath(dst)
-    with open(src, "rb") as f:
-        if not os.path.isfile(src):
-            raise ValueError(f"{os.fspath(src)}: not a regular file")
-        _check_magic(f, src)
-        for target in (dst, os.fspath(logfile.partial_path(dst))):
-            if os.path.abspath(src) == os.path.abspath(target) or (
-                os.path.exists(target) and os.path.samefile(src, target)
-            ):
-                raise ValueError(
-                    f"{dst}: the recovered copy must not overwrite the original "
-                    f"({target} is {os.fspath(src)}, also through a link)"
-                )
-        claim = logfile.claim(dst)
-        damage = Damage()
-        try:
-            claim.written = True
-            try:
-                w = Writer(claim.file, compression=CompressionType.ZSTD)
-                w.start(profile="", library="quadcopter-cosim recover")
-                schema_ids: dict[int, int] = {}
-                channel_ids: dict[int, int] = {}
-                copied = 0
-                for record in _records(f, damage):
-                    if isinstance(record, Schema):
-                        if record.id not in schema_ids:
-                            schema_ids[record.id] = w.register_schema(record.name, record.encoding, record.data)
-                    elif isinstance(record, Channel):
-                        if record.id not in channel_ids:
-                            channel_ids[record.id] = w.register_channel(
-                                record.topic,
-                                record.message_encoding,
-                                schema_ids.get(record.schema_id, 0),
-                                record.metadata,
-                            )
-                    elif isinstance(record, Message) and record.channel_id in channel_ids:
-                        copied += 1
-                        w.add_message(
-                            channel_ids[record.channel_id],
-                            record.log_time,
-                            record.data,
-                            record.publish_time,
-                            record.sequence,
-                        )
-                w.finish()
-            except OSError as e:
-                raise logfile.CannotWrite(dst, logfile.reason(e), e.errno) from None
-            if copied == 0:
-                raise NothingToRecover(
-                    f"{os.fspath(src)}: no intact message to recover"
-                    + (f" ({skipped_summary(damage)})" if skipped_summary(damage) else "")
-                )
-            claim.commit()
-        finally:
-            if not claim.committed:
-                claim.written = False  # nothing worth keeping: the partial copy is removed
-            claim.release()
-    info = summary_info(dst)
-    info["skipped"] = damage
-    info["skipped_bytes"] = damage.skipped_bytes
-    info["duplicates"] = damage.duplicates
-    info["moved_aside"] = claim.moved_aside
-    return info

@@ -835,59 +835,21 @@ def _rebuild_error(err: tuple) -> BaseException:
 
 
 def salvage(partial: Path, dest: Path, note: tuple[int, int, str, str] | None = None) -> int:
-    """Copy every complete chunk of ``partial`` (an unfinished MCAP file) into a finished ``dest``.
+    """Copy what ``partial`` (an unfinished MCAP file) holds intact into a finished ``dest``.
 
-    Header, metadata, schemas, channels and messages are copied in file order; a chunk cut short
-    is left out. ``note`` ``(log_time, level, name, message)`` is appended on ``/log``. Returns
-    the number of messages in ``dest``.
+    :func:`cosim.log.mcapio.copy_intact`, as ``cosim recover`` does: the header, the run's
+    metadata, schemas, channels with their metadata and the messages of every intact chunk; a
+    damaged chunk is skipped, a chunk cut short left out. ``note`` ``(log_time, level, name,
+    message)`` is appended on ``/log``. Returns the number of messages in ``dest``.
     """
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Header, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
-    from mcap.writer import CompressionType, Writer
-
-    n = 0
     from cosim.log.files import create_replacing_stale
+    from cosim.log.mcapio import copy_intact
 
     with open(partial, "rb") as src, os.fdopen(create_replacing_stale(dest), "wb") as out:
-        w = Writer(out, compression=CompressionType.ZSTD)
-        started = False
-        schemas: dict[int, int] = {}
-        channels: dict[int, int] = {}
-        log_channel = None
-        last = 0
-        try:
-            for r in StreamReader(src, validate_crcs=True).records:
-                if isinstance(r, Header):
-                    w.start(profile=r.profile, library=r.library)
-                    started = True
-                elif not started:
-                    continue
-                elif isinstance(r, Metadata):
-                    w.add_metadata(r.name, r.metadata)
-                elif isinstance(r, Schema) and r.id not in schemas:
-                    schemas[r.id] = w.register_schema(r.name, r.encoding, r.data)
-                elif isinstance(r, Channel) and r.id not in channels:
-                    channels[r.id] = w.register_channel(r.topic, r.message_encoding, schemas.get(r.schema_id, 0))
-                    if r.topic == "/log":
-                        log_channel = channels[r.id]
-                elif isinstance(r, Message) and r.channel_id in channels:
-                    w.add_message(channels[r.channel_id], r.log_time, r.data, r.publish_time, r.sequence)
-                    last = max(last, r.log_time)
-                    n += 1
-        except (McapError, EOFError, struct.error, ValueError):
-            pass  # the end of what was written: a chunk cut short
-        if not started:
-            w.start(profile="", library="quadcopter-cosim")
-        if note is not None and log_channel is not None:
-            t, level, name, text = note
-            t = max(t, last)
-            w.add_message(log_channel, t, foxglove.dumps(foxglove.log_message(t, level, name, text)), t)
-            n += 1
-        w.finish()
+        copied = copy_intact(src, out, note=note)
         out.flush()
         os.fsync(out.fileno())
-    return n
+    return copied.messages + (note is not None and copied.log_channel is not None)
 
 
 # -- the writer's side ----------------------------------------------------------------------------
