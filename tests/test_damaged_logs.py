@@ -15,8 +15,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cosim.log.reader import iter_batches, summary_info
 from cosim.log.mcapio import NothingToRecover, recover
+from cosim.log.reader import iter_batches, summary_info
 
 from .test_cli import cosim
 
