@@ -425,3 +425,15 @@ def test_string_inputs_are_encoded_as_utf8():
     port = Port("String", ["s"], np.array(["café"], dtype=object), SimpleNamespace(values=[None]))
     Execution._set_port(SimpleNamespace(instance=inst), port)
     assert inst.sets == [[b"caf\xc3\xa9"]]
+
+
+def test_a_stop_request_is_seen_by_the_modules_that_look_it_up_without_importing_the_master():
+    """The log writer's stall handling and the live server look the pending request up in
+    sys.modules (they must not import the master); the first and the last reason."""
+    from cosim.live.server import stop_requested
+    from cosim.log.writer import _stop_reason
+
+    assert _stop_reason() is None and stop_requested() is None
+    master.request_stop("SIGTERM")
+    master.request_stop("SIGINT")
+    assert _stop_reason() == "SIGTERM" and stop_requested() == "SIGINT"

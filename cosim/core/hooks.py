@@ -42,6 +42,13 @@ def request_stop(reason: str) -> None:
     _stop_request.append(reason)
 
 
+def pending_stop(first: bool = False) -> str | None:
+    """The reason of a stop request not yet cleared (the last one, or the ``first``), else None."""
+    if not _stop_request:
+        return None
+    return _stop_request[0] if first else _stop_request[-1]
+
+
 def clear_stop_request() -> None:
     _stop_request.clear()
 

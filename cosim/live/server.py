@@ -25,10 +25,10 @@ class LiveError(RuntimeError):
 
 def stop_requested() -> str | None:
     """The reason of a pending stop request (``cosim.core.master.request_stop``: SIGINT, SIGTERM)."""
-    # the master's module is looked up, not imported: a process that never loaded it has no
+    # the master's hooks are looked up, not imported: a process that never loaded them has no
     # stop request in it (and the command line's help and options stay free of numpy)
-    pending = getattr(sys.modules.get("cosim.core.master"), "_stop_request", None)
-    return pending[-1] if pending else None
+    hooks = sys.modules.get("cosim.core.hooks")
+    return hooks.pending_stop() if hooks is not None else None
 
 
 def _sdk():

@@ -123,10 +123,10 @@ class LogWriterStalled(LogWriterDied):
 
 
 def _stop_reason() -> str | None:
-    """The stop the run was asked for (SIGINT, SIGTERM), if any (no import: the master's flag)."""
-    master = sys.modules.get("cosim.core.master")
-    request = getattr(master, "_stop_request", None) if master is not None else None
-    return request[0] if request else None
+    """The stop the run was asked for (SIGINT, SIGTERM), if any (looked up, not imported: a
+    process that never loaded the master has no stop request)."""
+    hooks = sys.modules.get("cosim.core.hooks")
+    return hooks.pending_stop(first=True) if hooks is not None else None
 
 
 def stall_grace() -> float:
