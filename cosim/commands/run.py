@@ -36,7 +36,8 @@ def register(subparsers) -> None:
         "--out",
         metavar="FILE.mcap",
         help="log file, never overwritten without --force (default: logs/<scenario>.mcap, replaced by the next "
-        "run of the scenario; with --set logs/<scenario>-<hash of the overrides>.mcap)",
+        "run of the scenario; with --set, --event or --scenario-events logs/<scenario>-<hash of the "
+        "configuration>.mcap)",
     )
     r.add_argument(
         "--set",
