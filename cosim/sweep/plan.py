@@ -85,10 +85,13 @@ def cell(value: object) -> str:
 
 
 def _run_key(scenario: Scenario, system=None) -> str:
-    """The hash of a run's typed configuration: parameters, event fields, stop time, rates."""
+    """The hash of a run's typed configuration: parameters, event fields, stop time, rates.
+
+    Not the system file's path: a sweep folder resumed from another checkout keeps its run ids.
+    """
     from cosim.scenario.identity import configuration, digest
 
-    return digest({"scenario": scenario.name, **configuration(scenario, system)}, length=10)
+    return digest({**configuration(scenario, system), "scenario": scenario.name, "system": None}, length=10)
 
 
 def _resolve_scenario(spec: SweepSpec) -> str:
