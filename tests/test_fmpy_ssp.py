@@ -30,8 +30,8 @@ def test_fmpys_ssp_runner_runs_the_system(fmu_dir):
 @pytest.mark.slow
 def test_fmpys_ssp_runner_flies_the_paper_for_60_s(fmu_dir):
     """Every FMU at 1 ms (fmpy's one rate): measured 8.0e-5 m off the path in x-y and 7e-8 m in z
-    at 60 s, a tilt of at most 0.0252 rad; the bounds are 1.3 times that (3 minutes on the loaded
-    machine)."""
+    at 60 s, a tilt of at most 0.0252 rad; the bounds are 1.3 times that (43 s to 3 minutes here,
+    with and without load)."""
     r = simulate(fmu_dir, 60.0)
     assert r["time"][-1] == pytest.approx(60.0, abs=0.0011)
     error = np.hypot(r["plant.x_m"][-1] - r["trajectory.x_d"][-1], r["plant.y_m"][-1] - r["trajectory.y_d"][-1])
