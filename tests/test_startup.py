@@ -293,3 +293,12 @@ def test_the_fmus_carry_their_python_compiled(fmu_dir):
                 head = z.read(pyc)[:16]
                 assert head[:4] == importlib.util.MAGIC_NUMBER
                 assert int.from_bytes(head[4:8], "little") == 0b01, (fmu.name, pyc)  # hash-based, unchecked
+
+
+def test_a_bad_log_writer_setting_is_bad_input(here, monkeypatch, capsys):
+    from cosim.cli import run_cli
+
+    monkeypatch.setenv("COSIM_LOG_WRITER", "thread")
+    assert run_cli(["run", "paper", "--stop-time", "0.01", "--no-plot"]) == 2
+    err = capsys.readouterr().err
+    assert "COSIM_LOG_WRITER" in err and "process, inline" in err and "Traceback" not in err

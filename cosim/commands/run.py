@@ -97,9 +97,13 @@ def main(args) -> int:
     # stability analysis and the loading of the FMUs; every way out of here closes it
     writer = None
     if not args.no_log and not getattr(args, "live", False):
-        from cosim.log.writer import start_writer_process  # not the recorder: it brings the master
+        from cosim.log.writer import WRITER_ENV, start_writer_process  # not the recorder: it brings the master
 
-        writer = start_writer_process(getattr(args, "log_writer", None))
+        try:
+            writer = start_writer_process(getattr(args, "log_writer", None))
+        except ValueError as e:  # only $COSIM_LOG_WRITER can be wrong: the option has its choices
+            err(f"${WRITER_ENV}: {e}")
+            return EXIT_USAGE
     try:
         return _checked_run(args, scenario, writer)
     finally:
