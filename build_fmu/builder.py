@@ -141,7 +141,9 @@ def _add_bytecode(fmu: Path) -> None:
     """Put bytecode of every Python file under ``resources/`` into ``fmu``, for the build's Python.
 
     A host unpacks an FMU into a fresh folder for each process, so without it every run
-    compiles the slaves' Python (about a hundred modules over the four FMUs). The ``.pyc`` files
+    compiles the Python it imports from there: in ``cosim run`` the four slave scripts (their
+    packages are the host's copies, already imported), in other hosts (fmpy, fmusim) every
+    module under ``resources/``, about twenty per FMU. The ``.pyc`` files
     are unchecked hash-based (PEP 552): valid whatever times the unpacked files get, which is
     right for an archive whose sources never change; another Python ignores them (its own cache
     tag) and compiles as before.
