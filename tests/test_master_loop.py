@@ -431,7 +431,7 @@ def test_a_stop_request_is_seen_by_the_modules_that_look_it_up_without_importing
     """The log writer's stall handling and the live server look the pending request up in
     sys.modules (they must not import the master); the first and the last reason."""
     from cosim.live.server import stop_requested
-    from cosim.log.writer import _stop_reason
+    from cosim.log.ring import _stop_reason
 
     assert _stop_reason() is None and stop_requested() is None
     master.request_stop("SIGTERM")

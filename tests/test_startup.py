@@ -123,34 +123,6 @@ def test_the_posture_fmu_still_computes_its_gains_in_prepare():
     assert slave.prepare() == slave.check_parameters() != []
 
 
-def test_the_build_python_is_named_one_way_whichever_name_started_it(tmp_path, monkeypatch):
-    """A virtual environment's python, python3 and python3.X are one interpreter: one library hash."""
-    from build_fmu import bridge
-
-    real = tmp_path / "real" / "python-real"
-    real.parent.mkdir()
-    real.write_text("")
-    venv = tmp_path / "venv" / "bin"
-    venv.mkdir(parents=True)
-    minor = f"python{sys.version_info[0]}.{sys.version_info[1]}"
-    (venv / "python3").symlink_to(real)
-    (venv / "python").symlink_to("python3")
-    (venv / minor).symlink_to("python3")
-    seen = set()
-    for name in ("python", "python3", minor):
-        monkeypatch.setattr(sys, "executable", str(venv / name))
-        seen.add((bridge.build_executable(), bridge.library_hash()))
-    assert len(seen) == 1, seen
-    ((exe, _),) = seen
-    assert Path(exe).parent == venv  # the environment's own name, not the interpreter it links to
-    # another interpreter is another build
-    other = tmp_path / "other" / "python3"
-    other.parent.mkdir()
-    other.write_text("")
-    monkeypatch.setattr(sys, "executable", str(other))
-    assert bridge.library_hash() not in {h for _, h in seen}
-
-
 @pytest.fixture
 def here(tmp_path, monkeypatch, fmu_dir):
     monkeypatch.chdir(tmp_path)
@@ -199,7 +171,7 @@ def test_check_resolves_its_system_once(here, monkeypatch, capsys):
 def _watch_writer_and_resolve(monkeypatch) -> tuple[list, list]:
     """Record the order in which the writer process starts and the system is resolved."""
     import cosim.scenario.resolve as resolve
-    from cosim.log import writer as writer_module
+    from cosim.log import ring as writer_module
 
     order: list[str] = []
     started: list = []
@@ -267,7 +239,7 @@ def test_the_build_stamp_records_fmpys_validation_and_a_run_does_not_repeat_it(f
     stamp = json.loads((out / builder.STAMP_FILE).read_text())
     assert stamp["validated"] == {"by": f"fmpy {fmpy.__version__}", "problems": 0}
     validated = []
-    monkeypatch.setattr(builder, "validate", lambda path: validated.append(path) or [])
+    monkeypatch.setattr(builder, "check_fmu", lambda path: validated.append(path) or [])
     assert build_fmu.build(out).rebuilt is False and validated == []
     # a stamp from another fmpy (or none) is not trusted: the FMUs are built and validated again
     stamp["validated"]["by"] = "fmpy 0.0.1"

@@ -106,7 +106,7 @@ def main(args) -> int:
     # stability analysis and the loading of the FMUs; every way out of here closes it
     writer = None
     if not args.no_log and not getattr(args, "live", False):
-        from cosim.log.writer import WRITER_ENV, start_writer_process  # not the recorder: it brings the master
+        from cosim.log.ring import WRITER_ENV, start_writer_process
 
         try:
             writer = start_writer_process(getattr(args, "log_writer", None))
@@ -230,7 +230,7 @@ def _fly(args, resolved, log, claim, sinks, observers, *, figures: bool, writer=
     from cosim.core.system import SystemFileError
     from cosim.log import files as logfile
     from cosim.log.recorder import RecorderError
-    from cosim.log.writer import LogWriterDied, LogWriterStalled
+    from cosim.log.ring import LogWriterDied, LogWriterStalled
     from cosim.run import stopping
     from cosim.run.runner import run_scenario
     from cosim.scenario.load import ScenarioError

@@ -56,23 +56,9 @@ from quadmodel.params import ROTORS
 
 from cosim.core.master import NS, Execution, Observer, RunInterrupted, Slot
 from cosim.log import files as logfile
-from cosim.log.writer import (  # noqa: F401 (EVENT_SCHEMA, JSON_TYPES, PATH_POINTS: names of this module's API)
-    EVENT_SCHEMA,
-    JSON_TYPES,
-    PATH_POINTS,
-    PUBLISH_NS,
-    WRITER_ENV,
-    WRITER_MODES,
-    Encoder,
-    LogWriterDied,
-    RecorderError,
-    WriterProcess,
-    plan_of,
-    record_layout,
-    salvage,
-    start_writer_process,
-    writer_mode,
-)
+from cosim.log.encoder import Encoder, RecorderError, plan_of
+from cosim.log.ring import PUBLISH_NS, LogWriterDied, WriterProcess, record_layout, writer_mode
+from cosim.log.writer import salvage
 
 VEHICLE_POSE = ("x", "y", "z", "phi", "theta", "psi")
 REFERENCE_POSITION = ("x_d", "y_d", "z_d")

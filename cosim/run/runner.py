@@ -119,7 +119,7 @@ def run_scenario(
     system : System, optional
         The scenario's system when the caller resolved it already
         (:func:`cosim.scenario.resolve.resolve_run`); else it is resolved here.
-    writer_process : cosim.log.writer.WriterProcess, optional
+    writer_process : cosim.log.ring.WriterProcess, optional
         A log writer process the caller started earlier (:func:`cosim.log.recorder.start_writer_process`),
         for the recorder; closed if the log is not written by a process.
     instance_pool : cosim.core.fmi.InstancePool, optional
