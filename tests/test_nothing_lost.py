@@ -399,3 +399,18 @@ def test_the_archive_cap_is_per_run_not_per_archive(tmp_path, fmu_dir):
     assert r.returncode == 2, r.stderr[-2000:]
     assert "cap of 20 MB" in r.stderr and "already" in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
     assert list(tmp.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    "table",
+    ['[random]\nn = 100000000\n"attitude.rho" = [0.1, 0.5]\n', '[grid]\n"posture.mu_x" = [%s]\n"posture.mu_y" = [%s]\n'],
+)
+def test_a_sweep_too_large_is_refused_before_it_is_built(tmp_path, table):
+    if "%s" in table:
+        values = ", ".join(str(1.0 + i) for i in range(400))
+        table = table % (values, values)  # 160,000 runs
+    spec = tmp_path / "big.toml"
+    spec.write_text('name = "big"\nscenario = "paper"\n' + table)
+    env = dict(os.environ, COSIM_MAX_RUNS="100000")
+    r = subprocess.run([*COSIM, "sweep", str(spec), "--dry-run"], capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 2 and "COSIM_MAX_RUNS" in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]

@@ -75,6 +75,23 @@ class SweepSpec:
         return n * (self.n_random if self.random else 1)
 
 
+#: Runs a sweep may expand to unless ``COSIM_MAX_RUNS`` says otherwise (``0``: no cap).
+DEFAULT_MAX_RUNS = 100_000
+
+
+def max_runs() -> int | None:
+    import os
+
+    raw = os.environ.get("COSIM_MAX_RUNS", "").strip()
+    if not raw:
+        return DEFAULT_MAX_RUNS
+    try:
+        value = int(raw)
+    except ValueError:
+        raise SweepError("COSIM_MAX_RUNS", [f"{raw!r} is not a number of runs (e.g. 1000000, 0 for no cap)"]) from None
+    return value if value > 0 else None
+
+
 def builtin_sweeps() -> list[str]:
     """Names of the built-in sweeps (``cosim/scenario/sweeps/*.toml``)."""
     return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
@@ -151,6 +168,13 @@ def spec_from_dict(
     random_axes, n_random, seed = r.random(data.get("random"))
     if not grid and not random_axes and not r.problems:
         r.problems.append("nothing to vary: give a [grid] or a [random] table")
+    n_runs = math.prod(len(a.values) for a in grid) * (n_random if random_axes else 1)
+    cap = max_runs()
+    if cap is not None and n_runs > cap:  # counted before a single run is built
+        r.problems.append(
+            f"the sweep expands to {n_runs} runs, more than the cap of {cap} "
+            "(set COSIM_MAX_RUNS, e.g. COSIM_MAX_RUNS=1000000, to allow more)"
+        )
     if r.problems:
         raise SweepError(source, r.problems)
     return SweepSpec(
