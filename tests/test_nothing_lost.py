@@ -414,3 +414,22 @@ def test_a_sweep_too_large_is_refused_before_it_is_built(tmp_path, table):
     env = dict(os.environ, COSIM_MAX_RUNS="100000")
     r = subprocess.run([*COSIM, "sweep", str(spec), "--dry-run"], capture_output=True, text=True, env=env, timeout=600)
     assert r.returncode == 2 and "COSIM_MAX_RUNS" in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
+
+
+# -- bad input ----------------------------------------------------------------------------------
+
+
+def test_event_values_are_checked_against_bounds_and_finiteness_before_the_run(fmu_dir):
+    r = cosim(
+        "run", "paper", "--no-log", "--stop-time", "2",
+        "--event", "1:plant.rotor_health_1=-5",
+        "--event", "1:plant.rotor_health_2=nan",
+        "--event", "1:plant.wind_speed=inf",
+        "--event", "1+1:plant.payload_mass=1e400",
+        fmu_dir=fmu_dir,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("cosim: --event")]
+    assert len(lines) == 4, r.stderr  # one line per problem
+    assert "rotor_health_1" in lines[0] and "-5" in lines[0] and "finite" in lines[1]
+    assert "Traceback" not in r.stderr and "run failed" not in r.stderr

@@ -263,8 +263,12 @@ def check_events(events: list[Event], ex: Execution) -> list[str]:
                 problems.append(f"{e.where}: a bias adds to a number; {key} is {var.type}")
                 continue
             try:
-                if e.action != "reset":
-                    coerce(value, var.type)
+                if e.action == "bias":  # what it adds to is known only then: a finite number
+                    v = coerce(value, var.type)
+                    if not math.isfinite(v):
+                        raise ValueError("expected a finite number to add")
+                elif e.action != "reset":  # the declared bounds and finiteness, before the run
+                    coerce(value, var.type, variable=var)
             except ValueError as err:
                 problems.append(f"{e.where}: {key} = {value!r}: {err} ({var.type} variable)")
                 continue
