@@ -75,6 +75,10 @@ def run_cli(argv: list[str] | None = None) -> int:
             from cosim.util.extras import MissingExtra
 
             args = build_parser().parse_args(argv)
+        for problem in stopping.env_problems():  # every command reads them: each one line, exit 2
+            err(problem)
+        if stopping.env_problems():
+            return 2
         if args.command == "replay":  # the replay loop polls for the stop request itself
             with stopping.cooperative():
                 return args.func(args)

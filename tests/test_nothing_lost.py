@@ -433,3 +433,26 @@ def test_event_values_are_checked_against_bounds_and_finiteness_before_the_run(f
     assert len(lines) == 4, r.stderr  # one line per problem
     assert "rotor_health_1" in lines[0] and "-5" in lines[0] and "finite" in lines[1]
     assert "Traceback" not in r.stderr and "run failed" not in r.stderr
+
+
+def test_info_shows_escape_sequences_in_names_escaped(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "hostile.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="test")
+        sid = w.register_schema("\x1b]0;owned\x07schema", "jsonschema", b'{"type": "object"}')
+        ch = w.register_channel("/a\x1b[2J\x1b[31m", "json", sid)
+        w.add_message(ch, 0, b"{}", 0)
+        w.finish()
+    r = cosim("info", path)
+    assert r.returncode == 0, r.stderr
+    assert "\x1b" not in r.stdout and "\x07" not in r.stdout
+    assert "/a\\x1b[2J\\x1b[31m" in r.stdout and "\\x1b]0;owned\\x07schema" in r.stdout
+
+
+def test_a_bad_stop_grace_is_one_line_and_exit_2():
+    env = dict(os.environ, COSIM_STOP_GRACE="abc")
+    r = subprocess.run([*COSIM, "info", "/nonexistent.mcap"], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 2 and "COSIM_STOP_GRACE" in r.stderr and "Traceback" not in r.stderr, r.stderr

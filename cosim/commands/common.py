@@ -31,6 +31,7 @@ __all__ = [
     "err",
     "json_safe",
     "moved_aside_note",
+    "shown",
     "not_a_log",
     "print_warnings",
     "problems",
@@ -121,3 +122,10 @@ def moved_aside_note(claim) -> None:
             f"note: {claim.partial} held what a killed run left; moved it to {claim.moved_aside} "
             f"('cosim recover {claim.moved_aside}' indexes it)"
         )
+
+
+def shown(text: str) -> str:
+    """``text`` safe for a terminal: control characters (escape sequences) as ``\\x1b`` and the like."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)

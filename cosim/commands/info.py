@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .common import EXIT_USAGE, err, not_a_log, readable_log
+from .common import EXIT_USAGE, err, not_a_log, readable_log, shown
 
 
 def register(subparsers) -> None:
@@ -46,7 +46,7 @@ def main(args) -> int:
             f"'cosim recover' writes a copy with every intact chunk (the file is "
             + ("otherwise complete)" if info["complete"] else "also NOT finished)")
         )
-    print(f"{path}: {state}")
+    print(f"{shown(str(path))}: {state}")
     if info["skipped_bytes"]:
         print(f"skipped: {info['skipped_bytes']} bytes of damaged records, up to the next intact chunk")
     if info["duplicates"]:
@@ -54,6 +54,6 @@ def main(args) -> int:
     if info["start_ns"] is not None:
         print(f"time range: {info['start_ns'] / 1e9:.6g} s to {info['end_ns'] / 1e9:.6g} s (simulation time)")
     print(f"{sum(info['topics'].values())} messages on {len(info['topics'])} topics:")
-    for topic, n in info["topics"].items():
-        print(f"  {topic:<24} {n:>8}  {info['schemas'].get(topic, '')}")
+    for topic, n in info["topics"].items():  # names from the file: escape sequences shown, not sent
+        print(f"  {shown(topic):<24} {n:>8}  {shown(info['schemas'].get(topic, ''))}")
     return 0

@@ -29,6 +29,7 @@ once (it raises in cooperative mode too).
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import signal
 import sys
@@ -40,10 +41,34 @@ NS = 1_000_000_000
 
 EXIT_CODES = {"SIGINT": 130, "SIGTERM": 143}
 
+_ENV_PROBLEMS: list[str] = []
+
+
+def _seconds(name: str, default: float) -> float:
+    """A number of seconds >= 0 from the environment; a bad value is noted (:func:`env_problems`)
+    and the default used, so that the module always imports."""
+    raw = os.environ.get(name, "").strip()
+    if not raw:
+        return default
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        _ENV_PROBLEMS.append(f"{name}={raw!r} must be a number of seconds >= 0, e.g. {name}={default:g}")
+        return default
+    return value
+
+
+def env_problems() -> list[str]:
+    """The environment variables of this module with values that are not numbers of seconds."""
+    return list(_ENV_PROBLEMS)
+
+
 #: Seconds a run may take to reach its next tick after a signal before its step is abandoned.
-GRACE_S = float(os.environ.get("COSIM_STOP_GRACE", "1.0"))
+GRACE_S = _seconds("COSIM_STOP_GRACE", 1.0)
 #: Seconds the cleanup after an immediate stop may take before the process leaves regardless.
-CLEANUP_S = float(os.environ.get("COSIM_STOP_CLEANUP", "5.0"))
+CLEANUP_S = _seconds("COSIM_STOP_CLEANUP", 5.0)
 
 _cooperative = 0
 _deferred = 0
