@@ -5,6 +5,7 @@ simulation's process goes away."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import stat
@@ -18,6 +19,7 @@ from cosim.log.files import CannotWrite, partial_path
 from cosim.log.reader import summary_info
 
 from .test_cli import COSIM, cosim
+from .test_bridge import plain_fmu  # noqa: F401 (a fixture)
 from .test_reliability import _log_messages, faulty_fmus, faulty_system  # noqa: F401 (a fixture)
 
 PRECIOUS = b"precious: not a log\n"
@@ -456,3 +458,28 @@ def test_a_bad_stop_grace_is_one_line_and_exit_2():
     env = dict(os.environ, COSIM_STOP_GRACE="abc")
     r = subprocess.run([*COSIM, "info", "/nonexistent.mcap"], capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 2 and "COSIM_STOP_GRACE" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+# -- the project's FMI library ------------------------------------------------------------------
+
+
+def test_the_fmi_library_checks_the_guid_and_refuses_non_finite_times(plain_fmu):
+    import ctypes
+    from pathlib import Path
+
+    from .test_bridge import ERROR, OK, Raw
+
+    fmu = Raw(plain_fmu)
+    assert fmu.init() == OK
+    other = fmu.f["fmi2Instantiate"](
+        b"wrong", 1, b"{00000000-0000-0000-0000-000000000000}",
+        (Path(fmu.slave.unzipDirectory) / "resources").as_uri().encode(), ctypes.byref(fmu._cb), 0, 0,
+    )  # fmt: skip
+    assert not other  # before: an instance of another FMU's GUID
+    assert any("fmuGUID" in m and fmu.md.guid in m for m in fmu.texts(ERROR)), fmu.messages
+    assert fmu.step(0.0, 0.1) == OK
+    for t, h in ((math.nan, 0.1), (math.inf, 0.1), (0.1, math.inf), (0.1, math.nan)):
+        assert fmu.step(t, h) == ERROR, (t, h)  # before: OK, and the state turned NaN
+    assert fmu.step(0.1, 0.1) == OK  # refused calls reach no slave: it goes on from where it was
+    assert fmu("Terminate") == OK
+    fmu.free()

@@ -63,6 +63,7 @@
 
 #include <dlfcn.h>
 #include <limits.h>
+#include <math.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -659,6 +660,52 @@ static int allowed(Instance *c, int states, const char *call)
     return 0;
 }
 
+static int find_guid(const char *head, char *out, size_t size);
+
+/* The guid attribute of <fmiModelDescription> in <resources>/../modelDescription.xml, into out
+ * (0 if found); -1 if the file cannot be read or names none (nothing to check against then). */
+static int model_guid(const char *resources, char *out, size_t size)
+{
+    char path[PATH_MAX];
+    if (snprintf(path, sizeof path, "%s/../modelDescription.xml", resources) >= (int)sizeof path) return -1;
+    FILE *f = fopen(path, "rb");
+    if (f == NULL) return -1;
+    enum { HEAD = 65536 }; /* the root element's start tag is near the beginning */
+    char *head = malloc(HEAD);
+    if (head == NULL) {
+        fclose(f);
+        return -1;
+    }
+    size_t n = fread(head, 1, HEAD - 1, f);
+    fclose(f);
+    head[n] = '\0';
+    int found = find_guid(head, out, size);
+    free(head);
+    return found;
+}
+
+static int find_guid(const char *head, char *out, size_t size)
+{
+    const char *root = strstr(head, "<fmiModelDescription");
+    if (root == NULL) return -1;
+    const char *end = strchr(root, '>');
+    for (const char *q = root; end != NULL && (q = strstr(q, "guid")) != NULL && q < end; q += 4) {
+        if (q == root || !(q[-1] == ' ' || q[-1] == '\t' || q[-1] == '\n' || q[-1] == '\r')) continue;
+        const char *v = q + 4;
+        while (*v == ' ' || *v == '\t' || *v == '\n' || *v == '\r') v++;
+        if (*v++ != '=') continue;
+        while (*v == ' ' || *v == '\t' || *v == '\n' || *v == '\r') v++;
+        char quote = *v++;
+        if (quote != '"' && quote != '\'') continue;
+        const char *close = strchr(v, quote);
+        if (close == NULL || (size_t)(close - v) >= size) return -1;
+        memcpy(out, v, (size_t)(close - v));
+        out[close - v] = '\0';
+        return 0;
+    }
+    return -1;
+}
+
 #define GUARD(c, states, call)                                                                          \
     Instance *c = (Instance *)component;                                                                \
     if (c == NULL) return fmi2Error;                                                                    \
@@ -674,7 +721,6 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
                                      fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                                      fmi2Boolean visible, fmi2Boolean loggingOn)
 {
-    (void)fmuGUID;
     if (instanceName == NULL || instanceName[0] == '\0') instanceName = "instance";
     Instance *c = calloc(1, sizeof *c);
     if (c == NULL) return NULL;
@@ -693,6 +739,13 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
     }
     if (fmuResourceLocation == NULL || (c->resources = uri_to_path(fmuResourceLocation)) == NULL) {
         emit(c, fmi2Error, "logStatusError", "fmi2Instantiate: no fmuResourceLocation");
+        free_instance(c);
+        return NULL;
+    }
+    char guid[256];
+    if (model_guid(c->resources, guid, sizeof guid) == 0 && (fmuGUID == NULL || strcmp(fmuGUID, guid) != 0)) {
+        emitf(c, fmi2Error, "logStatusError", "fmi2Instantiate: fmuGUID %s is not this FMU's guid %s (modelDescription.xml)",
+              fmuGUID != NULL ? fmuGUID : "(null)", guid);
         free_instance(c);
         return NULL;
     }
@@ -1122,6 +1175,12 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicat
     if (!(communicationStepSize > 0.0)) {
         emitf(c, fmi2Error, "logStatusError", "fmi2DoStep: communicationStepSize = %g must be > 0",
               communicationStepSize);
+        return fmi2Error;
+    }
+    if (!isfinite(communicationStepSize) || !isfinite(currentCommunicationPoint)) {
+        emitf(c, fmi2Error, "logStatusError",
+              "fmi2DoStep: currentCommunicationPoint = %g and communicationStepSize = %g must be finite",
+              currentCommunicationPoint, communicationStepSize);
         return fmi2Error;
     }
     PyGILState_STATE g = PyGILState_Ensure();
