@@ -483,3 +483,10 @@ def test_the_fmi_library_checks_the_guid_and_refuses_non_finite_times(plain_fmu)
     assert fmu.step(0.1, 0.1) == OK  # refused calls reach no slave: it goes on from where it was
     assert fmu("Terminate") == OK
     fmu.free()
+
+
+def test_event_times_beyond_any_run_and_an_empty_out_are_bad_input(tmp_path):
+    r = cosim("run", "paper", "--no-log", "--event", "1e300:plant.rotor_health_1=0.5", "--event", "1+1e300:plant.wind_speed=1")
+    assert r.returncode == 2 and r.stderr.count("--event '") == 2 and "Traceback" not in r.stderr, r.stderr
+    r = cosim("run", "paper", "--out", "", cwd=tmp_path)
+    assert r.returncode == 2 and "--out" in r.stderr and not (tmp_path / "logs").exists(), r.stderr

@@ -104,6 +104,9 @@ def main(args) -> int:
     except ScenarioError as e:
         scenario_problems(e)
         return EXIT_USAGE
+    if args.out is not None and not args.out.strip():
+        err("--out '' names no file; give a path (FILE.mcap), or leave --out out for the default log")
+        return EXIT_USAGE
     code = validate(scenario, args.fmu_dir)
     if code:
         return code

@@ -80,6 +80,10 @@ def _number(v) -> bool:
     return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
 
 
+#: The latest event time and the longest ramp [s]: simulation time is counted in int64 nanoseconds.
+MAX_TIME = 9.0e9
+
+
 def parse_table(items: object, where: Callable[[int], str]) -> tuple[list[Event], list[str]]:
     """``[[events]]`` of a scenario file: (events, problems); ``where(i)`` names event i's place."""
     events, problems = [], []
@@ -94,13 +98,13 @@ def parse_table(items: object, where: Callable[[int], str]) -> tuple[list[Event]
         if unknown:
             problems.append(f"{at}: unknown key(s) {', '.join(unknown)}; an event has time, set and ramp")
         t = item.get("time")
-        if not _number(t) or t < 0:
-            problems.append(f"{at}: time = {t!r} must be a number of seconds >= 0")
+        if not _number(t) or not 0 <= t <= MAX_TIME:
+            problems.append(f"{at}: time = {t!r} must be a number of seconds from 0 to {MAX_TIME:g}")
         ramp = item.get("ramp", 0.0)
-        if not _number(ramp) or ramp < 0:
-            problems.append(f"{at}: ramp = {ramp!r} must be a number of seconds >= 0")
+        if not _number(ramp) or not 0 <= ramp <= MAX_TIME:
+            problems.append(f"{at}: ramp = {ramp!r} must be a number of seconds from 0 to {MAX_TIME:g}")
         values = _flatten(item.get("set"), at, problems)
-        if _number(t) and t >= 0 and _number(ramp) and ramp >= 0 and values:
+        if _number(t) and 0 <= t <= MAX_TIME and _number(ramp) and 0 <= ramp <= MAX_TIME and values:
             events.append(Event(float(t), values, float(ramp), at))
     return events, problems
 
@@ -142,7 +146,7 @@ def parse_option(items: list[str]) -> tuple[list[Event], list[str]]:
             ramp = float(ramp_text) if plus else 0.0
         except ValueError:
             t = ramp = math.nan
-        if not colon or not (math.isfinite(t) and t >= 0) or not (math.isfinite(ramp) and ramp >= 0):
+        if not colon or not (math.isfinite(t) and 0 <= t <= MAX_TIME) or not (math.isfinite(ramp) and 0 <= ramp <= MAX_TIME):
             problems.append(f"{at} must be TIME[+RAMP]:NAME=VALUE[,NAME=VALUE...], e.g. 30:plant.rotor_health_1=0.6")
             continue
         values = {}
