@@ -71,8 +71,9 @@ def run_cli(argv: list[str] | None = None) -> int:
     previous = stopping.install()
     try:
         with stopping.deferred():  # the imports and the parser: a signal is acted on after them
-            from cosim.core.master import RunInterrupted
-            from cosim.util.extras import MissingExtra
+            # imported here, under the deferral; the except clauses below find them in sys.modules
+            import cosim.core.master  # noqa: F401
+            import cosim.util.extras  # noqa: F401
 
             args = build_parser().parse_args(argv)
         for problem in stopping.env_problems():  # every command reads them: each one line, exit 2

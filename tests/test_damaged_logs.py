@@ -62,10 +62,10 @@ UNFINISHED = FINISHED[:DATA_END]  # what a killed run leaves: every chunk, no su
 
 
 def _ids_of_chunk(k: int) -> set[int]:
+    import io
+
     from mcap.records import Chunk
     from mcap.stream_reader import StreamReader, breakup_chunk
-
-    import io
 
     p, end = CHUNKS[k]
     chunk = next(StreamReader(io.BytesIO(FINISHED[p:end]), skip_magic=True, emit_chunks=True).records)
@@ -137,6 +137,8 @@ def test_garbage_after_the_magic_recovers_nothing_and_exits_2(tmp_path):
     assert not (tmp_path / "out.mcap").exists() and not (tmp_path / "out.mcap.partial").exists()
     with pytest.raises(NothingToRecover):
         recover(src, tmp_path / "out2.mcap")
+    r = cosim("info", src)
+    assert r.returncode == 0 and f"the last {(1 << 20)} bytes hold no intact record" in r.stdout, r.stdout
 
 
 def test_a_duplicated_chunk_is_dropped_and_counted(tmp_path):

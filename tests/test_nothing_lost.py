@@ -18,8 +18,8 @@ from cosim.log import files as logfile
 from cosim.log.files import CannotWrite, partial_path
 from cosim.log.reader import summary_info
 
-from .test_cli import COSIM, cosim
 from .test_bridge import plain_fmu  # noqa: F401 (a fixture)
+from .test_cli import COSIM, cosim
 from .test_reliability import _log_messages, faulty_fmus, faulty_system  # noqa: F401 (a fixture)
 
 PRECIOUS = b"precious: not a log\n"
@@ -144,7 +144,7 @@ def test_recover_does_not_follow_links_at_its_destination(tmp_path):
     assert precious.read_bytes() == PRECIOUS and os.path.islink(dst)
 
 
-def test_run_does_not_follow_a_link_at_the_partial_nor_replace_a_fifo(tmp_path, faulty_fmus):
+def test_run_does_not_follow_a_link_at_the_partial_nor_replace_a_fifo(tmp_path, faulty_fmus):  # noqa: F811
     ssd = faulty_system(tmp_path, faulty_fmus, mode="none", stop=0.1)
     precious = _precious(tmp_path)
     log = tmp_path / "y.mcap"
@@ -164,7 +164,7 @@ def test_run_does_not_follow_a_link_at_the_partial_nor_replace_a_fifo(tmp_path, 
     assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
 
 
-def test_the_next_run_moves_a_killed_runs_partial_aside_and_says_where(tmp_path, faulty_fmus):
+def test_the_next_run_moves_a_killed_runs_partial_aside_and_says_where(tmp_path, faulty_fmus):  # noqa: F811
     ssd = faulty_system(tmp_path, faulty_fmus, mode="none", stop=0.1)
     logs = tmp_path / "logs"
     logs.mkdir()
@@ -204,7 +204,7 @@ def _assert_every_tick_up_to(path, t_last_ns):
     assert any("ended" in m for m in _log_messages(path))  # the writer says what happened
 
 
-def test_sigkill_of_the_simulation_keeps_every_tick_that_reached_the_ring(tmp_path, faulty_fmus):
+def test_sigkill_of_the_simulation_keeps_every_tick_that_reached_the_ring(tmp_path, faulty_fmus):  # noqa: F811
     """The run blocks in a sleeping FMU at t = 2.1 s and is killed: the writer process drains its
     ring and finishes the partial file, with every tick from 0 to 2.1 s (the communication point
     at which the step blocks is committed before that step; the last hand-over was at 2 s, every
@@ -227,7 +227,7 @@ def test_sigkill_of_the_simulation_keeps_every_tick_that_reached_the_ring(tmp_pa
     _assert_every_tick_up_to(partial_path(log), 2_100_000_000)
 
 
-def test_an_fmu_that_exits_the_process_loses_nothing_that_reached_the_ring(tmp_path, faulty_fmus):
+def test_an_fmu_that_exits_the_process_loses_nothing_that_reached_the_ring(tmp_path, faulty_fmus):  # noqa: F811
     """``os._exit`` inside ``fmi2DoStep`` at t = 2.1 s: no Python clean-up runs in the simulation."""
     ssd = faulty_system(tmp_path, faulty_fmus, mode="exit", fault_time=2.1, stop=10.0)
     log = tmp_path / "exited.mcap"
@@ -272,7 +272,7 @@ def _writer_pid(pid: int) -> int:
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_a_stalled_writer_does_not_keep_the_run_alive_and_the_message_is_true(tmp_path, faulty_fmus, sig, code):
+def test_a_stalled_writer_does_not_keep_the_run_alive_and_the_message_is_true(tmp_path, faulty_fmus, sig, code):  # noqa: F811
     """The writer is stopped (SIGSTOP: a hung disk); one signal ends the run with its exit code,
     and what stderr says about the log is what is on disk."""
     ssd = faulty_system(tmp_path, faulty_fmus, mode="none", stop=1e6)
@@ -319,7 +319,7 @@ def _before_cosim(err: str) -> bool:
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_a_signal_in_the_first_moments_stops_with_its_code_and_no_traceback(tmp_path, faulty_fmus, sig, code):
+def test_a_signal_in_the_first_moments_stops_with_its_code_and_no_traceback(tmp_path, faulty_fmus, sig, code):  # noqa: F811
     """Signals from the first instant of the process on (the imports, the parser, the loading):
     never a traceback, never lost (the run would go on to its stop time otherwise)."""
     ssd = faulty_system(tmp_path, faulty_fmus, mode="none", stop=1e6)
@@ -350,10 +350,11 @@ def test_a_signal_in_the_first_moments_stops_with_its_code_and_no_traceback(tmp_
 
 
 @pytest.mark.parametrize("kind", ["scenario", "events", "ssd", "component", "sweep"])
-def test_a_configuration_file_that_is_a_device_is_refused_at_once(tmp_path, faulty_fmus, kind):
+def test_a_configuration_file_that_is_a_device_is_refused_at_once(tmp_path, faulty_fmus, kind):  # noqa: F811
     """A link to /dev/zero (only ever read here) where a configuration file is expected: exit 2
     with a line naming it; before, the reader read until memory ran out."""
-    zero = tmp_path / {"scenario": "s.toml", "events": "e.json", "ssd": "z.ssd", "component": "Z.fmu", "sweep": "w.toml"}[kind]
+    names = {"scenario": "s.toml", "events": "e.json", "ssd": "z.ssd", "component": "Z.fmu", "sweep": "w.toml"}
+    zero = tmp_path / names[kind]
     os.symlink("/dev/zero", zero)
     if kind == "scenario":
         r = cosim("run", zero, "--no-log", fmu_dir=tmp_path)
@@ -397,7 +398,8 @@ def test_the_archive_cap_is_per_run_not_per_archive(tmp_path, fmu_dir):
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     env = dict(os.environ, COSIM_FMU_DIR=str(fmu_dir), TMPDIR=str(tmp), COSIM_MAX_EXTRACT="20M")
-    r = subprocess.run([*COSIM, "run", str(bomb), "--no-log", "--stop-time", "0.1"], capture_output=True, text=True, env=env, timeout=600)
+    args = [*COSIM, "run", str(bomb), "--no-log", "--stop-time", "0.1"]
+    r = subprocess.run(args, capture_output=True, text=True, env=env, timeout=600)
     assert r.returncode == 2, r.stderr[-2000:]
     assert "cap of 20 MB" in r.stderr and "already" in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
     assert list(tmp.iterdir()) == []
@@ -405,7 +407,10 @@ def test_the_archive_cap_is_per_run_not_per_archive(tmp_path, fmu_dir):
 
 @pytest.mark.parametrize(
     "table",
-    ['[random]\nn = 100000000\n"attitude.rho" = [0.1, 0.5]\n', '[grid]\n"posture.mu_x" = [%s]\n"posture.mu_y" = [%s]\n'],
+    [
+        '[random]\nn = 100000000\n"attitude.rho" = [0.1, 0.5]\n',
+        '[grid]\n"posture.mu_x" = [%s]\n"posture.mu_y" = [%s]\n',
+    ],
 )
 def test_a_sweep_too_large_is_refused_before_it_is_built(tmp_path, table):
     if "%s" in table:
@@ -463,7 +468,7 @@ def test_a_bad_stop_grace_is_one_line_and_exit_2():
 # -- the project's FMI library ------------------------------------------------------------------
 
 
-def test_the_fmi_library_checks_the_guid_and_refuses_non_finite_times(plain_fmu):
+def test_the_fmi_library_checks_the_guid_and_refuses_non_finite_times(plain_fmu):  # noqa: F811
     import ctypes
     from pathlib import Path
 
@@ -486,7 +491,8 @@ def test_the_fmi_library_checks_the_guid_and_refuses_non_finite_times(plain_fmu)
 
 
 def test_event_times_beyond_any_run_and_an_empty_out_are_bad_input(tmp_path):
-    r = cosim("run", "paper", "--no-log", "--event", "1e300:plant.rotor_health_1=0.5", "--event", "1+1e300:plant.wind_speed=1")
+    events = ["--event", "1e300:plant.rotor_health_1=0.5", "--event", "1+1e300:plant.wind_speed=1"]
+    r = cosim("run", "paper", "--no-log", *events)
     assert r.returncode == 2 and r.stderr.count("--event '") == 2 and "Traceback" not in r.stderr, r.stderr
     r = cosim("run", "paper", "--out", "", cwd=tmp_path)
     assert r.returncode == 2 and "--out" in r.stderr and not (tmp_path / "logs").exists(), r.stderr

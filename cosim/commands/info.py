@@ -49,6 +49,8 @@ def main(args) -> int:
     print(f"{shown(str(path))}: {state}")
     if info["skipped_bytes"]:
         print(f"skipped: {info['skipped_bytes']} bytes of damaged records, up to the next intact chunk")
+    if info["tail_bytes"]:
+        print(f"unreadable: the last {info['tail_bytes']} bytes hold no intact record (a chunk cut short, or damage)")
     if info["duplicates"]:
         print(f"duplicates: {info['duplicates']} chunk(s) identical to an earlier one, dropped")
     if info["start_ns"] is not None:

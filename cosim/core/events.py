@@ -146,7 +146,8 @@ def parse_option(items: list[str]) -> tuple[list[Event], list[str]]:
             ramp = float(ramp_text) if plus else 0.0
         except ValueError:
             t = ramp = math.nan
-        if not colon or not (math.isfinite(t) and 0 <= t <= MAX_TIME) or not (math.isfinite(ramp) and 0 <= ramp <= MAX_TIME):
+        in_range = math.isfinite(t) and 0 <= t <= MAX_TIME and math.isfinite(ramp) and 0 <= ramp <= MAX_TIME
+        if not colon or not in_range:
             problems.append(f"{at} must be TIME[+RAMP]:NAME=VALUE[,NAME=VALUE...], e.g. 30:plant.rotor_health_1=0.6")
             continue
         values = {}

@@ -365,7 +365,9 @@ def summary_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         ``chunks`` (int) and ``damaged`` (int): the chunks found and those that fail their CRC
         check or do not decompress (every chunk is checked), each range of bytes skipped to find
         the next intact chunk counted as one. ``skipped_bytes`` (int): the bytes of those ranges;
-        ``duplicates`` (int): chunks dropped as copies of an earlier one. ``size`` (int): the file's size in
+        ``duplicates`` (int): chunks dropped as copies of an earlier one. ``tail_bytes`` (int):
+        bytes after the last intact record of an unfinished file that hold none (a chunk a crash
+        cut short, or damage with nothing intact after it). ``size`` (int): the file's size in
         bytes. For an unfinished file the counts are those of the complete, intact chunks, found
         by streaming through the file.
 
@@ -409,6 +411,7 @@ def summary_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         "damaged": len(damage),
         "skipped_bytes": damage.skipped_bytes,
         "duplicates": damage.duplicates,
+        "tail_bytes": damage.tail_bytes,
         "size": size,
     }
 
@@ -791,6 +794,7 @@ class Damage(list):
         super().__init__()
         self.skipped_bytes = 0
         self.duplicates = 0
+        self.tail_bytes = 0  # after the last intact record, holding none (a crash's cut, or damage)
 
 
 def _chunk_data(chunk: Chunk) -> bytes:
@@ -821,7 +825,8 @@ def _chunk_data(chunk: Chunk) -> bytes:
     else:
         raise McapError(f"unknown compression {chunk.compression[:40]!r}")
     if len(data) != n:
-        raise McapError(f"it decompresses to {'more than ' if len(data) > n else ''}{len(data)} bytes, not the {n} it declares")
+        more = "more than " if len(data) > n else ""
+        raise McapError(f"it decompresses to {more}{len(data)} bytes, not the {n} it declares")
     if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
         raise McapError(f"CRC mismatch (declared {chunk.uncompressed_crc:#010x}, computed {zlib.crc32(data):#010x})")
     return data
@@ -860,7 +865,8 @@ def _chunk_records(chunk: Chunk) -> list[McapRecord]:
                 sub = ReadDataStream(io.BytesIO(data[start:end]))
                 out.append(Channel.read(sub) if op == _CHANNEL else Schema.read(sub))
             except (*_READ_ERRORS, MemoryError) as e:
-                raise McapError(f"a {'channel' if op == _CHANNEL else 'schema'} record does not parse: {_describe(e)}") from None
+                kind = "channel" if op == _CHANNEL else "schema"
+                raise McapError(f"a {kind} record does not parse: {_describe(e)}") from None
         i = end
     return out
 
@@ -959,7 +965,13 @@ def _scan(f: IO[bytes], damage: list[str] | None = None, chunks: list[int] | Non
             damage.skipped_bytes += k
 
     def take_chunk(chunk: Chunk, records: list, at: int):
-        key = (chunk.message_start_time, chunk.message_end_time, chunk.uncompressed_size, chunk.uncompressed_crc, len(chunk.data))
+        key = (
+            chunk.message_start_time,
+            chunk.message_end_time,
+            chunk.uncompressed_size,
+            chunk.uncompressed_crc,
+            len(chunk.data),
+        )
         if key in seen and chunk.uncompressed_crc != 0:
             if isinstance(damage, Damage):
                 damage.duplicates += 1
@@ -1011,7 +1023,8 @@ def _scan(f: IO[bytes], damage: list[str] | None = None, chunks: list[int] | Non
                             yield Metadata.read(sub)
                         elif end - p - 9 >= 22:
                             cid, seq, lt, pt = struct.unpack_from("<HIQQ", buf, p + 9)
-                            yield Message(channel_id=cid, sequence=seq, log_time=lt, publish_time=pt, data=bytes(buf[p + 31 : end]))
+                            data = bytes(buf[p + 31 : end])
+                            yield Message(channel_id=cid, sequence=seq, log_time=lt, publish_time=pt, data=data)
                         else:
                             raise McapError("a message record shorter than its header")
                     except (*_READ_ERRORS, MemoryError):
@@ -1025,8 +1038,10 @@ def _scan(f: IO[bytes], damage: list[str] | None = None, chunks: list[int] | Non
             else:
                 bad = "an unknown record" if n - p >= 9 else "a record cut short"
             found = _next_intact_chunk(buf, p + 1, n)
-            if found is None:
-                return  # the tail a crash cut short (or garbage with no intact chunk after it)
+            if found is None:  # the tail a crash cut short (or garbage with no intact chunk after it)
+                if isinstance(damage, Damage):
+                    damage.tail_bytes = n - p
+                return
             q, chunk, records, end = found
             add_skipped(q - p)
             note(f"{q - p} bytes at byte {p} skipped ({bad}); reading resumed at the intact chunk at byte {q}")

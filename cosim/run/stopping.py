@@ -210,7 +210,9 @@ def abandon(reason: str, grace: float) -> None:
         claim = rec._claim
         if claim is not None and claim.committed:
             continue
-        where = f"; what was written is in {claim.partial} ('cosim recover {claim.partial}' indexes it)" if claim else ""
+        where = ""
+        if claim is not None:
+            where = f"; what was written is in {claim.partial} ('cosim recover {claim.partial}' indexes it)"
         lines.append(f"stopped by {reason}: the log could not be finished within {grace:g} s{where}")
     if not lines:
         lines.append(f"stopped by {reason}: the command did not stop within {grace:g} s and was abandoned")

@@ -6,7 +6,8 @@ Everything a run unpacks (the FMUs, an .ssp archive) goes below one folder,
 of processes that no longer exist (killed with SIGKILL) are removed when the next one is created.
 
 An archive is extracted only if the uncompressed sizes its directory declares, added to what the
-process's folder already holds (the run's other archives), come to at most :func:`max_extract_bytes` (default 1 GB; ``COSIM_MAX_EXTRACT=2G``, ``500M`` or a number of
+process's folder already holds (the run's other archives), come to at most
+:func:`max_extract_bytes` (default 1 GB; ``COSIM_MAX_EXTRACT=2G``, ``500M`` or a number of
 bytes changes it, ``0`` lifts the cap). Python's zipfile never writes more than a member's
 declared size, so the declared sum bounds what lands on disk.
 """
