@@ -496,3 +496,15 @@ def test_event_times_beyond_any_run_and_an_empty_out_are_bad_input(tmp_path):
     assert r.returncode == 2 and r.stderr.count("--event '") == 2 and "Traceback" not in r.stderr, r.stderr
     r = cosim("run", "paper", "--out", "", cwd=tmp_path)
     assert r.returncode == 2 and "--out" in r.stderr and not (tmp_path / "logs").exists(), r.stderr
+
+
+def test_a_bad_log_writer_mode_or_fmu_folder_is_one_line_and_exit_2(tmp_path):
+    env = dict(os.environ, COSIM_LOG_WRITER="bogus")
+    args = [*COSIM, "run", "paper", "--stop-time", "0.1", "--no-plot", "--out", str(tmp_path / "b.mcap")]
+    r = subprocess.run(args, capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 2 and "COSIM_LOG_WRITER" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    for cmd in (["run", "paper", "--stop-time", "0.1", "--no-log", "--fmu-dir", afile], ["check", "--fmu-dir", afile]):
+        r = cosim(*cmd)
+        assert r.returncode == 2 and "not a folder" in r.stderr and "Traceback" not in r.stderr, r.stderr

@@ -70,6 +70,13 @@ def validate(scenario, fmu_dir) -> int:
     from cosim.scenario.resolve import resolve_system
     from cosim.scenario.validate import ValidationError, validate_scenario
 
+    import os
+
+    where = fmu_dir or os.environ.get("COSIM_FMU_DIR", "").strip()
+    if where and os.path.exists(where) and not os.path.isdir(where):
+        name = "--fmu-dir" if fmu_dir else "COSIM_FMU_DIR"
+        err(f"{name} {where}: a file, not a folder; give the folder the FMUs are built into (default build/fmus)")
+        return EXIT_USAGE
     try:
         system = resolve_system(scenario, fmu_dir, announce=err)
         validate_scenario(scenario, system)

@@ -104,6 +104,14 @@ def main(args) -> int:
     except ScenarioError as e:
         scenario_problems(e)
         return EXIT_USAGE
+    import os
+
+    from cosim.log.recorder import WRITER_ENV, WRITER_MODES
+
+    mode = getattr(args, "log_writer", None) or os.environ.get(WRITER_ENV, "").strip()
+    if mode and mode not in WRITER_MODES:
+        err(f"{WRITER_ENV}={mode!r} must be one of {', '.join(WRITER_MODES)}")
+        return EXIT_USAGE
     if args.out is not None and not args.out.strip():
         err("--out '' names no file; give a path (FILE.mcap), or leave --out out for the default log")
         return EXIT_USAGE
