@@ -65,12 +65,12 @@ def validate(scenario, fmu_dir) -> int:
 
     Returns 0 when the run can go ahead, else the exit code after printing every problem.
     """
+    import os
+
     from build_fmu import BuildError
     from cosim.core.system import SystemFileError
     from cosim.scenario.resolve import resolve_system
     from cosim.scenario.validate import ValidationError, validate_scenario
-
-    import os
 
     where = fmu_dir or os.environ.get("COSIM_FMU_DIR", "").strip()
     if where and os.path.exists(where) and not os.path.isdir(where):
