@@ -98,11 +98,12 @@ def parse_table(items: object, where: Callable[[int], str]) -> tuple[list[Event]
         if unknown:
             problems.append(f"{at}: unknown key(s) {', '.join(unknown)}; an event has time, set and ramp")
         t = item.get("time")
-        if not _number(t) or not 0 <= t <= MAX_TIME:
-            problems.append(f"{at}: time = {t!r} must be a number of seconds from 0 to {MAX_TIME:g}")
         ramp = item.get("ramp", 0.0)
-        if not _number(ramp) or not 0 <= ramp <= MAX_TIME:
-            problems.append(f"{at}: ramp = {ramp!r} must be a number of seconds from 0 to {MAX_TIME:g}")
+        for key, v in (("time", t), ("ramp", ramp)):
+            if not _number(v) or v < 0:
+                problems.append(f"{at}: {key} = {v!r} must be a number of seconds >= 0")
+            elif v > MAX_TIME:
+                problems.append(f"{at}: {key} = {v!r} must be at most {MAX_TIME:g} s (int64 nanoseconds)")
         values = _flatten(item.get("set"), at, problems)
         if _number(t) and 0 <= t <= MAX_TIME and _number(ramp) and 0 <= ramp <= MAX_TIME and values:
             events.append(Event(float(t), values, float(ramp), at))
