@@ -508,3 +508,37 @@ def test_a_bad_log_writer_mode_or_fmu_folder_is_one_line_and_exit_2(tmp_path):
     for cmd in (["run", "paper", "--stop-time", "0.1", "--no-log", "--fmu-dir", afile], ["check", "--fmu-dir", afile]):
         r = cosim(*cmd)
         assert r.returncode == 2 and "not a folder" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_deep_nesting_is_bad_input_not_a_recursion_error(tmp_path):
+    deep = "[" * 100_000 + "]" * 100_000
+    toml = tmp_path / "deep.toml"
+    toml.write_text(f"stop_time = 1.0\nx = {deep}\n")
+    events = tmp_path / "deep.json"
+    events.write_text('{"events": ' + deep + "}")
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(f'name = "s"\nx = {deep}\n')
+    for args in (
+        ["run", toml, "--no-log"],
+        ["run", "paper", "--no-log", "--scenario-events", events],
+        ["sweep", sweep, "--dry-run"],
+    ):
+        r = cosim(*args)
+        assert r.returncode == 2 and "nested too deeply" in r.stderr and "Traceback" not in r.stderr, r.stderr[-1500:]
+    log = tmp_path / "deep.mcap"  # a log whose JSON schema is nested too deeply
+    from mcap.writer import Writer
+
+    with open(log, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="test")
+        sid = w.register_schema("deep", "jsonschema", ('{"properties": ' + deep + "}").encode())
+        w.add_message(w.register_channel("/a/outputs", "json", sid), 0, b"{}", 0)
+        w.finish()
+    for args in (
+        ["info", log],
+        ["info", log, "--json"],
+        ["recover", log, "--out", tmp_path / "r.mcap"],
+        ["plot", log, "--out", tmp_path / "p"],
+    ):
+        r = cosim(*args)
+        assert "Traceback" not in r.stderr and r.returncode in (0, 2), (args, r.stderr[-1500:])

@@ -180,6 +180,8 @@ def load_libcosim(path) -> tuple[list[Event], list[str]]:
         return [], [f"{path}: {e}"]
     except (OSError, UnicodeDecodeError) as e:
         return [], [f"{path}: cannot read the scenario events: {e}"]
+    except RecursionError:
+        return [], [f"{path}: nested too deeply to read (arrays or objects inside each other)"]
     except json.JSONDecodeError as e:
         return [], [f"{path}:{e.lineno}: not valid JSON ({e.msg}); libcosim scenario files are read as JSON only"]
     if not isinstance(data, dict) or not isinstance(data.get("events"), list):

@@ -422,7 +422,7 @@ def schema_field_types(schema: Schema | None) -> dict[str, str] | None:
         return None
     try:
         props = json.loads(schema.data).get("properties")
-    except (ValueError, AttributeError):
+    except (ValueError, AttributeError, RecursionError):  # RecursionError: a hostile schema's nesting
         return None
     if not isinstance(props, dict):
         return None
@@ -753,7 +753,7 @@ def _schema_fields(schema: Schema | None) -> list[str]:
         return []
     try:
         props = json.loads(schema.data).get("properties", {})
-    except (ValueError, AttributeError):
+    except (ValueError, AttributeError, RecursionError):
         return []
     return [k for k, v in props.items() if isinstance(v, dict) and v.get("type") in ("number", "integer", "boolean")]
 

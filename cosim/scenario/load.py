@@ -241,6 +241,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(str(path), [f"not valid TOML: {e}"]) from None
+    except RecursionError:
+        raise ScenarioError(str(path), ["nested too deeply to read (arrays or tables inside each other)"]) from None
     return from_dict(data, source=str(path), base=path.parent, default_name=path.stem, text=text)
 
 

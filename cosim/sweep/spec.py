@@ -320,6 +320,8 @@ def load_spec(name_or_path: str | Path) -> SweepSpec:
         data = tomllib.loads(read_config(path, "a sweep (.toml)").decode())
     except ConfigFileError as e:
         raise SweepError(str(path), [str(e)]) from None
+    except RecursionError:
+        raise SweepError(str(path), ["nested too deeply to read (arrays or tables inside each other)"]) from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise SweepError(str(path), [f"not valid TOML: {e}"]) from None
     except OSError as e:
