@@ -542,3 +542,12 @@ def test_deep_nesting_is_bad_input_not_a_recursion_error(tmp_path):
     ):
         r = cosim(*args)
         assert "Traceback" not in r.stderr and r.returncode in (0, 2), (args, r.stderr[-1500:])
+
+
+def test_libcosim_defaults_that_are_not_an_object_are_bad_input(tmp_path):
+    events = tmp_path / "e.json"
+    events.write_text(
+        '{"defaults": 5, "events": [{"time": 1, "model": "plant", "variable": "wind_speed", "value": 1}]}'
+    )
+    r = cosim("run", "paper", "--no-log", "--scenario-events", events)
+    assert r.returncode == 2 and '"defaults"' in r.stderr and "Traceback" not in r.stderr, r.stderr[-1500:]

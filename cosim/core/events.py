@@ -187,6 +187,8 @@ def load_libcosim(path) -> tuple[list[Event], list[str]]:
     if not isinstance(data, dict) or not isinstance(data.get("events"), list):
         return [], [f'{path}: a libcosim scenario is an object with "events": [{{"time", "model", "variable", ...}}]']
     defaults = data.get("defaults") or {}
+    if not isinstance(defaults, dict):
+        return [], [f'{path}: "defaults" = {defaults!r} must be an object of defaults ("model", "variable", "action")']
     events, problems = [], []
     for i, item in enumerate(data["events"]):
         at = f"{path}: events[{i}]"
