@@ -139,6 +139,10 @@ def run_cli(argv: list[str] | None = None) -> int:
     try:
         with stopping.deferred():  # the parser and its imports: a signal is acted on after them
             args = build_parser().parse_args(_dash_values(list(sys.argv[1:] if argv is None else argv)))
+        for problem in stopping.env_problems():  # every command reads them: each one line, exit 2
+            err(problem)
+        if stopping.env_problems():
+            return 2
         if args.command == "replay":  # the replay loop polls for the stop request itself
             with stopping.cooperative():
                 return args.func(args)

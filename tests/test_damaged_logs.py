@@ -138,6 +138,8 @@ def test_garbage_after_the_magic_recovers_nothing_and_exits_2(tmp_path):
     assert not (tmp_path / "out.mcap").exists() and not (tmp_path / "out.mcap.partial").exists()
     with pytest.raises(NothingToRecover):
         recover(src, tmp_path / "out2.mcap")
+    r = cosim("info", src)
+    assert r.returncode == 0 and f"the last {(1 << 20)} bytes hold no intact record" in r.stdout, r.stdout
 
 
 def test_a_duplicated_chunk_is_dropped_and_counted(tmp_path):

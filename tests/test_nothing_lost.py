@@ -5,6 +5,7 @@ simulation's process goes away."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import stat
@@ -17,6 +18,7 @@ from cosim.log import files as logfile
 from cosim.log.files import CannotWrite, partial_path
 from cosim.log.reader import summary_info
 
+from .test_bridge import plain_fmu  # noqa: F401 (a fixture)
 from .test_cli import COSIM, cosim
 from .test_reliability import _log_messages, faulty_fmus, faulty_system  # noqa: F401 (a fixture)
 
@@ -142,7 +144,7 @@ def test_recover_does_not_follow_links_at_its_destination(tmp_path):
     assert precious.read_bytes() == PRECIOUS and os.path.islink(dst)
 
 
-def test_run_does_not_follow_a_link_at_the_partial_nor_replace_a_fifo(tmp_path, faulty_fmus):
+def test_run_does_not_follow_a_link_at_the_partial_nor_replace_a_fifo(tmp_path, faulty_fmus):  # noqa: F811
     ssd = faulty_system(tmp_path, faulty_fmus, mode="none", stop=0.1)
     precious = _precious(tmp_path)
     log = tmp_path / "y.mcap"
@@ -162,7 +164,7 @@ def test_run_does_not_follow_a_link_at_the_partial_nor_replace_a_fifo(tmp_path, 
     assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
 
 
-def test_the_next_run_moves_a_killed_runs_partial_aside_and_says_where(tmp_path, faulty_fmus):
+def test_the_next_run_moves_a_killed_runs_partial_aside_and_says_where(tmp_path, faulty_fmus):  # noqa: F811
     ssd = faulty_system(tmp_path, faulty_fmus, mode="none", stop=0.1)
     logs = tmp_path / "logs"
     logs.mkdir()
@@ -202,7 +204,7 @@ def _assert_every_tick_up_to(path, t_last_ns):
     assert any("ended" in m for m in _log_messages(path))  # the writer says what happened
 
 
-def test_sigkill_of_the_simulation_keeps_every_tick_that_reached_the_ring(tmp_path, faulty_fmus):
+def test_sigkill_of_the_simulation_keeps_every_tick_that_reached_the_ring(tmp_path, faulty_fmus):  # noqa: F811
     """The run blocks in a sleeping FMU at t = 2.1 s and is killed: the writer process drains its
     ring and finishes the partial file, with every tick from 0 to 2.1 s (the communication point
     at which the step blocks is committed before that step; the last hand-over was at 2 s, every
@@ -225,7 +227,7 @@ def test_sigkill_of_the_simulation_keeps_every_tick_that_reached_the_ring(tmp_pa
     _assert_every_tick_up_to(partial_path(log), 2_100_000_000)
 
 
-def test_an_fmu_that_exits_the_process_loses_nothing_that_reached_the_ring(tmp_path, faulty_fmus):
+def test_an_fmu_that_exits_the_process_loses_nothing_that_reached_the_ring(tmp_path, faulty_fmus):  # noqa: F811
     """``os._exit`` inside ``fmi2DoStep`` at t = 2.1 s: no Python clean-up runs in the simulation."""
     ssd = faulty_system(tmp_path, faulty_fmus, mode="exit", fault_time=2.1, stop=10.0)
     log = tmp_path / "exited.mcap"
@@ -270,7 +272,7 @@ def _writer_pid(pid: int) -> int:
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_a_stalled_writer_does_not_keep_the_run_alive_and_the_message_is_true(tmp_path, faulty_fmus, sig, code):
+def test_a_stalled_writer_does_not_keep_the_run_alive_and_the_message_is_true(tmp_path, faulty_fmus, sig, code):  # noqa: F811
     """The writer is stopped (SIGSTOP: a hung disk); one signal ends the run with its exit code,
     and what stderr says about the log is what is on disk."""
     ssd = faulty_system(tmp_path, faulty_fmus, mode="none", stop=1e6)
@@ -317,7 +319,7 @@ def _before_cosim(err: str) -> bool:
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_a_signal_in_the_first_moments_stops_with_its_code_and_no_traceback(tmp_path, faulty_fmus, sig, code):
+def test_a_signal_in_the_first_moments_stops_with_its_code_and_no_traceback(tmp_path, faulty_fmus, sig, code):  # noqa: F811
     """Signals from the first instant of the process on (the imports, the parser, the loading):
     never a traceback, never lost (the run would go on to its stop time otherwise)."""
     ssd = faulty_system(tmp_path, faulty_fmus, mode="none", stop=1e6)
@@ -348,13 +350,11 @@ def test_a_signal_in_the_first_moments_stops_with_its_code_and_no_traceback(tmp_
 
 
 @pytest.mark.parametrize("kind", ["scenario", "events", "ssd", "component", "sweep"])
-def test_a_configuration_file_that_is_a_device_is_refused_at_once(tmp_path, faulty_fmus, kind):
+def test_a_configuration_file_that_is_a_device_is_refused_at_once(tmp_path, faulty_fmus, kind):  # noqa: F811
     """A link to /dev/zero (only ever read here) where a configuration file is expected: exit 2
     with a line naming it; before, the reader read until memory ran out."""
-    zero = (
-        tmp_path
-        / {"scenario": "s.toml", "events": "e.json", "ssd": "z.ssd", "component": "Z.fmu", "sweep": "w.toml"}[kind]
-    )
+    names = {"scenario": "s.toml", "events": "e.json", "ssd": "z.ssd", "component": "Z.fmu", "sweep": "w.toml"}
+    zero = tmp_path / names[kind]
     os.symlink("/dev/zero", zero)
     if kind == "scenario":
         r = cosim("run", zero, "--no-log", fmu_dir=tmp_path)
@@ -398,13 +398,156 @@ def test_the_archive_cap_is_per_run_not_per_archive(tmp_path, fmu_dir):
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     env = dict(os.environ, COSIM_FMU_DIR=str(fmu_dir), TMPDIR=str(tmp), COSIM_MAX_EXTRACT="20M")
-    r = subprocess.run(
-        [*COSIM, "run", str(bomb), "--no-log", "--stop-time", "0.1"],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=600,
-    )
+    args = [*COSIM, "run", str(bomb), "--no-log", "--stop-time", "0.1"]
+    r = subprocess.run(args, capture_output=True, text=True, env=env, timeout=600)
     assert r.returncode == 2, r.stderr[-2000:]
     assert "cap of 20 MB" in r.stderr and "already" in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
     assert list(tmp.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    "table",
+    [
+        '[random]\nn = 100000000\n"attitude.rho" = [0.1, 0.5]\n',
+        '[grid]\n"posture.mu_x" = [%s]\n"posture.mu_y" = [%s]\n',
+    ],
+)
+def test_a_sweep_too_large_is_refused_before_it_is_built(tmp_path, table):
+    if "%s" in table:
+        values = ", ".join(str(1.0 + i) for i in range(400))
+        table = table % (values, values)  # 160,000 runs
+    spec = tmp_path / "big.toml"
+    spec.write_text('name = "big"\nscenario = "paper"\n' + table)
+    env = dict(os.environ, COSIM_MAX_RUNS="100000")
+    r = subprocess.run([*COSIM, "sweep", str(spec), "--dry-run"], capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 2 and "COSIM_MAX_RUNS" in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
+
+
+# -- bad input ----------------------------------------------------------------------------------
+
+
+def test_event_values_are_checked_against_bounds_and_finiteness_before_the_run(fmu_dir):
+    r = cosim(
+        "run", "paper", "--no-log", "--stop-time", "2",
+        "--event", "1:plant.rotor_health_1=-5",
+        "--event", "1:plant.rotor_health_2=nan",
+        "--event", "1:plant.wind_speed=inf",
+        "--event", "1+1:plant.payload_mass=1e400",
+        fmu_dir=fmu_dir,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("cosim: --event")]
+    assert len(lines) == 4, r.stderr  # one line per problem
+    assert "rotor_health_1" in lines[0] and "-5" in lines[0] and "finite" in lines[1]
+    assert "Traceback" not in r.stderr and "run failed" not in r.stderr
+
+
+def test_info_shows_escape_sequences_in_names_escaped(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "hostile.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="test")
+        sid = w.register_schema("\x1b]0;owned\x07schema", "jsonschema", b'{"type": "object"}')
+        ch = w.register_channel("/a\x1b[2J\x1b[31m", "json", sid)
+        w.add_message(ch, 0, b"{}", 0)
+        w.finish()
+    r = cosim("info", path)
+    assert r.returncode == 0, r.stderr
+    assert "\x1b" not in r.stdout and "\x07" not in r.stdout
+    assert "/a\\x1b[2J\\x1b[31m" in r.stdout and "\\x1b]0;owned\\x07schema" in r.stdout
+
+
+def test_a_bad_stop_grace_is_one_line_and_exit_2():
+    env = dict(os.environ, COSIM_STOP_GRACE="abc")
+    r = subprocess.run([*COSIM, "info", "/nonexistent.mcap"], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 2 and "COSIM_STOP_GRACE" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+# -- the project's FMI library ------------------------------------------------------------------
+
+
+def test_the_fmi_library_checks_the_guid_and_refuses_non_finite_times(plain_fmu):  # noqa: F811
+    import ctypes
+    from pathlib import Path
+
+    from .test_bridge import ERROR, OK, Raw
+
+    fmu = Raw(plain_fmu)
+    assert fmu.init() == OK
+    other = fmu.f["fmi2Instantiate"](
+        b"wrong", 1, b"{00000000-0000-0000-0000-000000000000}",
+        (Path(fmu.slave.unzipDirectory) / "resources").as_uri().encode(), ctypes.byref(fmu._cb), 0, 0,
+    )  # fmt: skip
+    assert not other  # before: an instance of another FMU's GUID
+    assert any("fmuGUID" in m and fmu.md.guid in m for m in fmu.texts(ERROR)), fmu.messages
+    assert fmu.step(0.0, 0.1) == OK
+    for t, h in ((math.nan, 0.1), (math.inf, 0.1), (0.1, math.inf), (0.1, math.nan)):
+        assert fmu.step(t, h) == ERROR, (t, h)  # before: OK, and the state turned NaN
+    assert fmu.step(0.1, 0.1) == OK  # refused calls reach no slave: it goes on from where it was
+    assert fmu("Terminate") == OK
+    fmu.free()
+
+
+def test_event_times_beyond_any_run_and_an_empty_out_are_bad_input(tmp_path):
+    events = ["--event", "1e300:plant.rotor_health_1=0.5", "--event", "1+1e300:plant.wind_speed=1"]
+    r = cosim("run", "paper", "--no-log", *events)
+    assert r.returncode == 2 and r.stderr.count("--event '") == 2 and "Traceback" not in r.stderr, r.stderr
+    r = cosim("run", "paper", "--out", "", cwd=tmp_path)
+    assert r.returncode == 2 and "--out" in r.stderr and not (tmp_path / "logs").exists(), r.stderr
+
+
+def test_a_bad_log_writer_mode_or_fmu_folder_is_one_line_and_exit_2(tmp_path):
+    env = dict(os.environ, COSIM_LOG_WRITER="bogus")
+    args = [*COSIM, "run", "paper", "--stop-time", "0.1", "--no-plot", "--out", str(tmp_path / "b.mcap")]
+    r = subprocess.run(args, capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 2 and "COSIM_LOG_WRITER" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    for cmd in (["run", "paper", "--stop-time", "0.1", "--no-log", "--fmu-dir", afile], ["check", "--fmu-dir", afile]):
+        r = cosim(*cmd)
+        assert r.returncode == 2 and "not a folder" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_deep_nesting_is_bad_input_not_a_recursion_error(tmp_path):
+    deep = "[" * 100_000 + "]" * 100_000
+    toml = tmp_path / "deep.toml"
+    toml.write_text(f"stop_time = 1.0\nx = {deep}\n")
+    events = tmp_path / "deep.json"
+    events.write_text('{"events": ' + deep + "}")
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(f'name = "s"\nx = {deep}\n')
+    for args in (
+        ["run", toml, "--no-log"],
+        ["run", "paper", "--no-log", "--scenario-events", events],
+        ["sweep", sweep, "--dry-run"],
+    ):
+        r = cosim(*args)
+        assert r.returncode == 2 and "nested too deeply" in r.stderr and "Traceback" not in r.stderr, r.stderr[-1500:]
+    log = tmp_path / "deep.mcap"  # a log whose JSON schema is nested too deeply
+    from mcap.writer import Writer
+
+    with open(log, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="test")
+        sid = w.register_schema("deep", "jsonschema", ('{"properties": ' + deep + "}").encode())
+        w.add_message(w.register_channel("/a/outputs", "json", sid), 0, b"{}", 0)
+        w.finish()
+    for args in (
+        ["info", log],
+        ["info", log, "--json"],
+        ["recover", log, "--out", tmp_path / "r.mcap"],
+        ["plot", log, "--out", tmp_path / "p"],
+    ):
+        r = cosim(*args)
+        assert "Traceback" not in r.stderr and r.returncode in (0, 2), (args, r.stderr[-1500:])
+
+
+def test_libcosim_defaults_that_are_not_an_object_are_bad_input(tmp_path):
+    events = tmp_path / "e.json"
+    events.write_text(
+        '{"defaults": 5, "events": [{"time": 1, "model": "plant", "variable": "wind_speed", "value": 1}]}'
+    )
+    r = cosim("run", "paper", "--no-log", "--scenario-events", events)
+    assert r.returncode == 2 and '"defaults"' in r.stderr and "Traceback" not in r.stderr, r.stderr[-1500:]

@@ -71,11 +71,18 @@ def resolve(scenario, fmu_dir):
     command hands it on: nothing resolves the system again), else the exit code after printing
     every problem.
     """
+    import os
+
     from build_fmu import BuildError
     from cosim.core.system import SystemFileError
     from cosim.scenario.resolve import resolve_run
     from cosim.scenario.validate import ValidationError
 
+    where = fmu_dir or os.environ.get("COSIM_FMU_DIR", "").strip()
+    if where and os.path.exists(where) and not os.path.isdir(where):
+        name = "--fmu-dir" if fmu_dir else "COSIM_FMU_DIR"
+        err(f"{name} {where}: a file, not a folder; give the folder the FMUs are built into (default build/fmus)")
+        return EXIT_USAGE
     try:
         return resolve_run(scenario, fmu_dir, announce=err)
     except (ValidationError, SystemFileError) as e:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .common import EXIT_DAMAGED, EXIT_UNFINISHED, EXIT_USAGE, err, not_a_log, readable_log
+from .common import EXIT_DAMAGED, EXIT_UNFINISHED, EXIT_USAGE, err, not_a_log, readable_log, shown
 
 
 def register(subparsers) -> None:
@@ -52,14 +52,16 @@ def main(args) -> int:
             f"'cosim recover' writes a copy with every intact chunk (the file is "
             + ("otherwise complete)" if info["complete"] else "also NOT finished)")
         )
-    print(f"{path}: {state}")
+    print(f"{shown(str(path))}: {state}")
     if info["skipped_bytes"]:
         print(f"skipped: {info['skipped_bytes']} bytes of damaged records, up to the next intact chunk")
+    if info["tail_bytes"]:
+        print(f"unreadable: the last {info['tail_bytes']} bytes hold no intact record (a chunk cut short, or damage)")
     if info["duplicates"]:
         print(f"duplicates: {info['duplicates']} chunk(s) identical to an earlier one, dropped")
     if info["start_ns"] is not None:
         print(f"time range: {info['start_ns'] / 1e9:.6g} s to {info['end_ns'] / 1e9:.6g} s (simulation time)")
     print(f"{sum(info['topics'].values())} messages on {len(info['topics'])} topics:")
-    for topic, n in info["topics"].items():
-        print(f"  {topic:<24} {n:>8}  {info['schemas'].get(topic, '')}")
+    for topic, n in info["topics"].items():  # names from the file: escape sequences shown, not sent
+        print(f"  {shown(topic):<24} {n:>8}  {shown(info['schemas'].get(topic, ''))}")
     return code

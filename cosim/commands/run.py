@@ -102,6 +102,9 @@ def main(args) -> int:
     except ScenarioError as e:
         scenario_problems(e)
         return EXIT_USAGE
+    if args.out is not None and not args.out.strip():
+        err("--out '' names no file; give a path (FILE.mcap), or leave --out out for the default log")
+        return EXIT_USAGE
     # the log writer process starts first: its start-up (imports) overlaps the checks, the
     # stability analysis and the loading of the FMUs; every way out of here closes it
     writer = None

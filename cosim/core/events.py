@@ -80,6 +80,10 @@ def _number(v) -> bool:
     return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
 
 
+#: The latest event time and the longest ramp [s]: simulation time is counted in int64 nanoseconds.
+MAX_TIME = 9.0e9
+
+
 def parse_table(items: object, where: Callable[[int], str]) -> tuple[list[Event], list[str]]:
     """``[[events]]`` of a scenario file: (events, problems); ``where(i)`` names event i's place."""
     events, problems = [], []
@@ -94,13 +98,14 @@ def parse_table(items: object, where: Callable[[int], str]) -> tuple[list[Event]
         if unknown:
             problems.append(f"{at}: unknown key(s) {', '.join(unknown)}; an event has time, set and ramp")
         t = item.get("time")
-        if not _number(t) or t < 0:
-            problems.append(f"{at}: time = {t!r} must be a number of seconds >= 0")
         ramp = item.get("ramp", 0.0)
-        if not _number(ramp) or ramp < 0:
-            problems.append(f"{at}: ramp = {ramp!r} must be a number of seconds >= 0")
+        for key, v in (("time", t), ("ramp", ramp)):
+            if not _number(v) or v < 0:
+                problems.append(f"{at}: {key} = {v!r} must be a number of seconds >= 0")
+            elif v > MAX_TIME:
+                problems.append(f"{at}: {key} = {v!r} must be at most {MAX_TIME:g} s (int64 nanoseconds)")
         values = _flatten(item.get("set"), at, problems)
-        if _number(t) and t >= 0 and _number(ramp) and ramp >= 0 and values:
+        if _number(t) and 0 <= t <= MAX_TIME and _number(ramp) and 0 <= ramp <= MAX_TIME and values:
             events.append(Event(float(t), values, float(ramp), at))
     return events, problems
 
@@ -142,7 +147,8 @@ def parse_option(items: list[str]) -> tuple[list[Event], list[str]]:
             ramp = float(ramp_text) if plus else 0.0
         except ValueError:
             t = ramp = math.nan
-        if not colon or not (math.isfinite(t) and t >= 0) or not (math.isfinite(ramp) and ramp >= 0):
+        in_range = math.isfinite(t) and 0 <= t <= MAX_TIME and math.isfinite(ramp) and 0 <= ramp <= MAX_TIME
+        if not colon or not in_range:
             problems.append(f"{at} must be TIME[+RAMP]:NAME=VALUE[,NAME=VALUE...], e.g. 30:plant.rotor_health_1=0.6")
             continue
         values = {}
@@ -174,11 +180,15 @@ def load_libcosim(path) -> tuple[list[Event], list[str]]:
         return [], [f"{path}: {e}"]
     except (OSError, UnicodeDecodeError) as e:
         return [], [f"{path}: cannot read the scenario events: {e}"]
+    except RecursionError:
+        return [], [f"{path}: nested too deeply to read (arrays or objects inside each other)"]
     except json.JSONDecodeError as e:
         return [], [f"{path}:{e.lineno}: not valid JSON ({e.msg}); libcosim scenario files are read as JSON only"]
     if not isinstance(data, dict) or not isinstance(data.get("events"), list):
         return [], [f'{path}: a libcosim scenario is an object with "events": [{{"time", "model", "variable", ...}}]']
     defaults = data.get("defaults") or {}
+    if not isinstance(defaults, dict):
+        return [], [f'{path}: "defaults" = {defaults!r} must be an object of defaults ("model", "variable", "action")']
     events, problems = [], []
     for i, item in enumerate(data["events"]):
         at = f"{path}: events[{i}]"
@@ -263,8 +273,12 @@ def check_events(events: list[Event], ex: Execution) -> list[str]:
                 problems.append(f"{e.where}: a bias adds to a number; {key} is {var.type}")
                 continue
             try:
-                if e.action != "reset":
-                    coerce(value, var.type)
+                if e.action == "bias":  # what it adds to is known only then: a finite number
+                    v = coerce(value, var.type)
+                    if not math.isfinite(v):
+                        raise ValueError("expected a finite number to add")
+                elif e.action != "reset":  # the declared bounds and finiteness, before the run
+                    coerce(value, var.type, variable=var)
             except ValueError as err:
                 problems.append(f"{e.where}: {key} = {value!r}: {err} ({var.type} variable)")
                 continue
