@@ -404,7 +404,7 @@ class FigureObserver:
         self._taps: list[list] = []
 
     def start(self, ex) -> None:
-        from cosim.log.recorder import JSON_TYPES
+        from cosim.log.encoder import JSON_TYPES
 
         catalog = {}
         for s in ex.slots:

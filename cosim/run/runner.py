@@ -120,7 +120,7 @@ def run_scenario(
         The scenario's system when the caller resolved it already
         (:func:`cosim.scenario.resolve.resolve_run`); else it is resolved here.
     writer_process : cosim.log.ring.WriterProcess, optional
-        A log writer process the caller started earlier (:func:`cosim.log.recorder.start_writer_process`),
+        A log writer process the caller started earlier (:func:`cosim.log.ring.start_writer_process`),
         for the recorder; closed if the log is not written by a process.
     instance_pool : cosim.core.fmi.InstancePool, optional
         FMU instances to reuse (reset, not instantiated again) and to give back after the run
