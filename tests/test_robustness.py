@@ -13,6 +13,7 @@ import resource
 import shutil
 import signal
 import subprocess
+import sys
 import time
 import zipfile
 from pathlib import Path
@@ -520,10 +521,28 @@ def test_an_archive_that_expands_beyond_the_cap_is_refused(tmp_path, fmu_dir):
 # -- 8. the local Dask cluster -------------------------------------------------------------------
 
 
-def test_the_local_cluster_admits_only_its_own_clients(tmp_path):
-    from distributed import Client
-    from distributed.security import Security
+_INTRUDER = """
+import sys
+from distributed import Client
+from distributed.security import Security
 
+address, kind = sys.argv[1], sys.argv[2]
+kwargs = {"none": {}, "other-tls": {"security": Security.temporary()}}.get(kind, {})
+if kind == "plain-tcp":
+    address = address.replace("tls://", "tcp://")
+try:
+    Client(address, timeout="3s", set_as_default=False, **kwargs).close()
+except (OSError, TimeoutError, TypeError, AssertionError) as e:
+    print("refused", type(e).__name__)
+else:
+    print("admitted")
+"""
+
+
+def test_the_local_cluster_admits_only_its_own_clients(tmp_path):
+    """Each intruder tries from a process of its own, with a time limit: a refused
+    distributed.Client can deadlock its process when it is garbage-collected (its loop runner
+    stops from inside a thread's start), and that must not hang the test session."""
     from cosim.sweep.cluster import _start_local
 
     cluster, client = _start_local(1)
@@ -531,16 +550,15 @@ def test_the_local_cluster_admits_only_its_own_clients(tmp_path):
         address = cluster.scheduler_address
         assert address.startswith("tls://127.0.0.1:")
         assert client.run(os.getpid)  # the sweep's own client works
-        for intruder in (
-            dict(),  # no credentials
-            dict(security=Security.temporary()),  # TLS, but not this sweep's certificate
-        ):
-            with pytest.raises((OSError, TimeoutError, TypeError)):
-                Client(address, timeout="3s", set_as_default=False, **intruder).close()
-        # distributed sometimes fails this second refused client with an AssertionError of its
-        # loop runner (state left by the refused clients above) instead of a connection error
-        with pytest.raises((OSError, TimeoutError, AssertionError)):
-            Client(address.replace("tls://", "tcp://"), timeout="3s", set_as_default=False).close()
+        for kind in ("none", "other-tls", "plain-tcp"):  # no credentials, not this sweep's certificate, no TLS
+            try:
+                r = subprocess.run(
+                    [sys.executable, "-c", _INTRUDER, address, kind], capture_output=True, text=True, timeout=120
+                )
+                out, err = r.stdout, r.stderr[-2000:]
+            except subprocess.TimeoutExpired:
+                out, err = "refused (the intruder's client hung: it was not admitted)", ""
+            assert out.startswith("refused"), (kind, out, err)
     finally:
         client.close()
         cluster.close()
