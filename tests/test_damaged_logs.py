@@ -109,7 +109,7 @@ def test_a_flipped_length_bit_costs_one_chunk_in_an_unfinished_log(tmp_path, bit
     assert info["skipped_bytes"] > 0 and info["damaged"] >= 1
     assert sum(info["topics"].values()) == len(kept)
     r = cosim("info", src)
-    assert r.returncode == 0 and "skipped" in r.stdout and "DAMAGED" in r.stdout
+    assert r.returncode == 6 and "skipped" in r.stdout and "DAMAGED" in r.stdout  # 6: damaged chunks
     with pytest.warns(UserWarning, match="bytes skipped"):
         batches = list(iter_batches(src, {"/x/outputs": None}))
     assert sum(len(b[1]) for b in batches) == len(kept)
@@ -139,7 +139,7 @@ def test_garbage_after_the_magic_recovers_nothing_and_exits_2(tmp_path):
     with pytest.raises(NothingToRecover):
         recover(src, tmp_path / "out2.mcap")
     r = cosim("info", src)
-    assert r.returncode == 0 and f"the last {(1 << 20)} bytes hold no intact record" in r.stdout, r.stdout
+    assert r.returncode == 5 and f"the last {(1 << 20)} bytes hold no intact record" in r.stdout, r.stdout  # unfinished
 
 
 def test_a_duplicated_chunk_is_dropped_and_counted(tmp_path):
@@ -178,7 +178,7 @@ def test_a_chunk_that_expands_beyond_its_size_or_the_cap_is_refused(tmp_path, mo
     info = summary_info(src)
     assert info["damaged"] == 1 and sum(info["topics"].values()) == N_MESSAGES
     r = cosim("info", src)
-    assert r.returncode == 0 and "DAMAGED" in r.stdout
+    assert r.returncode == 6 and "DAMAGED" in r.stdout
 
 
 def _mutate(data: bytes, k: int, kind: str, a: int, b: int, value: int) -> tuple[bytes, set[int]]:

@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 import pytest
-from matplotlib.figure import Figure
 from mcap.reader import make_reader
 
 from cosim.run.runner import run_scenario
@@ -58,16 +58,18 @@ def _log_series(path) -> dict[str, dict[str, np.ndarray]]:
 
 
 def _capture(draw):
-    """Run draw() with Figure.savefig recording each figure by file name."""
-    figures = {}
-    original = Figure.savefig
+    """Run draw() with the figures' one way to a PNG file recording each figure by file name."""
+    from cosim.analysis import plot
 
-    def keep(self, fname, *args, **kwargs):
-        figures[str(fname).rsplit("/", 1)[-1]] = self
-        return original(self, fname, *args, **kwargs)
+    figures = {}
+    original = plot._save_png
+
+    def keep(fig, target, *args, **kwargs):
+        figures[Path(target).name] = fig
+        return original(fig, target, *args, **kwargs)
 
     mp = pytest.MonkeyPatch()
-    mp.setattr(Figure, "savefig", keep)
+    mp.setattr(plot, "_save_png", keep)
     try:
         written = draw()
     finally:

@@ -128,7 +128,11 @@ def test_identical_code_gets_the_same_names_in_every_fmu(fmu_dir):
     names = {}
     for m in ORDER:
         with zipfile.ZipFile(fmu_dir / f"{m}.fmu") as z:
-            names[m] = {n.split("/")[1] for n in z.namelist() if n.startswith("resources/") and n.count("/") > 1}
+            names[m] = {
+                n.split("/")[1]
+                for n in z.namelist()
+                if n.startswith("resources/") and n.count("/") > 1 and n.split("/")[1] != "__pycache__"
+            }
             slave = z.read(isolate.SLAVE_MODULE_FILE).decode()
             assert slave.startswith(Path(SLAVES[m]).stem + "_") and f"resources/{slave}.py" in z.namelist()
     assert len({frozenset(v) for v in names.values()}) == 1, names

@@ -602,7 +602,7 @@ def test_tiny_files_get_a_clear_answer(tmp_path, content):
     for command in ("info", "recover"):
         r = cosim(command, path)
         assert "Traceback" not in r.stderr, r.stderr
-        assert r.returncode in (0, 2)
+        assert r.returncode in ((0, 2, 5) if command == "info" else (0, 2))  # info: 5, an unfinished log
 
 
 def test_a_cut_off_last_row_of_results_is_run_again(tmp_path, fmu_dir):
@@ -666,5 +666,5 @@ def test_replay_says_how_many_damaged_chunks_it_skipped(damaged, capsys):
     code = run_cli(["replay", str(path), "--port", "0", "--wait", "0", "--linger", "0", "--speed", "1e6"])
     out = capsys.readouterr()
     assert code == 0, out.err
-    assert f"warning: {path}: 1 damaged chunk skipped" in out.err
+    assert f"warning: {path}: 1 damaged chunk or range skipped; every intact chunk was replayed" in out.err
     assert f"replayed {total - lost} messages" in out.out

@@ -212,11 +212,6 @@ def main(args: argparse.Namespace) -> int:
     if reason:
         err(f"replay stopped by {reason} after {result.messages} messages")
         return 143 if reason == "SIGTERM" else 130
-    if result.damaged:
-        err(
-            f"warning: {path}: {result.damaged} damaged chunk{'s' if result.damaged != 1 else ''} skipped "
-            "(their messages were not replayed; every intact chunk was)"
-        )
     state = "" if result.complete else " (unfinished log: its complete chunks)"
     if result.skipped:
         err(f"warning: {path}: {result.skipped}; every intact chunk was replayed")
