@@ -124,6 +124,20 @@ def reference(width: int = 100) -> str:
     return "\n".join(out).rstrip("\n") + "\n"
 
 
+#: What the co-simulating commands import anyway, imported while signals are deferred: a signal
+#: that lands inside an import is acted on after it, never half-way through (importlib's own
+#: clean-up would swallow it, and the command go on). Help and the commands that only read logs
+#: (info, recover, plot) import none of it.
+_HEAVY_COMMANDS = frozenset({"run", "check", "bench", "sweep", "replay", "build"})
+_HEAVY_MODULES = (
+    "cosim.core.master",
+    "cosim.run.runner",
+    "cosim.log.recorder",
+    "cosim.scenario.validate",
+    "cosim.analysis.stability",
+)
+
+
 def run_cli(argv: list[str] | None = None) -> int:
     """Run one command; return its exit code (for calling the CLI in-process).
 
@@ -139,6 +153,11 @@ def run_cli(argv: list[str] | None = None) -> int:
     try:
         with stopping.deferred():  # the parser and its imports: a signal is acted on after them
             args = build_parser().parse_args(_dash_values(list(sys.argv[1:] if argv is None else argv)))
+            if args.command in _HEAVY_COMMANDS:
+                import importlib
+
+                for module in _HEAVY_MODULES:
+                    importlib.import_module(module)
         for problem in stopping.env_problems():  # every command reads them: each one line, exit 2
             err(problem)
         if stopping.env_problems():
