@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -82,3 +83,19 @@ def require_compiler() -> str:
     if cc is None:
         unavailable("no C compiler (cc or gcc)")
     return cc
+
+
+#: The project's C host (it treats FMUs the way fmusim does: load, instantiate, step, free, unload).
+C_HOST_SOURCE = Path(__file__).resolve().parent / "c_host" / "fmi2_cycle.c"
+
+
+def compile_c_host(dest: Path) -> Path:
+    """``tests/c_host/fmi2_cycle.c`` compiled into ``dest`` (not linked against libpython)."""
+    import subprocess
+
+    exe = Path(dest) / "fmi2_cycle"
+    flags = ["-std=c11", "-D_GNU_SOURCE", "-O2", "-Wall", "-Wextra", "-Werror"]
+    cmd = [require_compiler(), *flags, "-o", str(exe), str(C_HOST_SOURCE), "-ldl", "-lpthread"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return exe

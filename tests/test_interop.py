@@ -39,10 +39,9 @@ from build_fmu import native, quadcopter
 from build_fmu.builder import SLAVES
 from build_fmu.validation import check_fmu
 
-from .helpers import unavailable
+from .helpers import compile_c_host, unavailable
 
 REPO = Path(__file__).resolve().parent.parent
-C_HOST_SOURCE = REPO / "tests" / "c_host" / "fmi2_cycle.c"
 TOLERANCE_M = 1e-3  # the bound: 1 mm over 60 s
 
 
@@ -221,30 +220,7 @@ def c_host(tmp_path_factory):
     reason = native.unsupported_reason()
     if reason is not None:
         unavailable(f"the FMU binaries were not patched: {reason}")
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        unavailable("no C compiler (cc or gcc) on this machine")
-    exe = tmp_path_factory.mktemp("c_host") / "fmi2_cycle"
-    proc = subprocess.run(
-        [
-            cc,
-            "-std=c11",
-            "-D_GNU_SOURCE",
-            "-O2",
-            "-Wall",
-            "-Wextra",
-            "-Werror",
-            "-o",
-            str(exe),
-            str(C_HOST_SOURCE),
-            "-ldl",
-            "-lpthread",
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert proc.returncode == 0, proc.stderr
-    return exe
+    return compile_c_host(tmp_path_factory.mktemp("c_host"))
 
 
 def _unpack(fmu: Path, dest: Path) -> tuple[Path, str, str, dict[str, int]]:

@@ -27,10 +27,9 @@ import pytest
 from build_fmu import standalone
 from build_fmu.builder import SLAVES
 
-from .helpers import require_compiler, unavailable
+from .helpers import compile_c_host, unavailable
 
 REPO = Path(__file__).resolve().parent.parent
-C_HOST_SOURCE = REPO / "tests" / "c_host" / "fmi2_cycle.c"
 #: The output each FMU's run prints; the plant with rotor speeds that make it climb and turn.
 OUTPUT = {"Trajectory": "x_d", "PostureController": "F", "AttitudeController": "tau_phi", "QuadcopterPlant": "x"}
 PLANT_INPUTS = {"w1": 700.0, "w2": 640.0, "w3": 690.0, "w4": 630.0}
@@ -59,28 +58,7 @@ def standalone_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def c_host(tmp_path_factory) -> Path:
-    cc = require_compiler()
-    exe = tmp_path_factory.mktemp("c_host") / "fmi2_cycle"
-    proc = subprocess.run(
-        [
-            cc,
-            "-std=c11",
-            "-D_GNU_SOURCE",
-            "-O2",
-            "-Wall",
-            "-Wextra",
-            "-Werror",
-            "-o",
-            str(exe),
-            str(C_HOST_SOURCE),
-            "-ldl",
-            "-lpthread",
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert proc.returncode == 0, proc.stderr
-    return exe
+    return compile_c_host(tmp_path_factory.mktemp("c_host"))
 
 
 def _hidden() -> list[str]:
