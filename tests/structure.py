@@ -225,7 +225,7 @@ def main() -> int:
 CITED_PATH = re.compile(r"(?<![\w./-])((?:docs|cosim|tests|build_fmu|fmu_src)/[\w./-]*\w\.(?:py|md|toml|json|c))\b")
 #: Names of documents that are not part of the repository, and issue numbers (a clone has no tracker).
 #: (Spelled in pieces so that this file does not cite them itself.)
-FOREIGN = re.compile(r"\b(?:PAPER" r"_NOTES|PIT" r"FALLS|ARCHITECTURE\.md|STYLE\.md)\b|\b[Ii]ssues? #?\d+\b")
+FOREIGN = re.compile(r"\b(?:PAPER" r"_NOTES|PIT" r"FALLS|ARCHI" r"TECTURE\.md|STY" r"LE\.md)\b|\b[Ii]ssues? #?\d+\b")
 
 
 def tracked_text_files(root: Path = ROOT) -> list[Path]:

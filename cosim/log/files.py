@@ -37,6 +37,8 @@ import stat
 import threading
 from pathlib import Path
 
+from cosim.util.limits import file_kind
+
 PARTIAL_SUFFIX = ".partial"
 
 _claims: dict[str, LogClaim] = {}
@@ -74,20 +76,6 @@ def reason(e: OSError) -> str:
     return e.strerror or str(e) or type(e).__name__
 
 
-def _kind(mode: int) -> str:
-    if stat.S_ISLNK(mode):
-        return "a symbolic link"
-    if stat.S_ISDIR(mode):
-        return "a folder"
-    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
-        return "a device node"
-    if stat.S_ISFIFO(mode):
-        return "a FIFO"
-    if stat.S_ISSOCK(mode):
-        return "a socket"
-    return "not a regular file"
-
-
 def check_destination(path: str | os.PathLike) -> None:
     """Refuse a destination that exists and is not a regular file (a link is not followed).
 
@@ -101,7 +89,7 @@ def check_destination(path: str | os.PathLike) -> None:
     except OSError as e:
         raise CannotWrite(path, reason(e), e.errno) from None
     if not stat.S_ISREG(st.st_mode):
-        what = _kind(st.st_mode)
+        what = file_kind(st.st_mode)
         raise CannotWrite(path, f"it is {what}, not a regular file; remove it or choose another path", errno.EEXIST)
 
 

@@ -38,7 +38,10 @@ def max_config_bytes() -> int | None:
     return DEFAULT_MAX_CONFIG if not raw else parse_size("COSIM_MAX_CONFIG", raw)
 
 
-def _kind(mode: int) -> str:
+def file_kind(mode: int) -> str:
+    """What a file that is not a regular one is, for messages (``os.lstat(...).st_mode``)."""
+    if stat.S_ISLNK(mode):
+        return "a symbolic link"
     if stat.S_ISDIR(mode):
         return "a folder"
     if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
@@ -60,7 +63,7 @@ def read_config(path: str | os.PathLike, what: str = "a configuration") -> bytes
     try:
         st = os.fstat(fd)  # the file opened, not the name looked at before
         if not stat.S_ISREG(st.st_mode):
-            raise ConfigFileError(f"{_kind(st.st_mode)}, not a regular file; give {what} file")
+            raise ConfigFileError(f"{file_kind(st.st_mode)}, not a regular file; give {what} file")
         if cap is not None and st.st_size > cap:
             raise ConfigFileError(_too_large(path, st.st_size, cap))
         chunks, n = [], 0
