@@ -311,11 +311,16 @@ def test_a_stalled_writer_does_not_keep_the_run_alive_and_the_message_is_true(tm
     assert not list(tmp_path.glob("*.salvage"))
 
 
+#: The modules cosim.cli imports before its handler is in place (cosim.run.stopping installs it).
+BEFORE_HANDLER = ("cli.py", "__init__.py", "run/__init__.py", "run/stopping.py", "util/__init__.py", "util/units.py")
+
+
 def _before_cosim(err: str) -> bool:
+    """A traceback only through the module-level import lines of what runs before the handler."""
     import re
 
     frames = re.findall(r'File "[^"]*/cosim/([^"]+)", line \d+, in (\S+)', err)
-    return all(f in ("cli.py", "__init__.py", "run/__init__.py") and fn == "<module>" for f, fn in frames)
+    return all(f in BEFORE_HANDLER and fn == "<module>" for f, fn in frames)
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
