@@ -38,7 +38,6 @@ _INITIAL = {
     "theta_dot0": 0.0,
     "psi_dot0": 0.0,
 }
-_OVERRIDES = AIRFRAME_NAMES  # 0 takes the preset's value (quadmodel.params.preset_overrides)
 _APPLIED = (
     ("F", "N", "total thrust applied over the last step (10)-(11)"),
     ("tau_phi", "N.m", "roll torque applied over the last step"),
@@ -125,7 +124,7 @@ class QuadcopterPlant(Fmi2Slave):
             description="airframe: " + ", ".join(PRESETS) + " (quadmodel.params cites each source)",
             allowed=tuple(PRESETS),
         )
-        for name in _OVERRIDES:
+        for name in AIRFRAME_NAMES:
             self.declare(
                 name,
                 0.0,
@@ -247,7 +246,7 @@ class QuadcopterPlant(Fmi2Slave):
             base = get_preset(self.preset)
         except ValueError as e:
             return [str(e)]
-        for name in _OVERRIDES + ("g",):
+        for name in AIRFRAME_NAMES + ("g",):
             v = getattr(self, name)
             if not math.isfinite(v) or v < 0.0 or (name == "g" and v == 0.0):
                 problems.append(
@@ -278,7 +277,7 @@ class QuadcopterPlant(Fmi2Slave):
         if problems:
             return problems
         try:
-            self._airframe = base.with_overrides(**preset_overrides({n: getattr(self, n) for n in _OVERRIDES}))
+            self._airframe = base.with_overrides(**preset_overrides({n: getattr(self, n) for n in AIRFRAME_NAMES}))
         except ValueError as e:
             return [str(e)]
         self._induced_factor = induced_power(1.0, self._airframe.rotor_radius)
