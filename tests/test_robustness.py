@@ -491,7 +491,8 @@ def test_a_run_leaves_no_temporary_files(tmp_path, fmu_dir, system):
 def test_a_signal_leaves_no_temporary_files(tmp_path, fmu_dir):
     tmp = tmp_path / "tmp"
     tmp.mkdir()
-    p = _start(["run", fmu_dir / "quadcopter.ssp", "--no-log"], env=_env(fmu_dir, TMPDIR=tmp))
+    # a long run, so that the signal lands in it however fast the machine flies (60 s take about 3 s)
+    p = _start(["run", fmu_dir / "quadcopter.ssp", "--no-log", "--stop-time", "600"], env=_env(fmu_dir, TMPDIR=tmp))
     try:
         _wait_for(lambda: any(tmp.iterdir()), what="the extracted FMUs")
         time.sleep(3.0)
