@@ -133,34 +133,12 @@ def run_scenario(
     """
     if system is None:
         system = resolve_system(scenario, fmu_dir)
-    observers: list[Observer] = []
     metrics = TrackingMetrics()
-    observers.append(metrics)
-    log_path = None
-    recorder = None
-    if record or sinks:
-        from cosim.log.recorder import McapRecorder
-
-        if record:
-            log_path = Path(log) if log is not None else default_log_path(scenario)
-        more = {"buffer_bytes": log_buffer} if log_buffer is not None else {}
-        if writer_process is not None:
-            more["writer_process"] = writer_process
-        recorder = McapRecorder(
-            log_path,
-            sinks=sinks,
-            writer=log_writer,
-            **more,
-            metadata={
-                "scenario": scenario.name,
-                # JSON, so that any reader of the log can take the values back
-                "parameters": json.dumps(scenario.flat_parameters(), sort_keys=True, default=str),
-                "coupling": scenario.coupling,
-            },
-        )
+    observers: list[Observer] = [metrics]
+    log_path = (Path(log) if log is not None else default_log_path(scenario)) if record else None
+    recorder = _recorder(scenario, log_path, sinks, log_writer, log_buffer, writer_process)
+    if recorder is not None:
         observers.append(recorder)
-    elif writer_process is not None:  # nothing to write
-        writer_process.close()
     figure_observer = None
     if figures:
         from cosim.analysis.plot import FigureObserver
@@ -172,17 +150,7 @@ def run_scenario(
 
         observers.append(ProgressBar())
     observers += list(extra_observers or [])
-    manipulators = []
-    events = None
-    if scenario.events:
-        from cosim.core.events import EventManipulator
-
-        events = EventManipulator(list(scenario.events))
-        if recorder is not None:
-            events.listeners.append(recorder.event)
-        if figure_observer is not None:
-            events.listeners.append(figure_observer.event)
-        manipulators.append(events)
+    events = _event_manipulator(scenario, recorder, figure_observer)
     wall0 = time.perf_counter()
     ex = Execution(
         system,
@@ -191,27 +159,83 @@ def run_scenario(
         step_sizes=scenario.step_sizes,
         parameters=scenario.parameters,
         observers=observers,
-        manipulators=manipulators,
+        manipulators=[events] if events is not None else [],
         pool=instance_pool,
     )
     if events is not None:
-        from cosim.core.events import check_events, late_events
-
-        problems = check_events(events.events, ex)
-        if problems:
-            ex.close()
-            raise ConfigurationError(problems)
-        for warning in late_events(events.events, ex.stop_time):
-            if announce is not None:
-                announce(f"warning: {warning}")
-            else:
-                warnings.warn(warning, UserWarning, stacklevel=2)
+        _check_events(events, ex, announce)
     try:
         ex.run()
         gains = _read_gains(ex)
     finally:
         ex.close()
-    wall = time.perf_counter() - wall0
+    summary = _summary(scenario, ex, log_path, gains, metrics, time.perf_counter() - wall0, events, recorder)
+    return RunResult(
+        summary=summary,
+        execution=ex,
+        log=log_path,
+        observers=observers,
+        figures=figure_observer.data() if figure_observer is not None else None,
+    )
+
+
+def _recorder(scenario: Scenario, log_path, sinks, log_writer, log_buffer, writer_process):
+    """The log's recorder (None when there is neither a log nor a sink; a ``writer_process``
+    started for nothing is closed)."""
+    if log_path is None and not sinks:
+        if writer_process is not None:  # nothing to write
+            writer_process.close()
+        return None
+    from cosim.log.recorder import McapRecorder
+
+    more = {"buffer_bytes": log_buffer} if log_buffer is not None else {}
+    if writer_process is not None:
+        more["writer_process"] = writer_process
+    return McapRecorder(
+        log_path,
+        sinks=sinks,
+        writer=log_writer,
+        **more,
+        metadata={
+            "scenario": scenario.name,
+            # JSON, so that any reader of the log can take the values back
+            "parameters": json.dumps(scenario.flat_parameters(), sort_keys=True, default=str),
+            "coupling": scenario.coupling,
+        },
+    )
+
+
+def _event_manipulator(scenario: Scenario, recorder, figure_observer):
+    """The scenario's events as a manipulator that tells the log and the figures (None: no events)."""
+    if not scenario.events:
+        return None
+    from cosim.core.events import EventManipulator
+
+    events = EventManipulator(list(scenario.events))
+    if recorder is not None:
+        events.listeners.append(recorder.event)
+    if figure_observer is not None:
+        events.listeners.append(figure_observer.event)
+    return events
+
+
+def _check_events(events, ex: Execution, announce) -> None:
+    """Refuse events the system cannot take (closing ``ex``); warn of events after the stop time."""
+    from cosim.core.events import check_events, late_events
+
+    problems = check_events(events.events, ex)
+    if problems:
+        ex.close()
+        raise ConfigurationError(problems)
+    for warning in late_events(events.events, ex.stop_time):
+        if announce is not None:
+            announce(f"warning: {warning}")
+        else:
+            warnings.warn(warning, UserWarning, stacklevel=3)
+
+
+def _summary(scenario: Scenario, ex: Execution, log_path, gains, metrics, wall, events, recorder) -> dict:
+    """The run's summary (the contract of :func:`run_scenario`)."""
     duration = ex.duration
     summary = {
         "scenario": scenario.name,
@@ -239,10 +263,4 @@ def run_scenario(
             "last_successful_time": e.last_successful_time,
             "message": str(e),
         }
-    return RunResult(
-        summary=summary,
-        execution=ex,
-        log=log_path,
-        observers=observers,
-        figures=figure_observer.data() if figure_observer is not None else None,
-    )
+    return summary
