@@ -108,7 +108,10 @@ def main(args) -> int:
     except KeyboardInterrupt as e:
         progress.close()
         reason = getattr(e, "reason", "SIGINT")
-        err(f"stopped by {reason}; the finished runs are in {out / RESULTS_FILE}; --resume continues")
+        if (out / RESULTS_FILE).is_file():
+            err(f"stopped by {reason}; the finished runs are in {out / RESULTS_FILE}; --resume continues")
+        else:
+            err(f"stopped by {reason} before any run finished; nothing was written to {out}")
         return 143 if reason == "SIGTERM" else 130
     finally:
         progress.close()

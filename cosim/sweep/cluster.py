@@ -70,6 +70,36 @@ def _start_local(workers: int):
     return cluster, client
 
 
+#: The schemes whose host and port are tried with a plain socket first (refused: nothing listens).
+_SOCKET_SCHEMES = ("tcp", "tls")
+_EXPECTED = "expected tcp://HOST:PORT or tls://HOST:PORT, e.g. tcp://10.0.0.5:8786"
+
+
+def connect_timeout() -> float:
+    """Seconds to reach a scheduler and hear its answer: Dask's ``distributed.comm.timeouts.connect``
+    (30 s unless configured, e.g. ``DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT=10s``)."""
+    import dask
+    from dask.utils import parse_timedelta
+
+    return float(parse_timedelta(dask.config.get("distributed.comm.timeouts.connect"), default="seconds"))
+
+
+def check_address(address: str) -> tuple[str, str, int]:
+    """``(scheme, host, port)`` of a scheduler address; :class:`SweepError` (exit 2) for anything else."""
+    from distributed.comm import registry
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    try:
+        scheme, loc = parse_address(address)
+        host, port = parse_host_port(loc)
+        registry.get_backend(scheme)
+    except (ValueError, TypeError) as e:
+        raise SweepError("--scheduler", [f"{address!r} is not a scheduler address ({e}); {_EXPECTED}"]) from None
+    if not host or not 0 < port < 65536 or scheme == "inproc":
+        raise SweepError("--scheduler", [f"{address!r} is not a scheduler address; {_EXPECTED}"])
+    return scheme, host, port
+
+
 def _connect(address: str):
     """A client of the scheduler at ``address`` with the cluster's own security settings.
 
@@ -77,12 +107,19 @@ def _connect(address: str):
     (``distributed.comm.tls.*``, ``distributed.comm.require-encryption``; the environment
     variables ``DASK_DISTRIBUTED__COMM__TLS__CA_FILE`` and so on, or a YAML file in
     ``~/.config/dask``), the same settings the cluster's scheduler and workers are started with.
+    The endpoint is first asked who it is (:func:`_probe`), within :func:`connect_timeout`: Dask's
+    own client waits for a hand-shake without a bound, and reads whatever a foreign server sends
+    as the length of a message.
     """
     from distributed import Client
     from distributed.security import Security
 
+    scheme, host, port = check_address(address)
+    timeout = connect_timeout()
+    security = Security()
     try:
-        return Client(address, timeout="15s", security=Security(), set_as_default=False)
+        _probe(address, scheme, host, port, security, timeout)
+        return Client(address, timeout=timeout, security=security, set_as_default=False)
     except TypeError as e:  # a tls:// address without TLS settings: distributed wants an SSLContext
         raise SweepRunError(
             f"cannot connect to the Dask scheduler at {address}: it speaks TLS and no TLS credentials are "
@@ -91,8 +128,78 @@ def _connect(address: str):
         ) from None
     except (OSError, TimeoutError) as e:
         raise SweepRunError(f"cannot connect to the Dask scheduler at {address}: {e}") from None
-    except ValueError as e:
-        raise SweepError("--scheduler", [f"{address!r} is not a scheduler address (tcp://host:8786): {e}"]) from None
+
+
+def _probe(address: str, scheme: str, host: str, port: int, security, timeout: float) -> None:
+    """Make sure a Dask scheduler answers at ``address`` within ``timeout`` seconds.
+
+    Raises OSError when nothing accepts connections there (the sweep failed, exit 1) and
+    :class:`SweepError` when something does that is no Dask scheduler (bad input, exit 2). The
+    exchange runs on a daemon thread of its own, so that a signal ends the wait at once and a
+    silent endpoint cannot keep the process.
+    """
+    import asyncio
+    import socket
+    import threading
+
+    if scheme in _SOCKET_SCHEMES:
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    outcome: list = []
+    done = threading.Event()
+
+    def exchange():
+        try:
+            outcome.append(("reply", _identity(address, security.get_connection_args("client"), timeout)))
+        except BaseException as e:  # reported on the main thread
+            outcome.append(("error", e))
+        done.set()
+
+    threading.Thread(target=exchange, name="cosim-scheduler-probe", daemon=True).start()
+    done.wait(timeout + 5)  # the exchange has its own bound; this one only guards against a stuck thread
+    kind, value = outcome[0] if outcome else ("error", TimeoutError())
+    if kind == "reply" and isinstance(value, dict) and value.get("type") == "Scheduler":
+        return
+    if kind == "error":
+        if isinstance(value, TypeError):
+            raise value  # no TLS credentials for a tls:// address (the caller says so)
+        if isinstance(value, OSError) and str(value).startswith("Timed out trying to connect"):
+            raise value  # it stopped accepting connections after the first try
+        if not isinstance(value, Exception):
+            raise value
+    if kind == "error" and isinstance(value, (TimeoutError, asyncio.TimeoutError)):
+        what = (
+            f"something accepts connections there but sent no Dask answer within {timeout:g} s "
+            "(distributed.comm.timeouts.connect)"
+        )
+    elif kind == "reply" and isinstance(value, dict) and isinstance(value.get("type"), str):
+        what = f"a Dask {value['type'][:40]!r} answers there, not the scheduler"
+    else:
+        what = "it answers, but not in Dask's protocol"
+    raise SweepError(
+        "--scheduler",
+        [f"{address} is not a Dask scheduler: {what}; expected the address a running 'dask scheduler' prints"],
+    )
+
+
+def _identity(address: str, connection_args: dict, timeout: float):
+    """The endpoint's answer to Dask's ``identity`` request, within ``timeout`` seconds in all."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def ask():
+        comm = await connect(address, timeout=timeout, **connection_args)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    async def bounded():
+        return await asyncio.wait_for(ask(), timeout)
+
+    return asyncio.run(bounded())
 
 
 def _check_workers(client) -> dict[str, dict]:
