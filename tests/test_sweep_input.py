@@ -144,3 +144,188 @@ def test_a_scheduler_option_that_is_no_address_is_refused_at_once(address, tmp_p
     assert p.returncode == 2, err
     (line,) = _errors(err)
     assert repr(address) in line and "tcp://HOST:PORT" in line, line
+
+
+# --- the output folder and its files ------------------------------------------------------------
+
+HEADER = "run_id,posture.mu_x,status,error\n"
+
+
+def _in_process(*argv) -> int:
+    """``cosim`` in this process (the sweep commands' parsers as the command line wires them)."""
+    from cosim.cli import run_cli
+
+    return run_cli([str(a) for a in argv])
+
+
+def _one_error(capsys) -> str:
+    err = capsys.readouterr().err
+    lines = _errors(err)
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+@pytest.fixture
+def no_cluster(monkeypatch):
+    """Fail the test if a sweep starts a cluster or connects to one (the refusal comes first)."""
+    import cosim.sweep.driver as driver
+
+    def refuse(*a, **k):
+        raise AssertionError("a cluster was started for a sweep that should have been refused")
+
+    monkeypatch.setattr(driver, "_start_local", refuse)
+    monkeypatch.setattr(driver, "_connect", refuse)
+
+
+@pytest.mark.parametrize(
+    "case, expected",
+    [
+        ("not-utf8", "UTF-8"),
+        ("folder", "folder"),
+        ("huge-field", "field"),
+    ],
+)
+def test_resume_refuses_a_results_file_it_cannot_read(case, expected, tmp_path, fmu_dir, capsys, no_cluster):
+    out = tmp_path / "out"
+    out.mkdir()
+    results = out / "results.csv"
+    if case == "not-utf8":
+        results.write_bytes(HEADER.encode() + b"run-1,1.0,ok,\xff\xfe caf\xe9\n")
+    elif case == "folder":
+        results.mkdir()
+    else:
+        results.write_text(HEADER + "run-1,1.0,failed," + "x" * 200_000 + "\n")
+    before = results.read_bytes() if results.is_file() else None
+    code = _in_process("sweep", _spec(tmp_path), "--out", out, "--resume", "--fmu-dir", fmu_dir)
+    line = _one_error(capsys)
+    assert code == 2, line
+    assert str(results) in line and expected in line, line
+    assert (results.read_bytes() if results.is_file() else None) == before  # nothing lost
+
+
+@pytest.mark.parametrize(
+    "manifest, expected",
+    [
+        ("[1, 2]", "a JSON list"),
+        ('{"parameters": 5}', '"parameters"'),
+        ('{"parameters": "posture.mu_x"}', '"parameters"'),
+        ('{"parameters": ', "not JSON"),
+    ],
+)
+def test_resume_refuses_a_manifest_that_no_sweep_wrote(manifest, expected, tmp_path, fmu_dir, capsys, no_cluster):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "results.csv").write_text(HEADER + "run-1,1.0,ok,\n")
+    (out / "sweep.json").write_text(manifest)
+    code = _in_process("sweep", _spec(tmp_path), "--out", out, "--resume", "--fmu-dir", fmu_dir)
+    line = _one_error(capsys)
+    assert code == 2, line
+    assert str(out / "sweep.json") in line and expected in line, line
+    assert "p, o, s, t" not in line  # a string is not listed letter by letter
+    assert (out / "results.csv").read_text() == HEADER + "run-1,1.0,ok,\n"
+
+
+def test_out_naming_a_regular_file_is_refused_before_any_cluster(tmp_path, fmu_dir, capsys, no_cluster):
+    out = tmp_path / "notes.txt"
+    out.write_text("precious")
+    code = _in_process("sweep", _spec(tmp_path), "--out", out, "--fmu-dir", fmu_dir)
+    line = _one_error(capsys)
+    assert code == 2, line
+    assert str(out) in line and "not a folder" in line, line
+    assert out.read_text() == "precious"
+
+
+def _full_fs_available(mnt: Path) -> bool:
+    """A private mount namespace of an unprivileged user namespace (``unshare -r -m``) can mount a
+    tmpfs here; the mount is seen by that process alone and goes with it."""
+    import shutil
+
+    if shutil.which("unshare") is None:
+        return False
+    probe = subprocess.run(
+        ["unshare", "-r", "-m", "sh", "-c", f"mount -t tmpfs -o size=16k tmpfs '{mnt}'"],
+        capture_output=True,
+        timeout=GUARD_S,
+    )
+    return probe.returncode == 0
+
+
+def test_a_full_output_file_system_is_refused_before_any_cluster(tmp_path, fmu_dir, silent):
+    """A tmpfs of 16 kB, filled, mounted on a folder in tmp_path in a mount namespace of the
+    command's own (no root needed, nothing outside tmp_path touched). The sweep is pointed at a
+    silent scheduler: refused first, it never connects."""
+    mnt = tmp_path / "full"
+    mnt.mkdir()
+    if not _full_fs_available(mnt):
+        pytest.skip("unshare -r -m cannot mount a tmpfs here (no user namespaces)")
+    out = mnt / "out"
+    scheduler = f"tcp://127.0.0.1:{silent.port}"
+    command = " ".join(f"'{a}'" for a in [*COSIM, "sweep", _spec(tmp_path), "--out", out, "--scheduler", scheduler])
+    script = (
+        f"mount -t tmpfs -o size=16k tmpfs '{mnt}' && "
+        f"(head -c 1048576 /dev/zero > '{mnt}/filler' 2>/dev/null; true) && exec {command}"
+    )
+    p = subprocess.Popen(
+        ["unshare", "-r", "-m", "sh", "-c", script],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(fmu_dir, DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT=CONNECT_TIMEOUT),
+    )
+    _, err = _finish(p)
+    assert p.returncode == 2, err
+    (line,) = _errors(err)
+    assert str(out) in line and "No space left on device" in line, line
+    assert not silent.accepted  # refused before any connection to a cluster
+    assert not out.exists()  # the mount went with the process; nothing was left in tmp_path
+
+
+def test_sweep_plot_refuses_a_results_file_it_cannot_read(tmp_path, capsys):
+    cases = {"folder": None, "damaged": HEADER.encode() + b"run-1,1.0,ok,\xff\n", "manifest": None}
+    for name, data in cases.items():
+        d = tmp_path / name
+        d.mkdir()
+        if name == "folder":
+            (d / "results.csv").mkdir()
+        elif name == "damaged":
+            (d / "results.csv").write_bytes(data)
+        else:
+            (d / "results.csv").write_text(HEADER + "run-1,1.0,ok,\n")
+            (d / "sweep.json").write_text("[1]")
+        before = sorted(p.name for p in d.iterdir())
+        code = _in_process("sweep-plot", d)
+        line = _one_error(capsys)
+        assert code == 2, (name, line)
+        assert str(d) in line, line
+        assert sorted(p.name for p in d.iterdir()) == before  # no figure, nothing removed
+
+
+# --- one sweep per output folder -----------------------------------------------------------------
+
+
+def test_a_second_sweep_into_a_busy_folder_is_refused_until_the_first_is_gone(tmp_path, fmu_dir, silent):
+    out = tmp_path / "out"
+    first = _start(
+        ["sweep", _spec(tmp_path), "--scheduler", f"tcp://127.0.0.1:{silent.port}", "--out", out],
+        _env(fmu_dir, DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT="600s"),  # waits, holding the folder
+    )
+    try:
+        t0 = time.monotonic()
+        while not silent.accepted and time.monotonic() - t0 < GUARD_S and first.poll() is None:
+            time.sleep(0.05)
+        assert silent.accepted, first.communicate()
+        second = _start(["sweep", _spec(tmp_path), "--out", out, "--workers", "1"], _env(fmu_dir))
+        _, err = _finish(second)
+        assert second.returncode == 2, err
+        (line,) = _errors(err)
+        assert str(out) in line and f"process {first.pid}" in line and "sweep" in line, line
+        assert "local cluster" not in err
+    finally:
+        first.kill()  # SIGKILL: the kernel releases the lock
+        first.communicate()
+    third = _start(
+        ["sweep", _spec(tmp_path), "--scheduler", f"tcp://127.0.0.1:{silent.port}", "--out", out],
+        _env(fmu_dir, DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT=CONNECT_TIMEOUT),
+    )
+    _, err = _finish(third)
+    assert third.returncode == 2 and "is not a Dask scheduler" in err, err  # past the lock this time

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from ..sweep.results import RESULTS_FILE
@@ -21,18 +22,23 @@ def register(subparsers) -> None:
 def main(args) -> int:
     """``cosim sweep-plot``: energy against RMS tracking error, Pareto front marked, as PNG."""
     from ..sweep.plot import pareto_rows, plot_sweep
+    from ..sweep.spec import SweepError
 
     folder = Path(args.dir)
-    if not (folder / RESULTS_FILE).exists():
+    if not os.path.lexists(folder / RESULTS_FILE):
         err(f"no {RESULTS_FILE} in {folder}; give the --out folder of a cosim sweep")
         return EXIT_USAGE
     try:
         path = plot_sweep(folder, args.out, color=args.color)
+        front = pareto_rows(folder)
+    except SweepError as e:  # results.csv or sweep.json that no sweep wrote
+        for p in e.problems:
+            err(f"{e.source}: {p}")
+        return EXIT_USAGE
     except ValueError as e:
         err(str(e))
         return EXIT_USAGE
     print(path)
-    front = pareto_rows(folder)
     if front:
         print("Pareto front (lowest energy for its RMS error):")
         for row in front:

@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from cosim.log.files import write_atomically
+from cosim.log.files import check_destination, write_atomically
 
-from .cluster import _check_workers, _connect, _kill_local_workers, _start_local, _warm_up_workers
+from .cluster import _check_workers, _connect, _kill_local_workers, _start_local, _warm_up_workers, check_address
+from .folder import hold
 from .plan import SweepPlan, cell
 from .results import (
     LOGS_DIR,
@@ -21,6 +21,7 @@ from .results import (
     STATUS_OK,
     ResultsTable,
     _write_json,
+    read_manifest,
     read_results,
 )
 from .spec import SweepError
@@ -59,12 +60,7 @@ class SweepResult:
 
 def _resume_rows(results: Path, manifest: Path, plan: SweepPlan) -> list[dict[str, str]]:
     header, rows = read_results(results)
-    params = None
-    if manifest.exists():
-        try:
-            params = json.loads(manifest.read_text()).get("parameters")
-        except (OSError, ValueError):
-            params = None
+    params = (read_manifest(manifest) or {}).get("parameters")
     if params is None:
         params = [c for c in header if "." in c]
     if list(params) != plan.spec.columns:
@@ -136,7 +132,14 @@ def run_sweep(
         raise SweepError("run_sweep", ["give at most one of workers, scheduler and client"])
     if workers is not None and workers < 1:
         raise SweepError("--workers", [f"{workers} must be >= 1"])
-    kept = _kept_rows(out_dir, plan, resume=resume, force=force)
+    if client is None and scheduler is not None:
+        check_address(scheduler)  # a typing mistake is told before anything is created
+    lock = hold(out_dir)  # one sweep per folder; created and checked before any cluster starts
+    try:
+        kept = _kept_rows(out_dir, plan, resume=resume, force=force)
+    except BaseException:
+        lock.release()
+        raise
     done = {r["run_id"].partition("-")[2] for r in kept if r.get("status") == STATUS_OK}
     todo = [r for r in plan.runs if r.key not in done]
     summary = SweepResult(out_dir, out_dir / RESULTS_FILE, len(plan.runs), n_skipped=len(plan.runs) - len(todo))
@@ -182,7 +185,10 @@ def run_sweep(
             _kill_local_workers(cluster)  # a graceful close waits for the runs in progress
         raise
     finally:
-        _shut_down(table, futures, client, own_client, cluster)
+        try:
+            _shut_down(table, futures, client, own_client, cluster)
+        finally:
+            lock.release()
         summary.wall_s = time.perf_counter() - wall0
     return summary
 
@@ -190,8 +196,9 @@ def run_sweep(
 def _kept_rows(out_dir: Path, plan: SweepPlan, *, resume: bool, force: bool) -> list[dict[str, str]]:
     """The rows of an existing results.csv that ``--resume`` keeps (none for a new sweep or ``--force``)."""
     results = out_dir / RESULTS_FILE
-    if not results.exists():
+    if not os.path.lexists(results):
         return []
+    check_destination(results)  # a link, a folder, a device: refused before anything is read or written
     if resume:
         return _resume_rows(results, out_dir / MANIFEST_FILE, plan)
     if not force:

@@ -10,7 +10,6 @@ joined by a line and ringed in every panel.
 from __future__ import annotations
 
 import io
-import json
 import math
 from pathlib import Path
 
@@ -77,18 +76,14 @@ def _number(text: str) -> float | None:
 
 def load_sweep(folder: str | Path) -> tuple[str, list[str], list[dict[str, str]]]:
     """A sweep folder's name, varied-parameter columns and rows (strings, as in results.csv)."""
-    from .results import MANIFEST_FILE, RESULTS_FILE, read_results
+    from .results import MANIFEST_FILE, RESULTS_FILE, read_manifest, read_results
 
     folder = Path(folder)
     header, rows = read_results(folder / RESULTS_FILE)
-    name, params = folder.name, None
-    manifest = folder / MANIFEST_FILE
-    if manifest.exists():
-        try:
-            data = json.loads(manifest.read_text())
-            name, params = data.get("name", name), data.get("parameters")
-        except (OSError, ValueError):
-            pass
+    data = read_manifest(folder / MANIFEST_FILE) or {}
+    name, params = data.get("name", folder.name), data.get("parameters")
+    if not isinstance(name, str):
+        name = folder.name
     if not params:
         params = [c for c in header if "." in c]
     return name, [p for p in params if p in header], rows

@@ -6,6 +6,7 @@ import csv
 import io
 import json
 import os
+import stat
 from pathlib import Path
 
 from cosim.log.files import write_atomically
@@ -91,21 +92,83 @@ class ResultsTable:
             self._file = None
 
 
+#: The longest field results.csv may hold (the csv module's default limit): a row of this
+#: project is far shorter; a longer one is a file no sweep wrote.
+MAX_FIELD = csv.field_size_limit()
+
+
+def _refuse(path, problem: str):
+    from .spec import SweepError
+
+    return SweepError(str(path), [problem])
+
+
+def _read_text(path: Path, what: str) -> str:
+    """The text of a regular file in UTF-8 (:class:`SweepError` naming what is wrong otherwise)."""
+    from cosim.util.limits import file_kind
+
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as e:
+        raise _refuse(path, f"cannot be read: {e.strerror or e}") from None
+    mode = os.fstat(fd).st_mode  # the file opened, not the name looked at
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        raise _refuse(path, f"is {file_kind(mode)}, not a regular file; {what}")
+    with open(fd, "rb") as f:
+        data = f.read()
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data.count(b"\n", 0, e.start) + 1
+        raise _refuse(path, f"line {line}: byte {e.start} is not UTF-8; {what}") from None
+
+
 def read_results(path: str | Path) -> tuple[list[str], list[dict[str, str]]]:
     """The header and rows of a results.csv (values as strings).
 
     A last row cut off by a killed sweep (the file does not end with a newline, or the row has
-    fewer fields than the header) is left out: its run counts as not done.
+    fewer fields than the header) is left out: its run counts as not done. A file no sweep
+    wrote (not a regular file, not UTF-8, a field over :data:`MAX_FIELD` characters) raises
+    :class:`~cosim.sweep.spec.SweepError` and is left as it is.
     """
-    with open(path, newline="") as f:
-        text = f.read()
+    what = "cosim sweep writes results.csv as UTF-8 CSV; move it away or choose another folder"
+    text = _read_text(Path(path), what)
     reader = csv.DictReader(io.StringIO(text, newline=""))
-    rows = list(reader)
-    header = list(reader.fieldnames or [])
+    try:
+        rows = list(reader)
+        header = list(reader.fieldnames or [])
+    except csv.Error as e:  # a field over the limit, a NUL byte
+        raise _refuse(path, f"line {reader.line_num}: {e} (a field longer than {MAX_FIELD} characters?); {what}") from None
     if rows and not text.endswith(("\n", "\r")):
         rows.pop()  # written up to the middle of its line
     rows = [r for r in rows if None not in r.values() and None not in r]
     return header, rows
+
+
+def read_manifest(path: str | Path) -> dict | None:
+    """sweep.json as written by :func:`cosim.sweep.run_sweep` (None if there is none).
+
+    Raises :class:`~cosim.sweep.spec.SweepError` for a file no sweep wrote: not a regular file,
+    not JSON, not an object, or a ``"parameters"`` that is not a list of names.
+    """
+    path = Path(path)
+    if not os.path.lexists(path):
+        return None
+    what = "cosim sweep writes sweep.json as a JSON object; remove it to go by results.csv's header alone"
+    try:
+        data = json.loads(_read_text(path, what))
+    except ValueError as e:
+        raise _refuse(path, f"is not JSON ({e}); {what}") from None
+    if not isinstance(data, dict):
+        kind = {list: "a JSON list", str: "a JSON string"}.get(type(data), f"a JSON {type(data).__name__}")
+        raise _refuse(path, f"is {kind}, not an object; {what}")
+    params = data.get("parameters")
+    if params is not None and not (isinstance(params, list) and all(isinstance(p, str) for p in params)):
+        shown = json.dumps(params)
+        shown = shown if len(shown) <= 60 else shown[:57] + "..."
+        raise _refuse(path, f'"parameters" is {shown}, not a list of parameter names; {what}')
+    return data
 
 
 def _write_json(path: Path, data: dict) -> None:
