@@ -329,3 +329,15 @@ def test_a_second_sweep_into_a_busy_folder_is_refused_until_the_first_is_gone(tm
     )
     _, err = _finish(third)
     assert third.returncode == 2 and "is not a Dask scheduler" in err, err  # past the lock this time
+
+
+def test_a_random_key_with_bad_bounds_is_the_only_problem_named():
+    from cosim.sweep import SweepError, spec_from_dict
+
+    with pytest.raises(SweepError) as bad:
+        spec_from_dict({"scenario": "paper", "random": {"n": 2, "posture.mu_x": [5.0, 1.0]}})
+    assert any("low must be <= high" in p for p in bad.value.problems), bad.value.problems
+    assert not any("no parameter to draw" in p for p in bad.value.problems), bad.value.problems
+    with pytest.raises(SweepError) as empty:  # a [random] table without any key still says so
+        spec_from_dict({"scenario": "paper", "random": {"n": 2}})
+    assert any("no parameter to draw" in p for p in empty.value.problems), empty.value.problems

@@ -281,7 +281,8 @@ class _SpecReader:
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             self.problems.append(f"random.seed = {seed!r} must be an integer >= 0")
             seed = 0
-        for key, bounds in _flatten(table, "random", self.problems, skip=("n", "seed")):
+        keys = _flatten(table, "random", self.problems, skip=("n", "seed"))
+        for key, bounds in keys:
             names = _split_key(key, "random", self.problems)
             if names is None:
                 continue
@@ -294,7 +295,7 @@ class _SpecReader:
                 continue
             self.claim(names, f"random.{key!r}")
             axes.append(Axis(key, names, (), low, high))
-        if not axes:
+        if not keys:  # a key with a problem has its own message
             self.problems.append('[random] has no parameter to draw; add "instance.variable" = [low, high]')
         return axes, n_random, seed
 
