@@ -164,6 +164,20 @@ def _why_stale(out_dir: Path, inputs: dict) -> str:
     return "; ".join(reasons) or "the build's inputs changed"
 
 
+#: The prefix of a build's temporary folder in the destination (removed when the build ends).
+BUILD_TMP_PREFIX = "cosim-build-"
+
+
+def _remove_killed_builds(out_dir: Path) -> None:
+    """Remove the temporary folders that killed builds left in ``out_dir``; called with the
+    destination's build lock held, so that no build of this process or another is using them."""
+    import shutil
+
+    for d in out_dir.iterdir():
+        if d.name.startswith(BUILD_TMP_PREFIX) and d.is_dir() and not d.is_symlink():
+            shutil.rmtree(d, ignore_errors=True)
+
+
 def _build_one(model: str, script: str, dest: Path) -> Path:
     project = [FMU_SRC / p for p in BUNDLED_PACKAGES]
     added = str(FMU_SRC) not in sys.path
@@ -390,6 +404,7 @@ def build(
     system_path = out_dir / SYSTEM_FILE
     with open(out_dir / ".build.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
+        _remove_killed_builds(out_dir)
         if not force and _is_current(out_dir, digest):
             if container:
                 from .container import ensure_container  # raises ContainerError, a BuildError
@@ -399,7 +414,7 @@ def build(
         if announce is not None:
             why = "--force" if force else _why_stale(out_dir, inputs)
             announce(f"building the FMUs into {out_dir} ({why}; a few seconds)")
-        with tempfile.TemporaryDirectory(prefix="cosim-build-", dir=out_dir) as tmp:
+        with tempfile.TemporaryDirectory(prefix=BUILD_TMP_PREFIX, dir=out_dir) as tmp:
             tmp = Path(tmp)
             problems = []
             try:

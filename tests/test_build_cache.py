@@ -86,3 +86,37 @@ def test_fmus_built_with_pythonfmus_library_keep_it(tmp_path):
     native = build(out, bridge_kind="native")  # asked for: rebuilt with the project's library
     assert native.rebuilt and native.bridge == "native"
     assert build(out).bridge == "native"
+
+
+def test_a_killed_build_leaves_no_temporary_folder_after_the_next_build(tmp_path):
+    """SIGKILL in the middle of a build (its temporary folder in the destination is there), then
+    a build again: no ``cosim-build-*`` folder is left, in the destination or in $TMPDIR."""
+    import signal
+    import time
+
+    out, tmpdir = tmp_path / "fmus", tmp_path / "tmp"
+    tmpdir.mkdir()
+    env = dict(os.environ, TMPDIR=str(tmpdir))
+    command = [sys.executable, "-c", "import sys; from cosim.cli import main; sys.exit(main())", "build"]
+    p = subprocess.Popen([*command, "--out", str(out), "--force"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        t0 = time.monotonic()
+        while p.poll() is None and time.monotonic() - t0 < 600:
+            if out.is_dir() and any(out.glob("cosim-build-*/*.fmu")):  # at least one FMU built
+                break
+            time.sleep(0.02)
+        assert p.poll() is None, p.communicate()
+        p.send_signal(signal.SIGKILL)
+        p.communicate(timeout=60)
+    finally:
+        p.kill()
+    assert list(out.glob("cosim-build-*")), "the kill came after the build"
+    r = subprocess.run([*command, "--out", str(out)], env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert not list(out.glob("cosim-build-*")) and not list(tmpdir.glob("cosim-build-*"))
+    assert sorted(p.name for p in out.glob("*.fmu")) == [
+        "AttitudeController.fmu",
+        "PostureController.fmu",
+        "QuadcopterPlant.fmu",
+        "Trajectory.fmu",
+    ]
