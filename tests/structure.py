@@ -273,7 +273,6 @@ OVERSIZED_MODULES = {"cosim.log.reader", "cosim.analysis.plot", "cosim.log.recor
 OVERSIZED_FUNCTIONS = {
     "quadmodel.posture:posture_law",
     "cosim.core.system:read_ssd",
-    "cosim.scenario.load:from_dict",
     "cosim.log.writer:serve",
     "cosim.log.reader:_scan",
 }

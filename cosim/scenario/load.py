@@ -137,17 +137,7 @@ def from_dict(
     description = data.get("description", "")
     if not isinstance(description, str):
         bad("description", "description must be a string")
-    system = data.get("system")
-    system_path = None
-    if system is not None:
-        if not isinstance(system, str):
-            bad("system", "system must be a path (string) to an .ssd or .ssp file")
-        else:
-            system_path = (base / system) if base is not None and not Path(system).is_absolute() else Path(system)
-            if system_path.suffix.lower() not in (".ssd", ".ssp"):
-                bad("system", f"system = {system!r} must be an .ssd or .ssp file")
-            elif not system_path.exists():
-                bad("system", f"system file {system_path} does not exist")
+    system_path = _system_path(data.get("system"), base, bad)
     stop = data.get("stop_time")
     if stop is not None and (
         isinstance(stop, bool) or not isinstance(stop, (int, float)) or not math.isfinite(stop) or stop <= 0
@@ -158,54 +148,12 @@ def from_dict(
     coupling = data.get("coupling", "gauss-seidel")
     if coupling not in COUPLINGS:
         bad("coupling", f"coupling = {coupling!r} must be one of {', '.join(COUPLINGS)}")
-    steps = data.get("step_sizes", {})
-    step_sizes = {}
-    if not isinstance(steps, dict):
-        bad("step_sizes", "[step_sizes] must be a table of instance = seconds")
-    else:
-        for inst, h in steps.items():
-            if isinstance(h, bool) or not isinstance(h, (int, float)) or not math.isfinite(h) or h <= 0:
-                bad(inst, f"step_sizes.{inst} = {h!r} must be a number of seconds > 0")
-            else:
-                step_sizes[inst] = float(h)
-    params = data.get("parameters", {})
-    parameters: dict[str, dict[str, object]] = {}
-    if not isinstance(params, dict):
-        bad("parameters", '[parameters] must be a table of "instance.variable" = value')
-    else:
-        for key, value in params.items():
-            if isinstance(value, dict):
-                # TOML dotted keys without quotes (posture.mu_x = 2) arrive as nested tables
-                for var, v in value.items():
-                    if isinstance(v, (dict, list)):
-                        bad(f"{key}.{var}", f"parameters.{key}.{var} must be a number, boolean or string")
-                    else:
-                        parameters.setdefault(key, {})[var] = v
-                continue
-            instance, dot, var = key.partition(".")
-            if not dot or not instance or not var:
-                bad(key, f"parameters: {key!r} must be instance.variable, e.g. posture.mu_x")
-                continue
-            if isinstance(value, list):
-                bad(key, f"parameters.{key} must be a number, boolean or string, not a list")
-                continue
-            parameters.setdefault(instance, {})[var] = value
+    step_sizes = _step_sizes(data.get("step_sizes", {}), bad)
+    parameters = _parameters(data.get("parameters", {}), bad)
     events = []
     if "events" in data:
-        from cosim.core.events import parse_table
-
-        headers = [m.start() for m in re.finditer(r"^[ \t]*\[\[[ \t]*events[ \t]*\]\]", text or "", re.M)]
-
-        def where(i: int) -> str:
-            if i < len(headers):
-                return f"line {text.count(chr(10), 0, headers[i]) + 1}: events[{i}]"
-            return f"events[{i}]"
-
-        events, event_problems = parse_table(data["events"], where)
+        events, event_problems = _events(data["events"], source, text)
         problems += event_problems
-        # the events keep their place with the file's name: their later problems (checked
-        # against the FMUs) and warnings are printed as they are, without this file's context
-        events = [replace(e, where=_in_file(source, e.where)) for e in events]
     if problems:
         raise ScenarioError(source, problems)
     return Scenario(
@@ -219,6 +167,78 @@ def from_dict(
         parameters=parameters,
         source=Path(source) if source and Path(source).exists() else None,
     )
+
+
+def _system_path(system, base: Path | None, bad) -> Path | None:
+    """The scenario's ``system`` key as a path (relative to the scenario file), or None."""
+    if system is None:
+        return None
+    if not isinstance(system, str):
+        bad("system", "system must be a path (string) to an .ssd or .ssp file")
+        return None
+    system_path = (base / system) if base is not None and not Path(system).is_absolute() else Path(system)
+    if system_path.suffix.lower() not in (".ssd", ".ssp"):
+        bad("system", f"system = {system!r} must be an .ssd or .ssp file")
+    elif not system_path.exists():
+        bad("system", f"system file {system_path} does not exist")
+    return system_path
+
+
+def _step_sizes(steps, bad) -> dict[str, float]:
+    """``[step_sizes]``: instance -> seconds > 0."""
+    step_sizes = {}
+    if not isinstance(steps, dict):
+        bad("step_sizes", "[step_sizes] must be a table of instance = seconds")
+        return step_sizes
+    for inst, h in steps.items():
+        if isinstance(h, bool) or not isinstance(h, (int, float)) or not math.isfinite(h) or h <= 0:
+            bad(inst, f"step_sizes.{inst} = {h!r} must be a number of seconds > 0")
+        else:
+            step_sizes[inst] = float(h)
+    return step_sizes
+
+
+def _parameters(params, bad) -> dict[str, dict[str, object]]:
+    """``[parameters]``: instance -> {variable: value} (values as written)."""
+    parameters: dict[str, dict[str, object]] = {}
+    if not isinstance(params, dict):
+        bad("parameters", '[parameters] must be a table of "instance.variable" = value')
+        return parameters
+    for key, value in params.items():
+        if isinstance(value, dict):
+            # TOML dotted keys without quotes (posture.mu_x = 2) arrive as nested tables
+            for var, v in value.items():
+                if isinstance(v, (dict, list)):
+                    bad(f"{key}.{var}", f"parameters.{key}.{var} must be a number, boolean or string")
+                else:
+                    parameters.setdefault(key, {})[var] = v
+            continue
+        instance, dot, var = key.partition(".")
+        if not dot or not instance or not var:
+            bad(key, f"parameters: {key!r} must be instance.variable, e.g. posture.mu_x")
+            continue
+        if isinstance(value, list):
+            bad(key, f"parameters.{key} must be a number, boolean or string, not a list")
+            continue
+        parameters.setdefault(instance, {})[var] = value
+    return parameters
+
+
+def _events(table, source: str, text: str | None) -> tuple[list, list[str]]:
+    """``[[events]]``, each located by its table's line in ``text``; and their problems."""
+    from cosim.core.events import parse_table
+
+    headers = [m.start() for m in re.finditer(r"^[ \t]*\[\[[ \t]*events[ \t]*\]\]", text or "", re.M)]
+
+    def where(i: int) -> str:
+        if i < len(headers):
+            return f"line {text.count(chr(10), 0, headers[i]) + 1}: events[{i}]"
+        return f"events[{i}]"
+
+    events, problems = parse_table(table, where)
+    # the events keep their place with the file's name: their later problems (checked
+    # against the FMUs) and warnings are printed as they are, without this file's context
+    return [replace(e, where=_in_file(source, e.where)) for e in events], problems
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
