@@ -272,7 +272,6 @@ MAX_FUNCTION_LINES = 80
 OVERSIZED_MODULES = {"cosim.log.reader", "cosim.analysis.plot", "cosim.log.recorder"}
 OVERSIZED_FUNCTIONS = {
     "quadmodel.posture:posture_law",
-    "cosim.core.system:read_ssd",
     "cosim.log.writer:serve",
     "cosim.log.reader:_scan",
 }

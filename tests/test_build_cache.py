@@ -98,7 +98,9 @@ def test_a_killed_build_leaves_no_temporary_folder_after_the_next_build(tmp_path
     tmpdir.mkdir()
     env = dict(os.environ, TMPDIR=str(tmpdir))
     command = [sys.executable, "-c", "import sys; from cosim.cli import main; sys.exit(main())", "build"]
-    p = subprocess.Popen([*command, "--out", str(out), "--force"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p = subprocess.Popen(
+        [*command, "--out", str(out), "--force"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
     try:
         t0 = time.monotonic()
         while p.poll() is None and time.monotonic() - t0 < 600:

@@ -120,7 +120,8 @@ def test_an_endpoint_that_is_no_dask_scheduler_is_refused_within_the_connect_tim
 @pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_a_signal_while_connecting_ends_the_sweep(sig, code, tmp_path, fmu_dir, silent):
     env = _env(fmu_dir, DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT="600s")  # only the signal can end it
-    p = _start(["sweep", _spec(tmp_path), "--scheduler", f"tcp://127.0.0.1:{silent.port}", "--out", tmp_path / "o"], env)
+    address = f"tcp://127.0.0.1:{silent.port}"
+    p = _start(["sweep", _spec(tmp_path), "--scheduler", address, "--out", tmp_path / "o"], env)
     try:
         t0 = time.monotonic()
         while not silent.accepted and time.monotonic() - t0 < GUARD_S and p.poll() is None:

@@ -338,81 +338,14 @@ def read_ssd(path: str | Path, *, resources: str | Path | None = None) -> System
     sysnode = root.find("ssd:System", _NS)
     if sysnode is None:
         raise SystemFileError(path, ["no ssd:System element"])
-    components: list[Component] = []
-    for node in sysnode.findall("ssd:Elements/ssd:Component", _NS):
-        name = node.get("name")
-        source = node.get("source")
-        if not name or not source:
-            problems.append(f"line {getattr(node, 'sourceline', '?')}: ssd:Component needs name and source")
-            continue
-        if source.startswith("file:"):
-            source = unquote(urlparse(source).path)
-        fmu = (base / source).resolve()
-        if not fmu.exists():
-            problems.append(f"component {name!r}: FMU file {fmu} does not exist")
-        elif not fmu.is_file():  # a device (/dev/zero), a FIFO: never read as an archive
-            problems.append(f"component {name!r}: FMU file {fmu} is not a regular file; give an .fmu file")
-        step = None
-        for hint in node.iterfind("ssd:Annotations/ssc:Annotation/osp:StepSizeHint", _NS):
-            step = _positive_float(hint.get("value"), f"component {name!r} StepSizeHint", problems)
-        params: dict = {}
-        for binding in node.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", _NS):
-            where = f"component {name!r}: ssd:ParameterBinding"
-            if binding.get("prefix"):
-                problems.append(
-                    f"{where} prefix={binding.get('prefix')!r} is not supported; name the parameters in full"
-                )
-            sets = binding.findall("ssd:ParameterValues/ssv:ParameterSet", _NS)
-            if binding.get("source") is not None:
-                sets += _parameter_set_file(base, binding.get("source"), where, problems)
-            for pset in sets:
-                for p in pset.iterfind("ssv:Parameters/ssv:Parameter", _NS):
-                    pname = p.get("name")
-                    typed = [e for e in p if e.tag.startswith(f"{{{SSV_NS}}}")]
-                    if not pname or not typed:
-                        problems.append(f"component {name!r}: a parameter without name or value")
-                        continue
-                    value = _parse_value(typed[0], f"parameter {name}.{pname}", problems)
-                    if value is not None:
-                        params[pname] = value
-        connectors = []
-        for k in node.iterfind("ssd:Connectors/ssd:Connector", _NS):
-            typed = [e for e in k if e.tag.startswith(f"{{{SSC_NS}}}") and e.tag.split("}")[-1] in _SSC_TYPES]
-            ctype = typed[0].tag.split("}")[-1] if typed else None
-            connectors.append(Connector(k.get("name", ""), k.get("kind", ""), ctype))
-        components.append(Component(name=name, source=fmu, step_size=step, parameters=params, connectors=connectors))
+    elements = sysnode.findall("ssd:Elements/ssd:Component", _NS)
+    components = [c for c in (_component(node, base, problems) for node in elements) if c is not None]
     names = {c.name for c in components}
     if len(names) != len(components):
         problems.append("component names are not unique")
-    connections = []
-    for node in sysnode.findall("ssd:Connections/ssd:Connection", _NS):
-        where = f"connection {node.get('startElement', '')}.{node.get('startConnector', '')} -> " + (
-            f"{node.get('endElement', '')}.{node.get('endConnector', '')}"
-        )
-        k = Connection(
-            node.get("startElement", ""),
-            node.get("startConnector", ""),
-            node.get("endElement", ""),
-            node.get("endConnector", ""),
-            _transformation(node, where, problems),
-        )
-        for element in (k.start_element, k.end_element):
-            if element not in names:
-                problems.append(f"connection {k}: no component called {element!r}")
-        connections.append(k)
-    start, stop, base_step = 0.0, None, None
-    exp = root.find("ssd:DefaultExperiment", _NS)
-    if exp is not None:
-        try:
-            start = float(exp.get("startTime", "0"))
-            if not math.isfinite(start):
-                problems.append(f"DefaultExperiment startTime {exp.get('startTime')!r} must be a finite number")
-                start = 0.0
-        except ValueError:
-            problems.append(f"DefaultExperiment startTime {exp.get('startTime')!r} is not a number")
-        stop = _positive_float(exp.get("stopTime"), "DefaultExperiment stopTime", problems)
-        for alg in exp.iterfind("ssd:Annotations/ssc:Annotation/osp:Algorithm/osp:FixedStepAlgorithm", _NS):
-            base_step = _positive_float(alg.get("baseStepSize"), "FixedStepAlgorithm baseStepSize", problems)
+    links = sysnode.findall("ssd:Connections/ssd:Connection", _NS)
+    connections = [_connection(node, names, problems) for node in links]
+    start, stop, base_step = _experiment(root.find("ssd:DefaultExperiment", _NS), problems)
     if problems:
         raise SystemFileError(path, problems)
     return System(
@@ -424,6 +357,91 @@ def read_ssd(path: str | Path, *, resources: str | Path | None = None) -> System
         base_step=base_step,
         path=path,
     )
+
+
+def _component(node, base: Path, problems: list[str]) -> Component | None:
+    """One ssd:Component (None if it has no name or source); its problems go to ``problems``."""
+    name = node.get("name")
+    source = node.get("source")
+    if not name or not source:
+        problems.append(f"line {getattr(node, 'sourceline', '?')}: ssd:Component needs name and source")
+        return None
+    if source.startswith("file:"):
+        source = unquote(urlparse(source).path)
+    fmu = (base / source).resolve()
+    if not fmu.exists():
+        problems.append(f"component {name!r}: FMU file {fmu} does not exist")
+    elif not fmu.is_file():  # a device (/dev/zero), a FIFO: never read as an archive
+        problems.append(f"component {name!r}: FMU file {fmu} is not a regular file; give an .fmu file")
+    step = None
+    for hint in node.iterfind("ssd:Annotations/ssc:Annotation/osp:StepSizeHint", _NS):
+        step = _positive_float(hint.get("value"), f"component {name!r} StepSizeHint", problems)
+    params = _component_parameters(node, name, base, problems)
+    connectors = []
+    for k in node.iterfind("ssd:Connectors/ssd:Connector", _NS):
+        typed = [e for e in k if e.tag.startswith(f"{{{SSC_NS}}}") and e.tag.split("}")[-1] in _SSC_TYPES]
+        ctype = typed[0].tag.split("}")[-1] if typed else None
+        connectors.append(Connector(k.get("name", ""), k.get("kind", ""), ctype))
+    return Component(name=name, source=fmu, step_size=step, parameters=params, connectors=connectors)
+
+
+def _component_parameters(node, name: str, base: Path, problems: list[str]) -> dict:
+    """The values of a component's ssd:ParameterBindings (inline and in .ssv files)."""
+    params: dict = {}
+    for binding in node.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", _NS):
+        where = f"component {name!r}: ssd:ParameterBinding"
+        if binding.get("prefix"):
+            problems.append(f"{where} prefix={binding.get('prefix')!r} is not supported; name the parameters in full")
+        sets = binding.findall("ssd:ParameterValues/ssv:ParameterSet", _NS)
+        if binding.get("source") is not None:
+            sets += _parameter_set_file(base, binding.get("source"), where, problems)
+        for pset in sets:
+            for p in pset.iterfind("ssv:Parameters/ssv:Parameter", _NS):
+                pname = p.get("name")
+                typed = [e for e in p if e.tag.startswith(f"{{{SSV_NS}}}")]
+                if not pname or not typed:
+                    problems.append(f"component {name!r}: a parameter without name or value")
+                    continue
+                value = _parse_value(typed[0], f"parameter {name}.{pname}", problems)
+                if value is not None:
+                    params[pname] = value
+    return params
+
+
+def _connection(node, names: set[str], problems: list[str]) -> Connection:
+    """One ssd:Connection; a connection to a component that does not exist is a problem."""
+    where = f"connection {node.get('startElement', '')}.{node.get('startConnector', '')} -> " + (
+        f"{node.get('endElement', '')}.{node.get('endConnector', '')}"
+    )
+    k = Connection(
+        node.get("startElement", ""),
+        node.get("startConnector", ""),
+        node.get("endElement", ""),
+        node.get("endConnector", ""),
+        _transformation(node, where, problems),
+    )
+    for element in (k.start_element, k.end_element):
+        if element not in names:
+            problems.append(f"connection {k}: no component called {element!r}")
+    return k
+
+
+def _experiment(exp, problems: list[str]) -> tuple[float, float | None, float | None]:
+    """``(start, stop, base step)`` of the ssd:DefaultExperiment (0, None, None without one)."""
+    start, stop, base_step = 0.0, None, None
+    if exp is None:
+        return start, stop, base_step
+    try:
+        start = float(exp.get("startTime", "0"))
+        if not math.isfinite(start):
+            problems.append(f"DefaultExperiment startTime {exp.get('startTime')!r} must be a finite number")
+            start = 0.0
+    except ValueError:
+        problems.append(f"DefaultExperiment startTime {exp.get('startTime')!r} is not a number")
+    stop = _positive_float(exp.get("stopTime"), "DefaultExperiment stopTime", problems)
+    for alg in exp.iterfind("ssd:Annotations/ssc:Annotation/osp:Algorithm/osp:FixedStepAlgorithm", _NS):
+        base_step = _positive_float(alg.get("baseStepSize"), "FixedStepAlgorithm baseStepSize", problems)
+    return start, stop, base_step
 
 
 def read_ssp(path: str | Path, *, extract_to: str | Path | None = None) -> System:

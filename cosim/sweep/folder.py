@@ -74,6 +74,10 @@ def _create(folder: Path) -> list[Path]:
     return created
 
 
+def _cannot_write(folder: Path, path: Path, e: OSError) -> SweepError:
+    return SweepError(str(folder), [f"cannot write {path}: {reason(e)}; the sweep writes its results here"])
+
+
 def _holder(fd: int) -> str:
     """Who holds the lock: what the holder wrote into the file, else what /proc/locks says."""
     try:
@@ -100,7 +104,7 @@ def hold(folder: str | Path) -> FolderLock:
             os.pwrite(fd, (json.dumps(record) + "\n").encode(), 0)
         except OSError as e:
             FolderLock(folder, fd, []).release()
-            raise SweepError(str(folder), [f"cannot write {path}: {reason(e)}; the sweep writes its results here"]) from None
+            raise _cannot_write(folder, path, e) from None
     except SweepError:
         FolderLock(folder, -1, created)._remove_created()
         raise
@@ -113,7 +117,7 @@ def _lock(folder: Path, path: Path) -> int:
         try:
             fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
         except OSError as e:
-            raise SweepError(str(folder), [f"cannot write {path}: {reason(e)}; the sweep writes its results here"]) from None
+            raise _cannot_write(folder, path, e) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

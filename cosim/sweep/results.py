@@ -139,7 +139,8 @@ def read_results(path: str | Path) -> tuple[list[str], list[dict[str, str]]]:
         rows = list(reader)
         header = list(reader.fieldnames or [])
     except csv.Error as e:  # a field over the limit, a NUL byte
-        raise _refuse(path, f"line {reader.line_num}: {e} (a field longer than {MAX_FIELD} characters?); {what}") from None
+        problem = f"line {reader.line_num}: {e} (a field longer than {MAX_FIELD} characters?); {what}"
+        raise _refuse(path, problem) from None
     if rows and not text.endswith(("\n", "\r")):
         rows.pop()  # written up to the middle of its line
     rows = [r for r in rows if None not in r.values() and None not in r]
