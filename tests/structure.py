@@ -271,7 +271,6 @@ MAX_MODULE_LINES = 500
 MAX_FUNCTION_LINES = 80
 OVERSIZED_MODULES = {"cosim.log.reader", "cosim.analysis.plot", "cosim.log.recorder"}
 OVERSIZED_FUNCTIONS = {
-    "quadmodel.posture:posture_law",
     "cosim.log.writer:serve",
     "cosim.log.reader:_scan",
 }

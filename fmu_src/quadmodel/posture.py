@@ -131,6 +131,20 @@ def posture_law(
     ry = yd2 - k2y * evy - k1y * ey
     rz = zd2 - k2z * evz - k1z * ez
 
+    w, guard, phid, thetad, c, F = _thrust(rx, ry, rz, phi, theta, m, g, thrust_angles)
+    if feedforward == "none":
+        return (F, phid, thetad, psid, 0.0, 0.0, psid1, 0.0, 0.0, psid2, rx, ry, rz, guard)
+    measured = (phi, theta, phi_dot, theta_dot)
+    law = (rx, ry, rz, w, guard, phid, thetad, c, F)
+    phid1, thetad1, phid2, thetad2 = _feedforward(
+        law, (evx, evy, evz), measured, ref, gains, m, g, feedforward, thrust_angles
+    )
+    return (F, phid, thetad, psid, phid1, thetad1, psid1, phid2, thetad2, psid2, rx, ry, rz, guard)
+
+
+def _thrust(rx: float, ry: float, rz: float, phi: float, theta: float, m: float, g: float, thrust_angles: str):
+    """``(w, guard, phi_d, theta_d, c, F)``: the desired angles (16), (19) and the thrust (13) for
+    the virtual input r, with ``w = r_z + g`` and ``c`` the cosine product F is computed at."""
     guard = 0.0
     w = rz + g
     if not w >= W_MIN:  # also catches NaN
@@ -138,9 +152,9 @@ def posture_law(
         guard = 1.0
 
     phid = atan2(-ry, w)  # (16); w > 0, so atan2 equals arctan
-    cphid, sphid = cos(phid), sin(phid)
+    cphid = cos(phid)
     thetad = atan2(rx * cphid, w)  # (19)
-    cthetad, sthetad = cos(thetad), sin(thetad)
+    cthetad = cos(thetad)
 
     if thrust_angles == "measured":
         c = cos(theta) * cos(phi)
@@ -155,9 +169,18 @@ def posture_law(
             guard = 1.0
         F = m * w / c  # (13)
 
-    if feedforward == "none":
-        return (F, phid, thetad, psid, 0.0, 0.0, psid1, 0.0, 0.0, psid2, rx, ry, rz, guard)
+    return w, guard, phid, thetad, c, F
 
+
+def _feedforward(law, velocity_errors, measured, ref, gains, m: float, g: float, feedforward: str, thrust_angles: str):
+    """``(phi_d', theta_d', phi_d'', theta_d'')`` of :func:`posture_law` (its ``feedforward``)."""
+    rx, ry, rz, w, guard, phid, thetad, c, F = law
+    evx, evy, evz = velocity_errors
+    phi, theta, phi_dot, theta_dot = measured
+    k1x, k2x, k1y, k2y, k1z, k2z = gains
+    (_, _, xd2, xd3, xd4, _, _, yd2, yd3, yd4, _, _, zd2, zd3, zd4, _, _, _) = ref
+    cphid, sphid = cos(phid), sin(phid)
+    cthetad, sthetad = cos(thetad), sin(thetad)
     # Actual acceleration: (8) for the applied F and the measured angles, or r for "reduced".
     if feedforward == "state":
         sth, cth, sph, cph = sin(theta), cos(theta), sin(phi), cos(phi)
@@ -203,4 +226,4 @@ def posture_law(
     Nt2 = rx2 * cphid - 2.0 * rx1 * sphid * phid1 - rx * (cphid * phid1 * phid1 + sphid * phid2)
     _, thetad2 = _atan_derivatives(Nt, Nt1, Nt2, w, w1, w2)
 
-    return (F, phid, thetad, psid, phid1, thetad1, psid1, phid2, thetad2, psid2, rx, ry, rz, guard)
+    return phid1, thetad1, phid2, thetad2
