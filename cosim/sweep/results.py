@@ -92,11 +92,6 @@ class ResultsTable:
             self._file = None
 
 
-#: The longest field results.csv may hold (the csv module's default limit): a row of this
-#: project is far shorter; a longer one is a file no sweep wrote.
-MAX_FIELD = csv.field_size_limit()
-
-
 def _refuse(path, problem: str):
     from .spec import SweepError
 
@@ -129,7 +124,8 @@ def read_results(path: str | Path) -> tuple[list[str], list[dict[str, str]]]:
 
     A last row cut off by a killed sweep (the file does not end with a newline, or the row has
     fewer fields than the header) is left out: its run counts as not done. A file no sweep
-    wrote (not a regular file, not UTF-8, a field over :data:`MAX_FIELD` characters) raises
+    wrote (not a regular file, not UTF-8, a field over the csv module's limit of 131072
+    characters, which no field of this project reaches) raises
     :class:`~cosim.sweep.spec.SweepError` and is left as it is.
     """
     what = "cosim sweep writes results.csv as UTF-8 CSV; move it away or choose another folder"
@@ -139,8 +135,7 @@ def read_results(path: str | Path) -> tuple[list[str], list[dict[str, str]]]:
         rows = list(reader)
         header = list(reader.fieldnames or [])
     except csv.Error as e:  # a field over the limit, a NUL byte
-        problem = f"line {reader.line_num}: {e} (a field longer than {MAX_FIELD} characters?); {what}"
-        raise _refuse(path, problem) from None
+        raise _refuse(path, f"not a table of this project's: {e}; {what}") from None
     if rows and not text.endswith(("\n", "\r")):
         rows.pop()  # written up to the middle of its line
     rows = [r for r in rows if None not in r.values() and None not in r]
