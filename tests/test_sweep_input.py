@@ -342,3 +342,39 @@ def test_a_random_key_with_bad_bounds_is_the_only_problem_named():
     with pytest.raises(SweepError) as empty:  # a [random] table without any key still says so
         spec_from_dict({"scenario": "paper", "random": {"n": 2}})
     assert any("no parameter to draw" in p for p in empty.value.problems), empty.value.problems
+
+
+def test_a_disk_that_fills_during_the_sweep_ends_it_with_the_rows_written_so_far(tmp_path, fmu_dir):
+    """The tmpfs is filled once the first row is in results.csv; the rows after it are appended
+    until the file's last page is full, then the disk is full for results.csv too."""
+    mnt = tmp_path / "full"
+    mnt.mkdir()
+    if not _full_fs_available(mnt):
+        pytest.skip("unshare -r -m cannot mount a tmpfs here (no user namespaces)")
+    spec = tmp_path / "many.toml"
+    values = [1.0 + i / 10 for i in range(40)]
+    spec.write_text(f'scenario = "paper"\nstop_time = 0.2\n[grid]\n"posture.mu_x" = {values}\n')
+    out = mnt / "out"
+    command = " ".join(f"'{a}'" for a in [*COSIM, "sweep", spec, "--out", out, "--workers", "1"])
+    results = out / "results.csv"
+    script = (
+        f"mount -t tmpfs -o size=256k tmpfs '{mnt}' || exit 99; "
+        f"(while ! grep -q ',ok,' '{results}' 2>/dev/null; do sleep 0.05; done; "
+        f"head -c 1048576 /dev/zero > '{mnt}/filler' 2>/dev/null) & "
+        f"{command}; echo \"exit=$?\"; cat '{results}'"
+    )
+    p = subprocess.Popen(
+        ["unshare", "-r", "-m", "sh", "-c", script],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(fmu_dir),
+    )
+    stdout, err = _finish(p)
+    assert "exit=2" in stdout, (stdout, err)
+    (line,) = [e for e in _errors(err) if "cannot write" in e]
+    assert str(results) in line and "No space left on device" in line, line
+    table = stdout.split("exit=2", 1)[1].strip().splitlines()
+    assert table[0].startswith("run_id,posture.mu_x,status,error") and len(table) >= 3, table
+    widths = {row.count(",") for row in table[:-1]}  # every row but a last one cut off is whole
+    assert len(widths) == 1, table

@@ -306,8 +306,14 @@ def _row(run, out: dict, out_dir: Path, logs: bool) -> dict[str, str]:
 
 def _shut_down(table, futures: list, client, own_client, cluster) -> None:
     """Close the table, cancel what an existing cluster still runs, close our client and cluster."""
-    if table is not None:
-        table.close()
+    try:
+        if table is not None:
+            table.close()
+    finally:
+        _shut_down_cluster(futures, client, own_client, cluster)
+
+
+def _shut_down_cluster(futures: list, client, own_client, cluster) -> None:
     if futures and client is not None and cluster is None:
         try:
             client.cancel([f for f in futures if not f.done()])

@@ -9,7 +9,7 @@ import os
 import stat
 from pathlib import Path
 
-from cosim.log.files import write_atomically
+from cosim.log.files import CannotWrite, reason, write_atomically
 
 RESULTS_FILE = "results.csv"
 
@@ -45,6 +45,7 @@ class ResultsTable:
         self.rows: list[dict[str, str]] = []
         self.columns = ["run_id", *self.params, "status", "error"]
         self._file = None
+        self._failed = False
         for row in rows or []:
             self._widen(row)
             self.rows.append(row)
@@ -73,13 +74,18 @@ class ResultsTable:
         self._writer = csv.DictWriter(self._file, fieldnames=self.columns, restval="")
 
     def append(self, row: dict[str, str]) -> None:
-        """Add one row and flush it to disk."""
+        """Add one row and flush it to disk (:class:`~cosim.log.files.CannotWrite` if the disk is
+        full: the rows before it stay in the file, a last one cut off is left out when read)."""
         self.rows.append(row)
-        if self._widen(row):
-            self._rewrite()
-        else:
-            self._writer.writerow(row)
-            self._file.flush()
+        try:
+            if self._widen(row):
+                self._rewrite()
+            else:
+                self._writer.writerow(row)
+                self._file.flush()
+        except OSError as e:
+            self._failed = True
+            raise e if isinstance(e, CannotWrite) else CannotWrite(self.path, reason(e), e.errno) from None
 
     def sort(self) -> None:
         """Rewrite the file in run order."""
@@ -87,9 +93,14 @@ class ResultsTable:
         self._rewrite()
 
     def close(self) -> None:
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        if self._file is None:
+            return
+        f, self._file = self._file, None
+        try:
+            f.close()
+        except OSError as e:  # the last flush; after a failed append its error was told already
+            if not self._failed:
+                raise CannotWrite(self.path, reason(e), e.errno) from None
 
 
 def _refuse(path, problem: str):
