@@ -378,3 +378,21 @@ def test_a_disk_that_fills_during_the_sweep_ends_it_with_the_rows_written_so_far
     assert table[0].startswith("run_id,posture.mu_x,status,error") and len(table) >= 3, table
     widths = {row.count(",") for row in table[:-1]}  # every row but a last one cut off is whole
     assert len(widths) == 1, table
+
+
+def test_a_worker_address_is_refused_as_no_scheduler():
+    from distributed import LocalCluster
+
+    from cosim.sweep import SweepError
+    from cosim.sweep.cluster import _connect
+
+    with LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=False, host="127.0.0.1", protocol="tcp://", dashboard_address=None
+    ) as c:
+        (worker,) = c.scheduler_info["workers"]
+        with pytest.raises(SweepError) as e:
+            _connect(worker)
+        (line,) = e.value.problems
+        assert worker in line and "'Worker' answers there, not the scheduler" in line, line
+        client = _connect(c.scheduler_address)  # the scheduler itself passes
+        client.close()

@@ -174,8 +174,10 @@ def _probe(address: str, scheme: str, host: str, port: int, security, timeout: f
         )
     elif kind == "reply" and isinstance(value, dict) and isinstance(value.get("type"), str):
         what = f"a Dask {value['type'][:40]!r} answers there, not the scheduler"
+    elif kind == "error" and type(value).__name__ == "CommClosedError":
+        what = "something accepts connections there but closed them without a Dask answer"
     else:
-        what = "it answers, but not in Dask's protocol"
+        what = f"something answers there, but not in Dask's protocol ({type(value).__name__})"
     raise SweepError(
         "--scheduler",
         [f"{address} is not a Dask scheduler: {what}; expected the address a running 'dask scheduler' prints"],
