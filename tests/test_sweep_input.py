@@ -396,3 +396,16 @@ def test_a_worker_address_is_refused_as_no_scheduler():
         assert worker in line and "'Worker' answers there, not the scheduler" in line, line
         client = _connect(c.scheduler_address)  # the scheduler itself passes
         client.close()
+
+
+def test_a_connect_timeout_that_is_no_duration_is_named():
+    import dask
+
+    from cosim.sweep import SweepError
+    from cosim.sweep.cluster import _connect
+
+    with dask.config.set({"distributed.comm.timeouts.connect": "soon"}), pytest.raises(SweepError) as e:
+        _connect("tcp://127.0.0.1:8786")
+    (problem,) = e.value.problems
+    line = f"{e.value.source}: {problem}"  # as the command prints it
+    assert "distributed.comm.timeouts.connect" in line and "'soon'" in line and "10s" in line, line

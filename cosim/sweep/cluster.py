@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 
 from cosim.scenario.load import Scenario
@@ -81,7 +82,19 @@ def connect_timeout() -> float:
     import dask
     from dask.utils import parse_timedelta
 
-    return float(parse_timedelta(dask.config.get("distributed.comm.timeouts.connect"), default="seconds"))
+    raw = dask.config.get("distributed.comm.timeouts.connect")
+    try:
+        seconds = float(parse_timedelta(raw, default="seconds"))
+    except (ValueError, TypeError, KeyError):
+        seconds = math.nan
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise SweepError(
+            "distributed.comm.timeouts.connect",
+            [
+                f"{raw!r} is not a duration > 0 (Dask's connect timeout), e.g. DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT=10s"
+            ],
+        )
+    return seconds
 
 
 def check_address(address: str) -> tuple[str, str, int]:
