@@ -584,3 +584,210 @@ def test_the_wait_for_a_viewer_ends_once_its_subscription_receives_messages():
     finally:
         sink.close(linger=0)
     assert got == [b'{"a":1}']
+
+
+# ------------------------------------------------------------------------------------------------
+# A viewer that connects as Lichtblick 1.28 does (docs/lichtblick.md)
+# ------------------------------------------------------------------------------------------------
+
+#: What Lichtblick 1.28's player offers: ws-protocol's own subprotocol first, the SDK's second.
+LICHTBLICK_SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
+#: The headers Chromium sends with the player's WebSocket request from its worker (recorded from
+#: Chromium 156 through a proxy); websockets adds Host, Upgrade, Connection, the key and version.
+CHROMIUM_HEADERS = {
+    "Pragma": "no-cache",
+    "Cache-Control": "no-cache",
+    "Accept-Encoding": "gzip, deflate, br, zstd",
+    "Accept-Language": "en-US,en;q=0.9",
+}
+CHROMIUM_UA = "Mozilla/5.0 (X11; Linux x86_64) AppleWebKit/537.36 (KHTML, like Gecko) Chrome/156.0.0.0 Safari/537.36"
+
+
+def _live_run(fmu_dir, tmp_path, stop_time: float) -> _Served:
+    argv = ["run", "paper", "--live", "--port", "0", "--live-wait", "60", "--live-linger", "30"]
+    argv += ["--stop-time", str(stop_time), "--no-log", "--fmu-dir", str(fmu_dir)]
+    return _Served(_command(argv), tmp_path)
+
+
+def _wait_for_channels(port: int, topic: str, timeout: float) -> None:
+    """Return once the server advertises ``topic`` (the paths are the last channels of a run).
+
+    A viewer connected while the channels are being created can have a subscription refused
+    ("Unknown channel ID"): foxglove-sdk advertises a channel to the clients before it records
+    it for them (docs/lichtblick.md). A viewer opened after the run's start does not see that.
+    """
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with ws_client.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=10) as probe:
+            with contextlib.suppress(TimeoutError, ConnectionClosed):
+                while True:
+                    frame = probe.recv(timeout=0.5)
+                    if isinstance(frame, str) and any(ch["topic"] == topic for ch in json.loads(frame).get("channels", [])):
+                        return
+        time.sleep(0.2)
+    raise AssertionError(f"{topic} was not advertised within {timeout} s")
+
+
+def test_a_viewer_that_connects_as_lichtblick_does_is_served_on_its_first_attempt(fmu_dir, tmp_path):
+    """One attempt, no retry: Chromium's handshake, then the player's sequence, to the run's end.
+
+    Lichtblick's player raises "Connection failed" on every close of its socket; so the first
+    connection must open (101 with a subprotocol it offered), get serverInfo and the channels,
+    take one subscription per topic as ws-protocol's client sends them (ids from 0), receive the
+    run from its first tick (the run waits for this viewer), and stay open until the run is over.
+    """
+    served = _live_run(fmu_dir, tmp_path, stop_time=1.0)
+    try:
+        port = served.port(timeout=60)
+        _wait_for_channels(port, "/path/desired", timeout=60)
+        ws = ws_client.connect(
+            f"ws://127.0.0.1:{port}",
+            subprotocols=LICHTBLICK_SUBPROTOCOLS,
+            origin="http://localhost:8080",
+            user_agent_header=CHROMIUM_UA,
+            additional_headers=CHROMIUM_HEADERS,
+            compression="deflate",  # Chromium offers permessage-deflate; client_max_window_bits
+            open_timeout=10,
+            max_size=None,
+        )
+        ops: list[str] = []
+        subscriptions: dict[int, str] = {}
+        first: dict[str, int] = {}
+        last_time = -1
+        closed_by = None
+        with ws:
+            assert ws.subprotocol == "foxglove.sdk.v1"
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline:
+                try:
+                    frame = ws.recv(timeout=max(0.1, deadline - time.monotonic()))
+                except ConnectionClosed as e:
+                    closed_by = e
+                    break
+                if isinstance(frame, str):
+                    msg = json.loads(frame)
+                    ops.append(msg["op"])
+                    if msg["op"] == "serverInfo":
+                        assert "time" in msg["capabilities"]
+                    elif msg["op"] == "advertise":
+                        for ch in msg["channels"]:
+                            sub = len(subscriptions)
+                            subscriptions[sub] = ch["topic"]
+                            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub, "channelId": ch["id"]}]}))
+                elif frame[0] == 1:
+                    sub, log_time = struct.unpack_from("<IQ", frame, 1)
+                    first.setdefault(subscriptions[sub], log_time)
+                elif frame[0] == 2:
+                    last_time = struct.unpack_from("<Q", frame, 1)[0]
+        code, _ = served.wait(timeout=30)
+    finally:
+        served.kill()
+    assert code == 0, "".join(served.stderr)
+    assert ops[0] == "serverInfo" and "advertise" in ops, ops
+    assert "status" not in ops, "the server refused something the player sent"
+    assert {"/plant/outputs", "/tf", "/scene", "/log"} <= set(subscriptions.values())
+    assert first["/plant/outputs"] == 0, "the run did not wait for the viewer's first connection"
+    assert last_time == 1000 * MS, "the first connection ended before the run did"
+    assert closed_by is not None, "the server kept the connection past the run and its linger"
+    assert "handshake failed" not in "".join(served.stderr)
+
+
+#: Lichtblick 1.28's player worker (FoxgloveWebSocketPlayer/worker.ts), in plain JavaScript.
+_PLAYER_WORKER = """
+let ws;
+self.onmessage = (event) => {
+  const { type, data } = event.data;
+  if (type === "open") {
+    ws = new WebSocket(data.wsUrl, data.protocols);
+    ws.binaryType = "arraybuffer";
+    ws.onerror = () => self.postMessage({ type: "error" });
+    ws.onopen = () => self.postMessage({ type: "open", protocol: ws.protocol });
+    ws.onclose = (e) => self.postMessage({ type: "close", code: e.code });
+    ws.onmessage = (e) => self.postMessage({ type: "message", data: e.data });
+  } else if (type === "close") { ws && ws.close(); }
+  else if (type === "data") { ws && ws.send(data); }
+};
+"""
+#: The player's side: both subprotocols, give up an opening after 10 s, try again 3 s after a close
+#: (the "Connection failed" alert), one subscription per advertised channel; events to the console.
+_PLAYER_PAGE = """<!doctype html><script>
+const url = new URLSearchParams(location.search).get("url");
+const say = (s) => console.log("PLAYER " + s);
+let attempt = 0, subs = 0;
+function open() {
+  attempt++;
+  say("attempt " + attempt);
+  const w = new Worker("worker.js");
+  const giveUp = setTimeout(() => w.postMessage({ type: "close" }), 10000);
+  w.onmessage = (ev) => {
+    const m = ev.data;
+    if (m.type === "open") { clearTimeout(giveUp); say("open " + m.protocol); }
+    else if (m.type === "close") { clearTimeout(giveUp); say("alert ws:connection-failed " + m.code); w.terminate(); setTimeout(open, 3000); }
+    else if (m.type === "message" && typeof m.data === "string") {
+      const msg = JSON.parse(m.data);
+      say("op " + msg.op);
+      if (msg.op === "advertise") for (const ch of msg.channels)
+        w.postMessage({ type: "data", data: JSON.stringify({ op: "subscribe", subscriptions: [{ id: subs++, channelId: ch.id }] }) });
+    } else if (m.type === "message" && new Uint8Array(m.data)[0] === 1) { say("data"); }
+  };
+  w.postMessage({ type: "open", data: { wsUrl: url, protocols: ["foxglove.websocket.v1", "foxglove.sdk.v1"] } });
+}
+open();
+</script>"""
+
+
+@pytest.mark.slow
+def test_lichtblicks_player_in_chromium_opens_on_its_first_attempt(fmu_dir, tmp_path):
+    """The player's worker and retry logic in headless Chromium, the page served from loopback.
+
+    Chromium is optional (Debian's ``chromium``; .ci/run does not install it): without it the
+    test skips, and the test above covers the same handshake and sequence without a browser.
+    """
+    import http.server
+    import os
+    import shutil
+    import signal
+
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        pytest.skip("chromium is not installed (optional: apt-get install chromium)")
+    page = tmp_path / "page"
+    page.mkdir()
+    (page / "index.html").write_text(_PLAYER_PAGE)
+    (page / "worker.js").write_text(_PLAYER_WORKER)
+
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def __init__(self, *a, **k):
+            super().__init__(*a, directory=str(page), **k)
+
+        def log_message(self, *a):
+            pass
+
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Quiet)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    served = _live_run(fmu_dir, tmp_path, stop_time=2.0)
+    browser = None
+    events: list[str] = []
+    try:
+        port = served.port(timeout=60)
+        url = f"http://localhost:{httpd.server_address[1]}/index.html?url=ws://127.0.0.1:{port}"
+        argv = [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--enable-logging=stderr", "--v=0"]
+        argv += [f"--user-data-dir={tmp_path / 'profile'}", url]
+        browser = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        deadline = time.monotonic() + 60
+        for line in browser.stderr:
+            m = re.search(r'"PLAYER ([^"]*)"', line)
+            if m:
+                events.append(m.group(1))
+                if m.group(1) == "data" or m.group(1).startswith("alert") or time.monotonic() > deadline:
+                    break
+            elif time.monotonic() > deadline:
+                break
+    finally:
+        if browser is not None and browser.poll() is None:
+            os.killpg(browser.pid, signal.SIGKILL)
+            browser.wait(timeout=10)
+        httpd.shutdown()
+        served.kill()
+    assert events[:3] == ["attempt 1", "open foxglove.sdk.v1", "op serverInfo"], events
+    assert "op advertise" in events and events[-1] == "data", events  # no alert, no second attempt
