@@ -60,16 +60,11 @@ def _run(python: Path | str, stop: float, *fmus: Path, timeout: float = 600) -> 
 
 
 @pytest.fixture(scope="module")
-def fmpy_only(tmp_path_factory) -> Path:
-    """The Python of a new virtual environment of this Python with ``pip install fmpy`` only."""
-    venv = tmp_path_factory.mktemp("fmpy_only") / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, capture_output=True)
-    python = venv / "bin" / "python"
-    proc = subprocess.run(
-        [str(python), "-m", "pip", "install", "--quiet", "fmpy"], capture_output=True, text=True, timeout=900
-    )
-    if proc.returncode != 0:
-        unavailable(f"pip install fmpy failed in a fresh venv (no package index?): {proc.stderr[-500:]}")
+def fmpy_only(venv_with) -> Path:
+    """The Python of a virtual environment of this Python with ``pip install fmpy`` only (cached)."""
+    python = venv_with(sys.executable, ["fmpy"])
+    if python is None:
+        unavailable(f"pip install fmpy failed in a fresh venv (no package index?): {venv_with.error}")
     present = subprocess.run(
         [
             str(python),

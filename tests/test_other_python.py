@@ -84,21 +84,23 @@ def other_pythons() -> dict[str, str]:
 OTHERS = other_pythons()
 
 
-@pytest.fixture(scope="module", params=sorted(OTHERS) or ["none"])
-def host_python(request, tmp_path_factory) -> Path:
-    """A virtual environment of another Python version with fmpy installed."""
+def _nearest_first(versions) -> list:
+    """The other versions, the one nearest to this Python's in the quick set, the rest ``slow``."""
+    ours = sys.version_info[1]
+    ordered = sorted(versions, key=lambda v: (abs(int(v.split(".")[1]) - ours), v))
+    return [pytest.param(v, marks=() if i == 0 else pytest.mark.slow) for i, v in enumerate(ordered)]
+
+
+@pytest.fixture(scope="module", params=_nearest_first(OTHERS) or ["none"])
+def host_python(request, venv_with) -> Path:
+    """A virtual environment of another Python version with fmpy installed (cached on disk)."""
     if request.param == "none":
         pytest.skip(
             f"no Python other than {sys.version_info[0]}.{sys.version_info[1]} on this machine (looked in ~/.pyenv and PATH)"
         )
-    venv = tmp_path_factory.mktemp(f"py{request.param}") / "venv"
-    subprocess.run([OTHERS[request.param], "-m", "venv", str(venv)], check=True, capture_output=True)
-    python = venv / "bin" / "python"
-    proc = subprocess.run(
-        [str(python), "-m", "pip", "install", "--quiet", "fmpy"], capture_output=True, text=True, timeout=900
-    )
-    if proc.returncode != 0:
-        unavailable(f"pip install fmpy failed for Python {request.param}: {proc.stderr[-500:]}")
+    python = venv_with(OTHERS[request.param], ["fmpy"])
+    if python is None:
+        unavailable(f"pip install fmpy failed for Python {request.param}: {venv_with.error}")
     return python
 
 

@@ -18,7 +18,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 import zipfile
 from pathlib import Path
 
@@ -38,21 +37,13 @@ SIZE_LIMIT = 8e6  # bytes per FMU
 
 
 @pytest.fixture(scope="module")
-def standalone_dir(tmp_path_factory):
+def standalone_dir(request):
+    """The standalone FMUs, built once per state of their sources (conftest's cache)."""
     reason = standalone.unsupported_reason()
     if reason is not None:
         unavailable(reason)
-    from build_fmu.builder import build
-
-    out = tmp_path_factory.mktemp("standalone")
-    t0 = time.perf_counter()
-    result = build(out, force=True, standalone_fmus=True)
-    elapsed = time.perf_counter() - t0
-    assert result.rebuilt and result.standalone
-    print(
-        f"\nstandalone build: {elapsed:.1f} s; "
-        + ", ".join(f"{m} {p.stat().st_size / 1e6:.2f} MB" for m, p in result.fmus.items())
-    )
+    out = request.getfixturevalue("standalone_fmu_dir")
+    print("\nstandalone FMUs: " + ", ".join(f"{m} {(out / f'{m}.fmu').stat().st_size / 1e6:.2f} MB" for m in SLAVES))
     return out
 
 
