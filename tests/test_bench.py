@@ -19,6 +19,7 @@ KEYS = (
 )
 
 
+@pytest.mark.slow
 def test_bench_json_has_every_key_and_equal_work(fmu_dir, tmp_path):
     """Every run steps every instance as often as the others; the log holds what ``cosim run`` writes."""
     from cosim.run.runner import run_scenario

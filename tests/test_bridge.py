@@ -305,6 +305,7 @@ def test_percent_signs_reach_the_host_unchanged(plain_fmu):
 # -- many instances, unload, leaks --------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_plain_pythonfmu_slave_survives_many_instantiations_and_unloads(plain_fmu):
     """pythonfmu's binary took a reference it did not own at each instantiation (docs/pitfalls.md, pythonfmu 12):
     a plain slave without spare references died after a few. Here: 60 cycles, the library

@@ -121,6 +121,7 @@ def test_an_invalid_design_is_refused_before_the_run_with_the_models_message(tmp
     assert not log.exists()
 
 
+@pytest.mark.slow
 def test_plot_from_a_log(tmp_path, fmu_dir):
     log = tmp_path / "p.mcap"
     assert cosim("run", "paper", "--stop-time", "1", "--out", log, "--no-plot", fmu_dir=fmu_dir).returncode == 0

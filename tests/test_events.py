@@ -212,6 +212,7 @@ def test_the_cli_takes_events_and_rejects_bad_ones_with_exit_2(fmu_dir, tmp_path
     assert r.returncode == 2 and "plant.m is a fixed parameter" in r.stderr and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_a_payload_the_controllers_do_not_know_sags_the_vehicle_by_the_closed_form_offset(fmu_dir):
     """With the controllers' mass m and the body's m + p, exact linearization (13) leaves
     z'' = r (g + v) - g, r = m / (m + p), v = z_d'' - k1_z e - k2_z e': at rest on the reference
@@ -244,6 +245,7 @@ def test_the_motor_fault_scenario_rolls_the_vehicle_over(fmu_dir):
     assert result.summary["events"][0]["time"] == 30.0
 
 
+@pytest.mark.slow
 def test_a_sweep_varies_the_failure_time(fmu_dir, tmp_path):
     require("distributed")
     spec = tmp_path / "fault_time.toml"

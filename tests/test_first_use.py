@@ -27,6 +27,7 @@ def short_log(tmp_path_factory, fmu_dir):
     return log
 
 
+@pytest.mark.slow
 def test_the_first_build_and_the_plotting_say_what_takes_the_time(here, capsys):
     fresh = here / "fmus"
     assert run_cli(["run", "paper", "--stop-time", "0.1", "--fmu-dir", str(fresh)]) == 0

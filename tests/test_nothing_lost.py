@@ -323,7 +323,7 @@ def _before_cosim(err: str) -> bool:
     return all(f in BEFORE_HANDLER and fn == "<module>" for f, fn in frames)
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), pytest.param(signal.SIGTERM, 143, marks=pytest.mark.slow)])
 def test_a_signal_in_the_first_moments_stops_with_its_code_and_no_traceback(tmp_path, faulty_fmus, sig, code):  # noqa: F811
     """Signals from the first instant of the process on (the imports, the parser, the loading):
     never a traceback, never lost (the run would go on to its stop time otherwise)."""

@@ -362,6 +362,7 @@ def _figure_pass_peak(path: Path, columns: int):
     return peak, data
 
 
+@pytest.mark.slow
 def test_the_figure_pass_holds_the_same_whatever_the_length_of_the_log(tmp_path, monkeypatch):
     """Memory of the figure pass does not grow with the log: counted, and measured by tracemalloc."""
     from cosim.log import reader as logread
@@ -404,7 +405,7 @@ def test_the_papers_figures_are_each_drawn_once(complete_log, tmp_path, monkeypa
     assert len(draws) == 4 and len(set(map(id, draws))) == 4
 
 
-@pytest.mark.parametrize("source", ["synthetic", "paper"])
+@pytest.mark.parametrize("source", ["synthetic", pytest.param("paper", marks=pytest.mark.slow)])  # paper: the 60 s run
 def test_the_papers_figure_texts_stay_inside_the_figure(complete_log, source, request):
     """Every title, label, tick label and legend text of figures 3-6 is inside its canvas."""
     from matplotlib.text import Text

@@ -121,6 +121,7 @@ keys = st.one_of(
 tables = st.recursive(scalars, lambda children: st.dictionaries(keys, children, max_size=5), max_leaves=12)
 
 
+@pytest.mark.slow
 @settings(max_examples=300, suppress_health_check=[HealthCheck.too_slow])
 @given(st.dictionaries(keys, tables, max_size=8))
 def test_any_parsed_table_gives_a_scenario_or_a_scenario_error(data):

@@ -266,6 +266,7 @@ def test_singularity_guards_are_counted_and_logged(tmp_path, fmu_dir):
     assert any("singularity guard" in t for t in _log_messages(log))
 
 
+@pytest.mark.slow
 def test_exit_code_is_the_truth_across_many_runs(tmp_path, fmu_dir):
     """pythonfmu's exit-time crash (docs/pitfalls.md, pythonfmu 9) must never turn into the exit code."""
     codes = [cosim("run", "paper", "--stop-time", "0.05", "--no-log", fmu_dir=fmu_dir).returncode for _ in range(4)]

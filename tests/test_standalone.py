@@ -270,6 +270,7 @@ def test_the_ssp_carries_the_standalone_fmus(standalone_dir, tmp_path):
             assert standalone.carries_runtime(tmp_path / f"{model}.fmu"), model
 
 
+@pytest.mark.slow
 def test_cosim_build_standalone_then_lean_rebuilds_each_time(tmp_path):
     cmd = [
         sys.executable,

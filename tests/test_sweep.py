@@ -109,6 +109,7 @@ def test_each_ok_row_equals_the_run_done_alone(six_runs, fmu_dir, capsys):
             assert float(r[name]) == pytest.approx(value, abs=1e-9, rel=0), (r["run_id"], name)
 
 
+@pytest.mark.slow
 def test_resume_keeps_ok_rows_and_reruns_the_rest_on_an_existing_cluster(six_runs, fmu_dir, tmp_path):
     from distributed import LocalCluster
 

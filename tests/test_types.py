@@ -571,6 +571,7 @@ def _readme_blocks() -> dict[str, str]:
     return {m.group(1): m.group(2) for m in re.finditer(r"<!-- example: (\S+) -->\s*```\w*\n(.*?)```", text, re.S)}
 
 
+@pytest.mark.slow
 def test_readme_mixed_types_example_runs(tmp_path):
     blocks = _readme_blocks()
     assert {"mixed-build", "mixed-ssd", "mixed-run"} <= set(blocks)
