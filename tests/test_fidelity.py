@@ -41,6 +41,7 @@ def test_energy_of_a_hover_is_4_b_w_cubed_times_the_duration(fmu_dir):
     assert s["metrics"]["flight_time_min"] == pytest.approx(usable / (expected / 5.0 / af.efficiency) / 60, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_larger_mu_spends_less_energy(fmu_dir):
     """The paper's claim, measured: mu from 2 to 20 lowers the rotor effort, and slows convergence."""
     e = {}
@@ -164,7 +165,7 @@ def test_drag_in_wind_pushes_downwind(fmu_dir):
     assert x[-1] > 0.5  # the LQR has no integral action: a steady offset downwind
 
 
-@pytest.mark.parametrize("kind", ["hover", "helix", "figure8", "waypoints"])
+@pytest.mark.parametrize("kind", ["hover", *(pytest.param(k, marks=pytest.mark.slow) for k in ("helix", "figure8", "waypoints"))])
 def test_every_trajectory_is_tracked(fmu_dir, kind):
     s, _ = _run(fmu_dir, [f"trajectory.kind={kind}", "trajectory.heading=path"], 40.0, instances=())
     assert s["metrics"]["final_position_error_m"] < 2e-3

@@ -604,7 +604,7 @@ CHROMIUM_UA = "Mozilla/5.0 (X11; Linux x86_64) AppleWebKit/537.36 (KHTML, like G
 
 
 def _live_run(fmu_dir, tmp_path, stop_time: float) -> _Served:
-    argv = ["run", "paper", "--live", "--port", "0", "--live-wait", "60", "--live-linger", "30"]
+    argv = ["run", "paper", "--live", "--port", "0", "--live-wait", "60", "--live-linger", "2"]
     argv += ["--stop-time", str(stop_time), "--no-log", "--fmu-dir", str(fmu_dir)]
     return _Served(_command(argv), tmp_path)
 
