@@ -41,20 +41,17 @@ def _under_mutmut() -> bool:
     return os.environ.get("MUTANT_UNDER_TEST") is not None or Path.cwd().name == "mutants"
 
 
-def test_cache_root() -> Path:
+def tests_cache_root() -> Path:
     """Where the tests keep what outlives a session: FMU builds and virtual environments.
 
     ``$COSIM_CACHE_DIR/tests`` (the FMI library's cache, by default ``~/.cache/quadcopter-cosim``).
-    Every entry is named by a hash of what it is made from and is never changed once complete,
+    Every entry is named by a hash of what it is made from and is not rebuilt once complete,
     so sessions of different checkouts and pytest-xdist workers share it safely; entries not
     used for a week are removed when a new one is made.
     """
     from build_fmu import bridge
 
     return bridge.cache_dir() / "tests"
-
-
-test_cache_root.__test__ = False  # a helper, not a test
 
 
 def _prune(root: Path, prefix: str, keep: Path, days: float = 7.0) -> None:
@@ -77,7 +74,7 @@ def _cached_build(prefix: str, standalone: bool = False) -> Path:
         key = source_hash("native", standalone)
     except Exception:  # no C compiler: pythonfmu's library (what build's "auto" falls back to)
         key = source_hash("pythonfmu", standalone)
-    root = test_cache_root()
+    root = tests_cache_root()
     out = root / f"{prefix}-{key[:16]}"
     fresh = not out.exists()
     result = build(out, standalone_fmus=standalone)
@@ -103,7 +100,7 @@ def fmu_dir(tmp_path_factory):
         out = tmp_path_factory.mktemp("fmus")
         assert build(out, force=True).rebuilt
         return out
-    return _cached_build("fmus")
+    return _cached_build("fmus-lean")
 
 
 @pytest.fixture(scope="session")
@@ -133,7 +130,7 @@ def venv_with():
             [real, "-c", "import sys; print(sys.version)"], capture_output=True, text=True, check=True
         ).stdout.strip()
         key = hashlib.sha256(f"{real}\n{version}\n{' '.join(sorted(packages))}".encode()).hexdigest()[:16]
-        root = test_cache_root()
+        root = tests_cache_root()
         root.mkdir(parents=True, exist_ok=True)
         venv = root / f"venv-{version.split()[0]}-{key}"
         with open(root / f".venv-{key}.lock", "w") as lock:
