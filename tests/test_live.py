@@ -791,3 +791,26 @@ def test_lichtblicks_player_in_chromium_opens_on_its_first_attempt(fmu_dir, tmp_
         served.kill()
     assert events[:3] == ["attempt 1", "open foxglove.sdk.v1", "op serverInfo"], events
     assert "op advertise" in events and events[-1] == "data", events  # no alert, no second attempt
+
+
+@pytest.mark.parametrize(
+    "host, said",
+    [
+        ("nosuchhost.invalid", "'nosuchhost.invalid' is no host name or address"),
+        ("192.0.2.1", "192.0.2.1 is no address of this machine"),  # a documentation address
+    ],
+)
+def test_a_host_that_cannot_be_served_is_named_not_the_port(host, said):
+    """A bad --host is told what is wrong with the host; only a port in use is told to change it."""
+    pytest.importorskip("foxglove")
+    from cosim.live.server import LiveError, LiveSink
+
+    with pytest.raises(LiveError) as e:
+        LiveSink(host=host, port=0)
+    assert said in str(e.value) and "another port" not in str(e.value)
+    first = LiveSink(port=0)
+    try:
+        with pytest.raises(LiveError, match="choose another port"):
+            LiveSink(port=first.port)
+    finally:
+        first.close()

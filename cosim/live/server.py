@@ -90,6 +90,21 @@ def _listener_class(base):
     return _Listener
 
 
+def _bind_hint(host: str, error: Exception) -> str:
+    """What to change when the server cannot listen: the host when it names no address of this
+    machine (a name that does not resolve, an address of another machine), else the port."""
+    import socket
+
+    choices = "127.0.0.1: this machine only, 0.0.0.0: every interface"
+    try:
+        socket.getaddrinfo(host, None)
+    except (OSError, UnicodeError, ValueError):
+        return f"{host!r} is no host name or address; give one of this machine's ({choices})"
+    if "os error 99" in str(error) or "Cannot assign requested address" in str(error):
+        return f"{host} is no address of this machine; give one of its own ({choices})"
+    return "choose another port (0: any free one)"
+
+
 class LiveSink:
     """mcap's ``Writer`` interface on a foxglove-sdk WebSocket server (the live view).
 
@@ -176,9 +191,7 @@ class LiveSink:
                 message_backlog_size=backlog,
             )
         except (RuntimeError, OSError, OverflowError, ValueError, TypeError) as e:
-            raise LiveError(
-                f"cannot serve the live view on {host}:{port}: {e}; choose another port (0: any free one)"
-            ) from None
+            raise LiveError(f"cannot serve the live view on {host}:{port}: {e}; {_bind_hint(host, e)}") from None
         self.port = self._server.port
         self._closed = False
         self._schemas: list = []
