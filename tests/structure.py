@@ -28,7 +28,7 @@ LAYERS = (
     ("cosim.util",),
     ("cosim.core.fmu_library", "cosim.core.fmi", "cosim.core.system"),
     ("cosim.core.wiring",),
-    ("cosim.core.hooks", "cosim.core.slot", "cosim.core.loops", "cosim.core.master"),
+    ("cosim.core.hooks", "cosim.core.slot", "cosim.core.loops", "cosim.core.cloop", "cosim.core.master"),
     ("cosim.core.events",),
     ("build_fmu",),
     ("cosim.scenario.load",),

@@ -333,6 +333,14 @@ class EventManipulator(Manipulator):
             self._next_ns = round(self._queue[self._next][1].time * NS) if self._next < len(self._queue) else None
             self._apply(ex, event, t_ns)
 
+    def next_tick(self, ex: Execution, n: int) -> int | None:
+        """The tick of the next event, or ``n`` while a ramp runs (:meth:`Manipulator.next_tick`)."""
+        if self._ramps:
+            return n
+        if self._next_ns is None:
+            return None
+        return max(n, -(-self._next_ns // ex.base_ns))  # the first tick with t - start >= the event's time
+
     def _apply(self, ex: Execution, event: Event, t_ns: int) -> None:
         t = (t_ns - ex.start_ns) / NS
         for key, value in event.values.items():

@@ -5,6 +5,7 @@ back except through :meth:`Execution.set_input`.
 
 from __future__ import annotations
 
+import ctypes
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -33,6 +34,10 @@ class RunInterrupted(Exception):
 _stop_request: list[str] = []
 
 
+#: Nonzero while a stop is requested: what the compiled tick loop (cosim.core.cloop) reads.
+_stop_flag = ctypes.c_int(0)
+
+
 def request_stop(reason: str) -> None:
     """Ask every running execution to stop at its next tick (safe to call from a signal handler).
 
@@ -40,6 +45,7 @@ def request_stop(reason: str) -> None:
     exception raised inside the FMU's own code would come back as fmi2Fatal instead.
     """
     _stop_request.append(reason)
+    _stop_flag.value = 1
 
 
 def pending_stop(first: bool = False) -> str | None:
@@ -51,6 +57,7 @@ def pending_stop(first: bool = False) -> str | None:
 
 def clear_stop_request() -> None:
     _stop_request.clear()
+    _stop_flag.value = 0
 
 
 class Observer:
@@ -80,3 +87,10 @@ class Manipulator:
 
     def before_tick(self, ex: Execution, n: int, t_ns: int) -> None:
         """Called before tick ``n`` at time ``t_ns``; may call :meth:`Execution.set_input`."""
+
+    def next_tick(self, ex: Execution, n: int) -> int | None:
+        """The first tick from ``n`` on whose ``before_tick`` may change anything (None: none).
+
+        The compiled tick loop calls :meth:`before_tick` only at those ticks; the default, ``n``,
+        means every tick (such a manipulator runs with the Python loop)."""
+        return n

@@ -17,7 +17,11 @@ from cosim.core.wiring import NS
 
 class TickLoops:
     """The loops of :class:`~cosim.core.master.Execution` (a base class of it: they use its buses,
-    slots, phases and observers)."""
+    slots, phases and observers). ``_compiled``: the compiled loop that runs the ticks instead
+    (:mod:`cosim.core.cloop`), the bodies below serving the ticks it leaves to Python; None: these
+    loops run every tick."""
+
+    _compiled = None
 
     def _pull(self, s: Slot) -> None:
         """Gauss-Seidel: read every connected input from the buses and set it, one call per type."""
@@ -101,34 +105,18 @@ class TickLoops:
         others = [s for s in self.slots if not s.feedthrough]
         phases = self._phases(others, self.order, self.slots)
         period = len(phases)
-        pull = self._pull
-        get_other = self._get_other
-        check = self.check_finite
-        for n, t_ns in self._ticks(progress):
-            t = t_ns / NS
-            state_like, feedthrough, active = phases[n % period]
-            # outputs of this instant: a state-like instance publishes what its last step
-            # reached only now, at its own communication point (zero-order hold in between)
-            for s in state_like:
-                s.instance.get_batch(s.out_batch)
-                if s.other_outputs:
-                    get_other(s)
-            for s in feedthrough:
-                pull(s)
-                s.instance.get_batch(s.out_batch)
-                if s.other_outputs:
-                    get_other(s)
-            for s in state_like:
-                pull(s)
-            if check:
-                self._check_bus(t_ns)
-            for s in active:
-                for o in samplers:
-                    o.sample(self, s, t_ns)
-            for s in active:
-                s.instance.do_step(t, s.step_ns / NS)
-                s.steps += 1
+        tick = self._gauss_seidel_tick
+
+        def body(n: int, t_ns: int) -> None:
+            tick(t_ns, phases[n % period], samplers)
+
+        if self._compiled is not None:  # the compiled loop, with this body for the ticks it leaves to Python
+            self._compiled.run(body)
+        else:
+            for n, t_ns in self._ticks(progress):
+                tick(t_ns, phases[n % period], samplers)
         # final communication point: outputs at the stop time, no step
+        pull = self._pull
         for s in others:
             self._get(s)
         for s in self.order:
@@ -136,9 +124,37 @@ class TickLoops:
             self._get(s)
         for s in others:
             pull(s)
-        if check:
+        if self.check_finite:
             self._check_bus(self.stop_ns)
         self._final_samples(samplers, progress)
+
+    def _gauss_seidel_tick(self, t_ns: int, phase, samplers) -> None:
+        """One tick of Gauss-Seidel: outputs and inputs of this instant, samples, steps."""
+        t = t_ns / NS
+        state_like, feedthrough, active = phase
+        pull = self._pull
+        get_other = self._get_other
+        # outputs of this instant: a state-like instance publishes what its last step
+        # reached only now, at its own communication point (zero-order hold in between)
+        for s in state_like:
+            s.instance.get_batch(s.out_batch)
+            if s.other_outputs:
+                get_other(s)
+        for s in feedthrough:
+            pull(s)
+            s.instance.get_batch(s.out_batch)
+            if s.other_outputs:
+                get_other(s)
+        for s in state_like:
+            pull(s)
+        if self.check_finite:
+            self._check_bus(t_ns)
+        for s in active:
+            for o in samplers:
+                o.sample(self, s, t_ns)
+        for s in active:
+            s.instance.do_step(t, s.step_ns / NS)
+            s.steps += 1
 
     def _final_samples(self, samplers, progress) -> None:
         """The last communication point: every instance sampled at the stop time, no step."""
@@ -174,25 +190,36 @@ class TickLoops:
     def _run_jacobi(self, samplers, progress) -> None:
         phases = self._phases(self.slots)
         period = len(phases)
-        for n, t_ns in self._ticks(progress):
-            if n:
-                self._transfer(n)
-            t = t_ns / NS
-            (active,) = phases[n % period]
-            if self.check_finite:
-                self._check_bus(t_ns)
-            for s in active:
-                for o in samplers:
-                    o.sample(self, s, t_ns)
-            for s in active:
-                s.instance.do_step(t, s.step_ns / NS)
-                s.steps += 1
-            for s in active:
-                s.instance.get_batch(s.out_batch)
-                if s.other_outputs:
-                    self._get_other(s)
+        tick = self._jacobi_tick
+
+        def body(n: int, t_ns: int) -> None:
+            tick(n, t_ns, phases[n % period][0], samplers)
+
+        if self._compiled is not None:
+            self._compiled.run(body)
+        else:
+            for n, t_ns in self._ticks(progress):
+                tick(n, t_ns, phases[n % period][0], samplers)
         n_final = (self.stop_ns - self.start_ns) // self.base_ns
         self._transfer(n_final)
         if self.check_finite:
             self._check_bus(self.stop_ns)
         self._final_samples(samplers, progress)
+
+    def _jacobi_tick(self, n: int, t_ns: int, active, samplers) -> None:
+        """One tick of Jacobi: the transfers due, samples, steps, outputs after the steps."""
+        if n:
+            self._transfer(n)
+        t = t_ns / NS
+        if self.check_finite:
+            self._check_bus(t_ns)
+        for s in active:
+            for o in samplers:
+                o.sample(self, s, t_ns)
+        for s in active:
+            s.instance.do_step(t, s.step_ns / NS)
+            s.steps += 1
+        for s in active:
+            s.instance.get_batch(s.out_batch)
+            if s.other_outputs:
+                self._get_other(s)

@@ -75,6 +75,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.core.cloop import compiled_loop, tick_loop_mode
 from cosim.core.fmi import FmuError, FmuInstance, InstancePool, StepDiscarded
 from cosim.core.hooks import (
     Manipulator,
@@ -149,6 +150,9 @@ class Execution(TickLoops):
         least one); ``advanced`` is also called at the stop time.
     check_finite : bool
         Stop with :class:`NonFiniteError` when an output becomes NaN or infinite.
+    tick_loop : "auto", "c", "python" or None
+        Which tick loop runs (:mod:`cosim.core.cloop`); None: ``$COSIM_TICK_LOOP``, else
+        ``auto``. After :meth:`run`, ``tick_loop_used`` says which one ran (``c`` or ``python``).
     """
 
     def __init__(
@@ -166,7 +170,11 @@ class Execution(TickLoops):
         check_finite: bool = True,
         fmu_logging: bool | None = None,
         pool: InstancePool | None = None,
+        tick_loop: str | None = None,
     ):
+        self.tick_loop = tick_loop_mode(tick_loop)
+        self.tick_loop_used: str | None = None
+        self._clock = None  # while the compiled loop runs: the array that holds the tick's time
         self.system = system
         self.pool = pool  # instances taken from it and given back (reset) by close()
         self.coupling = Coupling(coupling)
@@ -360,6 +368,8 @@ class Execution(TickLoops):
                 started.append(o)
             if not self._initialized:
                 self.initialize()
+            self._compiled = compiled_loop(self, samplers, progress, self.tick_loop)
+            self.tick_loop_used = "python" if self._compiled is None else "c"
             loop0 = time.perf_counter()
             try:
                 if self.coupling is Coupling.GAUSS_SEIDEL:
@@ -416,6 +426,16 @@ class Execution(TickLoops):
                 pass
             finally:
                 s.instance.free()
+
+    @property
+    def time_ns(self) -> int:
+        """The communication point the execution is at [ns] (also inside a tick of the compiled loop)."""
+        clock = self._clock
+        return self._time_ns if clock is None else int(clock[0])
+
+    @time_ns.setter
+    def time_ns(self, value: int) -> None:
+        self._time_ns = value
 
     @property
     def stop_time(self) -> float:

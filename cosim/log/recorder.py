@@ -228,6 +228,7 @@ class McapRecorder(Observer):
         self.finished = False
         self._started = False
         self._stepping = -1  # the instance last sampled: the one stepping now (a hung step is named)
+        self._handover = None  # the compiled tick loop's view of the ring (cosim.log.handover)
         self._finish_lock = threading.Lock()
 
     @property
@@ -468,9 +469,23 @@ class McapRecorder(Observer):
 
     def stepping(self, ex: Execution) -> str | None:
         """The instance whose step the run is in (the last one sampled), if known."""
+        h = self._handover
+        if h is not None and h.running:  # the compiled tick loop samples
+            return ex.slots[int(h.state[6])].name if 0 <= h.state[6] < len(ex.slots) else None
         return ex.slots[self._stepping].name if 0 <= self._stepping < len(ex.slots) else None
 
     # -- messages -------------------------------------------------------------------------------
+
+    def c_sampler(self, ex: Execution):
+        """What the compiled tick loop needs to make this recorder's samples in C
+        (:class:`cosim.log.handover.RingHandover`), or None: samples written inline need Python."""
+        if self._rw is None or self.sample != self._sample_process:
+            return None
+        if self._handover is None:
+            from cosim.log.handover import RingHandover
+
+            self._handover = RingHandover(self, ex)
+        return self._handover
 
     def sample(self, ex: Execution, slot: Slot, t_ns: int) -> None:
         self._stepping = slot.index
@@ -556,5 +571,11 @@ class McapRecorder(Observer):
         """Write one ``foxglove.Log`` message at simulation time ``t_ns`` (absolute ns)."""
         if self._rw is None:
             self._enc.log(t_ns, level, name, message)
+            return
+        h = self._handover
+        if h is not None and h.running:  # an FMU's message from inside a tick of the C loop
+            h.from_c()
+            self._rw.call("log", t_ns, level, name, message)
+            h.to_c()
         else:
             self._rw.call("log", t_ns, level, name, message)
