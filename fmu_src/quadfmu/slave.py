@@ -27,7 +27,9 @@ Values through the project's FMI library (its buffer protocol, ``build_fmu/bridg
 :meth:`QuadSlave.fmi2_buffers` hands the library one array of doubles and one of ints indexed by
 value reference, which mirror the attributes; the library writes inputs into them and reads every
 value out of them without calling Python, and calls :meth:`QuadSlave.fmi2_sync` before a read
-when inputs were written or outputs changed since the last one. With pythonfmu's binary the
+when inputs were written or outputs changed since the last one. A slave none of whose outputs
+depends on an input (the plant, the trajectory) publishes its outputs at the end of its step,
+so that a master's get after the step calls no Python: one Python call per step. With pythonfmu's binary the
 ``get_*``/``set_*`` methods serve instead.
 """
 
@@ -143,6 +145,7 @@ class QuadSlave(Fmi2Slave):
         self._prepared = False
         self.time = 0.0
         self._fast = False  # True once the FMI library took the buffers (fmi2_buffers)
+        self._eager = False  # set with the buffers: a step publishes its outputs (do_step)
 
     # -- declaration -------------------------------------------------------------------------
 
@@ -303,7 +306,14 @@ class QuadSlave(Fmi2Slave):
             self.time = current_time + step_size
             if self.time_dependent:
                 self._dirty = True
-            flags[1] = 1
+            if self._eager:
+                # no output depends on an input: the outputs at t + h are known now, so they are
+                # published here and the next get needs no call into Python (one call per step)
+                if self._dirty:
+                    self._refresh()
+                self._push()
+            else:
+                flags[1] = 1
             return ok
         if self._dirty:
             self._refresh()
@@ -351,6 +361,8 @@ class QuadSlave(Fmi2Slave):
         )
         self._push_all = True
         self._fast = True
+        #: whether a step publishes its outputs itself (do_step): none of them depends on an input
+        self._eager = not any(d.depends_on for d in self.decls if d.causality == "output")
         self._push()
         return self._reals, self._ints, self._flags, bytes(kinds)
 
