@@ -263,3 +263,13 @@ def test_the_compiled_loop_hands_the_ring_to_the_writer_while_it_runs(tmp_path, 
     with Execution(paper, stop_time=2.0, observers=[rec, Published()], tick_loop="c") as ex:
         ex.run()
     assert ex.tick_loop_used == "c" and len(set(seen[:-1])) > 3
+
+
+def test_a_wrong_tick_loop_in_the_environment_is_exit_2_with_a_message(tmp_path, monkeypatch):
+    from .test_cli import cosim
+
+    monkeypatch.setenv(cloop.ENV, "fast")
+    for args in (("run", "paper", "--stop-time", "0.01", "--no-log"), ("bench", "--stop-time", "0.01")):
+        r = cosim(*args, cwd=tmp_path)
+        assert r.returncode == 2, r.stderr
+        assert r.stderr.strip() == "cosim: $COSIM_TICK_LOOP: tick loop 'fast': expected one of auto, c, python"

@@ -40,6 +40,10 @@ process (less disturbed than wall time by other load on a shared machine; report
 asserted). Run 1's wall time ends when its log is finished: what the writer still had to do
 when the simulation reached the stop time counts.
 
+Runs 1, 1b, 2 and 4 use the master's tick loop ``tick_loop`` asks for (:mod:`cosim.core.cloop`;
+default ``$COSIM_TICK_LOOP``, else ``auto``: the compiled loop for runs 1, 2 and 4, the Python one
+for run 1b, whose recorder encodes in the loop); ``tick_loops`` says which one each ran.
+
 Ratios: FMI overhead 2 / 3, logging overhead 1 / 2, floor 2 / 4, pipeline 1 / 3
 (``pipeline_ratio``: everything between the model's own Python and the logged run).
 
@@ -160,7 +164,9 @@ def build_null_fmus(out_dir: Path, fmu_dir: Path | None = None) -> Path:
     return write_ssd(quadcopter.system(out_dir), out_dir / "quadcopter_null.ssd")
 
 
-def _cosim(stop_time: float, *, log: Path | None, fmu_dir, system: Path | None = None, writer=None) -> dict:
+def _cosim(
+    stop_time: float, *, log: Path | None, fmu_dir, system: Path | None = None, writer=None, tick_loop=None
+) -> dict:
     """Runs 1, 2 and 4: only :meth:`Execution.run` is timed (module docstring, equal scopes)."""
     from dataclasses import replace
 
@@ -184,6 +190,7 @@ def _cosim(stop_time: float, *, log: Path | None, fmu_dir, system: Path | None =
         step_sizes=scenario.step_sizes,
         parameters=scenario.parameters,
         observers=observers,
+        tick_loop=tick_loop,
     )
     try:
         ex.initialize()
@@ -210,6 +217,7 @@ def _cosim(stop_time: float, *, log: Path | None, fmu_dir, system: Path | None =
         "log_waits": stats.get("waits", 0),
         "log_writer_cpu_s": stats.get("writer_cpu_s", 0.0),
         "work": steps,
+        "tick_loop": ex.tick_loop_used,
     }
 
 
@@ -321,20 +329,25 @@ def figures_run(stop_time: float, fmu_dir, out: Path) -> dict:
     return json.loads(stdout.strip().splitlines()[-1])
 
 
-def _round(stop_time: float, *, log: Path, fmu_dir, null_system: Path, libcosim: bool = False) -> dict[str, dict]:
-    runs = {"logged": _cosim(stop_time, log=log, fmu_dir=fmu_dir, writer="process")}
+def _round(
+    stop_time: float, *, log: Path, fmu_dir, null_system: Path, libcosim: bool = False, tick_loop=None
+) -> dict[str, dict]:
+    loop = {"tick_loop": tick_loop}
+    runs = {"logged": _cosim(stop_time, log=log, fmu_dir=fmu_dir, writer="process", **loop)}
     if libcosim:
         runs["libcosim"] = _libcosim(stop_time, fmu_dir=Path(fmu_dir))
     return {
         **runs,
-        "logged_inline": _cosim(stop_time, log=log, fmu_dir=fmu_dir, writer="inline"),
-        "no_log": _cosim(stop_time, log=None, fmu_dir=fmu_dir),
+        "logged_inline": _cosim(stop_time, log=log, fmu_dir=fmu_dir, writer="inline", **loop),
+        "no_log": _cosim(stop_time, log=None, fmu_dir=fmu_dir, **loop),
         "direct": direct_loop(stop_time),
-        "floor": _cosim(stop_time, log=None, fmu_dir=fmu_dir, system=null_system),
+        "floor": _cosim(stop_time, log=None, fmu_dir=fmu_dir, system=null_system, **loop),
     }
 
 
-def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path | None = None) -> dict:
+def run_bench(
+    stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path | None = None, tick_loop: str | None = None
+) -> dict:
     """The runs (module docstring) and their ratios, as a dict of the ``--json`` keys."""
     from build_fmu import build
 
@@ -345,6 +358,7 @@ def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path |
         log = tmp / "bench.mcap"
         best: dict[str, dict] = {}
         more = {"libcosim": True} if libcosim_available() else {}
+        more["tick_loop"] = tick_loop
         _round(stop_time, log=log, fmu_dir=fmu_dir, null_system=null_system, **more)  # warm-up, discarded
         for _ in range(max(1, repeat)):  # interleaved, so that a burst of load hits all runs alike
             for name, result in _round(stop_time, log=log, fmu_dir=fmu_dir, null_system=null_system, **more).items():
@@ -400,6 +414,8 @@ def run_bench(stop_time: float = 10.0, *, repeat: int = 2, fmu_dir: str | Path |
         **calls,
         "cpu_s": {k: v["cpu_s"] for k, v in best.items()},
         "log_writer": logged["log_writer"],
+        # the tick loop each co-simulation ran (cosim.core.cloop): "c" or "python"
+        "tick_loops": {k: v["tick_loop"] for k, v in best.items() if "tick_loop" in v},
         "log_wait_s": logged["log_wait_s"],
         "log_waits": logged["log_waits"],
         "log_writer_cpu_s": logged["log_writer_cpu_s"],

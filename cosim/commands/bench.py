@@ -16,6 +16,12 @@ def register(subparsers) -> None:
     )
     be.add_argument("--json", action="store_true", help="print the result as one JSON object")
     be.add_argument("--fmu-dir", metavar="DIR", help="where the FMUs are built (default: build/fmus)")
+    be.add_argument(
+        "--tick-loop",
+        choices=("auto", "c", "python"),
+        help="the master's tick loop: the compiled one where the run allows it (auto, the default, also "
+        "$COSIM_TICK_LOOP), always that one (c), or the Python reference (python)",
+    )
     be.set_defaults(func=main)
 
 
@@ -38,6 +44,13 @@ def main(args) -> int:
     if not (args.stop_time > 0 and math.isfinite(args.stop_time)):
         err(f"--stop-time {args.stop_time!r} must be a number of seconds > 0")
         return EXIT_USAGE
-    result = run_bench(args.stop_time, repeat=args.repeat, fmu_dir=args.fmu_dir)
+    from cosim.core.cloop import ENV, tick_loop_mode
+
+    try:
+        loop = tick_loop_mode(args.tick_loop)
+    except ValueError as e:  # only the environment's value can be wrong: the option has its choices
+        err(f"${ENV}: {e}")
+        return EXIT_USAGE
+    result = run_bench(args.stop_time, repeat=args.repeat, fmu_dir=args.fmu_dir, tick_loop=loop)
     print(json.dumps(result) if args.json else format_bench(result))
     return 0
