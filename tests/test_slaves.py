@@ -220,11 +220,21 @@ def test_pull_plan_and_push_runs():
     getter, names, cast = slave_module._pull_plan([(3, "a"), (7, "b")], int)
     assert getter([10, 11, 12, 13, 14, 15, 16, 17]) == (13, 17) and names == ["a", "b"] and cast is int
     assert slave_module._pull_plan([], float) == (None, [], float)
-    runs = slave_module._push_runs([(2, "a"), (3, "b"), (4, "c"), (7, "d"), (9, "e"), (10, "f")])
-    assert [(lo, hi) for lo, hi, _ in runs] == [(2, 5), (7, 8), (9, 11)]
+    runs = slave_module._push_runs([(2, "a"), (3, "b"), (4, "c"), (7, "d"), (9, "e"), (10, "f")], "d")
+    assert [offset for _, offset, _ in runs] == [2 * 8, 7 * 8, 9 * 8]
     d = {"a": 1, "b": 2, "c": 3, "d": 4, "e": 5, "f": 6}
     assert [tuple(g(d)) for _, _, g in runs] == [(1, 2, 3), (4,), (5, 6)]
-    assert slave_module._push_runs([]) == []
+    from array import array
+
+    buf = array("d", [-1.0] * 12)
+    for pack, offset, g in runs:
+        pack(buf, offset, *g(d))
+    assert buf.tolist() == [-1, -1, 1, 2, 3, -1, -1, 4, -1, 5, 6, -1]
+    ints = array("i", [-1] * 3)
+    for pack, offset, g in slave_module._push_runs([(1, "a"), (2, "b")], "i"):
+        pack(ints, offset, *g({"a": True, "b": 7}))
+    assert ints.tolist() == [-1, 1, 7]
+    assert slave_module._push_runs([], "d") == []
 
 
 def test_buffers_mirror_the_attributes_and_take_the_library_inputs():
@@ -259,6 +269,46 @@ def test_buffers_mirror_the_attributes_and_take_the_library_inputs():
     p.time_dependent = True
     p.do_step(0.5, 0.5)
     assert p._dirty is True and flags[1] == 1
+
+
+class Integrator(QuadSlave):
+    """State-like: its output depends on no input (like the plant), so a step publishes it."""
+
+    time_dependent = False
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.declare("u", 0.0, "input", unit="m", description="rate")  # 0
+        self.declare("x", 0.0, "output", unit="m.s", description="integral", depends_on=[])  # 1
+        self.declare("t_out", 0.0, "output", unit="s", description="time, evaluated", depends_on=[])  # 2
+
+    def evaluate(self):
+        self.t_out = self.time
+
+    def step(self, t, h):
+        self.x += h * self.u
+        return True
+
+
+def test_a_slave_without_feedthrough_publishes_its_outputs_in_its_step():
+    """One Python call per step: after do_step the buffers hold the outputs at t + h (flag 1 clear,
+    so the library reads them without fmi2_sync); a feedthrough slave (Probe) leaves flag 1 set."""
+    p = Integrator(instance_name="integrator")
+    p.setup_experiment(0.0)
+    reals, ints, flags, _ = p.fmi2_buffers()
+    p.exit_initialization_mode()
+    p.fmi2_sync()
+    reals[0], flags[0] = 2.0, 1
+    assert p.do_step(0.0, 0.25) is True
+    assert list(flags) == [0, 0] and reals[1] == 0.5 and reals[2] == 0.0
+    p.time_dependent = True  # outputs that change with time alone: evaluated at t + h in the step
+    reals[0], flags[0] = 4.0, 1
+    p.do_step(0.25, 0.25)
+    assert list(flags) == [0, 0] and reals[1] == 1.5 and reals[2] == 0.5 and p._dirty is False
+    probe = _initialized()
+    _, _, pflags, _ = probe.fmi2_buffers()
+    probe.do_step(0.0, 0.5)
+    assert pflags[1] == 1
 
 
 def test_only_outputs_are_published_after_a_step_and_everything_after_a_set():

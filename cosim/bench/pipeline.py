@@ -358,7 +358,8 @@ def run_bench(
         log = tmp / "bench.mcap"
         best: dict[str, dict] = {}
         more = {"libcosim": True} if libcosim_available() else {}
-        more["tick_loop"] = tick_loop
+        if tick_loop is not None:
+            more["tick_loop"] = tick_loop
         _round(stop_time, log=log, fmu_dir=fmu_dir, null_system=null_system, **more)  # warm-up, discarded
         for _ in range(max(1, repeat)):  # interleaved, so that a burst of load hits all runs alike
             for name, result in _round(stop_time, log=log, fmu_dir=fmu_dir, null_system=null_system, **more).items():

@@ -312,9 +312,8 @@ def _slot(keep: _Keep, s, record, buses) -> CSlot:
             )
         )
     for p in s.other_inputs:
-        ins.append(
-            _port(keep, inst, p.batch, kind=p.type, call=inst._set[p.type], bus=buses[p.type], gather=p.gather, groups=p.groups)
-        )
+        call, bus = inst._set[p.type], buses[p.type]
+        ins.append(_port(keep, inst, p.batch, kind=p.type, call=call, bus=bus, gather=p.gather, groups=p.groups))
     c = CSlot(component=inst._component, do_step=_function(inst._do_step), step_ns=s.step_ns, decimation=s.decimation)
     c.n_outs, c.outs = len(outs), keep.structs(Port, outs)
     c.n_ins, c.ins = len(ins), keep.structs(Port, ins)

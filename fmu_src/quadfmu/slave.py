@@ -36,6 +36,7 @@ so that a master's get after the step calls no Python: one Python call per step.
 from __future__ import annotations
 
 import operator
+import struct
 import sys
 from array import array
 from collections.abc import Sequence
@@ -84,16 +85,18 @@ def _pull_plan(pairs, cast):
     return (operator.itemgetter(*vrs) if vrs else None, [n for _, n in pairs], cast)
 
 
-def _push_runs(pairs):
-    """(lo, hi, getter over the attribute dict) for each run of consecutive value references."""
+def _push_runs(pairs, code: str):
+    """(packer, byte offset, getter over the attribute dict) per run of consecutive value references
+    of a buffer of struct ``code`` ('d', 'i'): one ``pack_into`` per run, no temporary array."""
     runs, start = [], 0
+    size = struct.calcsize(code)
     for i in range(1, len(pairs) + 1):
         if i == len(pairs) or pairs[i][0] != pairs[i - 1][0] + 1:
             names = [n for _, n in pairs[start:i]]
             getter = operator.itemgetter(*names)
             if len(names) == 1:
                 getter = (lambda g: lambda d: (g(d),))(getter)
-            runs.append((pairs[start][0], pairs[i - 1][0] + 1, getter))
+            runs.append((struct.Struct(f"{len(names)}{code}").pack_into, pairs[start][0] * size, getter))
             start = i
     return runs
 
@@ -307,8 +310,8 @@ class QuadSlave(Fmi2Slave):
             if self.time_dependent:
                 self._dirty = True
             if self._eager:
-                # no output depends on an input: the outputs at t + h are known now, so they are
-                # published here and the next get needs no call into Python (one call per step)
+                # no output depends on an input: the outputs at t + h are published now, and the
+                # next get needs no call into Python (one call per step)
                 if self._dirty:
                     self._refresh()
                 self._push()
@@ -352,12 +355,9 @@ class QuadSlave(Fmi2Slave):
                 (self._ints, bool_in, bool),
             )
         ]
-        self._push_plans = (
-            (
-                _push_runs([(vr, n) for vr, n, out in real_out if out]),
-                _push_runs([(vr, n) for vr, n, out in int_out if out]),
-            ),
-            (_push_runs([(vr, n) for vr, n, _ in real_out]), _push_runs([(vr, n) for vr, n, _ in int_out])),
+        kinds_out = ((real_out, "d"), (int_out, "i"))
+        self._push_plans = tuple(  # (outputs only, every value)
+            tuple(_push_runs([(vr, n) for vr, n, o in out if o or a], code) for out, code in kinds_out) for a in (0, 1)
         )
         self._push_all = True
         self._fast = True
@@ -389,10 +389,10 @@ class QuadSlave(Fmi2Slave):
         d = self.__dict__
         real_runs, int_runs = self._push_plans[1 if self._push_all else 0]
         reals, ints = self._reals, self._ints
-        for lo, hi, getter in real_runs:
-            reals[lo:hi] = array("d", getter(d))
-        for lo, hi, getter in int_runs:
-            ints[lo:hi] = array("i", getter(d))
+        for pack, offset, getter in real_runs:
+            pack(reals, offset, *getter(d))
+        for pack, offset, getter in int_runs:
+            pack(ints, offset, *getter(d))
         self._push_all = False
         self._flags[1] = 0
 
