@@ -376,6 +376,8 @@ class CompiledLoop:
                         m.before_tick(ex, n, t_ns)
                         due[k] = m.next_tick(ex, n + 1)
             limit = min([n_ticks, n + CHUNK] + [d for d in due if d is not None and d > n])
+            for s, c in zip(ex.slots, self.slots):  # a tick Python ran moved them
+                c.time = s.instance.time if s.instance.time is not None else c.time
             ring = self.ring
             if ring is not None:
                 ring.to_c()
