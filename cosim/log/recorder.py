@@ -425,6 +425,9 @@ class McapRecorder(Observer):
         """Finish through the writer process; the writer's error the run has not seen yet."""
         rw = self._rw
         pending = None
+        h = self._handover
+        if h is not None and h.running:  # a stop's watchdog, while the compiled loop is inside a step
+            h.from_c()
         try:
             # the writer may still be behind: its error on a record the run handed over before
             # it ended is the run's error, and the last /log line says so
