@@ -273,3 +273,41 @@ def test_a_wrong_tick_loop_in_the_environment_is_exit_2_with_a_message(tmp_path,
         r = cosim(*args, cwd=tmp_path)
         assert r.returncode == 2, r.stderr
         assert r.stderr.strip() == "cosim: $COSIM_TICK_LOOP: tick loop 'fast': expected one of auto, c, python"
+
+
+@pytest.fixture(scope="module")
+def faulty_fmus(tmp_path_factory):
+    from .tiny import build_tiny
+
+    dest = tmp_path_factory.mktemp("tick_loop_faulty")
+    quadfmu = Path(__file__).resolve().parent.parent / "fmu_src" / "quadfmu"
+    tiny = Path(__file__).resolve().parent / "tiny_fmus"
+    return {p.stem: p for p in (build_tiny(tiny / s, dest, [quadfmu]) for s in ("trel_faulty.py", "tmaster_counter.py"))}
+
+
+@pytest.mark.parametrize("mode, error", [("raise", FmuError), ("discard", StepDiscarded), ("nan", NonFiniteError)])
+def test_an_fmu_fault_is_the_same_exception_and_the_same_log_in_both_loops(tmp_path, faulty_fmus, mode, error):
+    """An exception in a step (fmi2Error, with the FMU's own Error messages logged from inside the
+    C loop's tick), a Discard, a NaN output: the same exception, text and log, message for message."""
+    sys_ = System(
+        name="faulty",
+        components=[
+            Component("counter", faulty_fmus["Counter"], step_size=0.001),
+            Component("faulty", faulty_fmus["Faulty"], step_size=0.002, parameters={"mode": mode, "fault_time": 0.05}),
+        ],
+        connections=[Connection("counter", "n", "faulty", "u")],
+        stop_time=0.2,
+    )
+    runs = []
+    for loop in ("python", "c"):
+        rec = McapRecorder(tmp_path / f"{loop}.mcap", writer="process")
+        with Execution(sys_, observers=[rec], tick_loop=loop) as ex:
+            with pytest.raises(error) as e:
+                ex.run()
+        assert ex.tick_loop_used == loop
+        runs.append((type(e.value), str(e.value), ex.time_ns, {s.name: s.steps for s in ex.slots}))
+    assert runs[0] == runs[1]
+    logs = [_messages(tmp_path / f"{loop}.mcap") for loop in ("python", "c")]
+    assert logs[0] == logs[1]
+    texts = [m[4] for m in logs[1] if m[0] == "/log"]
+    assert any(b"deliberate" in t for t in texts) == (mode != "nan")
