@@ -311,3 +311,45 @@ def test_an_fmu_fault_is_the_same_exception_and_the_same_log_in_both_loops(tmp_p
     assert logs[0] == logs[1]
     texts = [m[4] for m in logs[1] if m[0] == "/log"]
     assert any(b"deliberate" in t for t in texts) == (mode != "nan")
+
+
+_PYTHONFMU_RUN = """
+import os, sys
+from cosim.core.master import Execution
+from cosim.core.system import load_system
+from cosim.log.recorder import McapRecorder
+ssd, out = sys.argv[1], sys.argv[2]
+used = []
+for loop in ("python", "c"):
+    rec = McapRecorder(os.path.join(out, loop + ".mcap"), metadata={"test": "tick loop"})
+    with Execution(load_system(ssd), stop_time=0.5, observers=[rec], tick_loop=loop) as ex:
+        ex.run()
+    used.append(ex.tick_loop_used + ":" + ",".join(str(s.instance.library.native) for s in ex.slots))
+print(" ".join(used))
+sys.stdout.flush()
+os._exit(0)  # pythonfmu's binary may abort at interpreter exit (cosim.core.fmi, exit)
+"""
+
+
+def test_fmus_with_pythonfmus_own_binary_give_the_same_log_in_the_compiled_loop(tmp_path):
+    """pythonfmu's binary takes the GIL itself at each call, as the project's FMI library does: the
+    compiled loop (which runs with the GIL released) drives it as fmpy does. In a child process,
+    which may leave with os._exit (pythonfmu's binary at exit)."""
+    import os
+    import subprocess
+    import sys
+
+    from .test_cli import cosim
+
+    r = cosim("build", "--out", tmp_path / "fmus", "--bridge", "pythonfmu")
+    assert r.returncode == 0, r.stderr
+    child = subprocess.run(
+        [sys.executable, "-c", _PYTHONFMU_RUN, str(tmp_path / "fmus" / "quadcopter.ssd"), str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=dict(os.environ),
+    )
+    assert child.returncode == 0, child.stderr
+    assert child.stdout.split() == ["python:False,False,False,False", "c:False,False,False,False"]
+    assert _messages(tmp_path / "python.mcap") == _messages(tmp_path / "c.mcap")
