@@ -152,16 +152,50 @@ def test_a_string_system_runs_the_python_loop_and_c_says_why(typed_fmus):  # noq
     ]
 
 
-def test_an_observer_that_samples_in_python_keeps_auto_on_the_python_loop(paper):
-    class Count(Observer):
-        n = 0
+def test_an_observer_that_samples_in_python_sees_every_sample_of_the_python_loop(paper):
+    """The compiled loop stops before the steps of a tick with samples: the observer sees the same
+    values at the same points (here: every sample's values and the bus, copied)."""
+    seen = {}
 
+    class Copy(Observer):
         def sample(self, ex, slot, t_ns):
-            Count.n += 1
+            seen[loop].append((slot.name, t_ns, ex.time_ns, slot.outputs.tolist(), slot.inputs.tolist()))
 
-    with Execution(paper, stop_time=0.05, observers=[Count()], tick_loop="auto") as ex:
-        ex.run()
-    assert ex.tick_loop_used == "python" and Count.n == 51 + 26 + 6 + 6  # 1 kHz, 500 Hz, 100 Hz x2, each with t = stop
+    for loop in ("python", "c"):
+        seen[loop] = []
+        with Execution(paper, stop_time=0.05, observers=[Copy()], tick_loop="auto" if loop == "c" else loop) as ex:
+            ex.run()
+        assert ex.tick_loop_used == loop
+    assert len(seen["c"]) == 51 + 26 + 6 + 6  # 1 kHz, 500 Hz, 100 Hz x2, each with t = stop
+    assert seen["c"] == seen["python"]
+
+
+def test_cosim_run_writes_the_same_log_summary_and_figures_with_both_loops(tmp_path, fmu_dir):
+    """The main job: metrics and figures sample in Python, the recorder in C."""
+    import json
+
+    from .test_cli import cosim
+
+    out = {}
+    for loop in ("python", "c"):
+        env_log = tmp_path / f"{loop}.mcap"
+        import os
+
+        os.environ[cloop.ENV] = loop
+        try:
+            r = cosim("run", "paper", "--stop-time", "1", "--json", "--out", env_log, fmu_dir=fmu_dir)
+        finally:
+            del os.environ[cloop.ENV]
+        assert r.returncode == 0, r.stderr
+        assert "tick loop" not in r.stderr  # with c, the Python loop would have said why
+        summary = json.loads(r.stdout)
+        figures = [Path(f).read_bytes() for f in summary.pop("figures")]
+        for key in ("wall_s", "real_time_factor", "loop_s", "log_writer", "log"):
+            summary.pop(key)
+        out[loop] = (summary, figures, _messages(env_log))
+    assert out["python"][0] == out["c"][0] and out["python"][0]["metrics"]
+    assert out["python"][1] == out["c"][1] and len(out["c"][1]) == 4
+    assert out["python"][2] == out["c"][2]
 
 
 def test_without_a_compiler_the_python_loop_runs_after_one_warning(tmp_path, paper, monkeypatch):
@@ -259,10 +293,16 @@ def test_the_compiled_loop_hands_the_ring_to_the_writer_while_it_runs(tmp_path, 
         def advanced(self, ex, t_ns):
             seen.append(rec._rw.published)  # how far the writer was told the ring is filled
 
-    rec = McapRecorder(tmp_path / "c.mcap", writer="process")
-    with Execution(paper, stop_time=2.0, observers=[rec, Published()], tick_loop="c") as ex:
-        ex.run()
-    assert ex.tick_loop_used == "c" and len(set(seen[:-1])) > 3
+    class Samples(Observer):  # the ticks with samples in Python, too, hand the ring over when due
+        def sample(self, ex, slot, t_ns):
+            pass
+
+    for more in ([], [Samples()]):
+        seen.clear()
+        rec = McapRecorder(tmp_path / "c.mcap", writer="process")
+        with Execution(paper, stop_time=2.0, observers=[rec, Published(), *more], tick_loop="c") as ex:
+            ex.run()
+        assert ex.tick_loop_used == "c" and len(set(seen[:-1])) > 3
 
 
 def test_a_wrong_tick_loop_in_the_environment_is_exit_2_with_a_message(tmp_path, monkeypatch):

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import math
 import os
 import shlex
 import shutil
@@ -43,7 +44,7 @@ MODES = ("auto", "c", "python")
 ENV = "COSIM_TICK_LOOP"
 #: Ticks the C loop runs at most before Python looks at signals (C FMUs run no Python in between).
 CHUNK = 1000
-W_LIMIT, W_STOP, W_PYTHON_TICK, W_ERROR, W_NONFINITE, W_PUBLISH, W_PROGRESS = 1, 2, 4, 8, 16, 32, 64
+W_LIMIT, W_STOP, W_PYTHON_TICK, W_ERROR, W_NONFINITE, W_PUBLISH, W_PROGRESS, W_SAMPLES = 1, 2, 4, 8, 16, 32, 64, 128
 KINDS = {"Real": 0, "Integer": 1, "Boolean": 2}
 KIND_NAMES = ("Real", "Integer", "Boolean")
 
@@ -222,6 +223,9 @@ class Ctx(ctypes.Structure):
         ("err_call", ctypes.c_int),
         ("err_kind", ctypes.c_int),
         ("err_status", ctypes.c_int),
+        ("python_samples", ctypes.c_int),
+        ("resume", ctypes.c_int),
+        ("carry", ctypes.c_int),
     ]
 
 
@@ -257,15 +261,18 @@ class _Keep:
         return ctypes.addressof(arr)
 
 
+def split_samplers(ex, samplers) -> tuple:
+    """(the sampler whose samples the C loop makes, or None; the samplers that sample in Python)."""
+    handed = [o for o in samplers if getattr(o, "c_sampler", None) is not None and o.c_sampler(ex) is not None]
+    c = handed[0] if handed else None  # one ring: a second such recorder samples in Python
+    return c, [o for o in samplers if o is not c]
+
+
 def supported(ex, samplers) -> str | None:
     """Why the C loop cannot serve this run (None when it can)."""
     for s in ex.slots:
         if any(p.type == "String" for p in s.other_inputs + s.other_outputs):
             return f"instance {s.name!r} has String variables (Python objects)"
-    python = [o for o in samplers if getattr(o, "c_sampler", None) is None or o.c_sampler(ex) is None]
-    if python or len(samplers) > 1:
-        names = ", ".join(sorted({type(o).__name__ for o in python or samplers}))
-        return f"observers sample in Python ({names})"
     for m in ex.manipulators:
         if type(m).next_tick is Manipulator.next_tick:
             return f"manipulator {type(m).__name__} does not say when it acts (next_tick)"
@@ -331,10 +338,13 @@ def _slot(keep: _Keep, s, record, buses) -> CSlot:
 class CompiledLoop:
     """One execution's ticks in C (module docstring); :meth:`run` replaces the Python tick loop."""
 
-    def __init__(self, lib, ex, sampler, progress):
+    def __init__(self, lib, ex, samplers, progress):
         self.lib, self.ex, self.progress = lib, ex, progress
         keep = self._keep = _Keep()
+        sampler, self.python_samplers = split_samplers(ex, samplers)
         self.ring = sampler.c_sampler(ex) if sampler is not None else None
+        period = math.lcm(*(s.decimation for s in ex.slots))  # the active instances of each tick phase
+        self.active = [[s for s in ex.slots if n % s.decimation == 0] for n in range(period)]
         bus = ex.bus
         records = self.ring.records if self.ring is not None else [None] * len(ex.slots)
         self.slots = (CSlot * len(ex.slots))(*[_slot(keep, s, r, ex.buses) for s, r in zip(ex.slots, records)])
@@ -351,6 +361,7 @@ class CompiledLoop:
         ctx.progress_every = max(1, round(ex.progress_interval * NS / ex.base_ns)) if progress else 0
         ctx.stop = ctypes.addressof(_stop_flag)
         ctx.clock = self.clock.ctypes.data
+        ctx.python_samples = int(bool(self.python_samplers))
         if self.ring is not None:
             self._ring_struct = self.ring.struct()
             ctx.ring = ctypes.addressof(self._ring_struct)
@@ -375,7 +386,7 @@ class CompiledLoop:
                     if due[k] is not None and due[k] <= n:
                         m.before_tick(ex, n, t_ns)
                         due[k] = m.next_tick(ex, n + 1)
-            limit = min([n_ticks, n + CHUNK] + [d for d in due if d is not None and d > n])
+            limit = self._limit = min([n_ticks, n + CHUNK] + [d for d in due if d is not None and d > n])
             for s, c in zip(ex.slots, self.slots):  # a tick Python ran moved them
                 c.time = s.instance.time if s.instance.time is not None else c.time
             ring = self.ring
@@ -384,6 +395,8 @@ class CompiledLoop:
             ex._clock = self.clock
             try:
                 why = run(ctypes.byref(ctx), n, limit)
+                while why & W_SAMPLES:  # the observers that sample in Python, where the Python loop does
+                    why = self._samples(ctx.n)
             finally:
                 ex._clock = None
                 self._from_c()
@@ -408,6 +421,16 @@ class CompiledLoop:
                         o.advanced(ex, t_ns)
             n = done
         ex.time_ns = ex.stop_ns
+
+    def _samples(self, n: int) -> int:
+        """Python's samples of tick ``n`` (the C loop stopped before its steps), then the C loop again."""
+        ex, active = self.ex, self.active
+        t_ns = ex.start_ns + n * ex.base_ns
+        for s in active[n % len(active)]:
+            for o in self.python_samplers:
+                o.sample(ex, s, t_ns)
+        self.ctx.resume = 1
+        return self.lib.cosim_tick_loop_run(ctypes.byref(self.ctx), n, self._limit)
 
     def _advanced(self, n: int, t_ns: int) -> None:
         if self.progress and n % self.ctx.progress_every == 0:
@@ -452,4 +475,4 @@ def compiled_loop(ex, samplers, progress, mode: str):
     lib = library()
     if lib is None:
         return None
-    return CompiledLoop(lib, ex, samplers[0] if samplers else None, progress)
+    return CompiledLoop(lib, ex, samplers, progress)

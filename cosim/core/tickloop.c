@@ -15,6 +15,8 @@
  *   ring without a wrap or a wait (Python runs that tick);
  *   inside a tick on an FMI status above fmi2Warning or a non-finite output (Python raises the
  *   same exception as its own loop);
+ *   inside a tick, before its steps, when observers sample in Python (they sample there, at the
+ *   point of the Python loop, and Python calls again with ctx->resume set: the steps follow);
  *   after a tick when the ring is due to be handed over or the progress observers are due.
  * Every floating-point operation is the one the Python loop does, in the same order: it is
  * compiled with -ffp-contract=off, so that x * f + o is two roundings, as numpy's.
@@ -32,7 +34,9 @@ typedef int (*fmi_do_step)(void *component, double t, double h, int no_set_prior
 
 enum Kind { K_REAL = 0, K_INTEGER = 1, K_BOOLEAN = 2 };
 enum Call { C_GET = 1, C_SET = 2, C_STEP = 3 };
-enum Why { W_LIMIT = 1, W_STOP = 2, W_PYTHON_TICK = 4, W_ERROR = 8, W_NONFINITE = 16, W_PUBLISH = 32, W_PROGRESS = 64 };
+enum Why {
+    W_LIMIT = 1, W_STOP = 2, W_PYTHON_TICK = 4, W_ERROR = 8, W_NONFINITE = 16, W_PUBLISH = 32, W_PROGRESS = 64, W_SAMPLES = 128
+};
 
 typedef struct {
     long long period; /* Jacobi: the transfer happens at ticks that are multiples of it */
@@ -107,6 +111,9 @@ typedef struct {
     int why;
     long long err_slot;
     int err_call, err_kind, err_status;
+    int python_samples; /* observers sample in Python: return before the steps of a tick with samples */
+    int resume; /* in: tick n goes on with its steps (its samples were Python's) */
+    int carry; /* what is due after the tick that Python's samples interrupted */
 } Ctx;
 
 static int fail(Ctx *x, long long slot, int call, int kind, int status)
@@ -280,7 +287,8 @@ static int samples(Ctx *x, long long n, long long t_ns)
     return 0;
 }
 
-static int gauss_seidel_tick(Ctx *x, long long n, long long t_ns)
+/* The first half of a tick: the values of this instant and the samples made in C. */
+static int gauss_seidel_values(Ctx *x, long long n, long long t_ns)
 {
     /* a state-like instance publishes what its last step reached at its own communication point */
     for (long long k = 0; k < x->n_others; k++)
@@ -291,34 +299,56 @@ static int gauss_seidel_tick(Ctx *x, long long n, long long t_ns)
     }
     for (long long k = 0; k < x->n_others; k++)
         if (active(x, x->others[k], n) && pull(x, x->others[k])) return -1;
-    if (samples(x, n, t_ns)) return -1;
-    for (long long i = 0; i < x->n_slots; i++)
-        if (active(x, i, n) && step(x, i, t_ns)) return -1;
-    return 0;
+    return samples(x, n, t_ns);
 }
 
-static int jacobi_tick(Ctx *x, long long n, long long t_ns)
+static int jacobi_values(Ctx *x, long long n, long long t_ns)
 {
     if (n && transfer(x, n)) return -1;
-    if (samples(x, n, t_ns)) return -1;
+    return samples(x, n, t_ns);
+}
+
+/* The second half: every active instance steps (Jacobi: and then gives its outputs). */
+static int steps(Ctx *x, long long n, long long t_ns)
+{
     for (long long i = 0; i < x->n_slots; i++)
         if (active(x, i, n) && step(x, i, t_ns)) return -1;
-    for (long long i = 0; i < x->n_slots; i++)
-        if (active(x, i, n) && get_all(x, i)) return -1;
+    if (x->jacobi)
+        for (long long i = 0; i < x->n_slots; i++)
+            if (active(x, i, n) && get_all(x, i)) return -1;
     return 0;
 }
 
-/* Run ticks [n, limit); returns ctx->why (see the header). */
+static int any_active(const Ctx *x, long long n)
+{
+    for (long long i = 0; i < x->n_slots; i++)
+        if (active(x, i, n)) return 1;
+    return 0;
+}
+
+/* Run ticks [n, limit); returns ctx->why (see the header). With ctx->resume set, tick n is the one
+ * left for Python's samples: it goes on with its steps. */
 EXPORT int cosim_tick_loop_run(Ctx *x, long long n, long long limit)
 {
-    x->why = 0;
+    int resume = x->resume;
+    x->resume = 0;
+    x->why = resume ? x->carry : 0; /* a hand-over made due before Python's samples */
+    x->carry = 0;
     for (; n < limit; n++) {
         x->n = n;
-        if (*x->stop) return x->why = W_STOP;
-        if (!records_fit(x, n)) return x->why = W_PYTHON_TICK;
         long long t_ns = x->start_ns + n * x->base_ns;
-        *x->clock = t_ns;
-        if ((x->jacobi ? jacobi_tick(x, n, t_ns) : gauss_seidel_tick(x, n, t_ns)) != 0) return x->why;
+        if (!resume) {
+            if (*x->stop) return x->why = W_STOP;
+            if (!records_fit(x, n)) return x->why = W_PYTHON_TICK;
+            *x->clock = t_ns;
+            if ((x->jacobi ? jacobi_values(x, n, t_ns) : gauss_seidel_values(x, n, t_ns)) != 0) return x->why;
+            if (x->python_samples && any_active(x, n)) { /* observers that sample in Python, now */
+                x->carry = x->why & W_PUBLISH;
+                return x->why = W_SAMPLES;
+            }
+        }
+        resume = 0;
+        if (steps(x, n, t_ns) != 0) return x->why;
         if (x->progress_every && n % x->progress_every == 0) x->why |= W_PROGRESS;
         if (x->why) {
             x->n = n + 1;
