@@ -45,8 +45,8 @@ def test_bench_json_has_every_key_and_equal_work(fmu_dir, tmp_path):
         assert isinstance(d[key], float) and abs(d[key]) < 1e3, key
     # run 1 logs through the writer process; libcosim ran the same system over the same time
     assert d["log_writer"] == "process" and d["log_waits"] >= 0 and d["log_writer_cpu_s"] > 0
-    # the compiled tick loop where the run allows it (run 1b's recorder encodes in the loop)
-    assert d["tick_loops"] == {"logged": "c", "logged_inline": "python", "no_log": "c", "floor": "c"}
+    # the compiled tick loop (run 1b's recorder samples in Python, inside it)
+    assert d["tick_loops"] == {"logged": "c", "logged_inline": "c", "no_log": "c", "floor": "c"}
     assert set(d["cpu_s"]) == set(work)
     # the pipeline's cost over the model's own (direct calls): the pipeline_ratio
     assert d["pipeline_ratio"] == pytest.approx(d["wall_s"]["logged"] / d["wall_s"]["direct"])

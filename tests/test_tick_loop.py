@@ -171,7 +171,7 @@ def test_an_observer_that_samples_in_python_sees_every_sample_of_the_python_loop
 
 
 def test_cosim_run_writes_the_same_log_summary_and_figures_with_both_loops(tmp_path, fmu_dir):
-    """The main job: metrics and figures sample in Python, the recorder in C."""
+    """The main job: the metrics, the recorder and the figures sample in Python, in their order."""
     import json
 
     from .test_cli import cosim
@@ -293,16 +293,10 @@ def test_the_compiled_loop_hands_the_ring_to_the_writer_while_it_runs(tmp_path, 
         def advanced(self, ex, t_ns):
             seen.append(rec._rw.published)  # how far the writer was told the ring is filled
 
-    class Samples(Observer):  # the ticks with samples in Python, too, hand the ring over when due
-        def sample(self, ex, slot, t_ns):
-            pass
-
-    for more in ([], [Samples()]):
-        seen.clear()
-        rec = McapRecorder(tmp_path / "c.mcap", writer="process")
-        with Execution(paper, stop_time=2.0, observers=[rec, Published(), *more], tick_loop="c") as ex:
-            ex.run()
-        assert ex.tick_loop_used == "c" and len(set(seen[:-1])) > 3
+    rec = McapRecorder(tmp_path / "c.mcap", writer="process")
+    with Execution(paper, stop_time=2.0, observers=[rec, Published()], tick_loop="c") as ex:
+        ex.run()
+    assert ex.tick_loop_used == "c" and ex._compiled.ring is not None and len(set(seen[:-1])) > 3
 
 
 def test_a_wrong_tick_loop_in_the_environment_is_exit_2_with_a_message(tmp_path, monkeypatch):

@@ -41,8 +41,8 @@ asserted). Run 1's wall time ends when its log is finished: what the writer stil
 when the simulation reached the stop time counts.
 
 Runs 1, 1b, 2 and 4 use the master's tick loop ``tick_loop`` asks for (:mod:`cosim.core.cloop`;
-default ``$COSIM_TICK_LOOP``, else ``auto``: the compiled loop for runs 1, 2 and 4, the Python one
-for run 1b, whose recorder encodes in the loop); ``tick_loops`` says which one each ran.
+default ``$COSIM_TICK_LOOP``, else ``auto``: the compiled loop); ``tick_loops`` says which one
+each ran.
 
 Ratios: FMI overhead 2 / 3, logging overhead 1 / 2, floor 2 / 4, pipeline 1 / 3
 (``pipeline_ratio``: everything between the model's own Python and the logged run).

@@ -10,11 +10,12 @@ exception the Python loop raises (:meth:`FmuInstance._check <cosim.core.fmi.FmuI
 stays the one place where statuses become exceptions).
 
 Which loop runs (:func:`tick_loop_mode`): ``$COSIM_TICK_LOOP`` or the ``tick_loop`` argument of
-:class:`~cosim.core.master.Execution`: ``python``, the reference; ``c``, the compiled loop; ``auto``
-(default), the compiled one for runs it serves (no observer that samples in Python, no String
-variable, manipulators that say when they act), else Python. Without a C compiler, or when the
-compile fails, both ``auto`` and ``c`` run the Python loop and say so once per process (a
-:class:`TickLoopWarning`); ``c`` also warns when a run needs the Python loop.
+:class:`~cosim.core.master.Execution`: ``python``, the reference; ``auto`` (default), the compiled
+loop unless an instance has String variables (Python objects) or a manipulator does not say when
+it acts (:meth:`~cosim.core.hooks.Manipulator.next_tick`); ``c``, the same, with a warning when it
+cannot. Observers that sample in Python sample at the point of the tick where the Python loop
+has them sample (the C loop stops there and goes on after them). Without a C compiler, or when
+the compile fails, the Python loop runs and says so once per process (a :class:`TickLoopWarning`).
 
 Built like the project's FMI library: the platform's compiler (``$CC``, else ``cc``, else
 ``gcc``), cached in ``$COSIM_CACHE_DIR`` (else ``~/.cache/quadcopter-cosim``) under the hash of
@@ -225,7 +226,6 @@ class Ctx(ctypes.Structure):
         ("err_status", ctypes.c_int),
         ("python_samples", ctypes.c_int),
         ("resume", ctypes.c_int),
-        ("carry", ctypes.c_int),
     ]
 
 
@@ -262,10 +262,14 @@ class _Keep:
 
 
 def split_samplers(ex, samplers) -> tuple:
-    """(the sampler whose samples the C loop makes, or None; the samplers that sample in Python)."""
-    handed = [o for o in samplers if getattr(o, "c_sampler", None) is not None and o.c_sampler(ex) is not None]
-    c = handed[0] if handed else None  # one ring: a second such recorder samples in Python
-    return c, [o for o in samplers if o is not c]
+    """(the sampler whose samples the C loop makes, or None; the samplers that sample in Python).
+
+    The C loop samples only for a recorder that is the run's one sampler: beside others, every
+    sampler samples in Python in its order (an observer may hand the next one a changed value)."""
+    if len(samplers) == 1 and getattr(samplers[0], "c_sampler", None) is not None:
+        if samplers[0].c_sampler(ex) is not None:
+            return samplers[0], []
+    return None, list(samplers)
 
 
 def supported(ex, samplers) -> str | None:

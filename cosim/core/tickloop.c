@@ -16,7 +16,8 @@
  *   inside a tick on an FMI status above fmi2Warning or a non-finite output (Python raises the
  *   same exception as its own loop);
  *   inside a tick, before its steps, when observers sample in Python (they sample there, at the
- *   point of the Python loop, and Python calls again with ctx->resume set: the steps follow);
+ *   point of the Python loop, and Python calls again with ctx->resume set: the steps follow; the
+ *   ring is then not written in C: every sampler samples in Python, in its order);
  *   after a tick when the ring is due to be handed over or the progress observers are due.
  * Every floating-point operation is the one the Python loop does, in the same order: it is
  * compiled with -ffp-contract=off, so that x * f + o is two roundings, as numpy's.
@@ -111,9 +112,8 @@ typedef struct {
     int why;
     long long err_slot;
     int err_call, err_kind, err_status;
-    int python_samples; /* observers sample in Python: return before the steps of a tick with samples */
+    int python_samples; /* observers sample in Python (then none in C): return before the steps */
     int resume; /* in: tick n goes on with its steps (its samples were Python's) */
-    int carry; /* what is due after the tick that Python's samples interrupted */
 } Ctx;
 
 static int fail(Ctx *x, long long slot, int call, int kind, int status)
@@ -332,8 +332,7 @@ EXPORT int cosim_tick_loop_run(Ctx *x, long long n, long long limit)
 {
     int resume = x->resume;
     x->resume = 0;
-    x->why = resume ? x->carry : 0; /* a hand-over made due before Python's samples */
-    x->carry = 0;
+    x->why = 0;
     for (; n < limit; n++) {
         x->n = n;
         long long t_ns = x->start_ns + n * x->base_ns;
@@ -342,10 +341,7 @@ EXPORT int cosim_tick_loop_run(Ctx *x, long long n, long long limit)
             if (!records_fit(x, n)) return x->why = W_PYTHON_TICK;
             *x->clock = t_ns;
             if ((x->jacobi ? jacobi_values(x, n, t_ns) : gauss_seidel_values(x, n, t_ns)) != 0) return x->why;
-            if (x->python_samples && any_active(x, n)) { /* observers that sample in Python, now */
-                x->carry = x->why & W_PUBLISH;
-                return x->why = W_SAMPLES;
-            }
+            if (x->python_samples && any_active(x, n)) return x->why = W_SAMPLES; /* Python's samples, now */
         }
         resume = 0;
         if (steps(x, n, t_ns) != 0) return x->why;
