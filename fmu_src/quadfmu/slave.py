@@ -27,13 +27,16 @@ Values through the project's FMI library (its buffer protocol, ``build_fmu/bridg
 :meth:`QuadSlave.fmi2_buffers` hands the library one array of doubles and one of ints indexed by
 value reference, which mirror the attributes; the library writes inputs into them and reads every
 value out of them without calling Python, and calls :meth:`QuadSlave.fmi2_sync` before a read
-when inputs were written or outputs changed since the last one. With pythonfmu's binary the
+when inputs were written or outputs changed since the last one. A slave none of whose outputs
+depends on an input (the plant, the trajectory) publishes its outputs at the end of its step,
+so that a master's get after the step calls no Python: one Python call per step. With pythonfmu's binary the
 ``get_*``/``set_*`` methods serve instead.
 """
 
 from __future__ import annotations
 
 import operator
+import struct
 import sys
 from array import array
 from collections.abc import Sequence
@@ -82,16 +85,18 @@ def _pull_plan(pairs, cast):
     return (operator.itemgetter(*vrs) if vrs else None, [n for _, n in pairs], cast)
 
 
-def _push_runs(pairs):
-    """(lo, hi, getter over the attribute dict) for each run of consecutive value references."""
+def _push_runs(pairs, code: str):
+    """(packer, byte offset, getter over the attribute dict) per run of consecutive value references
+    of a buffer of struct ``code`` ('d', 'i'): one ``pack_into`` per run, no temporary array."""
     runs, start = [], 0
+    size = struct.calcsize(code)
     for i in range(1, len(pairs) + 1):
         if i == len(pairs) or pairs[i][0] != pairs[i - 1][0] + 1:
             names = [n for _, n in pairs[start:i]]
             getter = operator.itemgetter(*names)
             if len(names) == 1:
                 getter = (lambda g: lambda d: (g(d),))(getter)
-            runs.append((pairs[start][0], pairs[i - 1][0] + 1, getter))
+            runs.append((struct.Struct(f"{len(names)}{code}").pack_into, pairs[start][0] * size, getter))
             start = i
     return runs
 
@@ -143,6 +148,7 @@ class QuadSlave(Fmi2Slave):
         self._prepared = False
         self.time = 0.0
         self._fast = False  # True once the FMI library took the buffers (fmi2_buffers)
+        self._eager = False  # set with the buffers: a step publishes its outputs (do_step)
 
     # -- declaration -------------------------------------------------------------------------
 
@@ -303,7 +309,14 @@ class QuadSlave(Fmi2Slave):
             self.time = current_time + step_size
             if self.time_dependent:
                 self._dirty = True
-            flags[1] = 1
+            if self._eager:
+                # no output depends on an input: the outputs at t + h are published now, and the
+                # next get needs no call into Python (one call per step)
+                if self._dirty:
+                    self._refresh()
+                self._push()
+            else:
+                flags[1] = 1
             return ok
         if self._dirty:
             self._refresh()
@@ -342,15 +355,14 @@ class QuadSlave(Fmi2Slave):
                 (self._ints, bool_in, bool),
             )
         ]
-        self._push_plans = (
-            (
-                _push_runs([(vr, n) for vr, n, out in real_out if out]),
-                _push_runs([(vr, n) for vr, n, out in int_out if out]),
-            ),
-            (_push_runs([(vr, n) for vr, n, _ in real_out]), _push_runs([(vr, n) for vr, n, _ in int_out])),
+        kinds_out = ((real_out, "d"), (int_out, "i"))
+        self._push_plans = tuple(  # (outputs only, every value)
+            tuple(_push_runs([(vr, n) for vr, n, o in out if o or a], code) for out, code in kinds_out) for a in (0, 1)
         )
         self._push_all = True
         self._fast = True
+        #: whether a step publishes its outputs itself (do_step): none of them depends on an input
+        self._eager = not any(d.depends_on for d in self.decls if d.causality == "output")
         self._push()
         return self._reals, self._ints, self._flags, bytes(kinds)
 
@@ -377,10 +389,10 @@ class QuadSlave(Fmi2Slave):
         d = self.__dict__
         real_runs, int_runs = self._push_plans[1 if self._push_all else 0]
         reals, ints = self._reals, self._ints
-        for lo, hi, getter in real_runs:
-            reals[lo:hi] = array("d", getter(d))
-        for lo, hi, getter in int_runs:
-            ints[lo:hi] = array("i", getter(d))
+        for pack, offset, getter in real_runs:
+            pack(reals, offset, *getter(d))
+        for pack, offset, getter in int_runs:
+            pack(ints, offset, *getter(d))
         self._push_all = False
         self._flags[1] = 0
 
