@@ -265,15 +265,24 @@ class WriterProcess:
         self.commit(n)
 
     def publish(self) -> None:
-        """Tell the writer how far the ring is filled; take its acknowledgements; raise its error."""
+        """Tell the writer how far the ring is filled; take its acknowledgements; raise its error.
+
+        Never blocks: the writer reads only the last position it was told, so when the socket's
+        buffer is full (a writer that stopped reading: a hung disk, a stopped process) this
+        position is not sent and ``published`` stays behind; the next call, and every wait for
+        the writer, tells it again. A blocking send here would hold the run, and its stop, for as
+        long as the writer does not read."""
         backlog = self.W - self.R
         if backlog > self.max_backlog:
             self.max_backlog = backlog
         try:
-            self.sock.send(_Q.pack(self.W))
+            self.sock.send(_Q.pack(self.W), socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            pass
         except OSError:
             self._died()
-        self.published = self.W
+        else:
+            self.published = self.W
         self._receive(block=False)
         self._check()
 
@@ -291,6 +300,8 @@ class WriterProcess:
         t0 = time.perf_counter()
         try:
             while end - self.R > self.words:
+                if self.published < self.W:  # the last position did not fit in the socket
+                    self.publish()
                 self._receive(block=True)
                 self._check()
         finally:
@@ -302,9 +313,9 @@ class WriterProcess:
         pending = None
         while True:
             try:
-                if self.published < self.W:
-                    self.publish()
                 while self.R < self.W:
+                    if self.published < self.W:  # told again until it fits in the socket
+                        self.publish()
                     self._receive(block=True)
                     self._check()
                 return pending
