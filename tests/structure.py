@@ -34,7 +34,7 @@ LAYERS = (
     ("cosim.scenario.load",),
     ("cosim.scenario.resolve", "cosim.scenario.validate", "cosim.scenario.identity"),
     ("cosim.log",),
-    ("cosim.analysis.metrics", "cosim.analysis.plot"),
+    ("cosim.analysis.metrics", "cosim.analysis.figdata", "cosim.analysis.figures", "cosim.analysis.plot"),
     ("cosim.analysis.stability",),
     ("cosim.run",),
     ("cosim.live",),
@@ -269,14 +269,13 @@ def layer_packages(mods: dict[str, Path]) -> list[str]:
 #: stay true). The FMI library in C is not counted.
 MAX_MODULE_LINES = 500
 MAX_FUNCTION_LINES = 80
-OVERSIZED_MODULES = {"cosim.log.reader", "cosim.analysis.plot", "cosim.log.recorder"}
+OVERSIZED_MODULES = {"cosim.log.recorder"}
 OVERSIZED_FUNCTIONS = {
     "cosim.run.runner:run_scenario",
     "quadmodel.posture:posture_law",
     "cosim.core.system:read_ssd",
     "cosim.scenario.load:from_dict",
     "cosim.log.writer:serve",
-    "cosim.log.reader:_scan",
 }
 
 

@@ -22,7 +22,7 @@ def register(subparsers) -> None:
 
 def main(args) -> int:
     from cosim.log.files import reason
-    from cosim.log.reader import summary_info
+    from cosim.log.summary import summary_info
 
     path = Path(args.file)
     problem = readable_log(path)

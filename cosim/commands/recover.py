@@ -18,7 +18,7 @@ def register(subparsers) -> None:
 def main(args) -> int:
     from cosim.log.files import PARTIAL_SUFFIX, CannotWrite, reason
     from cosim.log.mcapio import NothingToRecover, recover
-    from cosim.log.reader import skipped_summary
+    from cosim.log.records import skipped_summary
 
     src = Path(args.file)
     problem = readable_log(src)

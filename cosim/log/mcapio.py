@@ -19,7 +19,8 @@ from typing import IO, Any
 from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from cosim.log.reader import Damage, _check_magic, _scan, skipped_summary, summary_info
+from cosim.log.records import Damage, _check_magic, _scan, skipped_summary
+from cosim.log.summary import summary_info
 
 #: The library written into a copy whose source has no intact header.
 LIBRARY = "quadcopter-cosim"
