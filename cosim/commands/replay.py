@@ -171,14 +171,15 @@ def live_sinks_and_observers(args: argparse.Namespace) -> tuple[list, list[Obser
 
 def main(args: argparse.Namespace) -> int:
     """``cosim replay FILE.mcap``: serve a log to Foxglove / Lichtblick; exit 0, or 2 on bad input."""
-    from ..live import LiveError, LiveSink, replay
+    from ..live import LiveError, LiveSink
+    from ..live.replay import replay  # the function: once imported, cosim.live.replay is also the module's name
     from ..live.server import stop_requested
 
     path = Path(args.file)
     if not path.is_file():
         err(f"no such file {path} (give the .mcap log of a run, e.g. logs/paper.mcap)")
         return EXIT_USAGE
-    from cosim.log.reader import _check_magic
+    from cosim.log.records import _check_magic
 
     try:
         with open(path, "rb") as f:
