@@ -269,7 +269,7 @@ def layer_packages(mods: dict[str, Path]) -> list[str]:
 #: stay true). The FMI library in C is not counted.
 MAX_MODULE_LINES = 500
 MAX_FUNCTION_LINES = 80
-OVERSIZED_MODULES = {"cosim.log.recorder"}
+OVERSIZED_MODULES: set[str] = set()
 OVERSIZED_FUNCTIONS = {
     "cosim.run.runner:run_scenario",
     "quadmodel.posture:posture_law",

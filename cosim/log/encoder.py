@@ -182,7 +182,7 @@ class Encoder:
     Parameters
     ----------
     writer
-        An mcap ``Writer`` or anything with its interface (:class:`cosim.log.recorder._Tee`).
+        An mcap ``Writer`` or anything with its interface (:class:`cosim.log.tee._Tee`).
     plan : dict
         From :func:`plan_of`.
     arrays : list

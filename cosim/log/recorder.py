@@ -52,17 +52,17 @@ from pathlib import Path
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
-from quadmodel.params import ROTORS
 
 from cosim.core.master import NS, Execution, Observer, RunInterrupted, Slot
 from cosim.log import files as logfile
 from cosim.log.encoder import Encoder, RecorderError, plan_of
 from cosim.log.ring import PUBLISH_NS, LogWriterDied, WriterProcess, record_layout, writer_mode
+from cosim.log.scene import DESIRED_ATTITUDE, REFERENCE_POSITION, VEHICLE_POSE, scene_sources
+from cosim.log.tee import _Tee
 from cosim.log.writer import salvage
 
-VEHICLE_POSE = ("x", "y", "z", "phi", "theta", "psi")
-REFERENCE_POSITION = ("x_d", "y_d", "z_d")
-DESIRED_ATTITUDE = ("phi_d", "theta_d", "psi_d")
+#: Importable from here as before (the scene's sources have a module of their own).
+_REEXPORTED = (DESIRED_ATTITUDE, REFERENCE_POSITION, VEHICLE_POSE)
 
 #: The foxglove.LogLevel of an FMU message by its FMI status (foxglove.LOG_LEVELS names the levels).
 STATUS_LOG_LEVELS = {"OK": 2, "Warning": 3, "Discard": 3, "Error": 4, "Fatal": 5, "Pending": 2}
@@ -81,60 +81,6 @@ def active_recorders() -> list:
 
 def finishing_recorders() -> list:
     return list(_finishing)
-
-
-class _Tee:
-    """The mcap Writer's interface, fanned out to the file's writer and to other sinks.
-
-    A sink is any object with mcap's ``Writer`` methods ``start``, ``add_metadata``,
-    ``register_schema``, ``register_channel``, ``add_message``, ``flush`` and ``finish`` (the live
-    WebSocket server implements them). Ids handed out are the tee's own; each sink keeps its own.
-    """
-
-    def __init__(self, writers: list):
-        self.writers = writers
-        self._schemas: list[list[int]] = []
-        self._channels: list[list[int]] = []
-
-    def start(self, profile: str = "", library: str = "") -> None:
-        for w in self.writers:
-            w.start(profile=profile, library=library)
-
-    def add_metadata(self, name: str, data: dict) -> None:
-        for w in self.writers:
-            w.add_metadata(name, data)
-
-    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
-        self._schemas.append([w.register_schema(name=name, encoding=encoding, data=data) for w in self.writers])
-        return len(self._schemas)
-
-    def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
-        ids = self._schemas[schema_id - 1]
-        self._channels.append(
-            [
-                w.register_channel(topic=topic, message_encoding=message_encoding, schema_id=i)
-                for w, i in zip(self.writers, ids)
-            ]
-        )
-        return len(self._channels)
-
-    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int) -> None:
-        for w, i in zip(self.writers, self._channels[channel_id - 1]):
-            w.add_message(i, log_time, data, publish_time)
-
-    def flush(self) -> None:
-        for w in self.writers:
-            w.flush()
-
-    def finish(self) -> None:
-        errors = []
-        for w in self.writers:
-            try:
-                w.finish()
-            except Exception as e:  # finish every sink, then report
-                errors.append(e)
-        if errors:
-            raise errors[0]
 
 
 class McapRecorder(Observer):
@@ -258,7 +204,7 @@ class McapRecorder(Observer):
         self._started = True
         _active.add(self)
         self._start_ns = ex.start_ns
-        self._scene = self._find_scene_sources(ex)
+        self._scene = scene_sources(ex)
         self._vehicle = self._scene["vehicle"] if self._scene is not None else -1
         plan = plan_of(
             ex,
@@ -328,35 +274,6 @@ class McapRecorder(Observer):
             self._next_point = self._next_scene = ex.start_ns
         self._publish_at = ex.start_ns + PUBLISH_NS
         self.sample = self._sample_process  # the instance's own: no dispatch in the hot path
-
-    def _find_scene_sources(self, ex: Execution):
-        """The vehicle (an instance with x..psi outputs) and, if present, reference and rotors."""
-        vehicle = next((s for s in ex.slots if all(n in s.output_names for n in VEHICLE_POSE)), None)
-        if vehicle is None:
-            return None
-        pose = [vehicle.output_names.index(n) for n in VEHICLE_POSE]
-        ref = next((s for s in ex.slots if all(n in s.output_names for n in REFERENCE_POSITION)), None)
-        att = next((s for s in ex.slots if all(n in s.output_names for n in DESIRED_ATTITUDE)), None)
-        thrusts = (
-            [vehicle.output_names.index(f"f{i}") for i in range(1, 5)]
-            if all(f"f{i}" in vehicle.output_names for i in range(1, 5))
-            else None
-        )
-        rotors = (
-            [vehicle.input_names.index(n) for n in ROTORS] if all(n in vehicle.input_names for n in ROTORS) else None
-        )
-        k = vehicle.output_names.index("airframe_k") if "airframe_k" in vehicle.output_names else None
-        l = vehicle.output_names.index("airframe_l") if "airframe_l" in vehicle.output_names else None
-        return {
-            "vehicle": vehicle.index,
-            "pose": pose,
-            "ref": (ref.index, [ref.output_names.index(n) for n in REFERENCE_POSITION]) if ref else None,
-            "att": (att.index, [att.output_names.index(n) for n in DESIRED_ATTITUDE]) if att else None,
-            "rotors": rotors,
-            "thrusts": thrusts,
-            "k": k,
-            "l": l,
-        }
 
     def _final_message(self, ex: Execution, error: BaseException | None, message: str | None) -> tuple[int, str]:
         t = ex.time_ns
