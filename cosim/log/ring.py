@@ -18,6 +18,7 @@ the ring between the two processes on every architecture.
 
 from __future__ import annotations
 
+import enum
 import math
 import mmap
 import os
@@ -61,6 +62,33 @@ _Q = struct.Struct("<q")
 
 #: After the ring: the simulation's count of words committed (int64), stored after each record.
 HEAD_BYTES = 64
+
+
+class Reply(bytes, enum.Enum):
+    """What the writer process sends the simulation over the socket: this one byte, then an int64
+    value, then (errors only) a pickled ``(type name, args)`` of ``value`` bytes.
+
+    ========  =====  ======================================================================
+    member    byte   meaning, and its value
+    ========  =====  ======================================================================
+    READY     ``H``  the writer has its modules and waits for the plan (0)
+    READ      ``R``  the writer has taken the ring up to this word (its position)
+    CPU       ``C``  the writer's CPU time from ready to the finished file (microseconds)
+    FINISHED  ``F``  the log is finished (its number of messages)
+    ERROR     ``E``  an error while writing: later samples are dropped, calls still go in
+    FAILED    ``X``  an error while finishing the file: the writer has ended
+    ========  =====  ======================================================================
+
+    The simulation sends the other way the plan (an int64 size, the pickled plan, the log's file
+    descriptor with ``SCM_RIGHTS``), then int64 positions: how far the ring is filled.
+    """
+
+    READY = b"H"
+    READ = b"R"
+    CPU = b"C"
+    FINISHED = b"F"
+    ERROR = b"E"
+    FAILED = b"X"
 
 
 class LogWriterDied(RecorderError):
@@ -345,23 +373,23 @@ class WriterProcess:
         while len(buf) - k >= 9:
             kind = buf[k : k + 1]
             (value,) = _Q.unpack_from(buf, k + 1)
-            if kind == b"R":
+            if kind == Reply.READ:
                 self.R = value
                 k += 9
-            elif kind == b"H":  # the writer has its modules: ready for a plan
+            elif kind == Reply.READY:
                 self.ready = True
                 k += 9
-            elif kind == b"C":  # the writer's CPU time from ready to finished [us]
+            elif kind == Reply.CPU:
                 self.writer_cpu_s = value / 1e6
                 k += 9
-            elif kind == b"F":
+            elif kind == Reply.FINISHED:
                 self.finished_messages = value
                 k += 9
-            elif kind in (b"E", b"X"):  # an error while writing (the writer goes on), or finishing
+            elif kind in (Reply.ERROR, Reply.FAILED):
                 if len(buf) - k - 9 < value:
                     break
                 e = _rebuild_error(pickle.loads(buf[k + 9 : k + 9 + value]))
-                if kind == b"X":
+                if kind == Reply.FAILED:
                     self.failed_finish = e
                 elif self.error is None:
                     self.error = e
