@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.log.encoder import Encoder, RecorderError, fast_writer
-from cosim.log.ring import _Q, CALL, HEAD_BYTES, WRAP, record_layout
+from cosim.log.ring import _Q, CALL, HEAD_BYTES, WRAP, Reply, record_layout
 from cosim.util.units import NS
 
 # -- the simulation's side ----------------------------------------------------------------------
@@ -67,7 +67,7 @@ def salvage(partial: Path, dest: Path, note: tuple[int, int, str, str] | None = 
 # -- the writer's side ----------------------------------------------------------------------------
 
 
-def _send(sock: socket.socket, kind: bytes, value: int, payload: bytes = b"") -> None:
+def _send(sock: socket.socket, kind: Reply, value: int, payload: bytes = b"") -> None:
     sock.sendall(kind + _Q.pack(value) + payload)
 
 
@@ -108,7 +108,7 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
     from mcap.writer import CompressionType
 
     fast_writer(io.BytesIO())  # its imports, before the simulation hands anything over
-    _try_send(sock, b"H", 0)  # the simulation may be gone already: its plan is still in the socket
+    _try_send(sock, Reply.READY, 0)  # the simulation may be gone already: its plan is still in the socket
     cpu0 = time.process_time()
     plan, fd = _receive_plan(sock)
     if plan is None:
@@ -179,10 +179,10 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
                         enc.finish()
                         file.flush()
                     except Exception as e:
-                        _send_error(sock, e, b"X")
+                        _send_error(sock, e, Reply.FAILED)
                         return 1
-                    _try_send(sock, b"C", round((time.process_time() - cpu0) * 1e6))
-                    _try_send(sock, b"F", enc.messages)
+                    _try_send(sock, Reply.CPU, round((time.process_time() - cpu0) * 1e6))
+                    _try_send(sock, Reply.FINISHED, enc.messages)
                     return 0
                 try:
                     getattr(enc, call[0])(*call[1:])
@@ -210,7 +210,7 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
         code = take(W)
         if code is not None:
             return code
-        if not _try_send(sock, b"R", state["R"]):
+        if not _try_send(sock, Reply.READ, state["R"]):
             break
     # what the simulation committed, also what it never handed over: the process is gone, so
     # every store it made to the ring is visible here
@@ -240,7 +240,7 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
     return 1
 
 
-def _try_send(sock: socket.socket, kind: bytes, value: int) -> bool:
+def _try_send(sock: socket.socket, kind: Reply, value: int) -> bool:
     """Send to the simulation; False if it is gone."""
     try:
         _send(sock, kind, value)
@@ -249,7 +249,7 @@ def _try_send(sock: socket.socket, kind: bytes, value: int) -> bool:
         return False
 
 
-def _send_error(sock: socket.socket, e: BaseException, kind: bytes = b"E") -> None:
+def _send_error(sock: socket.socket, e: BaseException, kind: Reply = Reply.ERROR) -> None:
     data = pickle.dumps(_error_tuple(e))
     try:
         _send(sock, kind, len(data), data)
