@@ -6,7 +6,7 @@ Schemas, the 3D scene and paths, ``/log``, ``/events``), the JSON encoding, a ch
 ``flush_interval`` of simulated time. It reads the values from arrays it was given once; whoever
 fills those arrays decides where the work runs: the recorder in the simulation's process
 (``--log-writer inline``) or the log writer process (:mod:`cosim.log.writer`). :func:`plan_of`
-is everything it needs to know of a run, as plain data that crosses to that process.
+(a :class:`Plan`) is everything it needs to know of a run, as plain data that crosses to that process.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import struct
+from dataclasses import dataclass
 
 import orjson
 
@@ -149,31 +150,90 @@ def fast_writer(output, **kwargs):
     return w
 
 
-def plan_of(ex, scene: dict | None, *, flush_ns: int, scene_ns: int, path_ns: int, metadata: dict) -> dict:
-    """What the Encoder needs to know of an execution, as plain data (it crosses to the writer).
+@dataclass(frozen=True)
+class SlotPlan:
+    """What the log needs to know of one instance: its name, its numbers of Real outputs and
+    inputs, its other ports per kind (FMI type, size), and per kind its channel's field names and
+    types (None: no channel)."""
 
-    ``slots[i]``: the instance's name, its number of Real outputs and inputs, its other ports
-    (FMI type, size) and per kind the channel's field names and types (None: no channel).
-    """
+    name: str
+    n_out: int
+    n_in: int
+    outputs_ports: tuple[tuple[str, int], ...]
+    inputs_ports: tuple[tuple[str, int], ...]
+    outputs: tuple[list[str], list[str]] | None
+    inputs: tuple[list[str], list[str]] | None
+
+    def ports(self, kind: str) -> tuple[tuple[str, int], ...]:
+        """The other ports (FMI type, size) of ``kind``, ``"outputs"`` or ``"inputs"``."""
+        return self.outputs_ports if kind == "outputs" else self.inputs_ports
+
+    def fields(self, kind: str) -> tuple[list[str], list[str]] | None:
+        """The channel's (field names, field types) of ``kind``, or None without a channel."""
+        return self.outputs if kind == "outputs" else self.inputs
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Everything the :class:`Encoder` needs to know of a run, as plain data that crosses to the
+    writer process (pickled): the run's times [ns], the periods of the chunks, the scene, the
+    paths and their points [ns], the chunk size [bytes], the ``cosim`` metadata record, one
+    :class:`SlotPlan` per instance, and the scene's sources (:func:`cosim.log.scene.scene_sources`)."""
+
+    start_ns: int
+    stop_ns: int
+    flush_ns: int
+    scene_ns: int
+    path_ns: int
+    point_ns: int
+    chunk_size: int
+    metadata: dict[str, str]
+    slots: tuple[SlotPlan, ...]
+    scene: dict | None
+
+
+def plan_of(
+    ex,
+    scene: dict | None,
+    *,
+    flush_ns: int,
+    scene_ns: int,
+    path_ns: int,
+    metadata: dict,
+    point_ns: int = NS // 10,
+    chunk_size: int = 4 * 1024 * 1024,
+) -> Plan:
+    """The :class:`Plan` of an execution."""
     slots = []
     for s in ex.slots:
-        entry = {"name": s.name, "n_out": int(s.outputs.size), "n_in": int(s.inputs.size)}
-        for kind, ports in (("outputs", s.other_outputs), ("inputs", s.other_inputs)):
-            entry[f"{kind}_ports"] = [(p.type, len(p.names)) for p in ports]
+        ports, fields = {}, {}
+        for kind, others in (("outputs", s.other_outputs), ("inputs", s.other_inputs)):
+            ports[kind] = tuple((p.type, len(p.names)) for p in others)
             signals = s.signals(kind)
-            entry[kind] = ([n for n, _, _, _ in signals], [t for _, t, _, _ in signals]) if signals else None
-        slots.append(entry)
-    return {
-        "start_ns": ex.start_ns,
-        "stop_ns": ex.stop_ns,
-        "flush_ns": flush_ns,
-        "scene_ns": scene_ns,
-        "path_ns": path_ns,
-        "point_ns": NS // 10,
-        "metadata": {k: str(v) for k, v in metadata.items()},
-        "slots": slots,
-        "scene": scene,
-    }
+            fields[kind] = ([n for n, _, _, _ in signals], [t for _, t, _, _ in signals]) if signals else None
+        slots.append(
+            SlotPlan(
+                name=s.name,
+                n_out=int(s.outputs.size),
+                n_in=int(s.inputs.size),
+                outputs_ports=ports["outputs"],
+                inputs_ports=ports["inputs"],
+                outputs=fields["outputs"],
+                inputs=fields["inputs"],
+            )
+        )
+    return Plan(
+        start_ns=ex.start_ns,
+        stop_ns=ex.stop_ns,
+        flush_ns=flush_ns,
+        scene_ns=scene_ns,
+        path_ns=path_ns,
+        point_ns=point_ns,
+        chunk_size=chunk_size,
+        metadata={k: str(v) for k, v in metadata.items()},
+        slots=tuple(slots),
+        scene=scene,
+    )
 
 
 class Encoder:
@@ -183,7 +243,7 @@ class Encoder:
     ----------
     writer
         An mcap ``Writer`` or anything with its interface (:class:`cosim.log.tee._Tee`).
-    plan : dict
+    plan : Plan
         From :func:`plan_of`.
     arrays : list
         Per instance ``(outputs, inputs, other_outputs, other_inputs)``: the Real arrays and a
@@ -193,16 +253,16 @@ class Encoder:
         is sampled.
     """
 
-    def __init__(self, writer, plan: dict, arrays: list, ref=None, att=None):
+    def __init__(self, writer, plan: Plan, arrays: list, ref=None, att=None):
         self.w = writer
         self.plan = plan
         self.arrays = arrays
-        self.start_ns = plan["start_ns"]
-        self.stop_ns = plan["stop_ns"]
-        self.flush_ns = plan["flush_ns"]
-        self.scene_ns = plan["scene_ns"]
-        self.path_ns = plan["path_ns"]
-        self.point_ns = plan["point_ns"]
+        self.start_ns = plan.start_ns
+        self.stop_ns = plan.stop_ns
+        self.flush_ns = plan.flush_ns
+        self.scene_ns = plan.scene_ns
+        self.path_ns = plan.path_ns
+        self.point_ns = plan.point_ns
         self._ref = ref
         self._att = att
         self.messages = 0
@@ -212,21 +272,21 @@ class Encoder:
         w = self.w
         plan = self.plan
         w.start(profile="", library="quadcopter-cosim")
-        if plan["metadata"]:
-            w.add_metadata("cosim", plan["metadata"])
+        if plan.metadata:
+            w.add_metadata("cosim", plan.metadata)
         if after_header is not None:
             after_header()
         self._next_flush = self.start_ns + self.flush_ns
         # per instance, the channels it feeds and the arrays they read; the fields of a message
         # are the Real ones first, then Integer, Boolean, String
         self._by_slot = []
-        for spec, (outputs, inputs, other_out, other_in) in zip(plan["slots"], self.arrays):
+        for spec, (outputs, inputs, other_out, other_in) in zip(plan.slots, self.arrays):
             channels = []
             for kind, values, others in (("outputs", outputs, other_out), ("inputs", inputs, other_in)):
-                fields = spec[kind]
+                fields = spec.fields(kind)
                 if fields:
-                    ch = _Channel(w, f"/{spec['name']}/{kind}", fields[0], fields[1])
-                    ports = spec[f"{kind}_ports"]
+                    ch = _Channel(w, f"/{spec.name}/{kind}", fields[0], fields[1])
+                    ports = spec.ports(kind)
                     channels.append((ch, values, tuple((a, t == "Boolean") for a, (t, _) in zip(others, ports))))
             self._by_slot.append(channels)
         fx = {}
@@ -235,7 +295,7 @@ class Encoder:
                 name=name, encoding="jsonschema", data=json.dumps(foxglove.SCHEMAS[name]).encode()
             )
         self._log_ch = w.register_channel("/log", "json", fx["foxglove.Log"])
-        sc = self._scene = plan["scene"]
+        sc = self._scene = plan.scene
         self._vehicle = sc["vehicle"] if sc is not None else -1
         if sc is not None:
             self._veh_out, self._veh_in = self.arrays[self._vehicle][:2]

@@ -55,7 +55,7 @@ from mcap.writer import CompressionType, Writer
 
 from cosim.core.master import NS, Execution, Observer, RunInterrupted, Slot
 from cosim.log import files as logfile
-from cosim.log.encoder import Encoder, RecorderError, plan_of
+from cosim.log.encoder import Encoder, Plan, RecorderError, plan_of
 from cosim.log.ring import PUBLISH_NS, LogWriterDied, WriterProcess, record_layout, writer_mode
 from cosim.log.scene import DESIRED_ATTITUDE, REFERENCE_POSITION, VEHICLE_POSE, scene_sources
 from cosim.log.tee import _Tee
@@ -213,9 +213,9 @@ class McapRecorder(Observer):
             scene_ns=self.scene_ns,
             path_ns=self.path_ns,
             metadata=self.metadata,
+            point_ns=self.point_ns,
+            chunk_size=self.chunk_size,
         )
-        plan["point_ns"] = self.point_ns
-        plan["chunk_size"] = self.chunk_size
         if self._rw is None:
             self._start_inline(ex, plan)
         else:
@@ -230,7 +230,7 @@ class McapRecorder(Observer):
             f"run started: {len(ex.slots)} instances, coupling {ex.coupling.value}, stop time {ex.stop_time:g} s",
         )
 
-    def _start_inline(self, ex: Execution, plan: dict) -> None:
+    def _start_inline(self, ex: Execution, plan: Plan) -> None:
         writers = list(self.sinks)
         if self._claim is not None:
             writers.insert(0, Writer(self._claim.file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD))
@@ -250,7 +250,7 @@ class McapRecorder(Observer):
         # header and metadata on disk at once: a killed run's file is MCAP
         self._enc.open(after_header=self._claim.file.flush if self._claim is not None else None)
 
-    def _start_process(self, ex: Execution, plan: dict) -> None:
+    def _start_process(self, ex: Execution, plan: Plan) -> None:
         rw = self._rw
         rw.open(plan, self._claim.file)
         # per instance: record length, the copies (target view, start, stop, source) and the scene's

@@ -122,20 +122,20 @@ def stall_grace() -> float:
     return value / 2 if math.isfinite(value) and value >= 0 else 0.5
 
 
-def record_layout(plan: dict) -> list[tuple[int, list, int]]:
+def record_layout(plan) -> list[tuple[int, list, int]]:
     """Per instance: the record's length in 8-byte words, the (start, stop, is_int) of its parts
     after the two header words (Real outputs, Real inputs, other output ports, other input
     ports), and where the vehicle's scene values start (-1: none). Lengths are even (16 bytes)."""
-    sc = plan["scene"]
+    sc = plan.scene
     out = []
-    for i, spec in enumerate(plan["slots"]):
+    for i, spec in enumerate(plan.slots):
         parts = []
         k = 2
-        for n in (spec["n_out"], spec["n_in"]):
+        for n in (spec.n_out, spec.n_in):
             parts.append((k, k + n, False))
             k += n
         for kind in ("outputs", "inputs"):
-            for _, n in spec[f"{kind}_ports"]:
+            for _, n in spec.ports(kind):
                 parts.append((k, k + n, True))
                 k += n
         aux = -1

@@ -122,15 +122,15 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
     # per instance, its own copy of the last record and the arrays the Encoder reads in it
     local = []
     arrays = []
-    for (n, parts, _), spec in zip(layout, plan["slots"]):
+    for (n, parts, _), spec in zip(layout, plan.slots):
         buf = np.zeros(n, dtype=np.float64)
         ints = buf.view(np.int64)
         views = [ints[a:b] if is_int else buf[a:b] for a, b, is_int in parts]
-        k = 2 + len(spec["outputs_ports"])
+        k = 2 + len(spec.outputs_ports)
         local.append(buf)
         arrays.append((views[0], views[1], views[2:k], views[k:]))
     ref = att = None
-    sc = plan["scene"]
+    sc = plan.scene
     if sc is not None:
         aux = layout[sc["vehicle"]][2]
         vbuf = local[sc["vehicle"]]
@@ -139,7 +139,7 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
         if sc["att"] is not None:
             att = (vbuf[aux + 3 : aux + 6], [0, 1, 2])
     file = os.fdopen(fd, "wb")
-    writer = fast_writer(file, chunk_size=plan.get("chunk_size", 4 * 1024 * 1024), compression=CompressionType.ZSTD)
+    writer = fast_writer(file, chunk_size=plan.chunk_size, compression=CompressionType.ZSTD)
     enc = Encoder(writer, plan, arrays, ref, att)
     state = {"failed": False, "R": 0, "t_ns": None}
     try:
