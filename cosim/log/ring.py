@@ -18,7 +18,6 @@ the ring between the two processes on every architecture.
 
 from __future__ import annotations
 
-import enum
 import math
 import mmap
 import os
@@ -36,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.log.encoder import RecorderError
+from cosim.log.protocol import Reply
 from cosim.util.units import NS
 
 DEFAULT_BUFFER = 8 * 1024 * 1024
@@ -62,33 +62,6 @@ _Q = struct.Struct("<q")
 
 #: After the ring: the simulation's count of words committed (int64), stored after each record.
 HEAD_BYTES = 64
-
-
-class Reply(bytes, enum.Enum):
-    """What the writer process sends the simulation over the socket: this one byte, then an int64
-    value, then (errors only) a pickled ``(type name, args)`` of ``value`` bytes.
-
-    ========  =====  ======================================================================
-    member    byte   meaning, and its value
-    ========  =====  ======================================================================
-    READY     ``H``  the writer has its modules and waits for the plan (0)
-    READ      ``R``  the writer has taken the ring up to this word (its position)
-    CPU       ``C``  the writer's CPU time from ready to the finished file (microseconds)
-    FINISHED  ``F``  the log is finished (its number of messages)
-    ERROR     ``E``  an error while writing: later samples are dropped, calls still go in
-    FAILED    ``X``  an error while finishing the file: the writer has ended
-    ========  =====  ======================================================================
-
-    The simulation sends the other way the plan (an int64 size, the pickled plan, the log's file
-    descriptor with ``SCM_RIGHTS``), then int64 positions: how far the ring is filled.
-    """
-
-    READY = b"H"
-    READ = b"R"
-    CPU = b"C"
-    FINISHED = b"F"
-    ERROR = b"E"
-    FAILED = b"X"
 
 
 class LogWriterDied(RecorderError):
