@@ -275,7 +275,6 @@ OVERSIZED_FUNCTIONS = {
     "quadmodel.posture:posture_law",
     "cosim.core.system:read_ssd",
     "cosim.scenario.load:from_dict",
-    "cosim.log.writer:serve",
 }
 
 

@@ -37,7 +37,8 @@ from pathlib import Path
 import numpy as np
 
 from cosim.log.encoder import Encoder, RecorderError, fast_writer
-from cosim.log.ring import _Q, CALL, HEAD_BYTES, WRAP, Reply, record_layout
+from cosim.log.protocol import Reply
+from cosim.log.ring import _Q, CALL, HEAD_BYTES, WRAP, record_layout
 from cosim.util.units import NS
 
 # -- the simulation's side ----------------------------------------------------------------------
@@ -105,23 +106,161 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
     fails), every record it committed to the ring is taken (:data:`HEAD_BYTES`), a last ``/log``
     message says what happened and the file is finished (module docstring, "Failures").
     """
-    from mcap.writer import CompressionType
-
     fast_writer(io.BytesIO())  # its imports, before the simulation hands anything over
     _try_send(sock, Reply.READY, 0)  # the simulation may be gone already: its plan is still in the socket
     cpu0 = time.process_time()
     plan, fd = _receive_plan(sock)
     if plan is None:
         return 0  # the recorder never started
-    words = (len(ring) - HEAD_BYTES) // 8
-    f64 = np.frombuffer(ring, dtype=np.float64, count=words)
-    i64 = np.frombuffer(ring, dtype=np.int64, count=words)
-    head = np.frombuffer(ring, dtype=np.int64, count=1, offset=words * 8)
-    u8 = memoryview(ring)
-    layout = record_layout(plan)
-    # per instance, its own copy of the last record and the arrays the Encoder reads in it
-    local = []
-    arrays = []
+    session = _Session(sock, ring, plan, fd, cpu0)
+    code = session.follow()
+    return code if code is not None else session.orphaned()
+
+
+class _Session:
+    """One log written from the ring: the ring's views, a copy of each instance's last record
+    (the arrays its :class:`~cosim.log.encoder.Encoder` reads), and how far the ring was read."""
+
+    def __init__(self, sock: socket.socket, ring: mmap.mmap, plan, fd: int, cpu0: float):
+        from mcap.writer import CompressionType
+
+        self.sock, self.cpu0 = sock, cpu0
+        self.words = words = (len(ring) - HEAD_BYTES) // 8
+        self.f64 = np.frombuffer(ring, dtype=np.float64, count=words)
+        self.i64 = np.frombuffer(ring, dtype=np.int64, count=words)
+        self.head = np.frombuffer(ring, dtype=np.int64, count=1, offset=words * 8)
+        self.u8 = memoryview(ring)
+        layout = record_layout(plan)
+        self.lengths = [n for n, _, _ in layout]
+        self.local, arrays = _record_arrays(layout, plan)
+        ref = att = None
+        sc = plan.scene
+        if sc is not None:
+            aux = layout[sc["vehicle"]][2]
+            vbuf = self.local[sc["vehicle"]]
+            if sc["ref"] is not None:
+                ref = (vbuf[aux : aux + 3], [0, 1, 2])
+            if sc["att"] is not None:
+                att = (vbuf[aux + 3 : aux + 6], [0, 1, 2])
+        self.file = os.fdopen(fd, "wb")
+        self.writer = fast_writer(self.file, chunk_size=plan.chunk_size, compression=CompressionType.ZSTD)
+        self.enc = Encoder(self.writer, plan, arrays, ref, att)
+        self.failed = False  # after an error: later samples are dropped, calls still go in
+        self.R = 0
+        self.t_ns: int | None = None
+        try:
+            self.enc.open(after_header=self.file.flush)
+        except Exception as e:
+            self._fail(e)
+
+    def _fail(self, e: BaseException) -> None:
+        if not self.failed:
+            self.failed = True
+            _send_error(self.sock, e)
+
+    def follow(self) -> int | None:
+        """Take the records up to each position the simulation hands over, and acknowledge them;
+        the exit code once the finish call is taken, None when the simulation went away."""
+        inbox = b""
+        while True:
+            try:
+                data = self.sock.recv(65536)
+            except OSError:
+                data = b""
+            if not data:
+                return None  # the simulation's process went away without finishing
+            inbox += data
+            k = len(inbox) // 8 * 8
+            if k == 0:
+                continue
+            (W,) = _Q.unpack_from(inbox, k - 8)
+            inbox = inbox[k:]
+            code = self.take(W)
+            if code is not None:
+                return code
+            if not _try_send(self.sock, Reply.READ, self.R):
+                return None
+
+    def take(self, W: int) -> int | None:
+        """Records up to word ``W`` into the Encoder; the finish call's exit code when it comes."""
+        R, words, i64, f64 = self.R, self.words, self.i64, self.f64
+        lengths, local, enc = self.lengths, self.local, self.enc
+        while R < W:
+            loc = R % words
+            tag = int(i64[loc + 1])
+            if tag >= 0:  # a sample (inline: the writer's hot path)
+                n = lengths[tag]
+                if not self.failed:
+                    local[tag][:] = f64[loc : loc + n]
+                    try:
+                        self.t_ns = int(i64[loc])
+                        enc.sample(tag, self.t_ns)
+                    except Exception as e:
+                        self._fail(e)
+                R += n
+            elif tag == WRAP:
+                R += words - loc
+            else:
+                size = CALL - tag
+                call = pickle.loads(self.u8[(loc + 2) * 8 : (loc + 2) * 8 + size])
+                n = 2 + (size + 7) // 8
+                R += n + (n & 1)
+                self.R = R
+                if call[0] == "finish":
+                    return self._finish()
+                try:
+                    getattr(self.enc, call[0])(*call[1:])
+                except Exception as e:
+                    self._fail(e)
+        self.R = R
+        return None
+
+    def _finish(self) -> int:
+        try:
+            self.enc.finish()
+            self.file.flush()
+        except Exception as e:
+            _send_error(self.sock, e, Reply.FAILED)
+            return 1
+        _try_send(self.sock, Reply.CPU, round((time.process_time() - self.cpu0) * 1e6))
+        _try_send(self.sock, Reply.FINISHED, self.enc.messages)
+        return 0
+
+    def orphaned(self) -> int:
+        """The simulation's process is gone: every record it committed to the ring (also what it
+        never handed over: every store it made is visible here) into the file, a last ``/log``
+        message that says so, and the file finished."""
+        code = self.take(max(self.R, int(self.head[0])))
+        if code is not None:
+            return code
+        if not self.failed:
+            enc = self.enc
+            try:
+                t = self.t_ns if self.t_ns is not None else enc.start_ns
+                enc.log(
+                    t,
+                    4,
+                    "cosim",
+                    f"the simulation's process ended before the run finished (last record at t = "
+                    f"{(t - enc.start_ns) / NS:g} s); the log writer finished this file with every "
+                    "record the simulation had committed",
+                )
+                enc.finish()
+                self.file.flush()
+                os.fsync(self.file.fileno())
+            except Exception:
+                try:
+                    self.writer.flush()  # at least the complete chunks
+                    self.file.flush()
+                except Exception:
+                    pass
+        return 1
+
+
+def _record_arrays(layout, plan) -> tuple[list[np.ndarray], list[tuple]]:
+    """Per instance, a buffer for a copy of its last record, and the views of it the Encoder
+    reads: ``(outputs, inputs, other outputs, other inputs)``."""
+    local, arrays = [], []
     for (n, parts, _), spec in zip(layout, plan.slots):
         buf = np.zeros(n, dtype=np.float64)
         ints = buf.view(np.int64)
@@ -129,115 +268,7 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
         k = 2 + len(spec.outputs_ports)
         local.append(buf)
         arrays.append((views[0], views[1], views[2:k], views[k:]))
-    ref = att = None
-    sc = plan.scene
-    if sc is not None:
-        aux = layout[sc["vehicle"]][2]
-        vbuf = local[sc["vehicle"]]
-        if sc["ref"] is not None:
-            ref = (vbuf[aux : aux + 3], [0, 1, 2])
-        if sc["att"] is not None:
-            att = (vbuf[aux + 3 : aux + 6], [0, 1, 2])
-    file = os.fdopen(fd, "wb")
-    writer = fast_writer(file, chunk_size=plan.chunk_size, compression=CompressionType.ZSTD)
-    enc = Encoder(writer, plan, arrays, ref, att)
-    state = {"failed": False, "R": 0, "t_ns": None}
-    try:
-        enc.open(after_header=file.flush)
-    except Exception as e:
-        state["failed"] = True
-        _send_error(sock, e)
-    lengths = [n for n, _, _ in layout]
-
-    def take(W: int):
-        """Records up to word ``W`` into the Encoder; the finish call's exit code when it comes."""
-        R = state["R"]
-        while R < W:
-            loc = R % words
-            tag = int(i64[loc + 1])
-            if tag >= 0:
-                n = lengths[tag]
-                if not state["failed"]:
-                    local[tag][:] = f64[loc : loc + n]
-                    try:
-                        state["t_ns"] = int(i64[loc])
-                        enc.sample(tag, state["t_ns"])
-                    except Exception as e:
-                        state["failed"] = True  # later samples are dropped; calls still go in
-                        _send_error(sock, e)
-                R += n
-            elif tag == WRAP:
-                R += words - loc
-            else:
-                size = CALL - tag
-                call = pickle.loads(u8[(loc + 2) * 8 : (loc + 2) * 8 + size])
-                n = 2 + (size + 7) // 8
-                R += n + (n & 1)
-                state["R"] = R
-                if call[0] == "finish":
-                    try:
-                        enc.finish()
-                        file.flush()
-                    except Exception as e:
-                        _send_error(sock, e, Reply.FAILED)
-                        return 1
-                    _try_send(sock, Reply.CPU, round((time.process_time() - cpu0) * 1e6))
-                    _try_send(sock, Reply.FINISHED, enc.messages)
-                    return 0
-                try:
-                    getattr(enc, call[0])(*call[1:])
-                except Exception as e:
-                    if not state["failed"]:
-                        state["failed"] = True
-                        _send_error(sock, e)
-        state["R"] = R
-        return None
-
-    inbox = b""
-    while True:
-        try:
-            data = sock.recv(65536)
-        except OSError:
-            data = b""
-        if not data:
-            break  # the simulation's process went away without finishing
-        inbox += data
-        k = len(inbox) // 8 * 8
-        if k == 0:
-            continue
-        (W,) = _Q.unpack_from(inbox, k - 8)
-        inbox = inbox[k:]
-        code = take(W)
-        if code is not None:
-            return code
-        if not _try_send(sock, Reply.READ, state["R"]):
-            break
-    # what the simulation committed, also what it never handed over: the process is gone, so
-    # every store it made to the ring is visible here
-    code = take(max(state["R"], int(head[0])))
-    if code is not None:
-        return code
-    if not state["failed"]:
-        try:
-            t = state["t_ns"] if state["t_ns"] is not None else enc.start_ns
-            enc.log(
-                t,
-                4,
-                "cosim",
-                f"the simulation's process ended before the run finished (last record at t = "
-                f"{(t - enc.start_ns) / NS:g} s); the log writer finished this file with every "
-                "record the simulation had committed",
-            )
-            enc.finish()
-            file.flush()
-            os.fsync(file.fileno())
-        except Exception:
-            try:
-                writer.flush()  # at least the complete chunks
-                file.flush()
-            except Exception:
-                pass
-    return 1
+    return local, arrays
 
 
 def _try_send(sock: socket.socket, kind: Reply, value: int) -> bool:
