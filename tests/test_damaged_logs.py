@@ -155,6 +155,24 @@ def test_a_duplicated_chunk_is_dropped_and_counted(tmp_path):
         assert sorted(_ids(out)) == list(range(N_MESSAGES))
 
 
+def test_a_finished_log_with_a_duplicated_chunk_is_finished_and_not_as_written(tmp_path):
+    """Its summary and footer are there, so it is finished; its chunk index no longer matches the
+    chunks (the copy moved every chunk after it), so it is read by scanning and info says so,
+    with exit 6 (not as written: recover makes a copy whose index matches)."""
+    p, end = CHUNKS[4]
+    src = tmp_path / "dup.mcap"
+    src.write_bytes(FINISHED[:end] + FINISHED[p:end] + FINISHED[end:])
+    info = summary_info(src)
+    assert info["complete"] and not info["indexed"] and info["duplicates"] == 1, info
+    assert sum(info["topics"].values()) == N_MESSAGES
+    r = cosim("info", src)
+    assert "NOT finished" not in r.stdout and "index does not match" in r.stdout, r.stdout
+    assert "duplicates: 1" in r.stdout and r.returncode == 6, (r.returncode, r.stdout)
+    intact = tmp_path / "intact.mcap"
+    intact.write_bytes(FINISHED)
+    assert summary_info(intact)["indexed"] and cosim("info", intact).returncode == 0
+
+
 def _bomb_chunk(declared: int, real: int) -> bytes:
     """A chunk record whose zstd data expands to ``real`` bytes and declares ``declared``."""
     import zstandard

@@ -1,8 +1,9 @@
 """``cosim info FILE.mcap [--json]``: topics, message counts, time range and completeness of a log.
 
 Exit code 0 for a finished, intact log; 5 (:data:`~cosim.commands.common.EXIT_UNFINISHED`) for one
-without its summary (a killed run); 6 (:data:`~cosim.commands.common.EXIT_DAMAGED`) when chunks are
-damaged, finished or not; the report is printed either way.
+without its summary (a killed run); 6 (:data:`~cosim.commands.common.EXIT_DAMAGED`) when the file is
+not as its writer left it (damaged chunks, bytes skipped, a duplicated chunk, an index that does
+not match), finished or not; the report is printed either way.
 """
 
 from __future__ import annotations
@@ -37,15 +38,19 @@ def main(args) -> int:
     except OSError as e:
         err(f"cannot read {path}: {reason(e)}")
         return EXIT_USAGE
-    code = EXIT_DAMAGED if info["damaged"] else EXIT_UNFINISHED if not info["complete"] else 0
+    code = EXIT_DAMAGED if _not_as_written(info) else EXIT_UNFINISHED if not info["complete"] else 0
     if args.json:
         print(json.dumps(info))
         return code
-    state = (
-        "complete (summary and index present)"
-        if info["complete"]
-        else ("NOT finished (no summary: the run was killed or crashed); 'cosim recover' writes an indexed copy")
-    )
+    if not info["complete"]:
+        state = "NOT finished (no summary: the run was killed or crashed); 'cosim recover' writes an indexed copy"
+    elif not info["indexed"]:
+        state = (
+            "finished, but its chunk index does not match its chunks (bytes added or removed): the "
+            "chunks were found by scanning; 'cosim recover' writes a copy with a matching index"
+        )
+    else:
+        state = "complete (summary and index present)"
     if info["damaged"]:
         state = (
             f"DAMAGED: {info['damaged']} of {info['chunks']} chunks fail their CRC check or do not decompress; "
@@ -65,3 +70,11 @@ def main(args) -> int:
     for topic, n in info["topics"].items():  # names from the file: escape sequences shown, not sent
         print(f"  {shown(topic):<24} {n:>8}  {shown(info['schemas'].get(topic, ''))}")
     return code
+
+
+def _not_as_written(info: dict) -> bool:
+    """Whether the file differs from what its writer left: damaged chunks, bytes skipped to the
+    next intact chunk, a duplicated chunk, or a summary whose index does not match the chunks."""
+    return bool(
+        info["damaged"] or info["skipped_bytes"] or info["duplicates"] or (info["complete"] and not info["indexed"])
+    )

@@ -39,7 +39,16 @@ def _check_chunk(f: IO[bytes], ci) -> str:
 
 
 def _indexed_summary(f: IO[bytes]) -> Summary | None:
-    """Return the file's summary, or None if it has none or it cannot be read.
+    """Return the file's summary if its chunk index matches the chunks, else None (no summary,
+    one that cannot be read, or an index that points elsewhere: the file is then scanned)."""
+    summary, fits = _summary_section(f)
+    return summary if fits else None
+
+
+def _summary_section(f: IO[bytes]) -> tuple[Summary | None, bool]:
+    """The file's summary (None if it has none or it cannot be read: the file is not finished),
+    and whether its chunk index points at the chunks (bytes inserted or removed before the
+    summary, a duplicated chunk, move them: the index is then of no use).
 
     An unfinished file has no footer; the seeking reader would then parse whatever bytes sit
     where the footer should be, so the closing magic is checked first.
@@ -54,10 +63,23 @@ def _indexed_summary(f: IO[bytes]) -> Summary | None:
                 summary = make_reader(f).get_summary()
             except (*_READ_ERRORS, OSError):  # OSError: a tiny file ending in the magic (EINVAL)
                 summary = None
-    if summary is not None and not _index_fits(f, summary, size):
-        summary = None  # bytes inserted or removed before the summary: the file is scanned
+    fits = summary is not None and _index_fits(f, summary, size)
     f.seek(0)
-    return summary
+    return summary, fits
+
+
+def _has_footer(f: IO[bytes]) -> bool:
+    """Whether the file ends as a finished MCAP file does: a footer record (opcode 0x02, 20
+    bytes) and the magic, whether or not the summary it points at is still where it says."""
+    size = f.seek(0, io.SEEK_END)
+    tail = 9 + 20 + len(MCAP_MAGIC)
+    if size < len(MCAP_MAGIC) + tail:
+        f.seek(0)
+        return False
+    f.seek(size - tail)
+    end = f.read(tail)
+    f.seek(0)
+    return end[0] == 0x02 and _U64.unpack_from(end, 1)[0] == 20 and end[-len(MCAP_MAGIC) :] == MCAP_MAGIC
 
 
 def _index_fits(f: IO[bytes], summary: Summary, size: int) -> bool:

@@ -12,7 +12,7 @@ from typing import IO, Any
 from mcap.records import Channel, Message, Schema
 
 from cosim.log.decode import schema_field_types
-from cosim.log.index import _check_chunk, _indexed_summary, _stream
+from cosim.log.index import _check_chunk, _has_footer, _stream, _summary_section
 from cosim.log.records import Damage, _check_magic
 
 
@@ -27,7 +27,10 @@ def summary_info(path: str | os.PathLike[str]) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``complete`` (bool): the file ends with a summary that the indexed reader reads.
+        ``complete`` (bool): the file ends with a summary that the indexed reader reads (the
+        run finished it). ``indexed`` (bool): that summary's chunk index points at the file's
+        chunks; when it does not (bytes inserted or removed, a chunk duplicated) the counts are
+        those of a scan of the chunks, as for an unfinished file.
         ``topics`` (dict of str to int): message count per topic, every channel included.
         ``start_ns``, ``end_ns`` (int or None): first and last ``log_time`` in nanoseconds, None
         without messages. ``schemas`` (dict of str to str): schema name per topic, ``""`` for a
@@ -52,8 +55,9 @@ def summary_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         _check_magic(f, path)
         size = f.seek(0, io.SEEK_END)
         f.seek(0)
-        summary = _indexed_summary(f)
-        if summary is not None and summary.statistics is not None:
+        summary, indexed = _summary_section(f)
+        finished = summary is not None or _has_footer(f)
+        if summary is not None and indexed and summary.statistics is not None:
             stats = summary.statistics
             channels = {c.topic: (c, summary.schemas.get(c.schema_id)) for c in summary.channels.values()}
             topics = dict.fromkeys(channels, 0)
@@ -72,7 +76,8 @@ def summary_info(path: str | os.PathLike[str]) -> dict[str, Any]:
             channels, topics, start_ns, end_ns = _count_streaming(f, damage, chunks)
             n_chunks = len(chunks) + len(damage)
     return {
-        "complete": summary is not None,
+        "complete": finished,
+        "indexed": indexed,
         "topics": topics,
         "start_ns": start_ns,
         "end_ns": end_ns,
