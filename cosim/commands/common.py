@@ -93,15 +93,35 @@ def check_figures_dir(out_dir: Path) -> str | None:
 
 
 def readable_log(path: Path) -> str | None:
-    """Why ``path`` cannot be read as a log, or None (a missing log hints at its .partial file)."""
-    from cosim.log.files import partial_path
+    """Why ``path`` cannot be read as a log, or None (a missing log hints at its .partial file).
 
-    if path.is_file():
+    A log is read from a regular file (a link is followed): reading MCAP seeks in the file (its
+    summary is at the end), so a FIFO, a device or a socket is refused by what it is, without
+    opening it (a FIFO would block). A bad ``COSIM_MAX_CHUNK`` is refused here too, before any
+    chunk is read (it would make every chunk look damaged).
+    """
+    import os
+    import stat
+
+    from cosim.log.files import partial_path
+    from cosim.log.records import SettingError, max_chunk_bytes
+    from cosim.util.limits import file_kind
+
+    try:
+        max_chunk_bytes()
+    except SettingError as e:
+        return str(e)
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        mode = None
+    if mode is not None and stat.S_ISREG(mode):
         return None
-    if path.exists() and path.is_dir():
-        return f"{path} is a folder, not an MCAP log"
-    if path.exists():  # a FIFO, a device: read like a file
-        return None
+    if mode is not None:
+        return (
+            f"{path} is {file_kind(mode)}, not a regular file: a log is read from a regular file "
+            "(reading MCAP seeks in it; copy a stream to a file first)"
+        )
     partial = partial_path(path)
     if partial.exists():
         return f"no such file {path}; a run that was killed left {partial}: 'cosim recover {partial}' indexes it"

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..live.server import DEFAULT_HOST, DEFAULT_PORT
-from .common import EXIT_USAGE, err
+from .common import EXIT_USAGE, err, readable_log
 
 if TYPE_CHECKING:  # the master brings numpy and fmpy: imported by the run that uses it, not by --help
     from cosim.core.master import Observer
@@ -169,6 +169,37 @@ def live_sinks_and_observers(args: argparse.Namespace) -> tuple[list, list[Obser
     return sinks, observers, close
 
 
+def _schedule_problem(path: Path, speed: float) -> str | None:
+    """Why replay cannot pace this log at ``speed``, or None: its last message would be due
+    later than the longest wait the platform can schedule (``threading.TIMEOUT_MAX``, about 292
+    years), as a message at t = 2^63 ns is at speed 1. Raises ValueError if it is not MCAP."""
+    import threading
+
+    from cosim.log.index import _indexed_summary
+    from cosim.log.records import _check_magic
+    from cosim.log.summary import _count_streaming
+
+    with open(path, "rb") as f:
+        _check_magic(f, path)
+        summary = _indexed_summary(f)
+        stats = summary.statistics if summary is not None else None
+        if stats is not None:
+            start, end = (stats.message_start_time, stats.message_end_time) if stats.message_count else (None, None)
+        else:
+            _, _, start, end = _count_streaming(f)
+    if start is None:
+        return None
+    wait = (end - start) / 1e9 / speed
+    if wait <= threading.TIMEOUT_MAX:
+        return None
+    return (
+        f"{path}: its messages span log times {start} ns to {end} ns, so at speed {speed:g} replay would "
+        f"have to wait {wait:.3g} s for the last one; it cannot wait longer than {threading.TIMEOUT_MAX:.3g} s "
+        "(the platform's longest timeout). A cosim log's times are nanoseconds from its run's start: "
+        "give a log of a run, or a --speed that brings the wait within reach"
+    )
+
+
 def main(args: argparse.Namespace) -> int:
     """``cosim replay FILE.mcap``: serve a log to Foxglove / Lichtblick; exit 0, or 2 on bad input."""
     from ..live import LiveError, LiveSink
@@ -176,19 +207,20 @@ def main(args: argparse.Namespace) -> int:
     from ..live.server import stop_requested
 
     path = Path(args.file)
-    if not path.is_file():
-        err(f"no such file {path} (give the .mcap log of a run, e.g. logs/paper.mcap)")
+    problem = readable_log(path)
+    if problem:
+        err(problem if path.exists() else f"{problem} (give the .mcap log of a run, e.g. logs/paper.mcap)")
         return EXIT_USAGE
-    from cosim.log.records import _check_magic
-
     try:
-        with open(path, "rb") as f:
-            _check_magic(f, path)
+        problem = _schedule_problem(path, args.speed)
     except ValueError as e:
         err(f"{e}; give the .mcap log of a run")
         return EXIT_USAGE
     except OSError as e:
         err(f"cannot read {path}: {e}")
+        return EXIT_USAGE
+    if problem:
+        err(problem)
         return EXIT_USAGE
     try:
         sink = LiveSink(args.host, args.port)

@@ -112,15 +112,24 @@ def _check_magic(f: IO[bytes], path: str | os.PathLike[str]) -> None:
 DEFAULT_MAX_CHUNK = 512 * 1024 * 1024
 
 
+class SettingError(RuntimeError):
+    """An environment variable of the readers with a value they cannot use (not a ValueError, so
+    that no reader takes it for a damaged chunk)."""
+
+
 def max_chunk_bytes() -> int | None:
     """The cap on one chunk's decompressed size [bytes] (``COSIM_MAX_CHUNK``: ``1G``, ``64M``, bytes,
-    ``0`` for none). Raises ValueError on a value that is not a size."""
+    ``0`` for none). Raises :class:`SettingError` on a value that is not a size."""
     raw = os.environ.get("COSIM_MAX_CHUNK", "").strip()
     if not raw:
         return DEFAULT_MAX_CHUNK
     m = re.fullmatch(r"(\d+(?:\.\d+)?)\s*([kKmMgGtT]?)[bB]?", raw)
     if not m:
-        raise ValueError(f"COSIM_MAX_CHUNK={raw!r} is not a size (e.g. 1G, 64M or a number of bytes)")
+        raise SettingError(
+            f"COSIM_MAX_CHUNK={raw!r} is not a size: give the largest decompressed chunk a reader "
+            "accepts as a number of bytes, with a unit (64M, 1G; k, M, G, T are powers of 1000), "
+            "or 0 for no cap"
+        )
     unit = m.group(2).lower()
     return int(float(m.group(1)) * (1000 ** ("kmgt".index(unit) + 1) if unit else 1)) or None
 
