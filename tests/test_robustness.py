@@ -124,6 +124,26 @@ def test_second_writer_of_the_same_log_fails_at_once_naming_the_other_process(tm
     assert not partial_path(log).exists()
 
 
+@pytest.mark.parametrize("out", [False, True])
+def test_second_writer_is_refused_before_its_run_is_resolved(tmp_path, fmu_dir, out):
+    """The claim comes before the build check and the FMUs' validation (seconds): the second run,
+    given an empty FMU folder, is refused without building anything into it."""
+    log = tmp_path / ("mine.mcap" if out else "logs/paper.mcap")
+    where = ["--out", log] if out else []
+    first = _start(["run", "paper", "--no-plot", *where], fmu_dir=fmu_dir, cwd=tmp_path)
+    empty = tmp_path / "no-fmus-yet"
+    empty.mkdir()
+    try:
+        _wait_for(_grown(partial_path(log)), what="the first run's log")
+        again = ["--out", log, "--force"] if out else []
+        second = _run(["run", "paper", "--no-plot", *again, "--fmu-dir", empty], fmu_dir=fmu_dir, cwd=tmp_path, timeout=120)
+    finally:
+        first.kill()
+        first.communicate(timeout=60)
+    assert second.returncode == 2 and f"process {first.pid}" in second.stderr, second.stderr
+    assert list(empty.iterdir()) == [] and "build" not in second.stderr, second.stderr
+
+
 def test_a_finished_log_is_never_replaced_half_written(tmp_path, fmu_dir, small_log):
     log = tmp_path / "keep.mcap"
     shutil.copy(small_log, log)

@@ -124,49 +124,71 @@ def main(args) -> int:
 
 
 def _checked_run(args, base, scenario, writer) -> int:
-    """Resolve and check the run, find its log and figures folder, claim the log, fly."""
+    """Find the run's log and figures folder, claim the log, resolve and check the run, fly.
+
+    The log is claimed before the run is resolved (the build check, the FMUs' validation: seconds)
+    whenever its name is known without the system, so that a second writer of the same log is
+    refused at once: always for ``--out``, and for a default log when the run is its scenario as
+    written. Only a default log whose name hashes typed values waits for the resolution."""
     from cosim.log import files as logfile
-    from cosim.run.runner import default_log_path
     from cosim.scenario.identity import log_tag
 
-    resolved = resolve(scenario, args.fmu_dir)
-    if isinstance(resolved, int):
-        return resolved
-    # a run of another configuration (overrides, events) gets a log of its own: it never replaces
-    # the scenario's own log
-    tag = None if args.out or args.no_log else log_tag(base, scenario, resolved.system)
-    log = None if args.no_log else Path(args.out) if args.out else default_log_path(scenario, tag=tag)
-    if args.out and log.exists() and not args.force:
-        # a file the user named is never overwritten silently; the default logs/<name>.mcap is
-        # the project's own output and is replaced by the next run of the same scenario
-        err(f"{log} exists; use --force to overwrite it, or another --out")
-        return EXIT_USAGE
-    if args.out and not args.force and _holds_chunks(logfile.partial_path(log)):
-        partial = logfile.partial_path(log)
-        err(
-            f"{partial} holds what a killed run left ('cosim recover {partial}' indexes it); "
-            "use --force to overwrite it, or another --out"
-        )
-        return EXIT_USAGE
-    figures_dir = None if log is None else log.parent / f"{log.stem}_figures"
-    figures = None if args.no_plot else figures_dir
-    problem = check_figures_dir(figures) if figures is not None else None
-    if problem:
-        err(problem)
-        return EXIT_USAGE
-    claim = None
+    log = claim = resolved = None
     try:
-        if log is not None:
-            # claimed before anything loads: a second writer of the same log fails at once
-            claim = logfile.claim(log)
-            moved_aside_note(claim)
-            _log_size_note(log, scenario.stop_time)
+        if args.no_log or args.out or log_tag(base, scenario) is None:
+            log, claim, code = _claim_log(args, base, scenario, None)
+            if code is not None:
+                return code
+        resolved = resolve(scenario, args.fmu_dir)
+        if isinstance(resolved, int):
+            return resolved
+        if log is None:
+            log, claim, code = _claim_log(args, base, scenario, resolved.system)
+            if code is not None:
+                return code
+        figures_dir = None if log is None else log.parent / f"{log.stem}_figures"
+        figures = None if args.no_plot else figures_dir
         return _run_claimed(args, resolved, log, figures, claim, writer, figures_dir, resolved.system.names)
     except logfile.CannotWrite as e:  # the log cannot be claimed: a bad path or a busy log
         err(str(e))
         return EXIT_USAGE
     finally:
         logfile.release_all()
+
+
+def _claim_log(args, base, scenario, system):
+    """``(log, claim, None)`` with the log claimed (None, None without a log), or ``(None, None,
+    exit code)`` after saying why the run cannot write it. Raises CannotWrite (busy, bad path)."""
+    from cosim.log import files as logfile
+    from cosim.run.runner import default_log_path
+    from cosim.scenario.identity import log_tag
+
+    # a run of another configuration (overrides, events) gets a log of its own: it never replaces
+    # the scenario's own log
+    tag = None if args.out or args.no_log else log_tag(base, scenario, system)
+    log = None if args.no_log else Path(args.out) if args.out else default_log_path(scenario, tag=tag)
+    if log is None:
+        return None, None, None
+    if args.out and log.exists() and not args.force:
+        # a file the user named is never overwritten silently; the default logs/<name>.mcap is
+        # the project's own output and is replaced by the next run of the same scenario
+        err(f"{log} exists; use --force to overwrite it, or another --out")
+        return None, None, EXIT_USAGE
+    if args.out and not args.force and _holds_chunks(logfile.partial_path(log)):
+        partial = logfile.partial_path(log)
+        err(
+            f"{partial} holds what a killed run left ('cosim recover {partial}' indexes it); "
+            "use --force to overwrite it, or another --out"
+        )
+        return None, None, EXIT_USAGE
+    problem = None if args.no_plot else check_figures_dir(log.parent / f"{log.stem}_figures")
+    if problem:
+        err(problem)
+        return None, None, EXIT_USAGE
+    claim = logfile.claim(log)  # a second writer of the same log fails here
+    moved_aside_note(claim)
+    _log_size_note(log, scenario.stop_time)
+    return log, claim, None
 
 
 def _run_claimed(args, resolved, log, figures, claim, writer=None, figures_dir=None, instances=()) -> int:
