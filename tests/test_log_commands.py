@@ -102,3 +102,64 @@ def test_replay_of_a_log_with_ordinary_times_goes_on(tmp_path):
     _write_log(log, [0, 10_000_000])
     r = _cosim("replay", log, *_args("replay", tmp_path))
     assert r.returncode == 0 and "replayed 2 messages" in r.stdout, r.stdout + r.stderr
+
+
+def _write_channels(path, topics, n=3) -> None:
+    from mcap.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="test")
+        schema = json.dumps({"type": "object", "properties": {"x": {"type": "number"}}}).encode()
+        sid = w.register_schema("s", "jsonschema", schema)
+        channels = [w.register_channel(t, "json", sid) for t in topics]
+        for i in range(n):
+            for ch in channels:
+                w.add_message(ch, i * 10_000_000, b'{"x": 1.0}', i * 10_000_000)
+        w.finish()
+
+
+def test_plot_refuses_more_channels_than_its_cap_before_reading_them(tmp_path):
+    """A log of 20,000 channels drew for minutes into gigabytes: the cap (default 100 figures)
+    refuses it at once, naming the variable that raises it; nothing is written."""
+    log = tmp_path / "many.mcap"
+    _write_channels(log, [f"/i{k}/outputs" for k in range(20_000)], n=1)
+    r = _cosim("plot", log, "--out", tmp_path / "figs")
+    assert r.returncode == 2, (r.returncode, r.stderr[-2000:])
+    assert "20000 /<instance>/outputs channels" in r.stderr and "COSIM_PLOT_MAX_CHANNELS" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "figs").exists()
+
+
+def test_plot_channel_cap_is_taken_from_the_environment(tmp_path):
+    log = tmp_path / "five.mcap"
+    _write_channels(log, [f"/i{k}/outputs" for k in range(5)])
+    r = _cosim("plot", log, "--out", tmp_path / "a", env={"COSIM_PLOT_MAX_CHANNELS": "4"})
+    assert r.returncode == 2 and "5 /<instance>/outputs channels" in r.stderr and "at most 4" in r.stderr, r.stderr
+    r = _cosim("plot", log, "--out", tmp_path / "b", env={"COSIM_PLOT_MAX_CHANNELS": "5"})
+    assert r.returncode == 0 and len(list((tmp_path / "b").glob("*.png"))) == 5, r.stderr
+    for bad in ("many", "-3"):
+        r = _cosim("plot", log, "--out", tmp_path / "c", env={"COSIM_PLOT_MAX_CHANNELS": bad})
+        assert r.returncode == 2 and f"COSIM_PLOT_MAX_CHANNELS={bad!r}" in r.stderr, r.stderr
+        assert "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("where", ["topic", "field"])
+def test_plot_refuses_a_name_longer_than_its_cap(tmp_path, where):
+    """A 1 MiB topic name drew for over a minute; now refused, the message short (the name cut)."""
+    from mcap.writer import Writer
+
+    huge = "a" * (1 << 20)
+    topic = f"/{huge}/outputs" if where == "topic" else "/plant0/outputs"
+    field = huge if where == "field" else "x"
+    log = tmp_path / "long.mcap"
+    with open(log, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="test")
+        schema = json.dumps({"type": "object", "properties": {field: {"type": "number"}}}).encode()
+        ch = w.register_channel(topic, "json", w.register_schema("s", "jsonschema", schema))
+        w.add_message(ch, 0, json.dumps({field: 1.0}).encode(), 0)
+        w.finish()
+    r = _cosim("plot", log, "--out", tmp_path / "figs")
+    n = len(topic if where == "topic" else field)
+    assert r.returncode == 2 and "COSIM_PLOT_MAX_NAME" in r.stderr and f"{n} characters" in r.stderr, r.stderr[:3000]
+    assert len(r.stderr) < 2000 and not (tmp_path / "figs").exists()

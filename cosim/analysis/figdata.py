@@ -154,6 +154,24 @@ class TopicInfo:
     types: dict[str, str]
 
 
+def paper_figures(catalog: Mapping[str, TopicInfo]) -> tuple[bool, list[str]]:
+    """Whether the paper's figures are drawn from these topics (some paper figure can be, or
+    every instance is one of the paper's), and the figures whose needs the topics meet."""
+    predicted = [name for name, needs in FIGURE_NEEDS.items() if _predicted(catalog, needs)]
+    instances = {t.split("/")[1] for t in catalog if IO_TOPIC.match(t)}
+    return bool(predicted) or bool(instances and instances <= PAPER_INSTANCES), predicted
+
+
+def _predicted(catalog: Mapping[str, TopicInfo], needs: Mapping[str, Sequence[str]]) -> bool:
+    for topic, fields in needs.items():
+        info = catalog.get(topic)
+        if info is None or info.count == 0:
+            return False
+        if info.fields is not None and any(f not in info.fields for f in fields):
+            return False
+    return True
+
+
 class FigureCollector:
     """Feeds batches of a run's samples into the envelopes of the traces the figures need.
 
@@ -175,9 +193,7 @@ class FigureCollector:
         self.events: list[tuple[float, str]] = []
         self._held = 0
         self._topic_held: dict[str, int] = {}
-        instances = {t.split("/")[1] for t in self.catalog if IO_TOPIC.match(t)}
-        predicted = [name for name, needs in FIGURE_NEEDS.items() if self._predicted(needs)]
-        self.paper = bool(predicted) or bool(instances and instances <= PAPER_INSTANCES)
+        self.paper, predicted = paper_figures(self.catalog)
         self._envelopes: dict[str, dict[str, tuple[Trace, Envelope]]] = {}
         if self.paper:
             for name in predicted:
@@ -193,15 +209,6 @@ class FigureCollector:
                     for name in info.fields or ():
                         if info.types.get(name) != "string":
                             self._envelopes[topic][name] = (_field(topic, name), Envelope(1, columns))
-
-    def _predicted(self, needs: Mapping[str, Sequence[str]]) -> bool:
-        for topic, fields in needs.items():
-            info = self.catalog.get(topic)
-            if info is None or info.count == 0:
-                return False
-            if info.fields is not None and any(f not in info.fields for f in fields):
-                return False
-        return True
 
     @property
     def wanted(self) -> dict[str, list[str] | None]:
@@ -260,27 +267,35 @@ class FigureCollector:
         return data
 
 
-def collect_log(path: str | os.PathLike[str], *, columns: int = COLUMNS) -> FigureData:
+def collect_log(
+    path: str | os.PathLike[str], *, columns: int = COLUMNS, catalog: dict[str, TopicInfo] | None = None
+) -> FigureData:
     """The figures' data from an MCAP log, in one streaming pass (memory independent of its length).
 
-    Raises ValueError if `path` is not MCAP, or a topic a paper figure needs is not a JSON
-    channel of flat numbers.
+    ``catalog``: the log's :func:`log_catalog`, if the caller has it. Raises ValueError if `path`
+    is not MCAP, or a topic a paper figure needs is not a JSON channel of flat numbers.
     """
+    catalog = log_catalog(path) if catalog is None else catalog
+    collector = FigureCollector(catalog, columns)
+    wanted = collector.wanted
+    errors: dict[str, str] | None = None if collector.paper else collector.errors
+    for topic, t_ns, cols in iter_batches(path, wanted, errors=errors):
+        collector.add(topic, t_ns, cols)
+    if "/events" in catalog:
+        for t, label in _events(path):
+            collector.event(t, label)
+    return collector.result()
+
+
+def log_catalog(path: str | os.PathLike[str]) -> dict[str, TopicInfo]:
+    """What the log says of each topic before its messages: count, fields, JSON types."""
     info = _topics(path)
     catalog = {}
     for topic, count in info["topics"].items():
         types = info["fields"].get(topic)
         fields = [k for k, v in types.items()] if types else None
         catalog[topic] = TopicInfo(count, fields, dict(types or {}))
-    collector = FigureCollector(catalog, columns)
-    wanted = collector.wanted
-    errors: dict[str, str] | None = None if collector.paper else collector.errors
-    for topic, t_ns, cols in iter_batches(path, wanted, errors=errors):
-        collector.add(topic, t_ns, cols)
-    if "/events" in info["topics"]:
-        for t, label in _events(path):
-            collector.event(t, label)
-    return collector.result()
+    return catalog
 
 
 def _topics(path) -> dict:

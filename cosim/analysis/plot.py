@@ -76,6 +76,8 @@ from cosim.analysis.figdata import (
     _events,
     collect_log,
     collect_series,
+    log_catalog,
+    paper_figures,
 )
 from cosim.analysis.figures import FIGURES, _instance_figure, _mark_events, _save_png
 from cosim.log.decimate import COLUMNS
@@ -160,9 +162,58 @@ def plot_report(
     The paper's figures 3-6 (as :func:`plot_log` documents) when the log is of the paper's
     system: some paper figure can be drawn, or every instance in the log is one of the paper's.
     Otherwise every numeric field of every ``/<instance>/outputs`` channel over time, one figure
-    per instance (``<prefix><instance>_outputs.png``). Raises ValueError if `path` is not MCAP.
+    per instance (``<prefix><instance>_outputs.png``). Raises ValueError if `path` is not MCAP,
+    and :class:`PlotLimitError` (a ValueError) when the log holds more to draw than the caps allow
+    (:func:`check_limits`), before any message is read.
     """
-    return plot_data(collect_log(path, columns=columns), out_dir, prefix=prefix)
+    catalog = log_catalog(path)
+    check_limits(path, catalog)
+    return plot_data(collect_log(path, columns=columns, catalog=catalog), out_dir, prefix=prefix)
+
+
+#: The caps on what :func:`plot_report` draws from a log of another system, and their variables:
+#: ``/<instance>/outputs`` channels (one figure each), and the characters of a drawn channel's
+#: topic or field name (a title, a file name, a label). ``0`` lifts a cap.
+PLOT_CAPS = {"COSIM_PLOT_MAX_CHANNELS": 100, "COSIM_PLOT_MAX_NAME": 256}
+
+
+class PlotLimitError(ValueError):
+    """A log holds more to draw than a cap of :data:`PLOT_CAPS` allows, or a cap's value is bad."""
+
+
+def plot_cap(name: str) -> int | None:
+    """The cap ``name`` of :data:`PLOT_CAPS` from the environment (None: lifted)."""
+    import os
+
+    raw = os.environ.get(name, "").strip()
+    if not raw:
+        return PLOT_CAPS[name]
+    if not raw.isdigit():
+        raise PlotLimitError(f"{name}={raw!r} is not a whole number >= 0 (default {PLOT_CAPS[name]}; 0: no cap)")
+    return int(raw) or None
+
+
+def check_limits(path, catalog: Mapping[str, TopicInfo]) -> None:
+    """Raise :class:`PlotLimitError` if the log holds more to draw than the caps allow: the paper's
+    figures read fixed topics, a log of another system is drawn one figure per output channel."""
+    if paper_figures(catalog)[0]:
+        return
+    drawn = [t for t in catalog if _OUTPUTS.match(t)]
+    channels, longest = plot_cap("COSIM_PLOT_MAX_CHANNELS"), plot_cap("COSIM_PLOT_MAX_NAME")
+    if channels is not None and len(drawn) > channels:
+        raise PlotLimitError(
+            f"{path}: {len(drawn)} /<instance>/outputs channels to draw, one figure each: more than "
+            f"cosim plot draws (at most {channels}; COSIM_PLOT_MAX_CHANNELS raises the cap, 0 lifts it)"
+        )
+    if longest is None:
+        return
+    for topic in drawn:
+        for kind, name in [("topic", topic), *(("field", f) for f in catalog[topic].fields or ())]:
+            if len(name) > longest:
+                raise PlotLimitError(
+                    f"{path}: a {kind} name of {len(name)} characters ({name[:40]!r}...), longer than "
+                    f"cosim plot draws (at most {longest}; COSIM_PLOT_MAX_NAME raises the cap, 0 lifts it)"
+                )
 
 
 def plot_data(data: FigureData, out_dir: str | os.PathLike[str], *, prefix: str | None = None) -> PlotReport:
