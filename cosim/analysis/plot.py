@@ -38,10 +38,8 @@ same :class:`FigureCollector`:
 Both give the same figures (tests/test_figures.py checks it; the PNG files of a simulated hour
 drawn both ways are identical).
 
-Measured on the project's loaded 2-core machine: ``cosim run paper --stop-time 3600`` with the
-figures from its observer peaks at 234 MB resident and draws them in 6.5 s (the 600 s run before:
-2.2 GB and 422 s, reading the log into arrays); ``cosim plot`` of that hour's 1.7 GB log takes
-3 min 45 s at 160 MB (JSON decoding of 12 million messages is most of it).
+What that costs for an hour's run, drawn both ways, is measured in the README ("Speed", long
+runs).
 
 Other systems: a log whose instances are not (a part of) the paper's system (``trajectory``,
 ``posture``, ``attitude``, ``plant``) and from which no paper figure can be drawn gets one
