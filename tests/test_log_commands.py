@@ -163,3 +163,14 @@ def test_plot_refuses_a_name_longer_than_its_cap(tmp_path, where):
     n = len(topic if where == "topic" else field)
     assert r.returncode == 2 and "COSIM_PLOT_MAX_NAME" in r.stderr and f"{n} characters" in r.stderr, r.stderr[:3000]
     assert len(r.stderr) < 2000 and not (tmp_path / "figs").exists()
+
+
+def test_plot_into_a_file_suggests_another_folder_not_an_option_it_lacks(tmp_path):
+    log = tmp_path / "ok.mcap"
+    _write_log(log, [0, 10_000_000])
+    blocker = tmp_path / "figs"
+    blocker.write_text("a file where the figures would go")
+    r = _cosim("plot", log, "--out", blocker)
+    assert r.returncode == 2 and "is not a folder" in r.stderr, r.stderr
+    assert "--no-plot" not in r.stderr and "--out" in r.stderr, r.stderr
+    assert blocker.read_text() == "a file where the figures would go"

@@ -85,10 +85,10 @@ def json_safe(obj):
     return obj
 
 
-def check_figures_dir(out_dir: Path) -> str | None:
-    """Why the figures cannot go to ``out_dir``, or None."""
+def check_figures_dir(out_dir: Path, remedy: str = "use --no-plot") -> str | None:
+    """Why the figures cannot go to ``out_dir``, or None; ``remedy``: what the command offers instead."""
     if out_dir.exists() and not out_dir.is_dir():
-        return f"cannot write {out_dir}: it exists and is not a folder (the figures go there; use --no-plot)"
+        return f"cannot write {out_dir}: it exists and is not a folder (the figures go there; {remedy})"
     return None
 
 

@@ -27,7 +27,7 @@ def main(args) -> int:
         err(problem)
         return EXIT_USAGE
     out = Path(args.out) if args.out else path.parent / f"{path.stem}_figures"
-    problem = check_figures_dir(out)
+    problem = check_figures_dir(out, "give another folder with --out DIR")
     if problem:
         err(problem)
         return EXIT_USAGE
