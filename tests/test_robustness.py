@@ -301,15 +301,14 @@ def _fifo(tmp_path, name="pipe.mcap"):
     return path
 
 
+# The log readers (info, plot, recover) no longer open a FIFO, where they used to block: they
+# refuse it at once by what it is (tests/test_log_commands.py).
 @pytest.mark.parametrize(
     "command",
     [
-        ("info", "{fifo}"),
-        ("plot", "{fifo}", "--out", "{tmp}/fig"),
-        ("recover", "{fifo}", "--out", "{tmp}/r.mcap"),
         ("check", "--set", "plant.substeps=1500"),  # slow but bounded: about 1 min of linearizing
     ],
-    ids=["info-fifo", "plot-fifo", "recover-fifo", "check"],
+    ids=["check"],
 )
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_one_signal_stops_commands_that_read_or_compute(tmp_path, fmu_dir, command, sig, code):
@@ -317,7 +316,7 @@ def test_one_signal_stops_commands_that_read_or_compute(tmp_path, fmu_dir, comma
     args = [a.format(fifo=fifo, tmp=tmp_path) for a in command]
     p = _start(args, fmu_dir=fmu_dir)
     try:
-        time.sleep(4.0)  # in the blocking open() of the FIFO, or in the check's linearization
+        time.sleep(4.0)  # in the check's linearization
         assert p.poll() is None, p.communicate()
         p.send_signal(sig)
         _, err = p.communicate(timeout=30)
