@@ -136,7 +136,9 @@ def test_second_writer_is_refused_before_its_run_is_resolved(tmp_path, fmu_dir, 
     try:
         _wait_for(_grown(partial_path(log)), what="the first run's log")
         again = ["--out", log, "--force"] if out else []
-        second = _run(["run", "paper", "--no-plot", *again, "--fmu-dir", empty], fmu_dir=fmu_dir, cwd=tmp_path, timeout=120)
+        second = _run(
+            ["run", "paper", "--no-plot", *again, "--fmu-dir", empty], fmu_dir=fmu_dir, cwd=tmp_path, timeout=120
+        )
     finally:
         first.kill()
         first.communicate(timeout=60)
