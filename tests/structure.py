@@ -34,7 +34,7 @@ LAYERS = (
     ("cosim.scenario.load",),
     ("cosim.scenario.resolve", "cosim.scenario.validate", "cosim.scenario.identity"),
     ("cosim.log",),
-    ("cosim.analysis.metrics", "cosim.analysis.plot"),
+    ("cosim.analysis.metrics", "cosim.analysis.figdata", "cosim.analysis.figures", "cosim.analysis.plot"),
     ("cosim.analysis.stability",),
     ("cosim.run",),
     ("cosim.live",),
@@ -269,11 +269,8 @@ def layer_packages(mods: dict[str, Path]) -> list[str]:
 #: stay true). The FMI library in C is not counted.
 MAX_MODULE_LINES = 500
 MAX_FUNCTION_LINES = 80
-OVERSIZED_MODULES = {"cosim.log.reader", "cosim.analysis.plot", "cosim.log.recorder"}
-OVERSIZED_FUNCTIONS = {
-    "cosim.log.writer:serve",
-    "cosim.log.reader:_scan",
-}
+OVERSIZED_MODULES: set[str] = set()
+OVERSIZED_FUNCTIONS: set[str] = set()
 
 
 def oversized(mods: dict[str, Path]) -> tuple[set[str], set[str]]:

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.log.encoder import RecorderError
+from cosim.log.protocol import Reply
 from cosim.util.units import NS
 
 DEFAULT_BUFFER = 8 * 1024 * 1024
@@ -94,20 +95,20 @@ def stall_grace() -> float:
     return value / 2 if math.isfinite(value) and value >= 0 else 0.5
 
 
-def record_layout(plan: dict) -> list[tuple[int, list, int]]:
+def record_layout(plan) -> list[tuple[int, list, int]]:
     """Per instance: the record's length in 8-byte words, the (start, stop, is_int) of its parts
     after the two header words (Real outputs, Real inputs, other output ports, other input
     ports), and where the vehicle's scene values start (-1: none). Lengths are even (16 bytes)."""
-    sc = plan["scene"]
+    sc = plan.scene
     out = []
-    for i, spec in enumerate(plan["slots"]):
+    for i, spec in enumerate(plan.slots):
         parts = []
         k = 2
-        for n in (spec["n_out"], spec["n_in"]):
+        for n in (spec.n_out, spec.n_in):
             parts.append((k, k + n, False))
             k += n
         for kind in ("outputs", "inputs"):
-            for _, n in spec[f"{kind}_ports"]:
+            for _, n in spec.ports(kind):
                 parts.append((k, k + n, True))
                 k += n
         aux = -1
@@ -356,23 +357,23 @@ class WriterProcess:
         while len(buf) - k >= 9:
             kind = buf[k : k + 1]
             (value,) = _Q.unpack_from(buf, k + 1)
-            if kind == b"R":
+            if kind == Reply.READ:
                 self.R = value
                 k += 9
-            elif kind == b"H":  # the writer has its modules: ready for a plan
+            elif kind == Reply.READY:
                 self.ready = True
                 k += 9
-            elif kind == b"C":  # the writer's CPU time from ready to finished [us]
+            elif kind == Reply.CPU:
                 self.writer_cpu_s = value / 1e6
                 k += 9
-            elif kind == b"F":
+            elif kind == Reply.FINISHED:
                 self.finished_messages = value
                 k += 9
-            elif kind in (b"E", b"X"):  # an error while writing (the writer goes on), or finishing
+            elif kind in (Reply.ERROR, Reply.FAILED):
                 if len(buf) - k - 9 < value:
                     break
                 e = _rebuild_error(pickle.loads(buf[k + 9 : k + 9 + value]))
-                if kind == b"X":
+                if kind == Reply.FAILED:
                     self.failed_finish = e
                 elif self.error is None:
                     self.error = e
