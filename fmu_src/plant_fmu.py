@@ -8,7 +8,17 @@ from pythonfmu.enums import Fmi2Status
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
 from quadmodel.dynamics import STATE_NAMES, STATE_UNITS, mix, mix_health, rk4_step, rk4_step_extended
 from quadmodel.environment import SensorNoise, Wind, induced_power
-from quadmodel.params import AIRFRAME_NAMES, DEFAULT_PRESET, DESCRIPTIONS, PRESETS, UNITS, get_preset, preset_overrides
+from quadmodel.params import (
+    AIRFRAME_NAMES,
+    DEFAULT_PRESET,
+    DESCRIPTIONS,
+    PRESETS,
+    UNITS,
+    AirframeError,
+    get_preset,
+    preset_overrides,
+)
+from quadmodel.problems import problem
 
 _STATE_TEXT = {
     "x": "position, earth x",
@@ -242,47 +252,41 @@ class QuadcopterPlant(Fmi2Slave):
 
     def prepare(self):
         problems = []
-        try:
-            base = get_preset(self.preset)
-        except ValueError as e:
-            return [str(e)]
+        if self.preset not in PRESETS:
+            return [problem("preset", self.preset, f"one of {', '.join(sorted(PRESETS))}")]
+        base = get_preset(self.preset)
         for name in AIRFRAME_NAMES + ("g",):
             v = getattr(self, name)
             if not math.isfinite(v) or v < 0.0 or (name == "g" and v == 0.0):
-                problems.append(
-                    f"{name} = {v!r} {UNITS[name]} must be finite and > 0"
-                    + ("" if name == "g" else " (or 0 for the preset's value)")
-                )
+                rule = "finite and > 0" + ("" if name == "g" else " (or 0 for the preset's value)")
+                problems.append(problem(name, v, rule, unit=UNITS[name]))
         for name in _INITIAL:
             if not math.isfinite(getattr(self, name)):
-                problems.append(f"{name} = {getattr(self, name)!r} must be finite")
+                problems.append(problem(name, getattr(self, name), "finite"))
         if self.substeps < 1:
-            problems.append(f"substeps = {self.substeps!r} must be an integer >= 1")
+            problems.append(problem("substeps", self.substeps, "an integer >= 1"))
         if self.body not in BODY_MODELS:
-            problems.append(f"body = {self.body!r} must be one of {', '.join(BODY_MODELS)}")
+            problems.append(problem("body", self.body, f"one of {', '.join(BODY_MODELS)}"))
         for name, (start, unit, _) in FIDELITY.items():
             v = getattr(self, name)
             if isinstance(start, bool) or name == "seed":
                 continue
-            lo_ok = v > 0.0 if name == "gust_length" else v >= 0.0
-            if name == "wind_direction":
-                lo_ok = True
+            rule = {"gust_length": "finite and > 0", "wind_direction": "finite"}.get(name, "finite and >= 0")
+            lo_ok = v > 0.0 if name == "gust_length" else v >= 0.0 or name == "wind_direction"
             if not (math.isfinite(v) and lo_ok):
-                problems.append(
-                    f"{name} = {v!r} {unit} must be finite and " + ("> 0" if name == "gust_length" else ">= 0")
-                )
+                problems.append(problem(name, v, rule, unit=unit))
         if self.seed < 0:
-            problems.append(f"seed = {self.seed!r} must be >= 0")
+            problems.append(problem("seed", self.seed, ">= 0"))
         problems += self._fault_problems()
         if problems:
             return problems
         try:
             self._airframe = base.with_overrides(**preset_overrides({n: getattr(self, n) for n in AIRFRAME_NAMES}))
-        except ValueError as e:
-            return [str(e)]
+        except AirframeError as e:
+            return e.problems
         self._induced_factor = induced_power(1.0, self._airframe.rotor_radius)
         if self.rotor_limits and not self.w_min < self._airframe.w_max:
-            return [f"w_min = {self.w_min!r} rad/s must be below w_max = {self._airframe.w_max!r} rad/s"]
+            return [problem("w_min", self.w_min, f"below w_max = {self._airframe.w_max!r} rad/s", unit="rad/s")]
         noisy = any(v > 0.0 for v in (self.noise_position, self.noise_velocity, self.noise_angle, self.noise_rate))
         wind_rng = noise_rng = None
         if self.gust_intensity > 0.0 or noisy:  # numpy only when randomness is asked for
@@ -313,9 +317,9 @@ class QuadcopterPlant(Fmi2Slave):
         for i in range(1, 5):
             v = getattr(self, f"rotor_health_{i}")
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
-                problems.append(f"rotor_health_{i} = {v!r} must be in [0, 1]")
+                problems.append(problem(f"rotor_health_{i}", v, "in [0, 1]"))
         if not (math.isfinite(self.payload_mass) and self.payload_mass >= 0.0):
-            problems.append(f"payload_mass = {self.payload_mass!r} kg must be finite and >= 0")
+            problems.append(problem("payload_mass", self.payload_mass, "finite and >= 0", unit="kg"))
         return problems
 
     def _tune(self):
@@ -335,9 +339,8 @@ class QuadcopterPlant(Fmi2Slave):
         for name in TUNABLE_FIDELITY:
             v = getattr(self, name)
             if not math.isfinite(v) or (name == "wind_speed" and v < 0.0):
-                problems.append(
-                    f"{name} = {v!r} {FIDELITY[name][1]} must be finite" + (" and >= 0" if name == "wind_speed" else "")
-                )
+                rule = "finite" + (" and >= 0" if name == "wind_speed" else "")
+                problems.append(problem(name, v, rule, unit=FIDELITY[name][1]))
         if problems:
             self.fail(problems)
         first = self._tuned is None

@@ -5,6 +5,7 @@ from pythonfmu.enums import Fmi2Status
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
 from quadmodel.gains import AXES, MU_MAX, MU_MIN, posture_gain_problems, posture_gains
 from quadmodel.posture import FEEDFORWARD_MODES, THRUST_ANGLE_MODES, W_MIN, posture_law
+from quadmodel.problems import problem
 from quadmodel.trajectory import REFERENCE_NAMES, REFERENCE_UNITS
 
 #: Posture input names of the trajectory's outputs (yaw renamed: the outputs psi_d... are the commands).
@@ -159,9 +160,9 @@ class PostureController(Fmi2Slave):
         # the checks of prepare without the gains (the host's value check runs this)
         problems = posture_gain_problems(self.mu_x, self.mu_y, self.mu_z)
         if self.feedforward not in FEEDFORWARD_MODES:
-            problems.append(f"feedforward = {self.feedforward!r} must be one of {', '.join(FEEDFORWARD_MODES)}")
+            problems.append(problem("feedforward", self.feedforward, f"one of {', '.join(FEEDFORWARD_MODES)}"))
         if self.thrust_angles not in THRUST_ANGLE_MODES:
-            problems.append(f"thrust_angles = {self.thrust_angles!r} must be one of {', '.join(THRUST_ANGLE_MODES)}")
+            problems.append(problem("thrust_angles", self.thrust_angles, f"one of {', '.join(THRUST_ANGLE_MODES)}"))
         return problems
 
     def prepare(self):

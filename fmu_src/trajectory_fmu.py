@@ -4,6 +4,7 @@ import math
 
 from pythonfmu.default_experiment import DefaultExperiment
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
+from quadmodel.problems import problem
 from quadmodel.trajectory import (
     REFERENCE_NAMES,
     REFERENCE_UNITS,
@@ -75,12 +76,12 @@ class Trajectory(Fmi2Slave):
     def prepare(self):
         problems = []
         if self.kind not in KINDS:
-            problems.append(f"kind = {self.kind!r} must be one of {', '.join(KINDS)}")
+            problems.append(problem("kind", self.kind, f"one of {', '.join(KINDS)}"))
         if self.heading not in HEADINGS:
-            problems.append(f"heading = {self.heading!r} must be one of {', '.join(HEADINGS)}")
+            problems.append(problem("heading", self.heading, f"one of {', '.join(HEADINGS)}"))
         for name in _PARAMETERS:
             if not math.isfinite(getattr(self, name)):
-                problems.append(f"{name} = {getattr(self, name)!r} must be finite")
+                problems.append(problem(name, getattr(self, name), "finite"))
         if problems:
             return problems
         x0 = self.center_x + self.radius
@@ -98,7 +99,9 @@ class Trajectory(Fmi2Slave):
             try:
                 tr = Waypoints(Waypoints.parse(self.waypoints), self.segment_time)
             except ValueError as e:
-                return [f"waypoints = {self.waypoints!r}: {e}"]
+                return [
+                    problem("waypoints", self.waypoints, "'x,y,z; x,y,z; ...' with at least two points", wrong=str(e))
+                ]
         self._trajectory = tr
         self._psi = None
         return tr.problems()

@@ -198,8 +198,8 @@ def test_trajectory_problems_name_each_bad_parameter():
     ]
     assert tr.PaperTrajectory(period=math.inf).problems() == ["period = inf s must be finite and > 0"]
     assert tr.Hover().problems() == [] and tr.Hover(climb_time=0.0).problems() != []
-    for bad in (dict(x=math.nan), dict(y=math.inf), dict(climb_height=math.nan)):
-        assert tr.Hover(**bad).problems() == ["hover: x, y, climb_height must be finite and climb_time > 0"]
+    for name, value in (("x", math.nan), ("y", math.inf), ("climb_height", math.nan)):
+        assert tr.Hover(**{name: value}).problems() == [f"{name} = {value!r} must be finite"]
     assert tr.Helix().problems() == [] and tr.Helix(period=-1.0).problems() == [
         "period = -1.0 s must be finite and > 0"
     ]
@@ -213,7 +213,9 @@ def test_trajectory_problems_name_each_bad_parameter():
     assert tr.Waypoints().problems() == []
     assert tr.Waypoints(segment_time=0.0).problems() == ["segment_time = 0.0 s must be finite and > 0"]
     assert tr.Waypoints(segment_time=math.nan).problems() == ["segment_time = nan s must be finite and > 0"]
-    assert tr.Waypoints(points=((0.0, 0.0, 0.0),)).problems() == ["waypoints need at least two points"]
+    assert tr.Waypoints(points=((0.0, 0.0, 0.0),)).problems() == [
+        "waypoints = ((0.0, 0.0, 0.0),) must be at least two points"
+    ]
 
 
 def test_waypoints_parse_and_its_messages():

@@ -294,9 +294,7 @@ def test_figure_eight_is_gerono_lemniscate(t):
 def test_trajectory_problems_name_each_bad_parameter():
     assert trajectory.Helix(period=0.0).problems() == ["period = 0.0 s must be finite and > 0"]
     assert trajectory.Helix(radius=math.nan).problems() == ["radius = nan must be finite"]
-    assert trajectory.Hover(climb_time=0.0).problems() == [
-        "hover: x, y, climb_height must be finite and climb_time > 0"
-    ]
+    assert trajectory.Hover(climb_time=0.0).problems() == ["climb_time = 0.0 s must be finite and > 0"]
     assert trajectory.Hover(x=math.inf).problems() != []
     assert trajectory.Hover(climb_time=1e-9).problems() == []
     assert trajectory.FigureEight(climb_time=-1.0).problems() == ["climb_time = -1.0 s must be finite and > 0"]
@@ -306,7 +304,9 @@ def test_trajectory_problems_name_each_bad_parameter():
     ]
     assert trajectory.Waypoints(segment_time=0.0).problems() == ["segment_time = 0.0 s must be finite and > 0"]
     assert trajectory.Waypoints(segment_time=math.inf).problems() == ["segment_time = inf s must be finite and > 0"]
-    assert trajectory.Waypoints(points=((0.0, 0.0, 0.0),)).problems() == ["waypoints need at least two points"]
+    assert trajectory.Waypoints(points=((0.0, 0.0, 0.0),)).problems() == [
+        "waypoints = ((0.0, 0.0, 0.0),) must be at least two points"
+    ]
     assert trajectory.Waypoints(points=((0.0, 0.0, 0.0),) * 2, segment_time=1e-9).problems() == []
 
 

@@ -437,7 +437,10 @@ def test_trajectory_slave_names_every_bad_parameter():
     text = _problems(trajectory_fmu.Trajectory, kind="waypoints", waypoints="1,2")
     assert text == "bad: waypoints = '1,2': waypoint 1 '1,2' must be 'x,y,z'"
     assert _problems(trajectory_fmu.Trajectory, period=0.0) == "bad: period = 0.0 s must be finite and > 0"
-    assert _problems(trajectory_fmu.Trajectory, kind="hover", climb_time=0.0).startswith("bad: hover:")
+    assert (
+        _problems(trajectory_fmu.Trajectory, kind="hover", climb_time=0.0)
+        == "bad: climb_time = 0.0 s must be finite and > 0"
+    )
 
 
 def test_trajectory_slave_declares_its_outputs_with_units_and_words():
@@ -917,17 +920,18 @@ def test_plant_names_every_bad_parameter():
             "substeps = 0 must be an integer >= 1",
             "body = 'soft' must be one of paper, rigid",
             "drag = -0.1 N.s/m must be finite and >= 0",
-            "wind_direction = inf rad must be finite and >= 0",
+            "wind_direction = inf rad must be finite",
             "gust_length = 0.0 m must be finite and > 0",
             "seed = -1 must be >= 0",
             "rotor_health_3 = 1.5 must be in [0, 1]",
             "payload_mass = -0.2 kg must be finite and >= 0",
         ]
     )
-    assert _problems(plant_fmu.QuadcopterPlant, preset="x500").startswith("bad: preset = 'x500' is not a known")
-    assert _problems(plant_fmu.QuadcopterPlant, efficiency=2.0) == (
-        "bad: invalid airframe 'f450+custom': efficiency = 2.0 must be in (0, 1]"
+    assert (
+        _problems(plant_fmu.QuadcopterPlant, preset="x500")
+        == "bad: preset = 'x500' must be one of crazyflie, f450, os4"
     )
+    assert _problems(plant_fmu.QuadcopterPlant, efficiency=2.0) == "bad: efficiency = 2.0 must be in (0, 1]"
     assert _problems(plant_fmu.QuadcopterPlant, rotor_limits=True, w_min=900.0) == (
         f"bad: w_min = 900.0 rad/s must be below w_max = {AF.w_max!r} rad/s"
     )

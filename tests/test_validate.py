@@ -8,6 +8,7 @@ with ``--set`` replaced the scenario's own log, missing extras had different exi
 from __future__ import annotations
 
 import json
+import math
 import sys
 import zipfile
 from xml.etree import ElementTree
@@ -200,3 +201,89 @@ def test_resume_whose_remaining_run_fails_is_not_every_run_failed(here, capsys, 
     err = capsys.readouterr().err
     assert code == 0, err
     assert "every run failed" not in err and "1 run failed" in err
+
+
+# -- the model's problems are data: validation reads their fields, never their wording -------------
+
+#: Values that break a parameter of some kind: non-finite, negative, zero, huge, a wrong string.
+_BAD_VALUES = (math.nan, math.inf, -math.inf, -1.0, 0.0, 2.0, 1e9, -1, 0, "nope", "1,2", ";", True)
+
+
+def _every_model_problem():
+    """(model, the values set, each problem check_parameters returns) for every bad value of every
+    parameter of the project's four slaves, one at a time and with the cross rules."""
+    from build_fmu.builder import SLAVES
+    from cosim.scenario.validate import _slave_class
+
+    for model in SLAVES:
+        cls = _slave_class(model)
+        probe = cls(instance_name="probe")
+        decls = [d for d in probe.decls if d.causality == "parameter"]
+        start = {d.name: getattr(probe, d.name) for d in decls}
+        cases = [{d.name: v} for d in decls for v in _BAD_VALUES if type(v) is type(start[d.name])]
+        cases += [{"rotor_limits": True, "w_min": 1e4}, {"kind": "waypoints", "waypoints": "0,0,0"}]
+        cases += [{"kind": k, "climb_time": 0.0} for k in ("paper", "hover", "figure8")]
+        cases += [{"kind": "waypoints", "segment_time": -1.0}, {"gain_rule": "zeta", "zeta": 0.0}]
+        for values in cases:
+            slave = cls(instance_name="probe")
+            if not all(hasattr(slave, n) for n in values):
+                continue
+            for name, value in values.items():
+                setattr(slave, name, value)
+            try:
+                found = slave.check_parameters()
+            except Exception:  # a value of the wrong Python type: the host refuses it by its type first
+                continue
+            yield model, {d.name for d in decls}, values, found
+
+
+def test_every_problem_the_model_can_produce_carries_its_parameter():
+    from quadmodel.problems import Problem
+
+    seen = 0
+    for model, parameters, values, found in _every_model_problem():
+        for p in found:
+            seen += 1
+            assert isinstance(p, Problem), (model, values, p)
+            assert p.name in parameters and p.name in values, (model, values, p)
+            assert p.value == values[p.name] or p.value != p.value, (model, values, p)  # nan != nan
+            assert p.expected and str(p).startswith(f"{p.name} = "), (model, values, p)
+    assert seen > 100  # the probe reaches the checks
+
+
+def test_validation_reads_the_fields_not_the_wording(monkeypatch):
+    """A model whose sentences change (planted here) keeps every problem named, worded by the host."""
+    from quadmodel import problems
+
+    from cosim.scenario.validate import _MEMO, model_problems
+
+    def reworded(cls, name, value, expected, unit="", wrong=None):
+        self = str.__new__(cls, f"the value {value!r} of that parameter is not acceptable")
+        self.name, self.value, self.unit, self.expected, self.wrong = name, value, unit, expected, wrong
+        return self
+
+    monkeypatch.setattr(problems.Problem, "__new__", reworded)
+    _MEMO.clear()
+    found = model_problems("AttitudeController", "attitude", {"rho": 2.0, "gain_rule": "zeta", "zeta": -1.0})
+    assert [(p.name, p.text) for p in found] == [
+        ("rho", "attitude.rho = 2.0 must be in the open interval (0, 1)"),
+        ("zeta", "attitude.zeta = -1.0 must be finite and > 0"),
+    ]
+    (p,) = model_problems("Trajectory", "trajectory", {"kind": "waypoints", "waypoints": "1,2"})
+    assert p.name == "waypoints"
+    assert p.text == "trajectory.waypoints = '1,2': waypoint 1 '1,2' must be 'x,y,z'"
+
+
+def test_a_problem_travels_whole_to_another_process():
+    import pickle
+
+    from quadmodel.problems import problem
+
+    p = pickle.loads(pickle.dumps(problem("m", -1.0, "finite and > 0", unit="kg")))
+    assert (str(p), p.name, p.value, p.unit, p.expected) == (
+        "m = -1.0 kg must be finite and > 0",
+        "m",
+        -1.0,
+        "kg",
+        "finite and > 0",
+    )

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import importlib.util
 import math
-import re
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -41,15 +40,40 @@ PROJECT_AUTHOR = "quadcopter-cosim"
 
 @dataclass(frozen=True)
 class Problem:
-    """One problem: the instance, the variable it is about (or None) and what is wrong."""
+    """One problem: the instance, the variable it is about (or None) and what is wrong.
+
+    ``message`` is the sentence without the instance; ``subject`` says whether it begins with
+    the variable's name (``rho = 2.0 must be ...``), so that :attr:`text` names it as
+    ``attitude.rho = 2.0 ...``, or not (``attitude: unknown variable ...``).
+    """
 
     instance: str
     name: str | None
     message: str
+    subject: bool = False
 
     @property
     def key(self) -> str | None:
         return f"{self.instance}.{self.name}" if self.name else None
+
+    @property
+    def text(self) -> str:
+        """The sentence as the command line prints it, with the instance (module docstring)."""
+        return f"{self.instance}.{self.message}" if self.subject else f"{self.instance}: {self.message}"
+
+    @classmethod
+    def about(cls, instance: str, name: str, value, expected: str, *, unit: str = "", wrong: str | None = None):
+        """A problem of one variable's value: the one place where the host words such problems."""
+        shown = f"{name} = {value!r}" + (f" {unit}" if unit else "")
+        return cls(instance, name, f"{shown}: {wrong}" if wrong else f"{shown} must be {expected}", True)
+
+    @classmethod
+    def of_model(cls, instance: str, found) -> Problem:
+        """A problem the model's checks returned: its fields (quadmodel.problems.Problem), never its wording."""
+        name = getattr(found, "name", None)
+        if name is None:  # not a structured problem (a model function that raised): its text as it is
+            return cls(instance, None, str(found))
+        return cls.about(instance, name, found.value, found.expected, unit=found.unit, wrong=found.wrong)
 
 
 class ValidationError(ProblemsError):
@@ -107,14 +131,14 @@ def model_problems(model: str, instance: str, values: dict[str, object]) -> list
     slave = cls(instance_name=instance)
     decls = {d.name: d for d in slave.decls}
     problems: list[Problem] = []
-    out_of_bounds: dict[str, str] = {}  # name -> the declaration's message, if prepare says nothing
+    out_of_bounds: dict[str, Problem] = {}  # name -> the declaration's problem, if prepare says nothing
     for name, value in values.items():
         d = decls.get(name)
         if d is None or d.causality != "parameter":
             continue
         if d.allowed is not None and value not in d.allowed:
             # keep the start value: prepare then checks everything else (a bad preset stops it)
-            problems.append(Problem(instance, name, f"{name} = {value!r} must be one of {', '.join(d.allowed)}"))
+            problems.append(Problem.about(instance, name, value, f"one of {', '.join(d.allowed)}"))
             continue
         if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
             lo, hi = d.min, d.max
@@ -123,22 +147,16 @@ def model_problems(model: str, instance: str, values: dict[str, object]) -> list
                     rng = f"in [{_bound_text(lo)}, {_bound_text(hi)}]"
                 else:
                     rng = f">= {_bound_text(lo)}" if lo is not None else f"<= {_bound_text(hi)}"
-                unit = f" {d.unit}" if d.unit else ""
-                out_of_bounds[name] = f"{name} = {value!r}{unit} must be {rng}"
+                out_of_bounds[name] = Problem.about(instance, name, value, rng, unit=d.unit or "")
         setattr(slave, name, value)
     try:
         found = slave.check_parameters()
     except Exception as e:  # a model function that raises instead of returning its problems
         found = [f"{type(e).__name__}: {e}"]
-    names = sorted(decls, key=len, reverse=True)
-    mentioned = set()
-    for message in found:
-        about = next((n for n in names if re.match(rf"{re.escape(n)}\b", message)), None)
-        mentioned.add(about)
-        problems.append(Problem(instance, about, message))
+    model = [Problem.of_model(instance, p) for p in found]
+    mentioned = {p.name for p in model}
     # the model's own words first (open intervals, what 0 means); the declared bounds otherwise
-    problems += [Problem(instance, n, m) for n, m in out_of_bounds.items() if n not in mentioned]
-    return problems
+    return problems + model + [p for n, p in out_of_bounds.items() if n not in mentioned]
 
 
 # -- the checks -------------------------------------------------------------------------------
@@ -157,7 +175,7 @@ def check_names_and_types(component, library, values: dict[str, object]) -> tupl
             )
         elif v.causality not in ("parameter", "input"):
             problems.append(
-                Problem(component.name, name, f"{name} is {with_article(v.causality)}, not a parameter or input")
+                Problem(component.name, name, f"{name} is {with_article(v.causality)}, not a parameter or input", True)
             )
         else:
             try:
@@ -166,7 +184,7 @@ def check_names_and_types(component, library, values: dict[str, object]) -> tupl
                 own = project_model(library) is not None
                 typed[name] = coerce(value, v.type, variable=None if own else v)
             except ValueError as e:
-                problems.append(Problem(component.name, name, f"{name} = {value!r}: {e} ({name} is {v.type})"))
+                problems.append(Problem.about(component.name, name, value, v.type, wrong=f"{e} ({name} is {v.type})"))
     return problems, typed
 
 
@@ -253,9 +271,7 @@ def locate_scenario_problems(scenario, system, problems: list[Problem]) -> list[
     out = []
     for p in problems:
         key = p.key
-        message = (
-            f"{p.instance}.{p.message}" if p.name and p.message.startswith(p.name) else f"{p.instance}: {p.message}"
-        )
+        message = p.text
         if key is not None and key in current:
             value = current[key]
             if key in in_file and in_file[key] == value:

@@ -311,8 +311,7 @@ def _value_problems(spec: SweepSpec, base: Scenario, system, runs) -> list[str]:
     for run in runs:
         for p in check_values(system, run.scenario.parameters):
             if p.key in origin:
-                text = f"{p.instance}.{p.message}" if p.name and p.message.startswith(p.name) else p.message
-                seen[f"{origin[p.key]}: {text}"] = None
+                seen[f"{origin[p.key]}: {p.text}"] = None
             else:  # a value of the scenario itself
                 for m in locate_scenario_problems(base, system, [p]):
                     seen[f"scenario {spec.scenario!r}: {m}"] = None

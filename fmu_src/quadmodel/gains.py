@@ -29,6 +29,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .problems import problem
+
 AXES = ("x", "y", "z")
 ANGLES = ("phi", "theta", "psi")
 GAIN_RULES = ("paper", "zeta")
@@ -88,7 +90,7 @@ class AttitudeGains:
 
 def _check_positive(name: str, value: float, problems: list[str]) -> None:
     if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0.0:
-        problems.append(f"{name} = {value!r} must be finite and > 0")
+        problems.append(problem(name, value, "finite and > 0"))
 
 
 #: Domain of the LQR weights. The closed form holds for every mu > 0; the domain is kept where
@@ -105,7 +107,7 @@ def posture_gain_problems(mu_x: float, mu_y: float, mu_z: float) -> list[str]:
         n = len(problems)
         _check_positive(name, value, problems)
         if len(problems) == n and not MU_MIN <= value <= MU_MAX:
-            problems.append(f"{name} = {value!r} must be in [{MU_MIN:g}, {MU_MAX:g}]")
+            problems.append(problem(name, value, f"in [{MU_MIN:g}, {MU_MAX:g}]"))
     return problems
 
 
@@ -176,9 +178,9 @@ def attitude_gain_problems(t_ss_min: float, rho: float, rule: str, zeta: float) 
     problems: list[str] = []
     _check_positive("t_ss_outer", t_ss_min, problems)
     if not isinstance(rho, (int, float)) or not math.isfinite(rho) or not 0.0 < rho < 1.0:
-        problems.append(f"rho = {rho!r} must be in the open interval (0, 1)")
+        problems.append(problem("rho", rho, "in the open interval (0, 1)"))
     if rule not in GAIN_RULES:
-        problems.append(f"gain_rule = {rule!r} must be one of {', '.join(GAIN_RULES)}")
+        problems.append(problem("gain_rule", rule, f"one of {', '.join(GAIN_RULES)}"))
     elif rule == "zeta":
         _check_positive("zeta", zeta, problems)
     return problems

@@ -31,6 +31,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 
+from .problems import problem
+
 #: Unit of every field of :class:`Airframe`.
 UNITS = {
     "m": "kg",
@@ -68,6 +70,14 @@ DESCRIPTIONS = {
 }
 
 NUMERIC_FIELDS = tuple(UNITS)
+
+
+class AirframeError(ValueError):
+    """An airframe with out-of-domain values; ``problems`` lists each (:mod:`quadmodel.problems`)."""
+
+    def __init__(self, message: str, problems: list):
+        super().__init__(message)
+        self.problems = list(problems)
 
 
 @dataclass(frozen=True)
@@ -129,7 +139,7 @@ class Airframe:
     def __post_init__(self) -> None:
         problems = self.problems()
         if problems:
-            raise ValueError(f"invalid airframe {self.name!r}: " + "; ".join(problems))
+            raise AirframeError(f"invalid airframe {self.name!r}: " + "; ".join(problems), problems)
 
     def problems(self) -> list[str]:
         """Every out-of-domain value, as messages naming the field, value and allowed range."""
@@ -141,9 +151,9 @@ class Airframe:
             if f.name == "w_max" and value == math.inf:
                 continue
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0.0:
-                out.append(f"{f.name} = {value!r} {UNITS[f.name]} must be finite and > 0")
+                out.append(problem(f.name, value, "finite and > 0", unit=UNITS[f.name]))
             elif f.name in ("battery_usable", "efficiency") and value > 1.0:
-                out.append(f"{f.name} = {value!r} must be in (0, 1]")
+                out.append(problem(f.name, value, "in (0, 1]"))
         return out
 
     @property

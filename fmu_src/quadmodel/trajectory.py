@@ -19,6 +19,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from math import atan2, cos, isfinite, pi, sin
 
+from .problems import problem
+
 REFERENCE_NAMES = (
     "x_d",
     "x_d1",
@@ -92,11 +94,11 @@ class PaperTrajectory:
         for name in ("radius", "center_x", "center_y", "climb_height"):
             v = getattr(self, name)
             if not isfinite(v):
-                out.append(f"{name} = {v!r} must be finite")
+                out.append(problem(name, v, "finite"))
         for name in ("period", "climb_time"):
             v = getattr(self, name)
             if not (isfinite(v) and v > 0.0):
-                out.append(f"{name} = {v!r} s must be finite and > 0")
+                out.append(problem(name, v, "finite and > 0", unit="s"))
         return out
 
     def evaluate(self, t: float) -> tuple[float, ...]:
@@ -136,11 +138,12 @@ class Hover:
     climb_time: float = 30.0
 
     def problems(self) -> list[str]:
-        return (
-            []
-            if self.climb_time > 0 and all(isfinite(v) for v in (self.x, self.y, self.climb_height))
-            else ["hover: x, y, climb_height must be finite and climb_time > 0"]
-        )
+        out = [
+            problem(n, getattr(self, n), "finite") for n in ("x", "y", "climb_height") if not isfinite(getattr(self, n))
+        ]
+        if not (isfinite(self.climb_time) and self.climb_time > 0):
+            out.append(problem("climb_time", self.climb_time, "finite and > 0", unit="s"))
+        return out
 
     def evaluate(self, t: float) -> tuple[float, ...]:
         return (
@@ -249,9 +252,9 @@ class Waypoints:
     def problems(self) -> list[str]:
         out = []
         if not (isfinite(self.segment_time) and self.segment_time > 0):
-            out.append(f"segment_time = {self.segment_time!r} s must be finite and > 0")
+            out.append(problem("segment_time", self.segment_time, "finite and > 0", unit="s"))
         if len(self.points) < 2:
-            out.append("waypoints need at least two points")
+            out.append(problem("waypoints", self.points, "at least two points"))
         return out
 
     def evaluate(self, t: float) -> tuple[float, ...]:
