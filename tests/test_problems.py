@@ -57,3 +57,36 @@ def test_messages_name_a_causality_with_its_article():
         "a local",
         "an independent",
     ]
+
+
+def test_a_scenario_files_problems_carry_their_line_not_a_sentence_to_parse(tmp_path, monkeypatch, capsys):
+    """The located form is data (line, message): a planted change of its sentence keeps file:line."""
+    from cosim.scenario.load import load_scenario
+    from cosim.util import problems as mod
+
+    path = tmp_path / "s.toml"
+    path.write_text('name = "s"\ncolour = 1\n\n[[events]]\ntime = -1.0\nset = { "plant.payload_mass" = 0.1 }\n')
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    assert [(p.line, p.message) for p in info.value.problems] == [
+        (
+            2,
+            "unknown key 'colour'; allowed: coupling, description, events, name, parameters, step_sizes, stop_time, system",
+        ),
+        (4, "events[0]: time = -1.0 must be a number of seconds >= 0"),
+    ]
+
+    def reworded(cls, line, message):
+        self = str.__new__(cls, f"{message} (see the file)")
+        self.line, self.message = line, message
+        return self
+
+    monkeypatch.setattr(mod.AtLine, "__new__", reworded)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    common.scenario_problems(info.value)
+    assert capsys.readouterr().err.splitlines() == [
+        f"cosim: {path}:2: unknown key 'colour'; allowed: coupling, description, events, name, parameters, "
+        "step_sizes, stop_time, system",
+        f"cosim: {path}:4: events[0]: time = -1.0 must be a number of seconds >= 0",
+    ]

@@ -13,11 +13,11 @@ unstable; 5 ``cosim info``: the log is not finished; 6 ``cosim info``: the log h
 from __future__ import annotations
 
 import math
-import re
 import sys
 from pathlib import Path
 
 from cosim.util.extras import EXIT_MISSING_EXTRA
+from cosim.util.problems import located
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -64,8 +64,7 @@ def problems(e: BaseException) -> None:
 def scenario_problems(e) -> None:
     """Print a ScenarioError's problems as ``file:line: message`` (compiler style)."""
     for p in e.problems:
-        m = re.match(r"line (\d+): (.*)", p, re.S)
-        err(f"{e.source}:{m.group(1)}: {m.group(2)}" if m else f"{e.source}: {p}")
+        err(located(e.source, p))
 
 
 def print_warnings(caught) -> None:

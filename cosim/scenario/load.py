@@ -35,7 +35,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from cosim.util.limits import ConfigFileError, read_config
-from cosim.util.problems import ProblemsError
+from cosim.util.problems import AtLine, ProblemsError, located
 
 BUILTIN_DIR = Path(__file__).resolve().parent / "builtin"
 KEYS = {"name", "description", "system", "stop_time", "coupling", "step_sizes", "parameters", "events"}
@@ -109,12 +109,6 @@ def _line_of(text: str | None, key: str) -> int | None:
     return None
 
 
-def _in_file(source: str, where: str) -> str:
-    """``line 8: events[0]`` of file ``source`` as ``source:8: events[0]`` (compiler style)."""
-    m = re.match(r"line (\d+): (.*)", where, re.S)
-    return f"{source}:{m.group(1)}: {m.group(2)}" if m else f"{source}: {where}"
-
-
 def from_dict(
     data: dict, *, source: str, base: Path | None = None, default_name: str = "scenario", text: str | None = None
 ) -> Scenario:
@@ -126,7 +120,7 @@ def from_dict(
 
     def bad(key: str, message: str) -> None:
         line = _line_of(text, key)
-        problems.append(f"line {line}: {message}" if line else message)
+        problems.append(AtLine(line, message) if line else message)
 
     for key in data:
         if key not in KEYS:
@@ -229,16 +223,17 @@ def _events(table, source: str, text: str | None) -> tuple[list, list[str]]:
     from cosim.core.events import parse_table
 
     headers = [m.start() for m in re.finditer(r"^[ \t]*\[\[[ \t]*events[ \t]*\]\]", text or "", re.M)]
-
-    def where(i: int) -> str:
-        if i < len(headers):
-            return f"line {text.count(chr(10), 0, headers[i]) + 1}: events[{i}]"
-        return f"events[{i}]"
-
-    events, problems = parse_table(table, where)
-    # the events keep their place with the file's name: their later problems (checked
-    # against the FMUs) and warnings are printed as they are, without this file's context
-    return [replace(e, where=_in_file(source, e.where)) for e in events], problems
+    if not isinstance(table, list):
+        return parse_table(table, lambda i: f"events[{i}]")
+    events, problems = [], []
+    for i, item in enumerate(table):  # one at a time, so that each problem carries its event's line
+        line = text.count(chr(10), 0, headers[i]) + 1 if i < len(headers) else None
+        found, bad = parse_table([item], lambda _, i=i: f"events[{i}]")
+        problems += [AtLine(line, p) if line else p for p in bad]
+        # the events keep their place with the file's name: their later problems (checked
+        # against the FMUs) and warnings are printed as they are, without this file's context
+        events += [replace(e, where=located(source, AtLine(line, e.where) if line else e.where)) for e in found]
+    return events, problems
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
