@@ -287,3 +287,37 @@ def test_a_problem_travels_whole_to_another_process():
         "kg",
         "finite and > 0",
     )
+
+
+# -- a parameter's path: converted once, where the run is resolved (docs/design.md) ----------------
+
+
+@pytest.mark.parametrize("command", ["run", "check"])
+def test_a_set_value_is_converted_once_and_handed_on_typed(here, command, monkeypatch):
+    """``--set plant.m=1.2``: one conversion of the text (the run's resolution); the log's name,
+    the design analysis and the master take the typed value and never parse it again."""
+    from cosim.core.master import Execution
+
+    from .parameter_path import follow
+
+    received = []
+    init = Execution.__init__
+
+    def spy(self, system, **kwargs):
+        received.append(kwargs.get("parameters", {}).get("plant", {}).get("m"))
+        init(self, system, **kwargs)
+
+    monkeypatch.setattr(Execution, "__init__", spy)
+    argv = ["run", "paper", "--set", "plant.m=1.2", "--stop-time", "0.02", "--no-plot"] if command == "run" else []
+    code, conversions, resolutions = follow(argv or ["check", "--set", "plant.m=1.2"])
+    assert code == 0
+    assert dict(conversions) == {("cosim.scenario.validate.check_names_and_types", "text"): 1}
+    assert resolutions["resolve_run"] == resolutions["resolve_system"] == resolutions["typed_values"] == 1
+    assert resolutions["design_from_system"] == 1
+    assert received == ([1.2] if command == "run" else []) and all(type(v) is float for v in received)
+    if command == "run":  # the log is the run's own (named by the typed configuration)
+        from cosim.scenario.identity import configuration, digest
+        from cosim.scenario.load import load_scenario, with_overrides
+
+        typed = with_overrides(load_scenario("paper"), sets=["plant.m=1.2"], stop_time=0.02)
+        assert (here / "logs" / f"paper-{digest(configuration(typed, None, typed={'plant.m': 1.2}))}.mcap").exists()

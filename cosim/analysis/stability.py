@@ -107,8 +107,15 @@ class Design:
         return get_preset(self.preset).with_overrides(**self.overrides)
 
 
-def design_from_system(system: System, parameters: dict[str, dict], step_sizes: dict[str, float]) -> Design:
-    """The effective design of a run: FMU start values, then the system file, then overrides."""
+def design_from_system(
+    system: System, values: dict[str, dict], step_sizes: dict[str, float], libraries: dict | None = None
+) -> Design:
+    """The effective design of a run: the FMUs' start values, then ``values``.
+
+    ``values`` are every instance's effective values already of their FMI types, the system
+    file's and the overrides (:attr:`cosim.scenario.resolve.ResolvedRun.values`), taken as they
+    are; ``libraries`` the FMUs by instance, already read (else read here).
+    """
     from cosim.core.fmi import FmuLibrary
 
     names = {c.name: c for c in system.components}
@@ -116,23 +123,20 @@ def design_from_system(system: System, parameters: dict[str, dict], step_sizes: 
         c = names.get(inst)
         if c is None or c.source.stem != model:
             raise NotApplicable(f"the system has no {model} instance called {inst!r}")
-    values: dict[str, dict] = {}
+    design: dict[str, dict] = {}
     for inst in ("trajectory", "posture", "attitude", "plant"):
         c = names.get(inst)
         if c is None:
             continue
-        lib = FmuLibrary.load(c.source)  # FmuError (call "load") for a file that is not a readable FMU
+        lib = (libraries or {}).get(inst) or FmuLibrary.load(c.source)  # FmuError for a file that is no FMU
         merged = {}
-        for v in lib.variables.values():
+        for v in lib.variables.values():  # the modelDescription's start values are text
             if v.causality == "parameter" and v.start is not None:
                 merged[v.name] = coerce(v.start if v.type != "Boolean" else str(v.start).lower(), v.type)
-        for k, val in {**c.parameters, **parameters.get(inst, {})}.items():
-            if k in lib.variables:
-                merged[k] = coerce(val, lib.variables[k].type)
-        values[inst] = merged
+        merged.update({k: val for k, val in values.get(inst, {}).items() if k in lib.variables})
         h = step_sizes.get(inst, c.step_size) or lib.default_step
-        values[inst]["__step"] = h
-    p, a, q = values["posture"], values["attitude"], values["plant"]
+        design[inst] = {**merged, "__step": h}
+    p, a, q = design["posture"], design["attitude"], design["plant"]
     overrides = preset_overrides(q)
     return Design(
         mu_x=p["mu_x"],
@@ -373,16 +377,17 @@ def check(design: Design) -> Stability:
     )
 
 
-def check_scenario(scenario, fmu_dir=None, *, system: System | None = None) -> Stability:
+def check_scenario(scenario, fmu_dir=None, *, resolved=None) -> Stability:
     """:func:`check` of the design a scenario runs (NotApplicable for other systems).
 
-    ``system``: the scenario's system when the caller resolved it already (else resolved here).
+    ``resolved``: the run's :class:`~cosim.scenario.resolve.ResolvedRun` when the caller resolved
+    it already (else resolved here, which checks every value: ValidationError).
     """
-    if system is None:
-        from cosim.scenario.resolve import resolve_system
+    if resolved is None:
+        from cosim.scenario.resolve import resolve_run
 
-        system = resolve_system(scenario, fmu_dir)
-    return check(design_from_system(system, scenario.parameters, scenario.step_sizes))
+        resolved = resolve_run(scenario, fmu_dir)
+    return check(design_from_system(resolved.system, resolved.values, scenario.step_sizes, resolved.libraries))
 
 
 def format_report(st: Stability) -> str:

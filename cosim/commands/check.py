@@ -43,7 +43,7 @@ def main(args) -> int:
         resolved = resolve(scenario, args.fmu_dir)
         if isinstance(resolved, int):
             return resolved
-        st = check_scenario(scenario, args.fmu_dir, system=resolved.system)
+        st = check_scenario(scenario, args.fmu_dir, resolved=resolved)
     except ScenarioError as e:
         scenario_problems(e)
         return EXIT_USAGE

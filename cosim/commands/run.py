@@ -134,7 +134,7 @@ def _checked_run(args, base, scenario, writer) -> int:
         return resolved
     # a run of another configuration (overrides, events) gets a log of its own: it never replaces
     # the scenario's own log
-    tag = None if args.out or args.no_log else log_tag(base, scenario, resolved.system)
+    tag = None if args.out or args.no_log else log_tag(base, scenario, resolved=resolved)
     log = None if args.no_log else Path(args.out) if args.out else default_log_path(scenario, tag=tag)
     if args.out and log.exists() and not args.force:
         # a file the user named is never overwritten silently; the default logs/<name>.mcap is
@@ -184,7 +184,7 @@ def _run_claimed(args, resolved, log, figures, claim, writer=None, figures_dir=N
 
     scenario = resolved.scenario
     try:
-        stability = _stability_warnings(scenario, args.fmu_dir, resolved.system)
+        stability = _stability_warnings(scenario, args.fmu_dir, resolved)
     except InvalidDesign as e:
         for p in e.problems:
             err(f"invalid design: {p}")
@@ -256,6 +256,7 @@ def _fly(args, resolved, log, claim, sinks, observers, *, figures: bool, writer=
             return run_scenario(
                 resolved.scenario,
                 system=resolved.system,
+                parameters=resolved.parameters,
                 log=log,
                 record=log is not None,
                 fmu_dir=args.fmu_dir,
@@ -311,7 +312,7 @@ def _complete_summary(summary: dict, live: dict | None, stability: dict | None) 
         summary["stability"] = stability
 
 
-def _stability_warnings(scenario, fmu_dir, system=None) -> dict | None:
+def _stability_warnings(scenario, fmu_dir, resolved=None) -> dict | None:
     """Check the design before flying it; print a warning when a loop is unstable.
 
     Raises InvalidDesign for values out of range (the run would fail on them too), and
@@ -321,7 +322,7 @@ def _stability_warnings(scenario, fmu_dir, system=None) -> dict | None:
     from cosim.core.system import SystemFileError
 
     try:
-        st = check_scenario(scenario, fmu_dir, system=system)
+        st = check_scenario(scenario, fmu_dir, resolved=resolved)
     except TooCostly as e:
         err(f"note: {e}")
         return None

@@ -89,26 +89,43 @@ def coerce(value: object, fmi_type: str, *, variable: Variable | None = None) ->
             if fmi_type == "Enumeration" and variable is not None and variable.items:
                 raise ValueError(f"expected one of {_items_text(variable)}")
             raise ValueError("expected an Integer (a whole number)")
-        if not INT32_MIN <= out <= INT32_MAX:
-            raise ValueError(f"outside the fmi2Integer range {INT32_MIN} to {INT32_MAX}")
-        if fmi_type == "Enumeration" and variable is not None and variable.items:
-            if out not in {v for _, v in variable.items}:
-                raise ValueError(
-                    f"not an item of {variable.declared_type or 'the enumeration'}: expected one of "
-                    f"{_items_text(variable)}"
-                )
-        _check_bounds(out, variable)
-        return out
+        return check_typed(out, fmi_type, variable=variable)
     if isinstance(value, bool):
         raise ValueError("expected a Real number")
     try:
         out = float(value)
     except (TypeError, ValueError):
         raise ValueError("expected a Real number") from None
-    if variable is not None and not math.isfinite(out):
+    return check_typed(out, fmi_type, variable=variable)
+
+
+#: The Python type of a value of each FMI type, as :func:`coerce` returns it.
+PYTHON_TYPES = {"Real": float, "Integer": int, "Enumeration": int, "Boolean": bool, "String": str}
+
+
+def is_typed(value: object, fmi_type: str) -> bool:
+    """Whether ``value`` is already a value of ``fmi_type`` as :func:`coerce` returns it (nothing to convert)."""
+    return type(value) is PYTHON_TYPES.get(fmi_type)
+
+
+def check_typed(value, fmi_type: str, *, variable: Variable | None = None):
+    """``value``, already of FMI type ``fmi_type``, after the checks :func:`coerce` makes of a
+    converted value: the fmi2Integer range, an Enumeration's items, a finite Real and the declared
+    ``min``/``max`` (the last three with ``variable``). ValueError as :func:`coerce`'s."""
+    if fmi_type in ("Integer", "Enumeration"):
+        if not INT32_MIN <= value <= INT32_MAX:
+            raise ValueError(f"outside the fmi2Integer range {INT32_MIN} to {INT32_MAX}")
+        if fmi_type == "Enumeration" and variable is not None and variable.items:
+            if value not in {v for _, v in variable.items}:
+                raise ValueError(
+                    f"not an item of {variable.declared_type or 'the enumeration'}: expected one of "
+                    f"{_items_text(variable)}"
+                )
+    elif fmi_type == "Real" and variable is not None and not math.isfinite(value):
         raise ValueError("expected a finite Real number")
-    _check_bounds(out, variable)
-    return out
+    if fmi_type in ("Integer", "Enumeration", "Real"):
+        _check_bounds(value, variable)
+    return value
 
 
 def _items_text(variable: Variable) -> str:
@@ -425,7 +442,12 @@ def connector_problems(system: System, libraries) -> list[str]:
 
 
 def coerce_parameters(instance: str, lib: FmuLibrary, values: dict, where: str) -> list[str]:
-    """Convert and range-check ``values`` in place; return every problem."""
+    """Convert and range-check ``values`` in place; return every problem.
+
+    A value already of its variable's FMI type (a run's resolved values,
+    :class:`cosim.scenario.resolve.ResolvedRun`) is taken as it is and only range-checked
+    (:func:`check_typed`); the others (a system file's bindings, a caller's text) are converted.
+    """
     problems = []
     for var, value in values.items():
         v = lib.variables.get(var)
@@ -438,7 +460,10 @@ def coerce_parameters(instance: str, lib: FmuLibrary, values: dict, where: str) 
             problems.append(f"{where}{instance}.{var} is {with_article(v.causality)}, not a parameter or input")
         else:
             try:
-                values[var] = coerce(value, v.type, variable=v)
+                if is_typed(value, v.type):
+                    values[var] = check_typed(value, v.type, variable=v)
+                else:
+                    values[var] = coerce(value, v.type, variable=v)
             except ValueError as e:
                 problems.append(f"{where}{instance}.{var} = {value!r}: {e} ({var} is {v.type})")
     return problems

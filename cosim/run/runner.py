@@ -82,6 +82,7 @@ def run_scenario(
     log_writer: str | None = None,
     log_buffer: int | None = None,
     system: System | None = None,
+    parameters: dict | None = None,
     writer_process=None,
     instance_pool=None,
 ) -> RunResult:
@@ -119,6 +120,10 @@ def run_scenario(
     system : System, optional
         The scenario's system when the caller resolved it already
         (:func:`cosim.scenario.resolve.resolve_run`); else it is resolved here.
+    parameters : dict, optional
+        The scenario's overrides already converted to their FMI types
+        (:attr:`cosim.scenario.resolve.ResolvedRun.parameters`), which the master sets as they
+        are; default: the scenario's values as written, converted by the master.
     writer_process : cosim.log.ring.WriterProcess, optional
         A log writer process the caller started earlier (:func:`cosim.log.ring.start_writer_process`),
         for the recorder; closed if the log is not written by a process.
@@ -157,7 +162,7 @@ def run_scenario(
         stop_time=scenario.stop_time,
         coupling=scenario.coupling,
         step_sizes=scenario.step_sizes,
-        parameters=scenario.parameters,
+        parameters=scenario.parameters if parameters is None else parameters,
         observers=observers,
         manipulators=[events] if events is not None else [],
         pool=instance_pool,

@@ -44,19 +44,32 @@ def _typed(key: str, value: object, variables: dict[str, dict]) -> object:
             value = coerce(value, v.type, variable=v)
         except ValueError:
             pass
+    return _json(value)
+
+
+def _json(value: object) -> object:
     if isinstance(value, float) and not math.isfinite(value):
         return repr(value)  # JSON has no NaN; the run refuses it anyway
     return value
 
 
-def configuration(scenario: Scenario, system=None) -> dict:
+def configuration(scenario: Scenario, system=None, *, typed: dict | None = None, libraries: dict | None = None) -> dict:
     """The scenario as JSON data with typed values (module docstring).
 
     ``system`` (a :class:`cosim.core.system.System`) gives the variables' types; without it the
-    values stay as written.
+    values stay as written. ``typed``: ``{"instance.variable": value}`` already converted to its
+    FMI type (:meth:`cosim.scenario.resolve.ResolvedRun.flat_parameters`), taken as it is;
+    ``libraries``: the system's FMUs already read, by instance.
     """
-    variables = _variables(system)
-    parameters = {k: _typed(k, v, variables) for k, v in sorted(scenario.flat_parameters().items())}
+    typed = typed or {}
+    if libraries is not None:
+        variables = {name: lib.variables for name, lib in libraries.items()}
+    else:
+        variables = _variables(system)
+    parameters = {
+        k: _json(typed[k]) if k in typed else _typed(k, v, variables)
+        for k, v in sorted(scenario.flat_parameters().items())
+    }
     events = [
         {
             "time": float(e.time),
@@ -88,7 +101,7 @@ def is_builtin(scenario: Scenario) -> bool:
     return scenario.source is not None and own.exists() and Path(scenario.source).resolve() == own.resolve()
 
 
-def log_tag(base: Scenario, scenario: Scenario, system=None) -> str | None:
+def log_tag(base: Scenario, scenario: Scenario, system=None, *, resolved=None) -> str | None:
     """The hash in a run's default log name ``logs/<name>-<tag>.mcap``, or None for ``logs/<name>.mcap``.
 
     ``base`` is the scenario as written, ``scenario`` the run (``--set``, ``--event``,
@@ -97,10 +110,24 @@ def log_tag(base: Scenario, scenario: Scenario, system=None) -> str | None:
     whole typed configuration (stop time included); and always for a scenario that takes a
     built-in scenario's name without being that built-in (a copy of ``paper.toml`` that keeps
     ``name = "paper"``): the built-in names are reserved for the built-in scenarios' own logs.
+
+    ``resolved`` (the run's :class:`~cosim.scenario.resolve.ResolvedRun`) gives the system, its
+    FMUs and the run's typed values, taken as they are; only the scenario's own values that the
+    run overrides are converted here.
     """
-    mine = configuration(scenario, system)
+    typed, libraries = {}, None
+    if resolved is not None:
+        system, libraries = resolved.system, resolved.libraries
+        typed = resolved.flat_parameters()
+    mine = configuration(scenario, system, typed=typed, libraries=libraries)
     reserved = scenario.name in builtin_names() and not is_builtin(base)
-    as_written = configuration(base, system)
+    current = scenario.flat_parameters()
+    unchanged = {
+        k: typed[k]
+        for k, v in base.flat_parameters().items()
+        if k in typed and k in current and type(current[k]) is type(v) and current[k] == v
+    }
+    as_written = configuration(base, system, typed=unchanged, libraries=libraries)
     if not reserved and {**mine, "stop_time": None} == {**as_written, "stop_time": None}:
         return None
     return digest(mine)

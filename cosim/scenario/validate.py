@@ -207,7 +207,13 @@ CHECKS: list[Callable] = [check_project_model]
 
 
 def check_values(system, parameters: dict[str, dict[str, object]]) -> list[Problem]:
-    """Every problem of the effective parameter values of a run of ``system``.
+    """Every problem of the effective parameter values of a run of ``system`` (:func:`typed_values`)."""
+    return typed_values(system, parameters)[0]
+
+
+def typed_values(system, parameters: dict[str, dict[str, object]]) -> tuple[list[Problem], dict, dict]:
+    """Every problem of the effective parameter values of a run of ``system``, the values converted
+    to their FMI types, and the FMUs read for it: the one conversion of a run's values.
 
     Parameters
     ----------
@@ -218,8 +224,13 @@ def check_values(system, parameters: dict[str, dict[str, object]]) -> list[Probl
 
     Returns
     -------
-    list of Problem
+    problems : list of Problem
         Empty when every value is valid.
+    values : dict
+        ``instance -> {variable: typed value}``: the system file's values, then the overrides,
+        each of its FMI type (those that convert; an instance whose FMU cannot be read: none).
+    libraries : dict
+        ``instance -> FmuLibrary`` of the FMUs that could be read.
     """
     from cosim.core.fmi import FmuLibrary
 
@@ -228,19 +239,20 @@ def check_values(system, parameters: dict[str, dict[str, object]]) -> list[Probl
         for inst in parameters
         if inst not in system.names
     ]
+    values_by_instance: dict[str, dict] = {}
+    libraries = {}
     for c in system.components:
-        values = {**c.parameters, **parameters.get(c.name, {})}
-        if not values:
-            continue
         try:
-            library = FmuLibrary.load(c.source)
+            libraries[c.name] = library = FmuLibrary.load(c.source)
         except Exception:  # FmuError or fmpy's plain exceptions: the master reports them in its words
             continue
+        values = {**c.parameters, **parameters.get(c.name, {})}
         found, typed = check_names_and_types(c, library, values)
+        values_by_instance[c.name] = typed
         problems += found
-        for check in CHECKS:
+        for check in CHECKS if values else ():
             problems += check(c, library, typed)
-    return problems
+    return problems, values_by_instance, libraries
 
 
 # -- located messages -----------------------------------------------------------------------------
@@ -287,8 +299,10 @@ def locate_scenario_problems(scenario, system, problems: list[Problem]) -> list[
     return out
 
 
-def validate_scenario(scenario, system) -> None:
-    """Raise :class:`ValidationError` with every located problem of ``scenario`` on ``system``."""
-    problems = check_values(system, scenario.parameters)
+def validate_scenario(scenario, system) -> tuple[dict, dict]:
+    """The typed values and the FMUs of :func:`typed_values`; :class:`ValidationError` with every
+    located problem of ``scenario`` on ``system``."""
+    problems, values, libraries = typed_values(system, scenario.parameters)
     if problems:
         raise ValidationError(locate_scenario_problems(scenario, system, problems))
+    return values, libraries
