@@ -14,7 +14,13 @@ What is checked, per instance:
   modelDescription.xml carries), then the model package's own rules, by running the slave's
   ``check_parameters`` (its ``prepare`` without what is computed from the values, such as the
   posture's LQR gains) on the values in this process without an FMU (presets, enumerations, open
-  intervals such as rho in (0, 1), w_min below w_max, waypoints that parse, ...).
+  intervals such as rho in (0, 1), w_min below w_max, waypoints that parse, ...). The slave
+  returns structured problems (:mod:`quadmodel.problems`: the parameter, its value, what would
+  be right); :meth:`Problem.of_model` reads their fields and :meth:`Problem.about` words them, so
+  the model's sentences are no interface (docs/design.md, "Problems as data").
+
+:func:`typed_values` is the run's one conversion of its values (docs/design.md, "A parameter's
+path"): :func:`cosim.scenario.resolve.resolve_run` keeps what it returns.
 
 :data:`CHECKS` is the one entry point: a list of functions ``(component, library, values) ->
 list[Problem]`` that :func:`check_values` runs for every component. Generic checks of a foreign
