@@ -150,7 +150,7 @@ def _checked_run(args, base, scenario, writer) -> int:
         if isinstance(resolved, int):
             return resolved
         if log is None:
-            log, claim, code = _claim_log(args, base, scenario, resolved.system)
+            log, claim, code = _claim_log(args, base, scenario, resolved)
             if code is not None:
                 return code
         figures_dir = None if log is None else log.parent / f"{log.stem}_figures"
@@ -163,7 +163,7 @@ def _checked_run(args, base, scenario, writer) -> int:
         logfile.release_all()
 
 
-def _claim_log(args, base, scenario, system):
+def _claim_log(args, base, scenario, resolved):
     """``(log, claim, None)`` with the log claimed (None, None without a log), or ``(None, None,
     exit code)`` after saying why the run cannot write it. Raises CannotWrite (busy, bad path)."""
     from cosim.log import files as logfile
@@ -172,7 +172,7 @@ def _claim_log(args, base, scenario, system):
 
     # a run of another configuration (overrides, events) gets a log of its own: it never replaces
     # the scenario's own log
-    tag = None if args.out or args.no_log else log_tag(base, scenario, system)
+    tag = None if args.out or args.no_log else log_tag(base, scenario, resolved=resolved)
     log = None if args.no_log else Path(args.out) if args.out else default_log_path(scenario, tag=tag)
     if log is None:
         return None, None, None
@@ -213,7 +213,7 @@ def _run_claimed(args, resolved, log, figures, claim, writer=None, figures_dir=N
 
     scenario = resolved.scenario
     try:
-        stability = _stability_warnings(scenario, args.fmu_dir, resolved.system)
+        stability = _stability_warnings(scenario, args.fmu_dir, resolved)
     except InvalidDesign as e:
         for p in e.problems:
             err(f"invalid design: {p}")
@@ -285,6 +285,7 @@ def _fly(args, resolved, log, claim, sinks, observers, *, figures: bool, writer=
             return run_scenario(
                 resolved.scenario,
                 system=resolved.system,
+                parameters=resolved.parameters,
                 log=log,
                 record=log is not None,
                 fmu_dir=args.fmu_dir,
@@ -340,7 +341,7 @@ def _complete_summary(summary: dict, live: dict | None, stability: dict | None) 
         summary["stability"] = stability
 
 
-def _stability_warnings(scenario, fmu_dir, system=None) -> dict | None:
+def _stability_warnings(scenario, fmu_dir, resolved=None) -> dict | None:
     """Check the design before flying it; print a warning when a loop is unstable.
 
     Raises InvalidDesign for values out of range (the run would fail on them too), and
@@ -350,7 +351,7 @@ def _stability_warnings(scenario, fmu_dir, system=None) -> dict | None:
     from cosim.core.system import SystemFileError
 
     try:
-        st = check_scenario(scenario, fmu_dir, system=system)
+        st = check_scenario(scenario, fmu_dir, resolved=resolved)
     except TooCostly as e:
         err(f"note: {e}")
         return None
