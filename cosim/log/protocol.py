@@ -1,5 +1,7 @@
-"""The socket protocol between the simulation (:mod:`cosim.log.ring`) and the log writer process
-(:mod:`cosim.log.writer`): the one definition both sides import.
+"""The protocol between the simulation (:mod:`cosim.log.ring`) and the log writer process
+(:mod:`cosim.log.writer`), the one definition both sides import: the writer's replies over the
+socket (:class:`Reply`) and how an instance's sample is laid out in the ring
+(:func:`record_layout`).
 """
 
 from __future__ import annotations
@@ -32,3 +34,27 @@ class Reply(bytes, enum.Enum):
     FINISHED = b"F"
     ERROR = b"E"
     FAILED = b"X"
+
+
+def record_layout(plan) -> list[tuple[int, list, int]]:
+    """Per instance: the record's length in 8-byte words, the (start, stop, is_int) of its parts
+    after the two header words (Real outputs, Real inputs, other output ports, other input
+    ports), and where the vehicle's scene values start (-1: none). Lengths are even (16 bytes)."""
+    sc = plan.scene
+    out = []
+    for i, spec in enumerate(plan.slots):
+        parts = []
+        k = 2
+        for n in (spec.n_out, spec.n_in):
+            parts.append((k, k + n, False))
+            k += n
+        for kind in ("outputs", "inputs"):
+            for _, n in spec.ports(kind):
+                parts.append((k, k + n, True))
+                k += n
+        aux = -1
+        if sc is not None and i == sc["vehicle"]:
+            aux = k
+            k += 6  # reference position (3), desired attitude (3), as the vehicle is sampled
+        out.append((k + (k & 1), parts, aux))
+    return out

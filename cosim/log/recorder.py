@@ -45,7 +45,6 @@ from the complete chunks the writer had written.
 
 from __future__ import annotations
 
-import math
 import threading
 import weakref
 from pathlib import Path
@@ -53,10 +52,12 @@ from pathlib import Path
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from cosim.core.master import NS, Execution, Observer, RunInterrupted, Slot
+from cosim.core.master import NS, Execution, Observer, Slot
 from cosim.log import files as logfile
 from cosim.log.encoder import Encoder, Plan, RecorderError, plan_of
-from cosim.log.ring import PUBLISH_NS, LogWriterDied, WriterProcess, record_layout, writer_mode
+from cosim.log.protocol import record_layout
+from cosim.log.ring import PUBLISH_NS, LogWriterDied, WriterProcess, writer_mode
+from cosim.log.runlog import event_message, final_message
 from cosim.log.scene import DESIRED_ATTITUDE, REFERENCE_POSITION, VEHICLE_POSE, scene_sources
 from cosim.log.tee import _Tee
 from cosim.log.writer import salvage
@@ -276,26 +277,6 @@ class McapRecorder(Observer):
         self._publish_at = ex.start_ns + PUBLISH_NS
         self.sample = self._sample_process  # the instance's own: no dispatch in the hot path
 
-    def _final_message(self, ex: Execution, error: BaseException | None, message: str | None) -> tuple[int, str]:
-        t = ex.time_ns
-        if message is not None:
-            return 4, message
-        if error is not None:
-            interrupted = isinstance(error, (KeyboardInterrupt, RunInterrupted))
-            return (
-                3 if interrupted else 5,
-                f"run stopped at t = {(t - ex.start_ns) / NS:g} s: {type(error).__name__}: {error}",
-            )
-        if getattr(ex, "terminated", None) is not None:
-            e = ex.terminated
-            return (
-                3,
-                f"run finished at t = {(t - ex.start_ns) / NS:g} s, before the stop time "
-                f"{ex.stop_time:g} s: instance {e.instance!r} asked to terminate the simulation "
-                "(fmi2DoStep returned Discard, fmi2GetBooleanStatus(fmi2Terminated) is true)",
-            )
-        return 2, f"run finished at t = {(t - ex.start_ns) / NS:g} s"
-
     def finish(self, ex: Execution, error: BaseException | None, *, message: str | None = None) -> None:
         """Write the last ``/log`` message and the summary, and move the file into place.
 
@@ -315,7 +296,7 @@ class McapRecorder(Observer):
             try:
                 try:
                     if self._rw is None:
-                        level, text = self._final_message(ex, error, message)
+                        level, text = final_message(ex, error, message)
                         self.log(ex.time_ns, level, "cosim", text)
                         self._writer.finish()
                         self.messages = self._enc.messages
@@ -349,14 +330,14 @@ class McapRecorder(Observer):
             # the writer may still be behind: its error on a record the run handed over before
             # it ended is the run's error, and the last /log line says so
             pending = rw.settle()
-            level, text = self._final_message(ex, error or pending, message)
+            level, text = final_message(ex, error or pending, message)
             rw.call("log", ex.time_ns, level, "cosim", text)
             self.messages = rw.finish()
             return pending
         except LogWriterDied as died:
             # the writer's file ends with its last complete chunk: a finished copy of that
             # replaces it, with a last /log message that says so
-            level, text = self._final_message(ex, error or pending, message)
+            level, text = final_message(ex, error or pending, message)
             claim = self._claim
             copy = self._salvage_path()
             note = f"{text}; {died}: the log holds what it had written, finished by the recorder"
@@ -463,29 +444,13 @@ class McapRecorder(Observer):
         """Record one applied scenario event (a cosim.core.events.Applied) on ``/events`` and ``/log``."""
         if not self._started or self.finished:
             return
-        v = applied.value
-        number = float(v) if isinstance(v, (bool, int, float)) else 0.0
-        message = {
-            "time": applied.time,
-            "scheduled": applied.scheduled,
-            "variable": applied.variable,
-            "value": number if math.isfinite(number) else 0.0,
-            "value_text": str(v).lower() if isinstance(v, bool) else str(v),
-            "ramp": applied.ramp,
-        }
+        message, text = event_message(applied)
         t_ns = self._ex.time_ns
         if self._rw is None:
             self._enc.event(t_ns, message)
         else:
             self._rw.call("event", t_ns, message)
-        ramp = f", ramp over {applied.ramp:g} s" if applied.ramp else ""
-        self.log(
-            t_ns,
-            2,
-            "cosim",
-            f"event: {applied.variable} = {message['value_text']} at t = {applied.time:g} s "
-            f"(scheduled {applied.scheduled:g} s{ramp})",
-        )
+        self.log(t_ns, 2, "cosim", text)
 
     def log(self, t_ns: int, level: int, name: str, message: str) -> None:
         """Write one ``foxglove.Log`` message at simulation time ``t_ns`` (absolute ns)."""

@@ -95,30 +95,6 @@ def stall_grace() -> float:
     return value / 2 if math.isfinite(value) and value >= 0 else 0.5
 
 
-def record_layout(plan) -> list[tuple[int, list, int]]:
-    """Per instance: the record's length in 8-byte words, the (start, stop, is_int) of its parts
-    after the two header words (Real outputs, Real inputs, other output ports, other input
-    ports), and where the vehicle's scene values start (-1: none). Lengths are even (16 bytes)."""
-    sc = plan.scene
-    out = []
-    for i, spec in enumerate(plan.slots):
-        parts = []
-        k = 2
-        for n in (spec.n_out, spec.n_in):
-            parts.append((k, k + n, False))
-            k += n
-        for kind in ("outputs", "inputs"):
-            for _, n in spec.ports(kind):
-                parts.append((k, k + n, True))
-                k += n
-        aux = -1
-        if sc is not None and i == sc["vehicle"]:
-            aux = k
-            k += 6  # reference position (3), desired attitude (3), as the vehicle is sampled
-        out.append((k + (k & 1), parts, aux))
-    return out
-
-
 def _ring_fd(size: int) -> int:
     if hasattr(os, "memfd_create"):
         fd = os.memfd_create("cosim-log-ring", os.MFD_CLOEXEC)
@@ -189,6 +165,7 @@ class WriterProcess:
         self.W = 0  # words written (monotonic; position W % words)
         self.R = 0  # words the writer has acknowledged
         self.published = 0
+        self._unsent = b""  # the tail of a position the socket took only in part
         self.waits = 0
         self.wait_s = 0.0
         self.max_backlog = 0
@@ -276,16 +253,27 @@ class WriterProcess:
         backlog = self.W - self.R
         if backlog > self.max_backlog:
             self.max_backlog = backlog
-        try:
-            self.sock.send(_Q.pack(self.W), socket.MSG_DONTWAIT)
-        except BlockingIOError:
-            pass
-        except OSError:
-            self._died()
-        else:
-            self.published = self.W
+        if self._unsent:  # the rest of a position that went only in part: the stream stays aligned
+            self._unsent = self._unsent[self._send(self._unsent) :]
+        if not self._unsent:
+            W = self.W  # read once: a record committed meanwhile (another thread) is told next time
+            position = _Q.pack(W)
+            n = self._send(position)
+            if n == len(position):
+                self.published = W
+            elif n:
+                self._unsent = position[n:]  # this position is sent whole later, then W again
         self._receive(block=False)
         self._check()
+
+    def _send(self, data: bytes) -> int:
+        """Send what fits in the socket now; the number of bytes sent (0 when it is full)."""
+        try:
+            return self.sock.send(data, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            return 0
+        except OSError:
+            self._died()
 
     def _check(self) -> None:
         if self.error is not None and not self._raised:
@@ -302,7 +290,9 @@ class WriterProcess:
         try:
             while end - self.R > self.words:
                 if self.published < self.W:  # the last position did not fit in the socket
-                    self.publish()
+                    self.publish()  # which takes the acknowledgements that came meanwhile
+                    if end - self.R <= self.words:
+                        break
                 self._receive(block=True)
                 self._check()
         finally:
@@ -316,7 +306,9 @@ class WriterProcess:
             try:
                 while self.R < self.W:
                     if self.published < self.W:  # told again until it fits in the socket
-                        self.publish()
+                        self.publish()  # which takes the acknowledgements that came meanwhile
+                        if self.R >= self.W:
+                            break
                     self._receive(block=True)
                     self._check()
                 return pending

@@ -37,8 +37,8 @@ from pathlib import Path
 import numpy as np
 
 from cosim.log.encoder import Encoder, RecorderError, fast_writer
-from cosim.log.protocol import Reply
-from cosim.log.ring import _Q, CALL, HEAD_BYTES, WRAP, record_layout
+from cosim.log.protocol import Reply, record_layout
+from cosim.log.ring import _Q, CALL, HEAD_BYTES, WRAP
 from cosim.util.units import NS
 
 # -- the simulation's side ----------------------------------------------------------------------
