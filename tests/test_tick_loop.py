@@ -303,7 +303,8 @@ def test_a_wrong_tick_loop_in_the_environment_is_exit_2_with_a_message(tmp_path,
     from .test_cli import cosim
 
     monkeypatch.setenv(cloop.ENV, "fast")
-    for args in (("run", "paper", "--stop-time", "0.01", "--no-log"), ("bench", "--stop-time", "0.01")):
+    runs = (("run", "paper", "--stop-time", "0.01", "--no-log"), ("bench", "--stop-time", "0.01"))
+    for args in runs + (("sweep", "mu_rho", "--out", str(tmp_path / "sweep")),):  # a sweep: not a failure per run
         r = cosim(*args, cwd=tmp_path)
         assert r.returncode == 2, r.stderr
         assert r.stderr.strip() == "cosim: $COSIM_TICK_LOOP: tick loop 'fast': expected one of auto, c, python"

@@ -84,6 +84,18 @@ def json_safe(obj):
     return obj
 
 
+def tick_loop_problem() -> str | None:
+    """What is wrong with ``$COSIM_TICK_LOOP`` (the master's tick loop), or None: checked before
+    a command runs anything, so that a bad value is one line and exit 2, not a failure per run."""
+    from cosim.core.cloop import ENV, tick_loop_mode
+
+    try:
+        tick_loop_mode()
+    except ValueError as e:
+        return f"${ENV}: {e}"
+    return None
+
+
 def check_figures_dir(out_dir: Path, remedy: str = "use --no-plot") -> str | None:
     """Why the figures cannot go to ``out_dir``, or None; ``remedy``: what the command offers instead."""
     if out_dir.exists() and not out_dir.is_dir():

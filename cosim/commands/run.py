@@ -28,6 +28,7 @@ from .common import (
     moved_aside_note,
     problems,
     scenario_problems,
+    tick_loop_problem,
 )
 from .replay import add_live_options, live_sinks_and_observers
 
@@ -105,12 +106,9 @@ def main(args) -> int:
     if args.out is not None and not args.out.strip():
         err("--out '' names no file; give a path (FILE.mcap), or leave --out out for the default log")
         return EXIT_USAGE
-    from cosim.core.cloop import ENV, tick_loop_mode
-
-    try:
-        tick_loop_mode()
-    except ValueError as e:
-        err(f"${ENV}: {e}")
+    problem = tick_loop_problem()
+    if problem:
+        err(problem)
         return EXIT_USAGE
     # the log writer process starts first: its start-up (imports) overlaps the checks, the
     # stability analysis and the loading of the FMUs; every way out of here closes it

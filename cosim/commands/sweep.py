@@ -25,7 +25,7 @@ from ..sweep import (
     prepare,
     run_sweep,
 )
-from .common import EXIT_FAILED, EXIT_USAGE, err
+from .common import EXIT_FAILED, EXIT_USAGE, err, tick_loop_problem
 
 
 def register(subparsers) -> None:
@@ -66,6 +66,10 @@ def main(args) -> int:
         return EXIT_USAGE
     if args.resume and args.force:
         err("--resume continues a sweep, --force replaces it: give one")
+        return EXIT_USAGE
+    problem = tick_loop_problem()
+    if problem:
+        err(problem)
         return EXIT_USAGE
     try:
         spec = load_spec(args.spec)
