@@ -18,8 +18,8 @@ from mcap.reader import make_reader
 from cosim.core import cloop
 from cosim.core.events import Event, EventManipulator
 from cosim.core.fmi import FmuError, StepDiscarded
-from cosim.core.master import Execution, NonFiniteError, Observer, request_stop
 from cosim.core.hooks import clear_stop_request
+from cosim.core.master import Execution, NonFiniteError, Observer, request_stop
 from cosim.core.system import Component, Connection, System, Transformation, load_system
 from cosim.log.recorder import McapRecorder
 
