@@ -165,7 +165,9 @@ def test_drag_in_wind_pushes_downwind(fmu_dir):
     assert x[-1] > 0.5  # the LQR has no integral action: a steady offset downwind
 
 
-@pytest.mark.parametrize("kind", ["hover", *(pytest.param(k, marks=pytest.mark.slow) for k in ("helix", "figure8", "waypoints"))])
+@pytest.mark.parametrize(
+    "kind", ["hover", *(pytest.param(k, marks=pytest.mark.slow) for k in ("helix", "figure8", "waypoints"))]
+)
 def test_every_trajectory_is_tracked(fmu_dir, kind):
     s, _ = _run(fmu_dir, [f"trajectory.kind={kind}", "trajectory.heading=path"], 40.0, instances=())
     assert s["metrics"]["final_position_error_m"] < 2e-3

@@ -622,7 +622,9 @@ def _wait_for_channels(port: int, topic: str, timeout: float) -> None:
             with contextlib.suppress(TimeoutError, ConnectionClosed):
                 while True:
                     frame = probe.recv(timeout=0.5)
-                    if isinstance(frame, str) and any(ch["topic"] == topic for ch in json.loads(frame).get("channels", [])):
+                    if isinstance(frame, str) and any(
+                        ch["topic"] == topic for ch in json.loads(frame).get("channels", [])
+                    ):
                         return
         time.sleep(0.2)
     raise AssertionError(f"{topic} was not advertised within {timeout} s")
@@ -673,7 +675,9 @@ def test_a_viewer_that_connects_as_lichtblick_does_is_served_on_its_first_attemp
                         for ch in msg["channels"]:
                             sub = len(subscriptions)
                             subscriptions[sub] = ch["topic"]
-                            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub, "channelId": ch["id"]}]}))
+                            ws.send(
+                                json.dumps({"op": "subscribe", "subscriptions": [{"id": sub, "channelId": ch["id"]}]})
+                            )
                 elif frame[0] == 1:
                     sub, log_time = struct.unpack_from("<IQ", frame, 1)
                     first.setdefault(subscriptions[sub], log_time)
@@ -773,7 +777,9 @@ def test_lichtblicks_player_in_chromium_opens_on_its_first_attempt(fmu_dir, tmp_
         url = f"http://localhost:{httpd.server_address[1]}/index.html?url=ws://127.0.0.1:{port}"
         argv = [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--enable-logging=stderr", "--v=0"]
         argv += [f"--user-data-dir={tmp_path / 'profile'}", url]
-        browser = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        browser = subprocess.Popen(
+            argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True
+        )
         deadline = time.monotonic() + 60
         for line in browser.stderr:
             m = re.search(r'"PLAYER ([^"]*)"', line)

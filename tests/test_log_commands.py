@@ -64,7 +64,9 @@ def test_a_fifo_where_a_log_is_expected_is_named_as_such(tmp_path, command):
     assert "not seekable" not in r.stderr and "no such file" not in r.stderr and "Traceback" not in r.stderr
 
 
-@pytest.mark.parametrize("value", ["abc", "-1", "1.5Q"])
+@pytest.mark.parametrize(
+    "value", ["abc", pytest.param("-1", marks=pytest.mark.slow), pytest.param("1.5Q", marks=pytest.mark.slow)]
+)
 @pytest.mark.parametrize("command", sorted(READERS))
 def test_a_bad_chunk_cap_is_exit_2_naming_the_variable(tmp_path, command, value):
     _needs(command)
@@ -130,6 +132,7 @@ def test_plot_refuses_more_channels_than_its_cap_before_reading_them(tmp_path):
     assert "Traceback" not in r.stderr and not (tmp_path / "figs").exists()
 
 
+@pytest.mark.slow  # the default cap is refused in the quick set
 def test_plot_channel_cap_is_taken_from_the_environment(tmp_path):
     log = tmp_path / "five.mcap"
     _write_channels(log, [f"/i{k}/outputs" for k in range(5)])

@@ -271,7 +271,7 @@ def _writer_pid(pid: int) -> int:
     raise AssertionError("no log writer process")
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), pytest.param(signal.SIGTERM, 143, marks=pytest.mark.slow)])
 def test_a_stalled_writer_does_not_keep_the_run_alive_and_the_message_is_true(tmp_path, faulty_fmus, sig, code):  # noqa: F811
     """The writer is stopped (SIGSTOP: a hung disk); one signal ends the run with its exit code,
     and what stderr says about the log is what is on disk."""

@@ -171,7 +171,7 @@ def _wait_for_file(path, size=50_000, timeout=60.0):
     raise AssertionError(f"{path} did not grow")
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), pytest.param(signal.SIGTERM, 143, marks=pytest.mark.slow)])
 def test_sigint_and_sigterm_finish_the_log(tmp_path, fmu_dir, sig, code):
     log = tmp_path / "stopped.mcap"
     p = _start(["run", "paper", "--out", log, "--no-plot"], fmu_dir)
@@ -189,6 +189,7 @@ def test_sigint_and_sigterm_finish_the_log(tmp_path, fmu_dir, sig, code):
     assert any(signal.Signals(sig).name in m for m in _log_messages(log))
 
 
+@pytest.mark.slow  # test_nothing_lost kills the simulation and finds every tick in the quick set
 def test_sigkill_loses_at_most_the_last_second_and_recover_indexes_the_rest(tmp_path, faulty_fmus):
     """The run blocks at t = 2 s (a sleeping FMU), is killed, and keeps all but the last second."""
     ssd = faulty_system(tmp_path, faulty_fmus, mode="sleep", fault_time=2.0, stop=10.0)

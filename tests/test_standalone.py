@@ -175,7 +175,9 @@ def test_the_standalone_fmus_are_small_and_carry_their_runtime(standalone_dir):
         assert f"{standalone.PLATFORM_DIR}{standalone.libpython().name}" in names
 
 
-@pytest.mark.parametrize("model", list(SLAVES))
+@pytest.mark.parametrize(
+    "model", [m if m == "QuadcopterPlant" else pytest.param(m, marks=pytest.mark.slow) for m in SLAVES]
+)  # all four run in one process in the quick set
 def test_each_standalone_fmu_runs_in_a_c_host_where_no_python_exists(standalone_dir, c_host, sandbox, tmp_path, model):
     info = _unpack(standalone_dir / f"{model}.fmu", tmp_path / "fmu")
     sets = PLANT_INPUTS if model == "QuadcopterPlant" else {}

@@ -101,7 +101,7 @@ def http_server(tmp_path):
     server.server_close()
 
 
-@pytest.mark.parametrize("kind", ["http", "silent"])
+@pytest.mark.parametrize("kind", ["http", pytest.param("silent", marks=pytest.mark.slow)])  # one probe bound quick
 def test_an_endpoint_that_is_no_dask_scheduler_is_refused_within_the_connect_timeout(
     kind, tmp_path, fmu_dir, silent, http_server
 ):
@@ -117,7 +117,7 @@ def test_an_endpoint_that_is_no_dask_scheduler_is_refused_within_the_connect_tim
     assert not out.exists()  # nothing written for a sweep that could not start
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), pytest.param(signal.SIGINT, 130, marks=pytest.mark.slow)])
 def test_a_signal_while_connecting_ends_the_sweep(sig, code, tmp_path, fmu_dir, silent):
     env = _env(fmu_dir, DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT="600s")  # only the signal can end it
     address = f"tcp://127.0.0.1:{silent.port}"
@@ -138,7 +138,16 @@ def test_a_signal_while_connecting_ends_the_sweep(sig, code, tmp_path, fmu_dir, 
     assert "finished runs are in" not in err and "before any run finished" in err, err
 
 
-@pytest.mark.parametrize("address", ["notaurl", "tcp://127.0.0.1", "tcp://127.0.0.1:http", "ftp://127.0.0.1:8786"])
+@pytest.mark.parametrize(
+    "address",
+    [
+        "notaurl",
+        *(
+            pytest.param(a, marks=pytest.mark.slow)
+            for a in ("tcp://127.0.0.1", "tcp://127.0.0.1:http", "ftp://127.0.0.1:8786")
+        ),
+    ],
+)
 def test_a_scheduler_option_that_is_no_address_is_refused_at_once(address, tmp_path, fmu_dir):
     p = _start(["sweep", _spec(tmp_path), "--scheduler", address, "--out", tmp_path / "o"], _env(fmu_dir))
     _, err = _finish(p)

@@ -170,6 +170,7 @@ def test_an_observer_that_samples_in_python_sees_every_sample_of_the_python_loop
     assert seen["c"] == seen["python"]
 
 
+@pytest.mark.slow  # the paper, Jacobi and Python-sampler tests give the same logs in the quick set
 def test_cosim_run_writes_the_same_log_summary_and_figures_with_both_loops(tmp_path, fmu_dir):
     """The main job: the metrics, the recorder and the figures sample in Python, in their order."""
     import json
@@ -317,7 +318,9 @@ def faulty_fmus(tmp_path_factory):
     dest = tmp_path_factory.mktemp("tick_loop_faulty")
     quadfmu = Path(__file__).resolve().parent.parent / "fmu_src" / "quadfmu"
     tiny = Path(__file__).resolve().parent / "tiny_fmus"
-    return {p.stem: p for p in (build_tiny(tiny / s, dest, [quadfmu]) for s in ("trel_faulty.py", "tmaster_counter.py"))}
+    return {
+        p.stem: p for p in (build_tiny(tiny / s, dest, [quadfmu]) for s in ("trel_faulty.py", "tmaster_counter.py"))
+    }
 
 
 @pytest.mark.parametrize("mode, error", [("raise", FmuError), ("discard", StepDiscarded), ("nan", NonFiniteError)])
@@ -366,6 +369,7 @@ os._exit(0)  # pythonfmu's binary may abort at interpreter exit (cosim.core.fmi,
 """
 
 
+@pytest.mark.slow
 def test_fmus_with_pythonfmus_own_binary_give_the_same_log_in_the_compiled_loop(tmp_path):
     """pythonfmu's binary takes the GIL itself at each call, as the project's FMI library does: the
     compiled loop (which runs with the GIL released) drives it as fmpy does. In a child process,

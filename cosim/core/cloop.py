@@ -318,8 +318,15 @@ def _slot(keep: _Keep, s, record, buses) -> CSlot:
     if s.in_batch.n:
         ins.append(
             _port(
-                keep, inst, s.in_batch, kind="Real", call=inst._set["Real"], bus=buses["Real"], gather=s.gather,
-                transform=s.transform, groups=s.groups,
+                keep,
+                inst,
+                s.in_batch,
+                kind="Real",
+                call=inst._set["Real"],
+                bus=buses["Real"],
+                gather=s.gather,
+                transform=s.transform,
+                groups=s.groups,
             )
         )
     for p in s.other_inputs:
@@ -333,7 +340,7 @@ def _slot(keep: _Keep, s, record, buses) -> CSlot:
     if record is not None:
         words, copies, aux = record
         made = [Copy(is_int=int(is_int), a=a, b=b, src=_address(src)) for is_int, a, b, src in copies]
-        for (_, _, _, src) in copies:
+        for _, _, _, src in copies:
             keep.items.append(src)
         c.rec_words, c.n_copies, c.copies, c.aux = words, len(made), keep.structs(Copy, made), aux
     return c
