@@ -46,6 +46,8 @@ import tempfile
 import zipfile
 from pathlib import Path
 
+from cosim.util.cache import made_once
+
 from .validation import BuildError
 
 PLATFORM_DIR = "binaries/linux64/"
@@ -112,21 +114,11 @@ def stripped_libpython(cache: Path) -> Path:
     """The build's libpython stripped (``strip --strip-unneeded``), cached by the original's hash."""
     src = libpython()
     digest = hashlib.sha256(src.read_bytes()).hexdigest()[:16]
-    target = cache / f"{src.name}-{digest}-stripped"
-    if target.exists():
-        return target
-    cache.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".libpython-", dir=cache)
-    os.close(fd)
-    try:
-        proc = subprocess.run(["strip", "--strip-unneeded", "-o", tmp, str(src)], capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise BuildError(f"strip failed on {src}: {proc.stderr.strip()}")
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return target
+    return made_once(
+        cache / f"{src.name}-{digest}-stripped",
+        lambda tmp: ["strip", "--strip-unneeded", "-o", str(tmp), str(src)],
+        lambda proc: BuildError(f"strip failed on {src}: {proc.stderr.strip()}"),
+    )
 
 
 def measure(resources: Path, module: str, cls_name: str) -> tuple[list[Path], list[Path]]:

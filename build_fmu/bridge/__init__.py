@@ -26,12 +26,12 @@ import os
 import platform
 import shlex
 import shutil
-import subprocess
 import sys
 import sysconfig
-import tempfile
 import zipfile
 from pathlib import Path
+
+from cosim.util.cache import cache_dir, made_once
 
 SOURCE = Path(__file__).resolve().with_name("cosim_fmi2.c")
 PLATFORM_DIR = "binaries/linux64/"
@@ -127,11 +127,6 @@ def _command(out: Path, standalone: bool = False) -> list[str]:
     return cmd + ["-ldl", "-lpthread"]
 
 
-def cache_dir() -> Path:
-    env = os.environ.get("COSIM_CACHE_DIR")
-    return Path(env) if env else Path.home() / ".cache" / "quadcopter-cosim"
-
-
 def library_hash(standalone: bool = False) -> str:
     """Hash of what the library is made of: source, compile command (with the recorded executable),
     the Python's full version and its prefix (:func:`python_identity`)."""
@@ -158,21 +153,11 @@ def compile_library(out_dir: Path | None = None, *, standalone: bool = False) ->
     if reason is not None:
         raise BridgeError(reason)
     folder = Path(out_dir) if out_dir is not None else cache_dir()
-    target = folder / f"cosim_fmi2-{'standalone-' if standalone else ''}{library_hash(standalone)}.so"
-    if target.exists():
-        return target
-    folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".cosim_fmi2-", suffix=".so", dir=folder)
-    os.close(fd)
-    try:
-        proc = subprocess.run(_command(Path(tmp), standalone), capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise BridgeError(f"compiling {SOURCE.name} failed:\n{proc.stderr.strip() or proc.stdout.strip()}")
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return target
+    return made_once(
+        folder / f"cosim_fmi2-{'standalone-' if standalone else ''}{library_hash(standalone)}.so",
+        lambda tmp: _command(tmp, standalone),
+        lambda proc: BridgeError(f"compiling {SOURCE.name} failed:\n{proc.stderr.strip() or proc.stdout.strip()}"),
+    )
 
 
 def install(fmu: str | Path, library: Path) -> str:

@@ -30,8 +30,6 @@ import math
 import os
 import shlex
 import shutil
-import subprocess
-import tempfile
 import warnings
 from pathlib import Path
 
@@ -39,6 +37,7 @@ import numpy as np
 
 from cosim.core.hooks import Manipulator, RunInterrupted, _stop_flag, _stop_request
 from cosim.core.wiring import NS
+from cosim.util.cache import cache_dir, made_once
 
 SOURCE = Path(__file__).resolve().with_name("tickloop.c")
 MODES = ("auto", "c", "python")
@@ -82,11 +81,6 @@ def _command(out: Path) -> list[str] | None:
     return cc + flags + [str(SOURCE), "-o", str(out)]
 
 
-def cache_dir() -> Path:
-    env = os.environ.get("COSIM_CACHE_DIR")
-    return Path(env) if env else Path.home() / ".cache" / "quadcopter-cosim"
-
-
 def build() -> Path:
     """The compiled library, from the cache or compiled now; OSError with the reason if it cannot be."""
     cmd = _command(Path("OUT"))
@@ -96,21 +90,11 @@ def build() -> Path:
     h = hashlib.sha256(SOURCE.read_bytes())
     h.update(" ".join(cmd).encode())
     folder = cache_dir()
-    target = folder / f"cosim_tickloop-{h.hexdigest()[:16]}.so"
-    if target.exists():
-        return target
-    folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".cosim_tickloop-", suffix=".so", dir=folder)
-    os.close(fd)
-    try:
-        proc = subprocess.run(_command(Path(tmp)), capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise OSError(f"compiling {SOURCE.name} failed: {(proc.stderr or proc.stdout).strip()[:500]}")
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return target
+    return made_once(
+        folder / f"cosim_tickloop-{h.hexdigest()[:16]}.so",
+        _command,
+        lambda proc: OSError(f"compiling {SOURCE.name} failed: {(proc.stderr or proc.stdout).strip()[:500]}"),
+    )
 
 
 _library: list = []  # [CDLL] once loaded, [None] once it failed (the warning is given once)

@@ -147,6 +147,10 @@ class TickLoops:
                 get_other(s)
         for s in state_like:
             pull(s)
+        self._sample_and_step(t_ns, t, active, samplers)
+
+    def _sample_and_step(self, t_ns: int, t: float, active, samplers) -> None:
+        """The check of the bus, the samples of this instant, the steps from it (both couplings)."""
         if self.check_finite:
             self._check_bus(t_ns)
         for s in active:
@@ -210,15 +214,7 @@ class TickLoops:
         """One tick of Jacobi: the transfers due, samples, steps, outputs after the steps."""
         if n:
             self._transfer(n)
-        t = t_ns / NS
-        if self.check_finite:
-            self._check_bus(t_ns)
-        for s in active:
-            for o in samplers:
-                o.sample(self, s, t_ns)
-        for s in active:
-            s.instance.do_step(t, s.step_ns / NS)
-            s.steps += 1
+        self._sample_and_step(t_ns, t_ns / NS, active, samplers)
         for s in active:
             s.instance.get_batch(s.out_batch)
             if s.other_outputs:
