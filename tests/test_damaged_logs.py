@@ -246,3 +246,34 @@ def test_fuzz_every_message_of_every_other_chunk_survives_recover(tmp_path, fini
     assert must <= set(kept), sorted(must - set(kept))[:10]
     assert len(kept) == len(set(kept))  # nothing twice
     assert set(kept) <= set(range(N_MESSAGES))  # and nothing made up
+
+
+def test_a_message_record_shorter_than_its_header_is_damage_for_both_chunk_walks():
+    """Both walks of a chunk (every record; the fast one of wanted topics) cut records with one
+    function, which refuses a message too short for its header instead of reading past it."""
+    import struct
+    import zlib
+
+    from mcap.exceptions import McapError
+    from mcap.records import Chunk
+
+    from cosim.log.reader import _chunk_items
+    from cosim.log.records import _chunk_records
+
+    short = bytes([0x05]) + struct.pack("<Q", 10) + struct.pack("<HIL", 1, 0, 7)  # 10 of 22 header bytes
+    whole = bytes([0x05]) + struct.pack("<Q", 22) + struct.pack("<HIQQ", 1, 0, 7, 7)
+    for data, bad in ((whole, False), (short, True)):
+        chunk = Chunk(
+            compression="",
+            data=data,
+            message_end_time=0,
+            message_start_time=0,
+            uncompressed_crc=zlib.crc32(data),
+            uncompressed_size=len(data),
+        )
+        for walk in (_chunk_records, lambda c: _chunk_items(c, set(), {1})):
+            if bad:
+                with pytest.raises(McapError, match="shorter than its header"):
+                    walk(chunk)
+            else:
+                assert len(walk(chunk)) == 1

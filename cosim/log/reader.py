@@ -20,14 +20,11 @@ from here as well.
 
 from __future__ import annotations
 
-import io
 import os
 import re
 from collections.abc import Iterable, Iterator
 from typing import IO, TYPE_CHECKING
 
-from mcap.data_stream import ReadDataStream
-from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Message, Schema
 
 from cosim.log.decode import Series, _decode_or_note, _to_series, schema_field_types
@@ -42,10 +39,12 @@ from cosim.log.records import (
     DEFAULT_MAX_CHUNK,
     MCAP_MAGIC,
     Damage,
+    _channel_or_schema,
     _check_magic,
     _chunk_data,
     _damage_text,
     _describe,
+    _record_spans,
     _scan,
     max_chunk_bytes,
     skipped_summary,
@@ -255,27 +254,18 @@ def _chunk_items(chunk: Chunk, topics: set[str], ids: set[int]) -> list:
     runs past the chunk's end.
     """
     data = _chunk_data(chunk)
-    n = len(data)
     items: list = []
     u64, u16 = _U64.unpack_from, _U16.unpack_from
-    i = 0
-    while i < n:
-        op = data[i]
-        start = i + 9
-        end = start + u64(data, i + 1)[0]
-        if end > n:
-            raise McapError(f"a record of length {end - start} runs past the end of its chunk")
+    for op, start, end in _record_spans(data):
         if op == _MESSAGE:
             cid = u16(data, start)[0]
             if cid in ids:
                 items.append((cid, u64(data, start + 6)[0], data[start + 22 : end]))
         elif op in (_CHANNEL, _SCHEMA):
-            sub = ReadDataStream(io.BytesIO(data[start:end]))
-            record = Channel.read(sub) if op == _CHANNEL else Schema.read(sub)
+            record = _channel_or_schema(op, data[start:end])
             if op == _CHANNEL and record.topic in topics:
                 ids.add(record.id)
             items.append(record)
-        i = end
     return items
 
 

@@ -181,13 +181,12 @@ def _chunk_data(chunk: Chunk) -> bytes:
     return data
 
 
-def _chunk_records(chunk: Chunk) -> list[McapRecord]:
-    """Schemas, channels and messages of a chunk (:func:`_chunk_data`); McapError if a record runs
-    past the chunk's end or does not parse."""
-    data = _chunk_data(chunk)
+def _record_spans(data: bytes) -> Iterator[tuple[int, int, int]]:
+    """``(opcode, start, end)`` of each record in a chunk's decompressed ``data``, its content
+    being ``data[start:end]``; McapError if a record runs past the chunk's end, or a message is
+    shorter than its header (channel_id u16, sequence u32, log_time u64, publish_time u64)."""
     n = len(data)
-    out: list[McapRecord] = []
-    u64, u16, u32 = _U64.unpack_from, _U16.unpack_from, _U32.unpack_from
+    u64 = _U64.unpack_from
     i = 0
     while i < n:
         if n - i < 9:
@@ -197,9 +196,30 @@ def _chunk_records(chunk: Chunk) -> list[McapRecord]:
         end = start + u64(data, i + 1)[0]
         if end > n:
             raise McapError(f"a record of length {end - start} runs past the end of its chunk")
+        if op == _MESSAGE and end - start < 22:
+            raise McapError("a message record shorter than its header")
+        yield op, start, end
+        i = end
+
+
+def _channel_or_schema(op: int, content: bytes) -> Channel | Schema:
+    """The Channel or Schema record of ``content``; McapError if it does not parse."""
+    try:
+        sub = ReadDataStream(io.BytesIO(content))
+        return Channel.read(sub) if op == _CHANNEL else Schema.read(sub)
+    except (*_READ_ERRORS, MemoryError) as e:
+        kind = "channel" if op == _CHANNEL else "schema"
+        raise McapError(f"a {kind} record does not parse: {_describe(e)}") from None
+
+
+def _chunk_records(chunk: Chunk) -> list[McapRecord]:
+    """Schemas, channels and messages of a chunk (:func:`_chunk_data`); McapError if a record runs
+    past the chunk's end or does not parse."""
+    data = _chunk_data(chunk)
+    out: list[McapRecord] = []
+    u64, u16, u32 = _U64.unpack_from, _U16.unpack_from, _U32.unpack_from
+    for op, start, end in _record_spans(data):
         if op == _MESSAGE:
-            if end - start < 22:
-                raise McapError("a message record shorter than its header")
             out.append(
                 Message(
                     channel_id=u16(data, start)[0],
@@ -210,13 +230,7 @@ def _chunk_records(chunk: Chunk) -> list[McapRecord]:
                 )
             )
         elif op in (_CHANNEL, _SCHEMA):
-            try:
-                sub = ReadDataStream(io.BytesIO(data[start:end]))
-                out.append(Channel.read(sub) if op == _CHANNEL else Schema.read(sub))
-            except (*_READ_ERRORS, MemoryError) as e:
-                kind = "channel" if op == _CHANNEL else "schema"
-                raise McapError(f"a {kind} record does not parse: {_describe(e)}") from None
-        i = end
+            out.append(_channel_or_schema(op, data[start:end]))
     return out
 
 
