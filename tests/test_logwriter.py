@@ -13,6 +13,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 
@@ -289,3 +290,36 @@ def test_a_value_the_writer_refuses_stops_the_run_with_a_finished_log(fmu_dir, t
 def test_a_bad_writer_mode_is_refused():
     with pytest.raises(ValueError, match="log writer 'threads'"):
         McapRecorder(None, writer="threads")
+
+
+_PROMPT_WRITER = """
+import sys, time
+from cosim.log.ring import WriterProcess
+from cosim.run.runner import run_scenario
+from cosim.scenario.load import load_scenario, with_overrides
+
+send = WriterProcess._send
+
+def send_then_wait_for_the_reply(self, data):
+    n = send(self, data)
+    time.sleep(0.2)  # the writer answers before the hand-over reads its socket
+    return n
+
+WriterProcess._send = send_then_wait_for_the_reply
+run_scenario(with_overrides(load_scenario("paper"), stop_time=0.05), log=sys.argv[1], fmu_dir=sys.argv[2])
+"""
+
+
+def test_a_reply_taken_with_the_last_hand_over_ends_the_wait_for_the_writer(tmp_path, fmu_dir):
+    """The writer's acknowledgement of the run's last position may arrive while that position is
+    handed over, and be taken there: the wait for the writer then ends (it waited for a reply that
+    would never come, and a short run hung)."""
+    log = tmp_path / "prompt.mcap"
+    try:
+        r = subprocess.run(
+            [sys.executable, "-c", _PROMPT_WRITER, str(log), str(fmu_dir)], capture_output=True, text=True, timeout=60
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail("the run waited for a reply the writer had already given")
+    assert r.returncode == 0, r.stderr
+    assert summary_info(log)["complete"]
