@@ -136,7 +136,7 @@ def _watch(port: int, topic: str, timeout: float, until_ns: int | None = None) -
                 msg = json.loads(frame)
                 if msg["op"] == "serverInfo":
                     seen["info"] = msg
-                elif msg["op"] == "status" and "unknown channel" in msg.get("message", "") and seen["channel"]:
+                elif msg["op"] == "status" and "unknown channel" in msg.get("message", "").lower() and seen["channel"]:
                     # foxglove-sdk can advertise a channel created while the client is connected
                     # before it knows it itself, and refuse the subscription: subscribe again
                     time.sleep(0.05)
