@@ -374,13 +374,10 @@ class QuadcopterPlant(Fmi2Slave):
     def _publish(self):
         d = self.__dict__
         state = self._state
-        for name, value in zip(STATE_NAMES, state):
-            d[name] = value
+        d.update(zip(STATE_NAMES, state))
         if self.sensor_freeze:
             return  # the measured outputs hold
-        measured = self._noise.measure(state[:12]) if self._noise.active else state
-        for name, value in zip(_MEASURED_NAMES, measured):
-            d[name] = value
+        d.update(zip(_MEASURED_NAMES, self._noise.measure(state[:12]) if self._noise.active else state))
 
     def _limit(self, w, t):
         lo, hi = self.w_min, self._airframe.w_max

@@ -167,6 +167,43 @@ def test_every_type_on_the_buffer_path(fmu_dir):
     fmu.free()
 
 
+@pytest.fixture(scope="module")
+def relay_fmu(tmp_path_factory):
+    from .tiny import build_tiny
+
+    require_compiler()
+    extra = [HERE.parent / "fmu_src" / "quadfmu", TINY / "ttypes_xml.py"]
+    return build_tiny(TINY / "ttypes_relay.py", tmp_path_factory.mktemp("relay"), extra, bridge_kind="native")
+
+
+def test_the_librarys_copies_give_the_slave_typed_inputs_and_take_typed_outputs(relay_fmu):
+    """The buffer path's pull and push are the library's C functions (fmi2_fast_io): an Integer
+    input arrives as an int, a Boolean as a bool (``not b_in``, ``i_in + 1``), and the outputs
+    come back through the ints buffer; a state (i_sum) is published by the step."""
+    fmu = Raw(relay_fmu)
+    assert fmu.init(r_in=2.5, i_in=4, b_in=True) == OK
+    assert fmu.get("Real", "r_out") == (OK, [3.5])
+    assert fmu.get("Integer", "i_out", "mode_out") == (OK, [5, 1])
+    assert fmu.get("Boolean", "b_out") == (OK, [0])
+    assert fmu.step(0.0, 0.1) == OK and fmu.get("Integer", "i_sum") == (OK, [4])
+    assert fmu.set(i_in=-7, b_in=False, mode_in=3) == OK
+    assert fmu.get("Integer", "i_out", "mode_out") == (OK, [-6, 3]) and fmu.get("Boolean", "b_out") == (OK, [1])
+    assert fmu.step(0.1, 0.1) == OK and fmu.get("Integer", "i_sum") == (OK, [-3])
+    fmu("Terminate")
+    fmu.free()
+
+
+def test_an_integer_output_beyond_a_c_int_is_an_error_naming_it_not_a_wrapped_value(relay_fmu):
+    fmu = Raw(relay_fmu)
+    assert fmu.init(i_in=2**31 - 2) == OK
+    assert fmu.get("Integer", "i_out") == (OK, [2**31 - 1])
+    assert fmu.set(i_in=2**31 - 1) == OK
+    status, _ = fmu.get("Integer", "i_out")
+    assert status == ERROR
+    assert any("i_out" in m and "C int" in m for m in fmu.texts(ERROR)), fmu.messages
+    fmu.free()
+
+
 def test_a_value_reference_of_another_type_is_an_error_with_a_message(fmu_dir):
     fmu = Raw(fmu_dir / "QuadcopterPlant.fmu")
     assert fmu.init() == OK

@@ -20,6 +20,7 @@ import pytest
 from pythonfmu import Boolean, Integer, Real, String
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from quadfmu import ParameterError, QuadSlave
+from quadfmu import buffers as buffers_module
 from quadfmu import slave as slave_module
 from quadmodel import attitude, dynamics, environment, gains, params, posture, trajectory
 
@@ -217,10 +218,10 @@ def test_repeated_gets_of_one_batch_build_one_getter():
 
 
 def test_pull_plan_and_push_runs():
-    getter, names, cast = slave_module._pull_plan([(3, "a"), (7, "b")], int)
+    getter, names, cast = buffers_module.pull_plan([(3, "a"), (7, "b")], int)
     assert getter([10, 11, 12, 13, 14, 15, 16, 17]) == (13, 17) and names == ["a", "b"] and cast is int
-    assert slave_module._pull_plan([], float) == (None, [], float)
-    runs = slave_module._push_runs([(2, "a"), (3, "b"), (4, "c"), (7, "d"), (9, "e"), (10, "f")], "d")
+    assert buffers_module.pull_plan([], float) == (None, [], float)
+    runs = buffers_module.push_runs([(2, "a"), (3, "b"), (4, "c"), (7, "d"), (9, "e"), (10, "f")], "d")
     assert [offset for _, offset, _ in runs] == [2 * 8, 7 * 8, 9 * 8]
     d = {"a": 1, "b": 2, "c": 3, "d": 4, "e": 5, "f": 6}
     assert [tuple(g(d)) for _, _, g in runs] == [(1, 2, 3), (4,), (5, 6)]
@@ -231,10 +232,10 @@ def test_pull_plan_and_push_runs():
         pack(buf, offset, *g(d))
     assert buf.tolist() == [-1, -1, 1, 2, 3, -1, -1, 4, -1, 5, 6, -1]
     ints = array("i", [-1] * 3)
-    for pack, offset, g in slave_module._push_runs([(1, "a"), (2, "b")], "i"):
+    for pack, offset, g in buffers_module.push_runs([(1, "a"), (2, "b")], "i"):
         pack(ints, offset, *g({"a": True, "b": 7}))
     assert ints.tolist() == [-1, 1, 7]
-    assert slave_module._push_runs([], "d") == []
+    assert buffers_module.push_runs([], "d") == []
 
 
 def test_buffers_mirror_the_attributes_and_take_the_library_inputs():

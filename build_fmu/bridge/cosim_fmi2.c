@@ -58,6 +58,13 @@
  *          the buffers current.
  * The four buffers stay exported for the instance's life (fmi2Reset asks again). Strings always
  * go through get_string/set_string.
+ * Copies between the buffers and the slave's attributes (optional): a slave with a method
+ * fmi2_fast_io(pull, push) is handed, right after fmi2_buffers(), two functions of this library,
+ * each called as f(attributes, reals, ints, names, codes): names a tuple of str, codes bytes of
+ * one (value reference, kind) pair of native ints per name. pull stores every named input from
+ * the buffers into the dict attributes (Real as float, Integer as int, Boolean as bool); push
+ * writes every named value of attributes into the buffers (Real by float(), Integer and Boolean
+ * as C ints). They do in C what the slave would otherwise do in Python at every step.
  *
  * Not supported, answered with fmi2Error and a message: FMU states (get/set/serialize), input
  * and output derivatives, directional derivatives, asynchronous steps (fmi2CancelStep).
@@ -551,6 +558,147 @@ static int take_buffer(PyObject *obj, Py_buffer *view, const char *format, Py_ss
     return 0;
 }
 
+/* ---- the copies between the buffers and the attributes (fmi2_fast_io) -------------------------- */
+
+/* The (value reference, kind) pairs of a names/codes plan; NULL with an exception set. */
+static const int *io_plan(PyObject *names, PyObject *codes, Py_ssize_t *n, Py_ssize_t n_real, Py_ssize_t n_int)
+{
+    if (!PyTuple_Check(names) || !PyBytes_Check(codes)) {
+        PyErr_SetString(PyExc_TypeError, "fast io: names must be a tuple and codes bytes");
+        return NULL;
+    }
+    *n = PyTuple_GET_SIZE(names);
+    if (PyBytes_GET_SIZE(codes) != *n * (Py_ssize_t)(2 * sizeof(int))) {
+        PyErr_SetString(PyExc_ValueError, "fast io: codes must hold one (reference, kind) pair per name");
+        return NULL;
+    }
+    const int *pairs = (const int *)PyBytes_AS_STRING(codes);
+    for (Py_ssize_t i = 0; i < *n; i++) {
+        int vr = pairs[2 * i], kind = pairs[2 * i + 1];
+        Py_ssize_t limit = kind == K_REAL ? n_real : n_int;
+        if (vr < 0 || vr >= limit || (kind != K_REAL && kind != K_INTEGER && kind != K_BOOLEAN)) {
+            PyErr_Format(PyExc_ValueError, "fast io: pair %zd (%d, %d) is not a value of the buffers", i, vr, kind);
+            return NULL;
+        }
+    }
+    return pairs;
+}
+
+/* Shared by pull and push: the arguments checked, the buffers taken; 0 or -1 (exception set). */
+static int io_args(PyObject *const *args, Py_ssize_t nargs, Py_buffer *r, Py_buffer *i, const int **pairs,
+                   Py_ssize_t *n)
+{
+    if (nargs != 5 || !PyDict_Check(args[0])) {
+        PyErr_SetString(PyExc_TypeError, "fast io takes (attributes dict, reals, ints, names, codes)");
+        return -1;
+    }
+    if (PyObject_GetBuffer(args[1], r, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) != 0) return -1;
+    if (PyObject_GetBuffer(args[2], i, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) != 0) {
+        PyBuffer_Release(r);
+        return -1;
+    }
+    *pairs = io_plan(args[3], args[4], n, r->len / (Py_ssize_t)sizeof(double), i->len / (Py_ssize_t)sizeof(int));
+    if (*pairs == NULL) {
+        PyBuffer_Release(r);
+        PyBuffer_Release(i);
+        return -1;
+    }
+    return 0;
+}
+
+static PyObject *io_pull(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    Py_buffer r, iv;
+    const int *pairs;
+    Py_ssize_t n;
+    if (io_args(args, nargs, &r, &iv, &pairs, &n) != 0) return NULL;
+    const double *reals = r.buf;
+    const int *ints = iv.buf;
+    int rc = 0;
+    for (Py_ssize_t k = 0; k < n && rc == 0; k++) {
+        int vr = pairs[2 * k], kind = pairs[2 * k + 1];
+        PyObject *v = kind == K_REAL      ? PyFloat_FromDouble(reals[vr])
+                      : kind == K_INTEGER ? PyLong_FromLong(ints[vr])
+                                          : PyBool_FromLong(ints[vr] != 0);
+        rc = v ? PyDict_SetItem(args[0], PyTuple_GET_ITEM(args[3], k), v) : -1;
+        Py_XDECREF(v);
+    }
+    PyBuffer_Release(&r);
+    PyBuffer_Release(&iv);
+    if (rc != 0) return NULL;
+    Py_RETURN_NONE;
+}
+
+static PyObject *io_push(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    Py_buffer r, iv;
+    const int *pairs;
+    Py_ssize_t n;
+    if (io_args(args, nargs, &r, &iv, &pairs, &n) != 0) return NULL;
+    double *reals = r.buf;
+    int *ints = iv.buf;
+    int rc = 0;
+    for (Py_ssize_t k = 0; k < n && rc == 0; k++) {
+        int vr = pairs[2 * k], kind = pairs[2 * k + 1];
+        PyObject *name = PyTuple_GET_ITEM(args[3], k);
+        PyObject *v = PyDict_GetItemWithError(args[0], name); /* borrowed */
+        if (v == NULL) {
+            if (!PyErr_Occurred()) PyErr_SetObject(PyExc_KeyError, name);
+            rc = -1;
+        } else if (kind == K_REAL) {
+            double x = PyFloat_CheckExact(v) ? PyFloat_AS_DOUBLE(v) : PyFloat_AsDouble(v);
+            if (x == -1.0 && PyErr_Occurred()) rc = -1;
+            else reals[vr] = x;
+        } else {
+            long x = PyLong_AsLong(v);
+            if (x == -1 && PyErr_Occurred()) rc = -1;
+            else if (x < INT_MIN || x > INT_MAX) {
+                PyErr_Format(PyExc_OverflowError, "%R = %ld does not fit a C int", name, x);
+                rc = -1;
+            } else ints[vr] = (int)x;
+        }
+    }
+    PyBuffer_Release(&r);
+    PyBuffer_Release(&iv);
+    if (rc != 0) return NULL;
+    Py_RETURN_NONE;
+}
+
+/* Hand the slave the two functions when it asks for them (GIL held); -1 with an exception set.
+ * Their definitions live on the heap, never freed: a function object that outlives this library
+ * (a host may unload it) must not read its definition from unmapped memory. */
+static int offer_fast_io(Instance *c)
+{
+    PyObject *taker = PyObject_GetAttrString(c->slave, "fmi2_fast_io");
+    if (taker == NULL) {
+        PyErr_Clear();
+        return 0;
+    }
+    static PyMethodDef *defs = NULL;
+    if (defs == NULL) {
+        PyMethodDef *d = calloc(2, sizeof *d);
+        if (d == NULL) {
+            Py_DECREF(taker);
+            PyErr_NoMemory();
+            return -1;
+        }
+        d[0] = (PyMethodDef){"fast_io_pull", (PyCFunction)(void (*)(void))io_pull, METH_FASTCALL, NULL};
+        d[1] = (PyMethodDef){"fast_io_push", (PyCFunction)(void (*)(void))io_push, METH_FASTCALL, NULL};
+        defs = d;
+    }
+    PyObject *pull = PyCFunction_New(&defs[0], NULL);
+    PyObject *push = pull ? PyCFunction_New(&defs[1], NULL) : NULL;
+    PyObject *r = push ? PyObject_CallFunctionObjArgs(taker, pull, push, NULL) : NULL;
+    Py_XDECREF(pull);
+    Py_XDECREF(push);
+    Py_DECREF(taker);
+    if (r == NULL) return -1;
+    Py_DECREF(r);
+    return 0;
+}
+
 /* Ask the slave for its buffers (GIL held); 0 when it has none, -1 on error (exception set). */
 static int attach_buffers(Instance *c)
 {
@@ -632,7 +780,9 @@ static int make_slave(Instance *c)
     if (c->log_queue == NULL) PyErr_Clear();
     c->m_do_step = PyObject_GetAttrString(c->slave, "do_step");
     if (c->m_do_step == NULL) return -1;
-    if (attach_buffers(c) < 0) return -1;
+    int attached = attach_buffers(c);
+    if (attached < 0) return -1;
+    if (attached > 0 && offer_fast_io(c) < 0) return -1;
     return 0;
 }
 

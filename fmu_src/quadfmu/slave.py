@@ -36,7 +36,6 @@ so that a master's get after the step calls no Python: one Python call per step.
 from __future__ import annotations
 
 import operator
-import struct
 import sys
 from array import array
 from collections.abc import Sequence
@@ -45,6 +44,8 @@ from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+from .buffers import io_plan, pull_plan, push_runs
 
 #: References to slave modules' globals that pythonfmu's binary releases (QuadSlave.__init_subclass__).
 _MODULE_GLOBALS_REFS: list[dict] = []
@@ -77,28 +78,6 @@ class Declaration:
 
 
 _TYPES = {float: Real, int: Integer, bool: Boolean, str: String}
-
-
-def _pull_plan(pairs, cast):
-    """(getter over a buffer, attribute names, cast) for the inputs ``pairs`` of (vr, name)."""
-    vrs = [vr for vr, _ in pairs]
-    return (operator.itemgetter(*vrs) if vrs else None, [n for _, n in pairs], cast)
-
-
-def _push_runs(pairs, code: str):
-    """(packer, byte offset, getter over the attribute dict) per run of consecutive value references
-    of a buffer of struct ``code`` ('d', 'i'): one ``pack_into`` per run, no temporary array."""
-    runs, start = [], 0
-    size = struct.calcsize(code)
-    for i in range(1, len(pairs) + 1):
-        if i == len(pairs) or pairs[i][0] != pairs[i - 1][0] + 1:
-            names = [n for _, n in pairs[start:i]]
-            getter = operator.itemgetter(*names)
-            if len(names) == 1:
-                getter = (lambda g: lambda d: (g(d),))(getter)
-            runs.append((struct.Struct(f"{len(names)}{code}").pack_into, pairs[start][0] * size, getter))
-            start = i
-    return runs
 
 
 class QuadSlave(Fmi2Slave):
@@ -348,7 +327,7 @@ class QuadSlave(Fmi2Slave):
         self._ints = array("i", bytes(4 * n))
         self._flags = array("i", [0, 1])
         self._pull_plan = [
-            (buf, _pull_plan(pairs, cast))
+            (buf, pull_plan(pairs, cast))
             for buf, pairs, cast in (
                 (self._reals, real_in, float),
                 (self._ints, int_in, int),
@@ -357,14 +336,25 @@ class QuadSlave(Fmi2Slave):
         ]
         kinds_out = ((real_out, "d"), (int_out, "i"))
         self._push_plans = tuple(  # (outputs only, every value)
-            tuple(_push_runs([(vr, n) for vr, n, o in out if o or a], code) for out, code in kinds_out) for a in (0, 1)
+            tuple(push_runs([(vr, n) for vr, n, o in out if o or a], code) for out, code in kinds_out) for a in (0, 1)
         )
+        # the same copies as (names, codes) for the library's fmi2_fast_io functions
+        self._pull_io = io_plan([(vr, n, k) for pairs, k in ((real_in, 1), (int_in, 2), (bool_in, 3)) for vr, n in pairs])
+        self._push_io = tuple(
+            io_plan([(vr, n, k) for out, k in ((real_out, 1), (int_out, 2)) for vr, n, o in out if o or a])
+            for a in (0, 1)
+        )
+        self._cpull = self._cpush = None
         self._push_all = True
         self._fast = True
         #: whether a step publishes its outputs itself (do_step): none of them depends on an input
         self._eager = not any(d.depends_on for d in self.decls if d.causality == "output")
         self._push()
         return self._reals, self._ints, self._flags, bytes(kinds)
+
+    def fmi2_fast_io(self, pull, push) -> None:
+        """The FMI library's copies between the buffers and the attributes, in C (after fmi2_buffers)."""
+        self._cpull, self._cpush = pull, push
 
     def fmi2_sync(self) -> None:
         """Take the inputs the library wrote, evaluate if needed, and publish every value."""
@@ -376,6 +366,11 @@ class QuadSlave(Fmi2Slave):
 
     def _pull(self) -> None:
         d = self.__dict__
+        if self._cpull is not None:
+            self._cpull(d, self._reals, self._ints, *self._pull_io)
+            self._flags[0] = 0
+            self._dirty = True
+            return
         for buf, (getter, names, cast) in self._pull_plan:
             if names:
                 values = getter(buf)
@@ -387,6 +382,11 @@ class QuadSlave(Fmi2Slave):
 
     def _push(self) -> None:
         d = self.__dict__
+        if self._cpush is not None:
+            self._cpush(d, self._reals, self._ints, *self._push_io[1 if self._push_all else 0])
+            self._push_all = False
+            self._flags[1] = 0
+            return
         real_runs, int_runs = self._push_plans[1 if self._push_all else 0]
         reals, ints = self._reals, self._ints
         for pack, offset, getter in real_runs:
