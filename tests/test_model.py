@@ -290,3 +290,26 @@ def test_closed_form_is_exact_where_the_riccati_solver_loses_digits(mu):
     assert 1.0 - p12 * p12 / mu == pytest.approx(0.0, abs=1e-15)
     assert (p11 - p12 * p22 / mu) / p11 == pytest.approx(0.0, abs=1e-15)
     assert (2.0 * p12 + 1.0 - p22 * p22 / mu) / (2.0 * p12 + 1.0) == pytest.approx(0.0, abs=1e-15)
+
+
+def test_the_written_out_rk4_step_is_the_plain_one_bit_for_bit():
+    """rk4_step, the plant's inner loop written out for 12 states, against its plain form
+    (rk4_step_reference: stages as lists, the derivative of (5)-(6) called four times): equal
+    to the last bit over random states, wrenches, step sizes and airframes, every component."""
+    import random
+
+    from quadmodel.params import get_preset
+
+    rng = random.Random(27)
+    frames = [get_preset(name) for name in ("f450", "os4")]
+    for _ in range(20000):
+        s = [rng.uniform(-5.0, 5.0) for _ in range(12)]
+        s[7] = rng.uniform(-1.5, 1.5)  # theta away from the singularity at pi/2
+        wrench = (rng.uniform(0.0, 40.0), rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-1, 1))
+        h = rng.choice([1e-4, 1e-3, 5e-3, 0.1])
+        af = rng.choice(frames)
+        assert dynamics.rk4_step(s, *wrench, af, h) == dynamics.rk4_step_reference(s, *wrench, af, h)
+    longer = [0.1] * 16  # a state with more than the 12 rigid-body elements takes the plain form
+    assert dynamics.rk4_step(longer, 10.0, 0.0, 0.0, 0.0, frames[0], 1e-3) == dynamics.rk4_step_reference(
+        longer, 10.0, 0.0, 0.0, 0.0, frames[0], 1e-3
+    )

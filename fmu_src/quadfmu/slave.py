@@ -339,7 +339,9 @@ class QuadSlave(Fmi2Slave):
             tuple(push_runs([(vr, n) for vr, n, o in out if o or a], code) for out, code in kinds_out) for a in (0, 1)
         )
         # the same copies as (names, codes) for the library's fmi2_fast_io functions
-        self._pull_io = io_plan([(vr, n, k) for pairs, k in ((real_in, 1), (int_in, 2), (bool_in, 3)) for vr, n in pairs])
+        self._pull_io = io_plan(
+            [(vr, n, k) for pairs, k in ((real_in, 1), (int_in, 2), (bool_in, 3)) for vr, n in pairs]
+        )
         self._push_io = tuple(
             io_plan([(vr, n, k) for out, k in ((real_out, 1), (int_out, 2)) for vr, n, o in out if o or a])
             for a in (0, 1)

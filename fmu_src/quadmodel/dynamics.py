@@ -174,7 +174,80 @@ def rk4_step(
     af: Airframe,
     h: float,
 ) -> list[float]:
-    """One classical Runge-Kutta step of length h [s] with the inputs held constant."""
+    """One classical Runge-Kutta step of length h [s] with the inputs held constant.
+
+    The same operations in the same order as :func:`rk4_step_reference` (bit for bit: tested),
+    written out for the 12-element state: the stages are not lists, the accelerations of (5)
+    and (6) are computed in place, and the stages' positions and yaw angle, which no
+    derivative reads, are not formed. This is the plant's inner loop.
+    """
+    if len(s) != 12:
+        return rk4_step_reference(s, F, tau_phi, tau_theta, tau_psi, af, h)
+    s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11 = s
+    acc = _accelerations
+    q = (F, tau_phi, tau_theta, tau_psi, af.m, af.g, af.Jxx, af.Jyy, af.Jzz)
+    h2 = 0.5 * h
+    a1 = acc(s6, s7, s9, s10, s11, *q)
+    v3, v4, v5 = s3 + h2 * a1[0], s4 + h2 * a1[1], s5 + h2 * a1[2]
+    e6, e7 = s6 + h2 * s9, s7 + h2 * s10
+    r9, r10, r11 = s9 + h2 * a1[3], s10 + h2 * a1[4], s11 + h2 * a1[5]
+    a2 = acc(e6, e7, r9, r10, r11, *q)
+    w3, w4, w5 = s3 + h2 * a2[0], s4 + h2 * a2[1], s5 + h2 * a2[2]
+    f6, f7 = s6 + h2 * r9, s7 + h2 * r10
+    p9, p10, p11 = s9 + h2 * a2[3], s10 + h2 * a2[4], s11 + h2 * a2[5]
+    a3 = acc(f6, f7, p9, p10, p11, *q)
+    u3, u4, u5 = s3 + h * a3[0], s4 + h * a3[1], s5 + h * a3[2]
+    g6, g7 = s6 + h * p9, s7 + h * p10
+    z9, z10, z11 = s9 + h * a3[3], s10 + h * a3[4], s11 + h * a3[5]
+    a4 = acc(g6, g7, z9, z10, z11, *q)
+    h6 = h / 6.0
+    return [
+        s0 + h6 * (s3 + 2.0 * (v3 + w3) + u3),
+        s1 + h6 * (s4 + 2.0 * (v4 + w4) + u4),
+        s2 + h6 * (s5 + 2.0 * (v5 + w5) + u5),
+        s3 + h6 * (a1[0] + 2.0 * (a2[0] + a3[0]) + a4[0]),
+        s4 + h6 * (a1[1] + 2.0 * (a2[1] + a3[1]) + a4[1]),
+        s5 + h6 * (a1[2] + 2.0 * (a2[2] + a3[2]) + a4[2]),
+        s6 + h6 * (s9 + 2.0 * (r9 + p9) + z9),
+        s7 + h6 * (s10 + 2.0 * (r10 + p10) + z10),
+        s8 + h6 * (s11 + 2.0 * (r11 + p11) + z11),
+        s9 + h6 * (a1[3] + 2.0 * (a2[3] + a3[3]) + a4[3]),
+        s10 + h6 * (a1[4] + 2.0 * (a2[4] + a3[4]) + a4[4]),
+        s11 + h6 * (a1[5] + 2.0 * (a2[5] + a3[5]) + a4[5]),
+    ]
+
+
+def _accelerations(phi, theta, phi_dot, theta_dot, psi_dot, F, tau_phi, tau_theta, tau_psi, m, g, Jxx, Jyy, Jzz):
+    """(x'', y'', z'', phi'', theta'', psi''): :func:`translational_acceleration` and
+    :func:`angular_acceleration` in one call, with their operations unchanged."""
+    cf, sf = cos(phi), sin(phi)
+    ct, st = cos(theta), sin(theta)
+    a = F / m
+    u0 = tau_phi / Jxx + ct * theta_dot * psi_dot
+    u1 = tau_theta / Jyy + sf * phi_dot * theta_dot - (-st * sf * theta_dot + ct * cf * phi_dot) * psi_dot
+    u2 = tau_psi / Jzz + cf * phi_dot * theta_dot - (-st * cf * theta_dot - ct * sf * phi_dot) * psi_dot
+    inv_ct = 1.0 / ct
+    return (
+        a * st,
+        -a * ct * sf,
+        a * ct * cf - g,
+        u0 + (sf * st * u1 + cf * st * u2) * inv_ct,
+        cf * u1 - sf * u2,
+        (sf * u1 + cf * u2) * inv_ct,
+    )
+
+
+def rk4_step_reference(
+    s: list[float],
+    F: float,
+    tau_phi: float,
+    tau_theta: float,
+    tau_psi: float,
+    af: Airframe,
+    h: float,
+) -> list[float]:
+    """One classical Runge-Kutta step of length h [s] with the inputs held constant, over any
+    state whose first 12 elements are STATE_NAMES (the plain form of :func:`rk4_step`)."""
     f = plant_derivative
     k1 = f(s, F, tau_phi, tau_theta, tau_psi, af)
     h2 = 0.5 * h
