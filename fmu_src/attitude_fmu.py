@@ -1,5 +1,7 @@
 """FMU ``AttitudeController``: the inner loop of Section 3.2 and the rotor speeds (32)."""
 
+import operator
+
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 from quadfmu import QuadSlave as Fmi2Slave  # the FMU binary looks for "class X(Fmi2Slave):"
@@ -45,6 +47,8 @@ COMMANDS = (
     ("saturated", "", "number of rotors whose w^2 from (32) was negative and clamped to 0"),
 )
 MAX_SATURATION_MESSAGES = 20
+_SETPOINT_VALUES = operator.itemgetter(*(n for n, _, _ in SETPOINT))
+_COMMAND_NAMES = tuple(n for n, _, _ in COMMANDS)
 #: The inputs other FMUs provide that must be > 0: all of them 0 means nothing was exchanged yet.
 EXCHANGED = tuple(n for n, _, _, _ in AIRFRAME) + ("t_ss_outer",)
 #: Paper value of min(t_ss): the start value of the input t_ss_outer.
@@ -177,7 +181,7 @@ class AttitudeController(Fmi2Slave):
             return
         self._update_gains()
         d = self.__dict__
-        sp = [d[n] for n, _, _ in SETPOINT]
+        sp = list(_SETPOINT_VALUES(d))
         if d["extrapolate"]:
             dt = self.time - d["t_sample"]
             if dt > 0.0:
@@ -202,8 +206,7 @@ class AttitudeController(Fmi2Slave):
             d["airframe_k"],
             d["airframe_b"],
         )
-        for (name, _, _), value in zip(COMMANDS, out):
-            d[name] = value
+        d.update(zip(_COMMAND_NAMES, out))
         if out[-1]:
             self.saturation_count += out[-1]
             self._saturation_messages += 1

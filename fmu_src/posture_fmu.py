@@ -41,6 +41,7 @@ COMMANDS = (
     ("r_z", "m/s2", "auxiliary control r_z (26)"),
     ("guard", "", "1 when a singularity guard saturated r_z + g or cos(theta)cos(phi), else 0"),
 )
+_COMMAND_NAMES = tuple(n for n, _, _ in COMMANDS)
 
 
 class PostureController(Fmi2Slave):
@@ -213,8 +214,7 @@ class PostureController(Fmi2Slave):
             d["feedforward"],
             d["thrust_angles"],
         )
-        for (name, _, _), value in zip(COMMANDS, out):
-            d[name] = value
+        d.update(zip(_COMMAND_NAMES, out))
         d["t_sample"] = self.time
         if out[-1]:
             self.guard_count += 1
