@@ -53,7 +53,9 @@ process (its log in a temporary folder): what a user waits for before anything i
 ``figures_s``, the time to draw the paper's four figures after a run of ``stop_time`` (the run
 itself untimed, in a fresh process, as after ``cosim run``); ``startup_cpu_s`` and
 ``figures_cpu_s`` are their CPU times (the start-up's with its log writer process), which a
-shared machine disturbs less than their wall times. The cost of single FMI calls
+shared machine disturbs less than their wall times. These children run with Python's bytecode
+cache on (``PYTHONDONTWRITEBYTECODE`` removed from their environment), as a user's Python has
+it; the first of them writes the cache, the best of ``repeat`` counts. The cost of single FMI calls
 (``fmi_get_real_60_us``, ``fmi_set_real_4_us``, ``fmi_do_step_overhead_us``) comes from
 :mod:`cosim.bench.fmi_calls`, measured after the runs in the same process. Peak memory is the process's
 peak resident set size; MCAP bytes per simulated second come from run 1's file. Wall times are
@@ -284,6 +286,9 @@ def _child(code_or_args: list[str], what: str) -> str:
     import subprocess
 
     env = dict(os.environ)
+    # a user's Python keeps the modules' bytecode (__pycache__); with PYTHONDONTWRITEBYTECODE set
+    # (as on some CI machines) every start would compile the project's modules again, about 60
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     root = str(Path(__file__).resolve().parents[2])  # the child imports this cosim
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     proc = subprocess.run([sys.executable, *code_or_args], capture_output=True, text=True, timeout=600, env=env)
