@@ -60,7 +60,7 @@
  * go through get_string/set_string.
  * Copies between the buffers and the slave's attributes (optional): a slave with a method
  * fmi2_fast_io(pull, push) is handed, right after fmi2_buffers(), two functions of this library,
- * each called as f(attributes, reals, ints, names, codes): names a tuple of str, codes bytes of
+ * each called as f(reals, ints, names, codes, attributes): names a tuple of str, codes bytes of
  * one (value reference, kind) pair of native ints per name. pull stores every named input from
  * the buffers into the dict attributes (Real as float, Integer as int, Boolean as bool); push
  * writes every named value of attributes into the buffers (Real by float(), Integer and Boolean
@@ -588,16 +588,16 @@ static const int *io_plan(PyObject *names, PyObject *codes, Py_ssize_t *n, Py_ss
 static int io_args(PyObject *const *args, Py_ssize_t nargs, Py_buffer *r, Py_buffer *i, const int **pairs,
                    Py_ssize_t *n)
 {
-    if (nargs != 5 || !PyDict_Check(args[0])) {
-        PyErr_SetString(PyExc_TypeError, "fast io takes (attributes dict, reals, ints, names, codes)");
+    if (nargs != 5 || !PyDict_Check(args[4])) {
+        PyErr_SetString(PyExc_TypeError, "fast io takes (reals, ints, names, codes, attributes dict)");
         return -1;
     }
-    if (PyObject_GetBuffer(args[1], r, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) != 0) return -1;
-    if (PyObject_GetBuffer(args[2], i, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) != 0) {
+    if (PyObject_GetBuffer(args[0], r, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) != 0) return -1;
+    if (PyObject_GetBuffer(args[1], i, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) != 0) {
         PyBuffer_Release(r);
         return -1;
     }
-    *pairs = io_plan(args[3], args[4], n, r->len / (Py_ssize_t)sizeof(double), i->len / (Py_ssize_t)sizeof(int));
+    *pairs = io_plan(args[2], args[3], n, r->len / (Py_ssize_t)sizeof(double), i->len / (Py_ssize_t)sizeof(int));
     if (*pairs == NULL) {
         PyBuffer_Release(r);
         PyBuffer_Release(i);
@@ -621,7 +621,7 @@ static PyObject *io_pull(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         PyObject *v = kind == K_REAL      ? PyFloat_FromDouble(reals[vr])
                       : kind == K_INTEGER ? PyLong_FromLong(ints[vr])
                                           : PyBool_FromLong(ints[vr] != 0);
-        rc = v ? PyDict_SetItem(args[0], PyTuple_GET_ITEM(args[3], k), v) : -1;
+        rc = v ? PyDict_SetItem(args[4], PyTuple_GET_ITEM(args[2], k), v) : -1;
         Py_XDECREF(v);
     }
     PyBuffer_Release(&r);
@@ -642,8 +642,8 @@ static PyObject *io_push(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     int rc = 0;
     for (Py_ssize_t k = 0; k < n && rc == 0; k++) {
         int vr = pairs[2 * k], kind = pairs[2 * k + 1];
-        PyObject *name = PyTuple_GET_ITEM(args[3], k);
-        PyObject *v = PyDict_GetItemWithError(args[0], name); /* borrowed */
+        PyObject *name = PyTuple_GET_ITEM(args[2], k);
+        PyObject *v = PyDict_GetItemWithError(args[4], name); /* borrowed */
         if (v == NULL) {
             if (!PyErr_Occurred()) PyErr_SetObject(PyExc_KeyError, name);
             rc = -1;

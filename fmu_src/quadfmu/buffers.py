@@ -42,3 +42,22 @@ def push_runs(pairs, code: str):
             runs.append((struct.Struct(f"{len(names)}{code}").pack_into, pairs[start][0] * size, getter))
             start = i
     return runs
+
+
+def python_pull(plan, d: dict) -> None:
+    """The inputs into the attribute dict ``d`` by the :func:`pull_plan` of each buffer."""
+    for buf, (getter, names, cast) in plan:
+        if names:
+            values = getter(buf)
+            if len(names) == 1:
+                values = (values,)
+            d.update(zip(names, map(cast, values) if cast is not float else values))
+
+
+def python_push(runs, reals, ints, d: dict) -> None:
+    """The values of ``d`` into the buffers by the :func:`push_runs` of the reals and the ints."""
+    real_runs, int_runs = runs
+    for pack, offset, getter in real_runs:
+        pack(reals, offset, *getter(d))
+    for pack, offset, getter in int_runs:
+        pack(ints, offset, *getter(d))

@@ -40,12 +40,13 @@ import sys
 from array import array
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import partial
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
-from .buffers import io_plan, pull_plan, push_runs
+from .buffers import io_plan, pull_plan, push_runs, python_pull, python_push
 
 #: References to slave modules' globals that pythonfmu's binary releases (QuadSlave.__init_subclass__).
 _MODULE_GLOBALS_REFS: list[dict] = []
@@ -356,7 +357,9 @@ class QuadSlave(Fmi2Slave):
 
     def fmi2_fast_io(self, pull, push) -> None:
         """The FMI library's copies between the buffers and the attributes, in C (after fmi2_buffers)."""
-        self._cpull, self._cpush = pull, push
+        r, i = self._reals, self._ints  # bound once; the attribute dict is the call's argument
+        self._cpull = partial(pull, r, i, *self._pull_io)
+        self._cpush = tuple(partial(push, r, i, *plan) for plan in self._push_io)  # (outputs, all)
 
     def fmi2_sync(self) -> None:
         """Take the inputs the library wrote, evaluate if needed, and publish every value."""
@@ -367,34 +370,18 @@ class QuadSlave(Fmi2Slave):
         self._push()
 
     def _pull(self) -> None:
-        d = self.__dict__
         if self._cpull is not None:
-            self._cpull(d, self._reals, self._ints, *self._pull_io)
-            self._flags[0] = 0
-            self._dirty = True
-            return
-        for buf, (getter, names, cast) in self._pull_plan:
-            if names:
-                values = getter(buf)
-                if len(names) == 1:
-                    values = (values,)
-                d.update(zip(names, map(cast, values) if cast is not float else values))
+            self._cpull(self.__dict__)
+        else:
+            python_pull(self._pull_plan, self.__dict__)
         self._flags[0] = 0
         self._dirty = True
 
     def _push(self) -> None:
-        d = self.__dict__
         if self._cpush is not None:
-            self._cpush(d, self._reals, self._ints, *self._push_io[1 if self._push_all else 0])
-            self._push_all = False
-            self._flags[1] = 0
-            return
-        real_runs, int_runs = self._push_plans[1 if self._push_all else 0]
-        reals, ints = self._reals, self._ints
-        for pack, offset, getter in real_runs:
-            pack(reals, offset, *getter(d))
-        for pack, offset, getter in int_runs:
-            pack(ints, offset, *getter(d))
+            self._cpush[self._push_all](self.__dict__)
+        else:
+            python_push(self._push_plans[self._push_all], self._reals, self._ints, self.__dict__)
         self._push_all = False
         self._flags[1] = 0
 
