@@ -312,6 +312,34 @@ def test_a_slave_without_feedthrough_publishes_its_outputs_in_its_step():
     assert pflags[1] == 1
 
 
+def test_new_inputs_re_evaluate_only_a_slave_whose_outputs_depend_on_them(monkeypatch):
+    """The plant's case: outputs that depend on no input are not evaluated again because inputs
+    arrived (one evaluation less per step); a feedthrough slave's are."""
+    calls = {"integrator": 0, "probe": 0}
+    for cls, name in ((Integrator, "integrator"), (Probe, "probe")):
+        original = cls.evaluate
+
+        def counted(self, _original=original, _name=name):
+            calls[_name] += 1
+            return _original(self)
+
+        monkeypatch.setattr(cls, "evaluate", counted)
+    p = Integrator(instance_name="integrator")
+    p.setup_experiment(0.0)
+    reals, _, flags, _ = p.fmi2_buffers()
+    p.exit_initialization_mode()
+    before = calls["integrator"]
+    reals[0], flags[0] = 2.0, 1
+    assert p.do_step(0.0, 0.25) is True and p.u == 2.0 and reals[1] == 0.5
+    assert calls["integrator"] == before
+    probe = _initialized()
+    preals, _, pflags, _ = probe.fmi2_buffers()
+    before = calls["probe"]
+    preals[5], pflags[0] = 3.0, 1
+    probe.fmi2_sync()
+    assert calls["probe"] == before + 1 and probe.u == 3.0
+
+
 def test_only_outputs_are_published_after_a_step_and_everything_after_a_set():
     p = _initialized()
     reals, ints, flags, _ = p.fmi2_buffers()

@@ -375,7 +375,8 @@ class QuadSlave(Fmi2Slave):
         else:
             python_pull(self._pull_plan, self.__dict__)
         self._flags[0] = 0
-        self._dirty = True
+        if not self._eager:  # no output depends on an input: new inputs change none of them
+            self._dirty = True
 
     def _push(self) -> None:
         if self._cpush is not None:
