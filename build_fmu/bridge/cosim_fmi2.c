@@ -59,18 +59,16 @@
  * The four buffers stay exported for the instance's life (fmi2Reset asks again). Strings always
  * go through get_string/set_string.
  * Copies between the buffers and the slave's attributes (optional): a slave with a method
- * fmi2_fast_io(pull, push) is handed, right after fmi2_buffers(), two functions of this library,
- * each called as f(reals, ints, names, codes, attributes): names a tuple of str, codes bytes of
- * one (value reference, kind) pair of native ints per name. pull stores every named input from
- * the buffers into the dict attributes (Real as float, Integer as int, Boolean as bool); push
- * writes every named value of attributes into the buffers (Real by float(), Integer and Boolean
- * as C ints). They do in C what the slave would otherwise do in Python at every step.
- *
- * Not supported, answered with fmi2Error and a message: FMU states (get/set/serialize), input
- * and output derivatives, directional derivatives, asynchronous steps (fmi2CancelStep).
- * fmi2GetStatus answers fmi2Discard; fmi2GetRealStatus(fmi2LastSuccessfulTime) and
- * fmi2GetBooleanStatus(fmi2Terminated) are answered (the latter from the slave's optional
- * attribute terminate_simulation).
+ * fmi2_io_plans() returning (attributes, pull_names, pull_codes, push_names, push_codes,
+ * all_names, all_codes, eager) leaves them to this library, which it asks right after
+ * fmi2_buffers(): attributes the dict of its attributes, each *_names a tuple of str and each
+ * *_codes bytes of one (value reference, kind) pair of native ints per name. The library then
+ * stores the inputs it wrote into attributes (pull_*; Real as float, Integer as int, Boolean as
+ * bool) before the slave's do_step or fmi2_sync, clearing flags[0] and, unless eager (no output
+ * depends on an input), setting attributes["_dirty"]; and it writes the outputs back (push_*,
+ * or all_* while attributes["_push_all"] is true, which it then clears; Integer and Boolean as C
+ * ints, an error beyond one) after fmi2_sync and after the do_step of an eager slave, clearing
+ * flags[1]. The slave's own do_step and fmi2_sync then copy nothing.
  */
 
 #define PY_SSIZE_T_CLEAN
@@ -194,6 +192,14 @@ typedef struct {
     int *flags;
     const unsigned char *kinds;
     size_t n_vr;
+
+    int io; /* the copies are this library's (fmi2_io_plans) */
+    int io_eager;
+    PyObject *io_attrs;
+    PyObject *io_names[3]; /* pull, push (outputs), push (every value) */
+    const int *io_pairs[3];
+    Py_ssize_t io_n[3];
+    PyObject *io_codes[3];
 } Instance;
 
 /* ---- logging ----------------------------------------------------------------------------- */
@@ -558,144 +564,127 @@ static int take_buffer(PyObject *obj, Py_buffer *view, const char *format, Py_ss
     return 0;
 }
 
-/* ---- the copies between the buffers and the attributes (fmi2_fast_io) -------------------------- */
+/* ---- the copies between the buffers and the attributes (fmi2_io_plans) ------------------------- */
 
-/* The (value reference, kind) pairs of a names/codes plan; NULL with an exception set. */
-static const int *io_plan(PyObject *names, PyObject *codes, Py_ssize_t *n, Py_ssize_t n_real, Py_ssize_t n_int)
+/* The (value reference, kind) pairs of a names/codes plan checked against the buffers; NULL with
+ * an exception set. */
+static const int *io_plan(Instance *c, PyObject *names, PyObject *codes, Py_ssize_t *n)
 {
     if (!PyTuple_Check(names) || !PyBytes_Check(codes)) {
-        PyErr_SetString(PyExc_TypeError, "fast io: names must be a tuple and codes bytes");
+        PyErr_SetString(PyExc_TypeError, "fmi2_io_plans: names must be tuples and codes bytes");
         return NULL;
     }
     *n = PyTuple_GET_SIZE(names);
     if (PyBytes_GET_SIZE(codes) != *n * (Py_ssize_t)(2 * sizeof(int))) {
-        PyErr_SetString(PyExc_ValueError, "fast io: codes must hold one (reference, kind) pair per name");
+        PyErr_SetString(PyExc_ValueError, "fmi2_io_plans: codes must hold one (reference, kind) pair per name");
         return NULL;
     }
     const int *pairs = (const int *)PyBytes_AS_STRING(codes);
     for (Py_ssize_t i = 0; i < *n; i++) {
         int vr = pairs[2 * i], kind = pairs[2 * i + 1];
-        Py_ssize_t limit = kind == K_REAL ? n_real : n_int;
-        if (vr < 0 || vr >= limit || (kind != K_REAL && kind != K_INTEGER && kind != K_BOOLEAN)) {
-            PyErr_Format(PyExc_ValueError, "fast io: pair %zd (%d, %d) is not a value of the buffers", i, vr, kind);
+        if (vr < 0 || (size_t)vr >= c->n_vr || (kind != K_REAL && kind != K_INTEGER && kind != K_BOOLEAN) ||
+            !PyUnicode_Check(PyTuple_GET_ITEM(names, i))) {
+            PyErr_Format(PyExc_ValueError, "fmi2_io_plans: entry %zd (%d, %d) is not a value of the buffers", i, vr,
+                         kind);
             return NULL;
         }
     }
     return pairs;
 }
 
-/* Shared by pull and push: the arguments checked, the buffers taken; 0 or -1 (exception set). */
-static int io_args(PyObject *const *args, Py_ssize_t nargs, Py_buffer *r, Py_buffer *i, const int **pairs,
-                   Py_ssize_t *n)
+static void drop_io(Instance *c)
 {
-    if (nargs != 5 || !PyDict_Check(args[4])) {
-        PyErr_SetString(PyExc_TypeError, "fast io takes (reals, ints, names, codes, attributes dict)");
-        return -1;
+    c->io = 0;
+    Py_CLEAR(c->io_attrs);
+    for (int k = 0; k < 3; k++) {
+        Py_CLEAR(c->io_names[k]);
+        Py_CLEAR(c->io_codes[k]);
+        c->io_pairs[k] = NULL;
+        c->io_n[k] = 0;
     }
-    if (PyObject_GetBuffer(args[0], r, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) != 0) return -1;
-    if (PyObject_GetBuffer(args[1], i, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) != 0) {
-        PyBuffer_Release(r);
-        return -1;
-    }
-    *pairs = io_plan(args[2], args[3], n, r->len / (Py_ssize_t)sizeof(double), i->len / (Py_ssize_t)sizeof(int));
-    if (*pairs == NULL) {
-        PyBuffer_Release(r);
-        PyBuffer_Release(i);
-        return -1;
-    }
-    return 0;
 }
 
-static PyObject *io_pull(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+/* Take the slave's plans when it offers them (GIL held, buffers attached); -1 with an exception. */
+static int take_io_plans(Instance *c)
 {
-    (void)self;
-    Py_buffer r, iv;
-    const int *pairs;
-    Py_ssize_t n;
-    if (io_args(args, nargs, &r, &iv, &pairs, &n) != 0) return NULL;
-    const double *reals = r.buf;
-    const int *ints = iv.buf;
-    int rc = 0;
-    for (Py_ssize_t k = 0; k < n && rc == 0; k++) {
-        int vr = pairs[2 * k], kind = pairs[2 * k + 1];
-        PyObject *v = kind == K_REAL      ? PyFloat_FromDouble(reals[vr])
-                      : kind == K_INTEGER ? PyLong_FromLong(ints[vr])
-                                          : PyBool_FromLong(ints[vr] != 0);
-        rc = v ? PyDict_SetItem(args[4], PyTuple_GET_ITEM(args[2], k), v) : -1;
-        Py_XDECREF(v);
-    }
-    PyBuffer_Release(&r);
-    PyBuffer_Release(&iv);
-    if (rc != 0) return NULL;
-    Py_RETURN_NONE;
-}
-
-static PyObject *io_push(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    (void)self;
-    Py_buffer r, iv;
-    const int *pairs;
-    Py_ssize_t n;
-    if (io_args(args, nargs, &r, &iv, &pairs, &n) != 0) return NULL;
-    double *reals = r.buf;
-    int *ints = iv.buf;
-    int rc = 0;
-    for (Py_ssize_t k = 0; k < n && rc == 0; k++) {
-        int vr = pairs[2 * k], kind = pairs[2 * k + 1];
-        PyObject *name = PyTuple_GET_ITEM(args[2], k);
-        PyObject *v = PyDict_GetItemWithError(args[4], name); /* borrowed */
-        if (v == NULL) {
-            if (!PyErr_Occurred()) PyErr_SetObject(PyExc_KeyError, name);
-            rc = -1;
-        } else if (kind == K_REAL) {
-            double x = PyFloat_CheckExact(v) ? PyFloat_AS_DOUBLE(v) : PyFloat_AsDouble(v);
-            if (x == -1.0 && PyErr_Occurred()) rc = -1;
-            else reals[vr] = x;
-        } else {
-            long x = PyLong_AsLong(v);
-            if (x == -1 && PyErr_Occurred()) rc = -1;
-            else if (x < INT_MIN || x > INT_MAX) {
-                PyErr_Format(PyExc_OverflowError, "%R = %ld does not fit a C int", name, x);
-                rc = -1;
-            } else ints[vr] = (int)x;
-        }
-    }
-    PyBuffer_Release(&r);
-    PyBuffer_Release(&iv);
-    if (rc != 0) return NULL;
-    Py_RETURN_NONE;
-}
-
-/* Hand the slave the two functions when it asks for them (GIL held); -1 with an exception set.
- * Their definitions live on the heap, never freed: a function object that outlives this library
- * (a host may unload it) must not read its definition from unmapped memory. */
-static int offer_fast_io(Instance *c)
-{
-    PyObject *taker = PyObject_GetAttrString(c->slave, "fmi2_fast_io");
-    if (taker == NULL) {
+    PyObject *getter = PyObject_GetAttrString(c->slave, "fmi2_io_plans");
+    if (getter == NULL) {
         PyErr_Clear();
         return 0;
     }
-    static PyMethodDef *defs = NULL;
-    if (defs == NULL) {
-        PyMethodDef *d = calloc(2, sizeof *d);
-        if (d == NULL) {
-            Py_DECREF(taker);
-            PyErr_NoMemory();
+    PyObject *t = PyObject_CallNoArgs(getter);
+    Py_DECREF(getter);
+    if (t == NULL) return -1;
+    if (!PyTuple_Check(t) || PyTuple_GET_SIZE(t) != 8 || !PyDict_Check(PyTuple_GET_ITEM(t, 0))) {
+        Py_DECREF(t);
+        PyErr_SetString(PyExc_TypeError, "fmi2_io_plans() must return (attributes, 3 x (names, codes), eager)");
+        return -1;
+    }
+    c->io_attrs = Py_NewRef(PyTuple_GET_ITEM(t, 0));
+    for (int k = 0; k < 3; k++) {
+        c->io_names[k] = Py_NewRef(PyTuple_GET_ITEM(t, 1 + 2 * k));
+        c->io_codes[k] = Py_NewRef(PyTuple_GET_ITEM(t, 2 + 2 * k));
+        c->io_pairs[k] = io_plan(c, c->io_names[k], c->io_codes[k], &c->io_n[k]);
+        if (c->io_pairs[k] == NULL) {
+            Py_DECREF(t);
+            drop_io(c);
             return -1;
         }
-        d[0] = (PyMethodDef){"fast_io_pull", (PyCFunction)(void (*)(void))io_pull, METH_FASTCALL, NULL};
-        d[1] = (PyMethodDef){"fast_io_push", (PyCFunction)(void (*)(void))io_push, METH_FASTCALL, NULL};
-        defs = d;
     }
-    PyObject *pull = PyCFunction_New(&defs[0], NULL);
-    PyObject *push = pull ? PyCFunction_New(&defs[1], NULL) : NULL;
-    PyObject *r = push ? PyObject_CallFunctionObjArgs(taker, pull, push, NULL) : NULL;
-    Py_XDECREF(pull);
-    Py_XDECREF(push);
-    Py_DECREF(taker);
-    if (r == NULL) return -1;
-    Py_DECREF(r);
+    c->io_eager = PyObject_IsTrue(PyTuple_GET_ITEM(t, 7)) > 0;
+    Py_DECREF(t);
+    c->io = 1;
+    return 0;
+}
+
+/* The inputs the library wrote into the attributes (GIL held); 0 or -1 (exception set). */
+static int io_pull(Instance *c)
+{
+    const int *pairs = c->io_pairs[0];
+    for (Py_ssize_t k = 0; k < c->io_n[0]; k++) {
+        int vr = pairs[2 * k], kind = pairs[2 * k + 1];
+        PyObject *v = kind == K_REAL      ? PyFloat_FromDouble(c->reals[vr])
+                      : kind == K_INTEGER ? PyLong_FromLong(c->ints[vr])
+                                          : PyBool_FromLong(c->ints[vr] != 0);
+        int rc = v ? PyDict_SetItem(c->io_attrs, PyTuple_GET_ITEM(c->io_names[0], k), v) : -1;
+        Py_XDECREF(v);
+        if (rc != 0) return -1;
+    }
+    c->flags[0] = 0;
+    if (!c->io_eager && PyDict_SetItemString(c->io_attrs, "_dirty", Py_True) != 0) return -1;
+    return 0;
+}
+
+/* The outputs (every value while _push_all) from the attributes into the buffers (GIL held). */
+static int io_push(Instance *c)
+{
+    PyObject *all = PyDict_GetItemString(c->io_attrs, "_push_all"); /* borrowed */
+    int k = all != NULL && PyObject_IsTrue(all) > 0 ? 2 : 1;
+    const int *pairs = c->io_pairs[k];
+    for (Py_ssize_t i = 0; i < c->io_n[k]; i++) {
+        int vr = pairs[2 * i], kind = pairs[2 * i + 1];
+        PyObject *name = PyTuple_GET_ITEM(c->io_names[k], i);
+        PyObject *v = PyDict_GetItemWithError(c->io_attrs, name); /* borrowed */
+        if (v == NULL) {
+            if (!PyErr_Occurred()) PyErr_SetObject(PyExc_KeyError, name);
+            return -1;
+        }
+        if (kind == K_REAL) {
+            double x = PyFloat_CheckExact(v) ? PyFloat_AS_DOUBLE(v) : PyFloat_AsDouble(v);
+            if (x == -1.0 && PyErr_Occurred()) return -1;
+            c->reals[vr] = x;
+        } else {
+            long x = PyLong_AsLong(v);
+            if (x == -1 && PyErr_Occurred()) return -1;
+            if (x < INT_MIN || x > INT_MAX) {
+                PyErr_Format(PyExc_OverflowError, "%R = %ld does not fit a C int", name, x);
+                return -1;
+            }
+            c->ints[vr] = (int)x;
+        }
+    }
+    if (k == 2 && PyDict_SetItemString(c->io_attrs, "_push_all", Py_False) != 0) return -1;
+    c->flags[1] = 0;
     return 0;
 }
 
@@ -757,6 +746,7 @@ static int attach_buffers(Instance *c)
 
 static void drop_slave(Instance *c)
 {
+    drop_io(c);
     release_buffers(c);
     Py_CLEAR(c->m_sync);
     Py_CLEAR(c->m_do_step);
@@ -782,7 +772,7 @@ static int make_slave(Instance *c)
     if (c->m_do_step == NULL) return -1;
     int attached = attach_buffers(c);
     if (attached < 0) return -1;
-    if (attached > 0 && offer_fast_io(c) < 0) return -1;
+    if (attached > 0 && take_io_plans(c) < 0) return -1;
     return 0;
 }
 
@@ -1215,7 +1205,8 @@ static fmi2Status sync_buffers(Instance *c, const char *call)
 {
     if (!(c->flags[0] | c->flags[1])) return fmi2OK;
     PyGILState_STATE g = PyGILState_Ensure();
-    PyObject *r = PyObject_CallNoArgs(c->m_sync);
+    PyObject *r = (c->io && c->flags[0] && io_pull(c) != 0) ? NULL : PyObject_CallNoArgs(c->m_sync);
+    if (r != NULL && c->io && io_push(c) != 0) Py_CLEAR(r);
     fmi2Status s = fmi2OK;
     if (r == NULL) {
         s = fail_call(c, call);
@@ -1473,16 +1464,20 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicat
         return fmi2Error;
     }
     PyGILState_STATE g = PyGILState_Ensure();
-    PyObject *args[2] = {PyFloat_FromDouble(currentCommunicationPoint), PyFloat_FromDouble(communicationStepSize)};
-    PyObject *r = (args[0] && args[1]) ? PyObject_Vectorcall(c->m_do_step, args, 2, NULL) : NULL;
-    Py_XDECREF(args[0]);
-    Py_XDECREF(args[1]);
+    PyObject *r = NULL;
+    if (!(c->io && c->flags[0] && io_pull(c) != 0)) {
+        PyObject *args[2] = {PyFloat_FromDouble(currentCommunicationPoint), PyFloat_FromDouble(communicationStepSize)};
+        r = (args[0] && args[1]) ? PyObject_Vectorcall(c->m_do_step, args, 2, NULL) : NULL;
+        Py_XDECREF(args[0]);
+        Py_XDECREF(args[1]);
+    }
     fmi2Status s;
     if (r == NULL) {
         s = fail_call(c, "fmi2DoStep");
     } else {
         int ok = PyObject_IsTrue(r);
         Py_DECREF(r);
+        if (ok > 0 && c->io && c->io_eager && io_push(c) != 0) ok = -1; /* the outputs at t + h */
         if (ok < 0) {
             s = fail_call(c, "fmi2DoStep");
         } else {

@@ -2,10 +2,11 @@
 
 :meth:`quadfmu.slave.QuadSlave.fmi2_buffers` hands the library one array of doubles and one of
 ints indexed by value reference. Inputs the library writes there are taken into the attributes
-(a pull) and outputs are written back from the attributes (a push). The library offers both
-copies in C (``fmi2_fast_io``, ``build_fmu/bridge/cosim_fmi2.c``), from an :func:`io_plan`; the
-Python plans (:func:`pull_plan`, :func:`push_runs`) serve where it does not, as in the unit
-tests of the slaves, which run without the library.
+(a pull) and outputs are written back from the attributes (a push). The library makes both
+copies itself, in C, around the slave's ``do_step`` and ``fmi2_sync`` (``fmi2_io_plans``,
+``build_fmu/bridge/cosim_fmi2.c``), from :func:`io_plan` plans; the Python plans
+(:func:`pull_plan`, :func:`push_runs`) serve where it does not, as in the unit tests of the
+slaves, which run without the library.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ def pull_plan(pairs, cast):
 
 
 def io_plan(triples) -> tuple[tuple[str, ...], bytes]:
-    """(names, codes) of (vr, name, kind) triples for the FMI library's fast io functions."""
+    """(names, codes) of (vr, name, kind) triples: a copy the FMI library makes (fmi2_io_plans)."""
     codes = array("i", [x for vr, _, kind in triples for x in (vr, kind)])
     return tuple(sys.intern(n) for _, n, _ in triples), codes.tobytes()
 

@@ -40,7 +40,6 @@ import sys
 from array import array
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import partial
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
@@ -294,7 +293,8 @@ class QuadSlave(Fmi2Slave):
                 # next get needs no call into Python (one call per step)
                 if self._dirty:
                     self._refresh()
-                self._push()
+                if not self._library_io:
+                    self._push()
             else:
                 flags[1] = 1
             return ok
@@ -339,7 +339,7 @@ class QuadSlave(Fmi2Slave):
         self._push_plans = tuple(  # (outputs only, every value)
             tuple(push_runs([(vr, n) for vr, n, o in out if o or a], code) for out, code in kinds_out) for a in (0, 1)
         )
-        # the same copies as (names, codes) for the library's fmi2_fast_io functions
+        # the same copies as (names, codes) for the library to make (fmi2_io_plans)
         self._pull_io = io_plan(
             [(vr, n, k) for pairs, k in ((real_in, 1), (int_in, 2), (bool_in, 3)) for vr, n in pairs]
         )
@@ -347,7 +347,7 @@ class QuadSlave(Fmi2Slave):
             io_plan([(vr, n, k) for out, k in ((real_out, 1), (int_out, 2)) for vr, n, o in out if o or a])
             for a in (0, 1)
         )
-        self._cpull = self._cpush = None
+        self._library_io = False  # True once the library makes the copies (fmi2_io_plans)
         self._push_all = True
         self._fast = True
         #: whether a step publishes its outputs itself (do_step): none of them depends on an input
@@ -355,14 +355,18 @@ class QuadSlave(Fmi2Slave):
         self._push()
         return self._reals, self._ints, self._flags, bytes(kinds)
 
-    def fmi2_fast_io(self, pull, push) -> None:
-        """The FMI library's copies between the buffers and the attributes, in C (after fmi2_buffers)."""
-        r, i = self._reals, self._ints  # bound once; the attribute dict is the call's argument
-        self._cpull = partial(pull, r, i, *self._pull_io)
-        self._cpush = tuple(partial(push, r, i, *plan) for plan in self._push_io)  # (outputs, all)
+    def fmi2_io_plans(self):
+        """The copies between the buffers and the attributes, for the FMI library to make in C
+        around do_step and fmi2_sync (after fmi2_buffers): then these copy nothing themselves."""
+        self._library_io = True
+        return (self.__dict__, *self._pull_io, *self._push_io[0], *self._push_io[1], self._eager)
 
     def fmi2_sync(self) -> None:
         """Take the inputs the library wrote, evaluate if needed, and publish every value."""
+        if self._library_io:
+            if self._dirty:
+                self._refresh()
+            return
         if self._flags[0]:
             self._pull()
         if self._dirty:
@@ -370,19 +374,13 @@ class QuadSlave(Fmi2Slave):
         self._push()
 
     def _pull(self) -> None:
-        if self._cpull is not None:
-            self._cpull(self.__dict__)
-        else:
-            python_pull(self._pull_plan, self.__dict__)
+        python_pull(self._pull_plan, self.__dict__)
         self._flags[0] = 0
         if not self._eager:  # no output depends on an input: new inputs change none of them
             self._dirty = True
 
     def _push(self) -> None:
-        if self._cpush is not None:
-            self._cpush[self._push_all](self.__dict__)
-        else:
-            python_push(self._push_plans[self._push_all], self._reals, self._ints, self.__dict__)
+        python_push(self._push_plans[self._push_all], self._reals, self._ints, self.__dict__)
         self._push_all = False
         self._flags[1] = 0
 
