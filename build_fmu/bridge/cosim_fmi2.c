@@ -200,6 +200,7 @@ typedef struct {
     const int *io_pairs[3];
     Py_ssize_t io_n[3];
     PyObject *io_codes[3];
+    PyObject *io_key_all, *io_key_dirty; /* "_push_all", "_dirty" */
 } Instance;
 
 /* ---- logging ----------------------------------------------------------------------------- */
@@ -596,6 +597,8 @@ static void drop_io(Instance *c)
 {
     c->io = 0;
     Py_CLEAR(c->io_attrs);
+    Py_CLEAR(c->io_key_all);
+    Py_CLEAR(c->io_key_dirty);
     for (int k = 0; k < 3; k++) {
         Py_CLEAR(c->io_names[k]);
         Py_CLEAR(c->io_codes[k]);
@@ -633,6 +636,12 @@ static int take_io_plans(Instance *c)
     }
     c->io_eager = PyObject_IsTrue(PyTuple_GET_ITEM(t, 7)) > 0;
     Py_DECREF(t);
+    c->io_key_all = PyUnicode_InternFromString("_push_all");
+    c->io_key_dirty = PyUnicode_InternFromString("_dirty");
+    if (c->io_key_all == NULL || c->io_key_dirty == NULL) {
+        drop_io(c);
+        return -1;
+    }
     c->io = 1;
     return 0;
 }
@@ -651,14 +660,15 @@ static int io_pull(Instance *c)
         if (rc != 0) return -1;
     }
     c->flags[0] = 0;
-    if (!c->io_eager && PyDict_SetItemString(c->io_attrs, "_dirty", Py_True) != 0) return -1;
+    if (!c->io_eager && PyDict_SetItem(c->io_attrs, c->io_key_dirty, Py_True) != 0) return -1;
     return 0;
 }
 
 /* The outputs (every value while _push_all) from the attributes into the buffers (GIL held). */
 static int io_push(Instance *c)
 {
-    PyObject *all = PyDict_GetItemString(c->io_attrs, "_push_all"); /* borrowed */
+    PyObject *all = PyDict_GetItemWithError(c->io_attrs, c->io_key_all); /* borrowed */
+    if (all == NULL && PyErr_Occurred()) return -1;
     int k = all != NULL && PyObject_IsTrue(all) > 0 ? 2 : 1;
     const int *pairs = c->io_pairs[k];
     for (Py_ssize_t i = 0; i < c->io_n[k]; i++) {
@@ -683,7 +693,7 @@ static int io_push(Instance *c)
             c->ints[vr] = (int)x;
         }
     }
-    if (k == 2 && PyDict_SetItemString(c->io_attrs, "_push_all", Py_False) != 0) return -1;
+    if (k == 2 && PyDict_SetItem(c->io_attrs, c->io_key_all, Py_False) != 0) return -1;
     c->flags[1] = 0;
     return 0;
 }
