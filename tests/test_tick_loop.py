@@ -170,6 +170,36 @@ def test_an_observer_that_samples_in_python_sees_every_sample_of_the_python_loop
     assert seen["c"] == seen["python"]
 
 
+def test_beside_observers_that_only_read_the_recorder_samples_in_c_and_the_log_and_metrics_are_the_same(
+    tmp_path, paper
+):
+    """cosim run's case: the metrics (reads_only) sample in Python while the recorder's samples
+    are made in C; the log is the Python loop's byte for byte and so are the metrics. Beside an
+    observer that does not say it only reads, the recorder samples in Python again."""
+    from cosim.analysis.metrics import TrackingMetrics
+
+    class Reader(Observer):
+        def sample(self, ex, slot, t_ns):
+            pass
+
+    results = {}
+    for loop in ("python", "c"):
+        metrics = TrackingMetrics()
+        rec = McapRecorder(tmp_path / f"{loop}.mcap", metadata={"test": "reads only"}, writer="process")
+        with Execution(paper, stop_time=0.2, observers=[metrics, rec], tick_loop=loop) as ex:
+            ex.run()
+        results[loop] = metrics.result(0.2)
+        if loop == "c":
+            assert ex._compiled.ring is not None and ex._compiled.python_samplers == [metrics]
+    assert results["c"] == results["python"] and results["c"]["max_position_error_m"] > 0
+    assert (tmp_path / "python.mcap").read_bytes() == (tmp_path / "c.mcap").read_bytes()
+    rec = McapRecorder(tmp_path / "other.mcap", metadata={"test": "reads only"}, writer="process")
+    reader = Reader()
+    with Execution(paper, stop_time=0.05, observers=[reader, rec], tick_loop="c") as ex:
+        ex.run()
+    assert ex._compiled.ring is None and ex._compiled.python_samplers == [reader, rec]
+
+
 @pytest.mark.slow  # the paper, Jacobi and Python-sampler tests give the same logs in the quick set
 def test_cosim_run_writes_the_same_log_summary_and_figures_with_both_loops(tmp_path, fmu_dir):
     """The main job: the metrics, the recorder and the figures sample in Python, in their order."""

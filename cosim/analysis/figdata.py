@@ -345,6 +345,7 @@ class FigureObserver:
     """
 
     BLOCK = 2048
+    reads_only = True  # beside it the recorder may sample in C (cosim.core.hooks.Observer)
 
     def __init__(self, columns: int = COLUMNS):
         self.columns = columns

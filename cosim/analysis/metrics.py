@@ -19,6 +19,8 @@ from cosim.core.master import NS, Execution, Observer, Slot
 class TrackingMetrics(Observer):
     """Accumulates the metrics of one run; :meth:`result` returns them as a dict."""
 
+    reads_only = True  # beside it the recorder may sample in C (cosim.core.hooks.Observer)
+
     def __init__(self, *, vehicle: str = "plant", reference: str = "trajectory", commands: str = "attitude"):
         self.vehicle_name, self.reference_name, self.commands_name = vehicle, reference, commands
         self.active = False

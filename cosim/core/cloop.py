@@ -248,11 +248,13 @@ class _Keep:
 def split_samplers(ex, samplers) -> tuple:
     """(the sampler whose samples the C loop makes, or None; the samplers that sample in Python).
 
-    The C loop samples only for a recorder that is the run's one sampler: beside others, every
-    sampler samples in Python in its order (an observer may hand the next one a changed value)."""
-    if len(samplers) == 1 and getattr(samplers[0], "c_sampler", None) is not None:
-        if samplers[0].c_sampler(ex) is not None:
-            return samplers[0], []
+    The C loop samples for a recorder beside samplers that only read (``reads_only``: the run's
+    metrics and figures); beside any other, every sampler samples in Python in its order (an
+    observer may hand the next one a changed value)."""
+    recorders = [s for s in samplers if getattr(s, "c_sampler", None) is not None]
+    if len(recorders) == 1 and all(getattr(s, "reads_only", False) for s in samplers if s is not recorders[0]):
+        if recorders[0].c_sampler(ex) is not None:
+            return recorders[0], [s for s in samplers if s is not recorders[0]]
     return None, list(samplers)
 
 
@@ -391,6 +393,8 @@ class CompiledLoop:
             try:
                 why = run(ctypes.byref(ctx), n, limit)
                 while why & W_SAMPLES:  # the observers that sample in Python, where the Python loop does
+                    if why & W_PUBLISH:  # the ring's records of this instant are in: hand them over
+                        self._publish_inside_tick()
                     why = self._samples(ctx.n)
             finally:
                 ex._clock = None
@@ -426,6 +430,14 @@ class CompiledLoop:
                 o.sample(ex, s, t_ns)
         self.ctx.resume = 1
         return self.lib.cosim_tick_loop_run(ctypes.byref(self.ctx), n, self._limit)
+
+    def _publish_inside_tick(self) -> None:
+        """The ring handed over between a tick's samples and its steps, as the recorder does when
+        it samples in Python (its positions taken from the C loop and given back)."""
+        ring = self.ring
+        ring.from_c()
+        ring.publish()
+        ring.to_c()
 
     def _advanced(self, n: int, t_ns: int) -> None:
         if self.progress and n % self.ctx.progress_every == 0:

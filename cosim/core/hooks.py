@@ -67,7 +67,13 @@ class Observer:
     are not yet); ``sample`` at every communication point of
     every instance (only for observers that override it); ``advanced`` every ``progress_interval``
     of simulated time; ``finish`` exactly once, also when the run fails (``error`` set).
+
+    ``reads_only``: set it True on an observer whose ``sample`` changes no value (of a slot, the
+    bus or another observer's view): then the compiled tick loop may make the MCAP recorder's
+    samples in C beside it, since no order between them can change what either sees.
     """
+
+    reads_only = False
 
     def start(self, ex: Execution) -> None:
         """The run is about to initialize; instances and their variables are known."""

@@ -16,8 +16,9 @@
  *   inside a tick on an FMI status above fmi2Warning or a non-finite output (Python raises the
  *   same exception as its own loop);
  *   inside a tick, before its steps, when observers sample in Python (they sample there, at the
- *   point of the Python loop, and Python calls again with ctx->resume set: the steps follow; the
- *   ring is then not written in C: every sampler samples in Python, in its order);
+ *   point of the Python loop, and Python calls again with ctx->resume set: the steps follow); the
+ *   ring is written in C beside them only when they merely read (the run's metrics and figures),
+ *   and a hand-over due at that point is asked for with the samples (W_SAMPLES | W_PUBLISH);
  *   after a tick when the ring is due to be handed over or the progress observers are due.
  * Every floating-point operation is the one the Python loop does, in the same order: it is
  * compiled with -ffp-contract=off, so that x * f + o is two roundings, as numpy's.
@@ -341,7 +342,7 @@ EXPORT int cosim_tick_loop_run(Ctx *x, long long n, long long limit)
             if (!records_fit(x, n)) return x->why = W_PYTHON_TICK;
             *x->clock = t_ns;
             if ((x->jacobi ? jacobi_values(x, n, t_ns) : gauss_seidel_values(x, n, t_ns)) != 0) return x->why;
-            if (x->python_samples && any_active(x, n)) return x->why = W_SAMPLES; /* Python's samples, now */
+            if (x->python_samples && any_active(x, n)) return x->why |= W_SAMPLES; /* Python's samples, now */
         }
         resume = 0;
         if (steps(x, n, t_ns) != 0) return x->why;
