@@ -83,6 +83,14 @@ _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequ
 _MESSAGE_OPCODE = 0x05
 
 
+def chunk_writer(output, chunk_size: int):
+    """The log's mcap ``Writer``: zstd chunks of ``chunk_size`` bytes, mcap's own ``add_message``
+    (the inline path)."""
+    from mcap.writer import CompressionType, Writer
+
+    return Writer(output, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+
+
 def fast_writer(output, **kwargs):
     """An mcap ``Writer`` whose ``add_message`` writes the same bytes with one ``struct.pack``.
 

@@ -50,11 +50,10 @@ import weakref
 from pathlib import Path
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
 
 from cosim.core.master import NS, Execution, Observer, Slot
 from cosim.log import files as logfile
-from cosim.log.encoder import Encoder, Plan, RecorderError, plan_of
+from cosim.log.encoder import Encoder, Plan, RecorderError, chunk_writer, plan_of
 from cosim.log.protocol import record_layout
 from cosim.log.ring import PUBLISH_NS, LogWriterDied, WriterProcess, writer_mode
 from cosim.log.runlog import event_message, final_message
@@ -235,7 +234,7 @@ class McapRecorder(Observer):
     def _start_inline(self, ex: Execution, plan: Plan) -> None:
         writers = list(self.sinks)
         if self._claim is not None:
-            writers.insert(0, Writer(self._claim.file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD))
+            writers.insert(0, chunk_writer(self._claim.file, self.chunk_size))
         w = self._writer = writers[0] if len(writers) == 1 else _Tee(writers)
         arrays = [
             (s.outputs, s.inputs, [p.values for p in s.other_outputs], [p.values for p in s.other_inputs])

@@ -1,0 +1,229 @@
+"""The log writer process takes the ring's records in blocks (cosim.log.batch): the file must be
+the one the inline path writes, message for message and byte for byte, whatever falls inside a
+block: a chunk closed by its size, a chunk closed by the flush interval, the scene's messages, a
+``/log`` call between two samples, a non-finite value.
+
+A real writer process is fed through its real ring the records the recorder makes (values of a
+made-up system with a vehicle, a controller at half its rate with Integer and Boolean ports, and
+a reference), and its file is compared with an :class:`~cosim.log.encoder.Encoder` writing
+through mcap's own ``Writer`` the same samples one by one, as ``--log-writer inline`` does.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from cosim.log.encoder import Encoder, Plan, RecorderError, SlotPlan, chunk_writer
+from cosim.log.protocol import record_layout
+from cosim.log.ring import WriterProcess
+from cosim.util.units import NS
+
+STEP = NS // 1000
+VEH_OUT = ["x", "y", "z", "phi", "theta", "psi", "f1", "f2", "f3", "f4", "airframe_l"] + [f"s{i}" for i in range(30)]
+CTL_OUT = ["w1", "w2", "w3", "w4", "x_d", "y_d", "z_d", "phi_d", "theta_d", "psi_d", "odd%name", 'q"uote']
+
+
+def _plan(chunk_size: int, stop_ns: int) -> Plan:
+    veh = SlotPlan("veh", len(VEH_OUT), 4, (), (), (VEH_OUT, ["Real"] * len(VEH_OUT)), (["w1", "w2", "w3", "w4"], ["Real"] * 4))
+    names = CTL_OUT + ["mode", "n", "armed"]
+    ctl = SlotPlan(
+        "ctl", len(CTL_OUT), 2, (("Integer", 2), ("Boolean", 1)), (), (names, ["Real"] * len(CTL_OUT) + ["Integer", "Integer", "Boolean"]), (["a", "b"], ["Real", "Real"])
+    )
+    quiet = SlotPlan("quiet", 3, 0, (), (), None, None)  # sampled, but no channel
+    scene = {
+        "vehicle": 0,
+        "pose": [0, 1, 2, 3, 4, 5],
+        "ref": (1, [4, 5, 6]),
+        "att": (1, [7, 8, 9]),
+        "rotors": [0, 1, 2, 3],
+        "thrusts": [6, 7, 8, 9],
+        "k": None,
+        "l": 10,
+    }
+    return Plan(
+        start_ns=5 * NS,
+        stop_ns=5 * NS + stop_ns,
+        flush_ns=NS // 4,
+        scene_ns=NS // 50,
+        path_ns=NS // 2,
+        point_ns=NS // 10,
+        chunk_size=chunk_size,
+        metadata={"test": "blocks"},
+        slots=(veh, ctl, quiet),
+        scene=scene,
+    )
+
+
+class _System:
+    """The instances' values at each tick (deterministic), in the arrays the Encoder reads."""
+
+    def __init__(self, plan: Plan, nan_at: tuple[int, int] | None = None):
+        self.plan = plan
+        self.real = [(np.zeros(s.n_out), np.zeros(s.n_in)) for s in plan.slots]
+        self.ints = [np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.int64)]
+        self.rng = np.random.default_rng(7)
+        self.nan_at = nan_at
+
+    def arrays(self) -> list:
+        (vo, vi), (co, ci), (qo, qi) = self.real
+        return [(vo, vi, [], []), (co, ci, self.ints, []), (qo, qi, [], [])]
+
+    def ticks(self):
+        """(tick, instance) in the master's order: the controller and the quiet one every other tick."""
+        n = (self.plan.stop_ns - self.plan.start_ns) // STEP
+        for k in range(n + 1):
+            for i in (1, 2, 0) if k % 2 == 0 else (0,):
+                yield k, i
+
+    def set(self, k: int, i: int) -> None:
+        out, inp = self.real[i]
+        out[:] = self.rng.standard_normal(out.size) * np.logspace(-7, 4, out.size)
+        if out.size > 3:
+            out[3] = 0.0 if k % 3 else -0.0
+        inp[:] = self.rng.standard_normal(inp.size) * 700.0
+        if i == 1:
+            self.ints[0][:] = (k, -k * 1000003)
+            self.ints[1][0] = k % 5 == 0
+        if self.nan_at == (k, i):
+            out[-1] = math.nan
+
+
+def _record(rw: WriterProcess, layout, system: _System, i: int, t_ns: int, due: bool) -> None:
+    """One sample into the ring, as the recorder's ``_sample_process`` makes it."""
+    n, parts, aux = layout[i]
+    p = rw.reserve(n)
+    rw.i64[p], rw.i64[p + 1] = t_ns, i
+    out, inp = system.real[i]
+    sources = [out, inp] + (system.ints if i == 1 else [])
+    for (a, b, is_int), src in zip(parts, sources):
+        (rw.i64 if is_int else rw.f64)[p + a : p + b] = src
+    if aux >= 0 and due:
+        co = system.real[1][0]
+        rw.f64[p + aux : p + aux + 6] = co[[4, 5, 6, 7, 8, 9]]
+    rw.commit(n)
+
+
+def _run(tmp_path, chunk_size: int, stop_ns: int, nan_at=None, logs=()):
+    """The same samples through the inline path and the writer process; both files' paths."""
+    plan = _plan(chunk_size, stop_ns)
+    layout = record_layout(plan)
+    inline, process = tmp_path / "inline.mcap", tmp_path / "process.mcap"
+    # the inline path: one sample at a time through mcap's own Writer
+    system = _System(plan, nan_at)
+    with open(inline, "wb") as f:
+        w = chunk_writer(f, chunk_size=chunk_size)
+        co = system.real[1][0]
+        enc = Encoder(w, plan, system.arrays(), (co, [4, 5, 6]), (co, [7, 8, 9]))
+        enc.open()
+        error = None
+        for k, i in system.ticks():
+            system.set(k, i)
+            t = plan.start_ns + k * STEP
+            try:
+                enc.sample(i, t)
+            except RecorderError as e:
+                error = str(e)
+                break
+            if (k, i) in logs:
+                enc.log(t, 3, "ctl", f"a message at tick {k}")
+        enc.log(plan.stop_ns, 2, "cosim", "run finished")
+        enc.finish()
+    # the writer process: the same samples as records of its ring
+    system = _System(plan, nan_at)
+    rw = WriterProcess(256 * 1024, publish_bytes=48 * 1024)
+    got_error = None
+    try:
+        rw.wait_ready()
+        with open(process, "wb") as f:
+            rw.open(plan, f)
+            next_point = next_scene = plan.start_ns
+            for k, i in system.ticks():
+                system.set(k, i)
+                t = plan.start_ns + k * STEP
+                due = False
+                if i == 0 and t >= next_point:
+                    next_point += plan.point_ns
+                    due = True
+                if i == 0 and t >= next_scene:
+                    next_scene += plan.scene_ns
+                    due = True
+                try:
+                    _record(rw, layout, system, i, t, due)
+                    if (k, i) in logs:
+                        rw.call("log", t, 3, "ctl", f"a message at tick {k}")
+                except RecorderError as e:
+                    got_error = str(e)
+                    break
+            pending = rw.settle()
+            if pending is not None:
+                got_error = str(pending)
+            rw.call("log", plan.stop_ns, 2, "cosim", "run finished")
+            messages = rw.finish()
+    finally:
+        rw.close()
+    return inline, process, messages, error, got_error
+
+
+def _read(path):
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        msgs = [(c.topic, m.log_time, m.publish_time, bytes(m.data)) for _, c, m in reader.iter_messages(log_time_order=False)]
+        summary = reader.get_summary()
+    return msgs, summary
+
+
+def test_blocks_write_the_inline_file_byte_for_byte_across_chunk_boundaries(tmp_path):
+    """Chunks of 20 kB close inside the writer's blocks of 48 kB, the flush interval and the
+    scene's messages fall inside them too, and /log calls sit between two samples."""
+    logs = {(101, 0), (102, 1), (777, 0), (1500, 2)}
+    inline, process, messages, error, got_error = _run(tmp_path, 20_000, 2 * NS, logs=logs)
+    assert error is None and got_error is None
+    ref, ref_summary = _read(inline)
+    new, summary = _read(process)
+    assert len(ref_summary.chunk_indexes) > 20  # boundaries by size, many inside a block
+    assert len(new) == len(ref) == messages
+    for i, (a, b) in enumerate(zip(new, ref)):
+        assert a == b, f"message {i} differs: {a[:3]} != {b[:3]}"
+    assert process.read_bytes() == inline.read_bytes()
+    # each /log call is between the samples it was made between
+    order = [m[0] for m in new]
+    at = [j for j, m in enumerate(new) if m[0] == "/log" and b"tick 777" in m[3]][0]
+    assert order[at - 2 : at] == ["/veh/outputs", "/veh/inputs"] and new[at - 1][1] == 777 * STEP
+    assert new[at + 1][1] == 778 * STEP
+    # every message's time is its sample's, in every chunk
+    assert summary.statistics.message_count == messages
+    assert sum(c.message_end_time >= c.message_start_time for c in summary.chunk_indexes) == len(summary.chunk_indexes)
+    by_topic = {}
+    for topic, t, pt, _ in new:
+        assert t == pt
+        by_topic.setdefault(topic, []).append(t)
+    assert by_topic["/veh/outputs"] == [k * STEP for k in range(2001)]
+    assert by_topic["/ctl/outputs"] == [k * STEP for k in range(0, 2001, 2)]
+
+
+def test_a_non_finite_value_inside_a_block_is_refused_after_the_messages_before_it(tmp_path):
+    inline, process, messages, error, got_error = _run(tmp_path, 4 * 1024 * 1024, NS, nan_at=(613, 0))
+    assert error == "non-finite value of /veh/outputs field s29 at t = 0.613 s"
+    assert got_error == error
+    ref, _ = _read(inline)
+    new, _ = _read(process)
+    assert len(new) == len(ref) == messages
+    veh = [t for topic, t, _, _ in new if topic == "/veh/outputs"]
+    assert veh[-1] == 612 * STEP and len(veh) == 613  # everything before the refused value
+    assert [t for topic, t, _, _ in new if topic == "/ctl/outputs"][-1] == 612 * STEP
+    assert process.read_bytes() == inline.read_bytes()
+
+
+@pytest.mark.parametrize("name", ["odd%name", 'q"uote'])
+def test_a_field_name_that_needs_escaping_is_written_as_json(tmp_path, name):
+    inline, process, messages, _, _ = _run(tmp_path, 4 * 1024 * 1024, NS // 10)
+    import json
+
+    new, _ = _read(process)
+    ctl = [json.loads(d) for topic, _, _, d in new if topic == "/ctl/outputs"]
+    assert name in ctl[0] and ctl[3]["n"] == -6 * 1000003 and ctl[5]["armed"] is True
+    assert process.read_bytes() == inline.read_bytes()
