@@ -28,11 +28,10 @@ CTL_OUT = ["w1", "w2", "w3", "w4", "x_d", "y_d", "z_d", "phi_d", "theta_d", "psi
 
 
 def _plan(chunk_size: int, stop_ns: int) -> Plan:
-    veh = SlotPlan("veh", len(VEH_OUT), 4, (), (), (VEH_OUT, ["Real"] * len(VEH_OUT)), (["w1", "w2", "w3", "w4"], ["Real"] * 4))
-    names = CTL_OUT + ["mode", "n", "armed"]
-    ctl = SlotPlan(
-        "ctl", len(CTL_OUT), 2, (("Integer", 2), ("Boolean", 1)), (), (names, ["Real"] * len(CTL_OUT) + ["Integer", "Integer", "Boolean"]), (["a", "b"], ["Real", "Real"])
-    )
+    veh_fields = (VEH_OUT, ["Real"] * len(VEH_OUT))
+    veh = SlotPlan("veh", len(VEH_OUT), 4, (), (), veh_fields, (["w1", "w2", "w3", "w4"], ["Real"] * 4))
+    ctl_fields = (CTL_OUT + ["mode", "n", "armed"], ["Real"] * len(CTL_OUT) + ["Integer", "Integer", "Boolean"])
+    ctl = SlotPlan("ctl", len(CTL_OUT), 2, (("Integer", 2), ("Boolean", 1)), (), ctl_fields, (["a", "b"], ["Real"] * 2))
     quiet = SlotPlan("quiet", 3, 0, (), (), None, None)  # sampled, but no channel
     scene = {
         "vehicle": 0,
@@ -47,7 +46,7 @@ def _plan(chunk_size: int, stop_ns: int) -> Plan:
     return Plan(
         start_ns=5 * NS,
         stop_ns=5 * NS + stop_ns,
-        flush_ns=NS // 4,
+        flush_ns=251 * STEP,  # at odd ticks, where only the vehicle is sampled
         scene_ns=NS // 50,
         path_ns=NS // 2,
         point_ns=NS // 10,
@@ -171,7 +170,10 @@ def _run(tmp_path, chunk_size: int, stop_ns: int, nan_at=None, logs=()):
 def _read(path):
     with open(path, "rb") as f:
         reader = make_reader(f)
-        msgs = [(c.topic, m.log_time, m.publish_time, bytes(m.data)) for _, c, m in reader.iter_messages(log_time_order=False)]
+        msgs = [
+            (c.topic, m.log_time, m.publish_time, bytes(m.data))
+            for _, c, m in reader.iter_messages(log_time_order=False)
+        ]
         summary = reader.get_summary()
     return msgs, summary
 

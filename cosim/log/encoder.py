@@ -13,13 +13,16 @@ from __future__ import annotations
 
 import json
 import math
-import struct
 from dataclasses import dataclass
 
 import orjson
 
 from cosim.log import foxglove
+from cosim.log.mcapwrite import chunk_writer, fast_writer
 from cosim.util.units import NS
+
+#: Importable from here as before (the mcap writers have a module of their own).
+_REEXPORTED = (chunk_writer, fast_writer)
 
 PATH_POINTS = 2000
 
@@ -75,87 +78,6 @@ class _Channel:
             name=f"cosim{topic.replace('/', '.')}", encoding="jsonschema", data=_signal_schema(topic, names, types)
         )
         self.id = writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
-
-
-_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log and publish time
-
-
-_MESSAGE_OPCODE = 0x05
-
-
-def chunk_writer(output, chunk_size: int):
-    """The log's mcap ``Writer``: zstd chunks of ``chunk_size`` bytes, mcap's own ``add_message``
-    (the inline path)."""
-    from mcap.writer import CompressionType, Writer
-
-    return Writer(output, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-
-
-def fast_writer(output, **kwargs):
-    """An mcap ``Writer`` whose ``add_message`` writes the same bytes with one ``struct.pack``.
-
-    mcap's own ``add_message`` builds a Message object and writes it field by field through
-    its RecordBuilder (seven writes and two seeks), and each message index entry in two more:
-    together three quarters of the encoder's time. This one updates the same statistics, chunk
-    bounds and message index, appends the record to the chunk in progress in two writes and
-    packs a chunk's message index at once. It relies on the Writer's private state
-    (mcap 1.x); where that is not there, mcap's own method is used. The writer process's file
-    is compared byte for byte with one written by mcap's own method (tests/test_logwriter.py).
-    """
-    from mcap.opcode import Opcode
-    from mcap.records import MessageIndex
-    from mcap.writer import Writer
-
-    class _FastIndex(MessageIndex):
-        def write(self, stream):  # the same record, its entries packed at once
-            records = self.records
-            stream.start_record(Opcode.MESSAGE_INDEX)
-            stream.write2(self.channel_id)
-            stream.write4(len(records) * 16)
-            stream.write(struct.pack(f"<{2 * len(records)}Q", *[v for entry in records for v in entry]))
-            stream.finish_record()
-
-    class _FastWriter(Writer):
-        def add_message(self, channel_id, log_time, data, publish_time, sequence=0):
-            cb = self._Writer__chunk_builder
-            st = self._Writer__statistics
-            if st.message_count == 0 or log_time < st.message_start_time:
-                st.message_start_time = log_time
-            if log_time > st.message_end_time:
-                st.message_end_time = log_time
-            st.channel_message_counts[channel_id] += 1
-            st.message_count += 1
-            buf = cb.record_writer._buffer
-            pos = buf.tell()
-            if cb.num_messages == 0 or log_time < cb.message_start_time:
-                cb.message_start_time = log_time
-            if log_time > cb.message_end_time:
-                cb.message_end_time = log_time
-            index = cb.message_indices.get(channel_id)
-            if index is None:
-                index = cb.message_indices[channel_id] = _FastIndex(channel_id=channel_id, records=[])
-            index.records.append((log_time, pos))
-            cb.num_messages += 1
-            buf.write(_MESSAGE_HEAD.pack(_MESSAGE_OPCODE, 22 + len(data), channel_id, sequence, log_time, publish_time))
-            buf.write(data)
-            if buf.tell() > self._Writer__chunk_size:
-                self._Writer__finalize_chunk()
-
-    w = _FastWriter(output, **kwargs)
-    try:
-        cb = w._Writer__chunk_builder
-        ok = (
-            cb is not None
-            and hasattr(cb.record_writer, "_buffer")
-            and hasattr(w, "_Writer__statistics")
-            and hasattr(w, "_Writer__chunk_size")
-            and hasattr(w, "_Writer__finalize_chunk")
-        )
-    except AttributeError:
-        ok = False
-    if not ok:  # pragma: no cover - another mcap: its own method
-        return Writer(output, **kwargs)
-    return w
 
 
 @dataclass(frozen=True)
@@ -349,12 +271,24 @@ class Encoder:
             # six times faster than float.__repr__ on 60 fields
             add(ch.id, rel, orjson.dumps(dict(zip(ch.names, vals))), rel)
         self.messages += len(channels)
+        self.after_sample(index, t_ns)
+
+    def after_sample(self, index: int, t_ns: int) -> None:
+        """What follows the messages of a sample of instance ``index`` at ``t_ns``: the scene's
+        messages when it is the vehicle, the chunk's end when the flush interval is over."""
         if index == self._vehicle:
             self._scene_sample(t_ns)
         if t_ns >= self._next_flush:
             self.w.flush()
             while self._next_flush <= t_ns:
                 self._next_flush += self.flush_ns
+
+    def due(self) -> tuple[int, int | None]:
+        """From when :meth:`after_sample` has work: for any instance (the flush), and for the
+        vehicle (its scene's next point, frame or path, or the run's end; None: no scene)."""
+        if self._scene is None:
+            return self._next_flush, None
+        return self._next_flush, min(self._next_point, self._next_scene, self._next_path, self.stop_ns)
 
     def _scene_sample(self, t_ns: int) -> None:
         sc = self._scene

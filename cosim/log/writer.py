@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.log.batch import Blocks
 from cosim.log.encoder import Encoder, RecorderError, fast_writer
 from cosim.log.protocol import Reply, record_layout
 from cosim.log.ring import _Q, CALL, HEAD_BYTES, WRAP
@@ -130,6 +131,7 @@ class _Session:
         self.i64 = np.frombuffer(ring, dtype=np.int64, count=words)
         self.head = np.frombuffer(ring, dtype=np.int64, count=1, offset=words * 8)
         self.u8 = memoryview(ring)
+        self.q = self.u8[: words * 8].cast("q")  # the words as Python ints, the cheapest to walk
         layout = record_layout(plan)
         self.lengths = [n for n, _, _ in layout]
         self.local, arrays = _record_arrays(layout, plan)
@@ -145,11 +147,13 @@ class _Session:
         self.file = os.fdopen(fd, "wb")
         self.writer = fast_writer(self.file, chunk_size=plan.chunk_size, compression=CompressionType.ZSTD)
         self.enc = Encoder(self.writer, plan, arrays, ref, att)
+        self.blocks = None
         self.failed = False  # after an error: later samples are dropped, calls still go in
         self.R = 0
         self.t_ns: int | None = None
         try:
             self.enc.open(after_header=self.file.flush)
+            self.blocks = Blocks(self.enc, layout, self.f64, self.i64, self.local)
         except Exception as e:
             self._fail(e)
 
@@ -182,26 +186,35 @@ class _Session:
                 return None
 
     def take(self, W: int) -> int | None:
-        """Records up to word ``W`` into the Encoder; the finish call's exit code when it comes."""
-        R, words, i64, f64 = self.R, self.words, self.i64, self.f64
-        lengths, local, enc = self.lengths, self.local, self.enc
+        """Records up to word ``W`` into the Encoder; the finish call's exit code when it comes.
+
+        The samples between two calls are taken as one block (:class:`~cosim.log.batch.Blocks`),
+        or one by one when the block says so."""
+        R, words, q = self.R, self.words, self.q
+        lengths = self.lengths
         while R < W:
-            loc = R % words
-            tag = int(i64[loc + 1])
-            if tag >= 0:  # a sample (inline: the writer's hot path)
-                n = lengths[tag]
-                if not self.failed:
-                    local[tag][:] = f64[loc : loc + n]
-                    try:
-                        self.t_ns = int(i64[loc])
-                        enc.sample(tag, self.t_ns)
-                    except Exception as e:
-                        self._fail(e)
-                R += n
-            elif tag == WRAP:
-                R += words - loc
-            else:
-                size = CALL - tag
+            locs, tags = [], []
+            while R < W:  # the samples up to the next call: where each starts, and whose
+                loc = R % words
+                tag = q[loc + 1]
+                if tag >= 0:
+                    locs.append(loc)
+                    tags.append(tag)
+                    R += lengths[tag]
+                elif tag == WRAP:
+                    R += words - loc
+                else:
+                    break
+            if locs and not self.failed:
+                self.t_ns = q[locs[-1]]
+                try:
+                    if not self.blocks.take(locs, tags):
+                        self._one_by_one(locs, tags)
+                except Exception as e:
+                    self._fail(e)
+            if R < W:  # a call
+                loc = R % words
+                size = CALL - q[loc + 1]
                 call = pickle.loads(self.u8[(loc + 2) * 8 : (loc + 2) * 8 + size])
                 n = 2 + (size + 7) // 8
                 R += n + (n & 1)
@@ -214,6 +227,13 @@ class _Session:
                     self._fail(e)
         self.R = R
         return None
+
+    def _one_by_one(self, locs: list[int], tags: list[int]) -> None:
+        """Samples through the Encoder one at a time (its error at the record that has it)."""
+        local, lengths, f64, q, enc = self.local, self.lengths, self.f64, self.q, self.enc
+        for loc, tag in zip(locs, tags):
+            local[tag][:] = f64[loc : loc + lengths[tag]]
+            enc.sample(tag, q[loc])
 
     def _finish(self) -> int:
         try:
