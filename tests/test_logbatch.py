@@ -229,3 +229,30 @@ def test_a_field_name_that_needs_escaping_is_written_as_json(tmp_path, name):
     ctl = [json.loads(d) for topic, _, _, d in new if topic == "/ctl/outputs"]
     assert name in ctl[0] and ctl[3]["n"] == -6 * 1000003 and ctl[5]["armed"] is True
     assert process.read_bytes() == inline.read_bytes()
+
+
+def test_the_chunks_are_compressed_at_the_logs_zstd_level(tmp_path):
+    """Both paths compress each chunk at ZSTD_LEVEL (not zstandard's default), each chunk a zstd
+    frame that decompresses to its declared size and CRC."""
+    import zlib
+
+    import zstandard
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    from cosim.log.mcapwrite import ZSTD_LEVEL
+
+    assert ZSTD_LEVEL == 1
+    inline, process, _, _, _ = _run(tmp_path, 50_000, NS // 2)
+    for path in (inline, process):
+        with open(path, "rb") as f:
+            chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+        assert len(chunks) > 3
+        other = 0  # chunks zstandard's default level would have written otherwise
+        for c in chunks:
+            assert c.compression == "zstd"
+            data = zstandard.decompress(c.data, max_output_size=c.uncompressed_size)
+            assert len(data) == c.uncompressed_size and zlib.crc32(data) == c.uncompressed_crc
+            assert zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(data) == c.data
+            other += zstandard.ZstdCompressor(level=3).compress(data) != c.data
+        assert other > 3

@@ -19,12 +19,47 @@ _MESSAGE_OPCODE = 0x05
 _HEAD = _MESSAGE_HEAD.size  # 31: a message record's bytes besides its data
 
 
+#: The zstd level of the log's chunks (docs/design.md, "The log's compression": level 1 is about
+#: twice as fast as zstandard's default 3 on these logs, and its chunks are smaller).
+ZSTD_LEVEL = 1
+
+
+_PRIVATE = (
+    "_Writer__chunk_builder",
+    "_Writer__statistics",
+    "_Writer__chunk_size",
+    "_Writer__finalize_chunk",
+    "_Writer__flush",
+    "_Writer__stream",
+    "_Writer__record_builder",
+    "_Writer__index_types",
+    "_Writer__chunk_indices",
+    "_Writer__enable_crcs",
+    "_Writer__compression",
+)
+
+
 def chunk_writer(output, chunk_size: int):
-    """The log's mcap ``Writer``: zstd chunks of ``chunk_size`` bytes, mcap's own ``add_message``
-    (the inline path)."""
+    """The log's mcap ``Writer`` for the inline path: mcap's own ``add_message``, zstd chunks of
+    ``chunk_size`` bytes at :data:`ZSTD_LEVEL` (mcap compresses at zstandard's default level and
+    has no option for it; where its private state is not there, that is what is used)."""
     from mcap.writer import CompressionType, Writer
 
-    return Writer(output, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+    w = _classes()[1](output, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+    if not _has_private(w):  # pragma: no cover - another mcap
+        return Writer(output, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+    return w
+
+
+def _has_private(w) -> bool:
+    try:
+        return (
+            w._Writer__chunk_builder is not None
+            and hasattr(w._Writer__chunk_builder.record_writer, "_buffer")
+            and all(hasattr(w, name) for name in _PRIVATE)
+        )
+    except AttributeError:
+        return False
 
 
 def fast_writer(output, **kwargs):
@@ -40,21 +75,11 @@ def fast_writer(output, **kwargs):
     it per message). The writer process's file is compared byte for byte with one written by
     mcap's own method (tests/test_logwriter.py, tests/test_logbatch.py).
     """
-    from mcap.writer import Writer
+    from mcap.writer import CompressionType, Writer
 
-    w = _fast_class()(output, **kwargs)
-    try:
-        cb = w._Writer__chunk_builder
-        ok = (
-            cb is not None
-            and hasattr(cb.record_writer, "_buffer")
-            and hasattr(w, "_Writer__statistics")
-            and hasattr(w, "_Writer__chunk_size")
-            and hasattr(w, "_Writer__finalize_chunk")
-        )
-    except AttributeError:
-        ok = False
-    if not ok:  # pragma: no cover - another mcap: its own method
+    kwargs.setdefault("compression", CompressionType.ZSTD)
+    w = _classes()[2](output, **kwargs)
+    if not _has_private(w):  # pragma: no cover - another mcap: its own method
 
         class _Plain(Writer):
             def add_messages(self, channel_ids, times, datas):
@@ -68,22 +93,79 @@ def fast_writer(output, **kwargs):
 _CLASS: list = []
 
 
-def _fast_class():
-    """The fast Writer class, made once (mcap imported then)."""
+def _classes() -> tuple:
+    """(the message index, the Writer with the chunks' level, the fast Writer), made once (mcap
+    imported then)."""
     if not _CLASS:
         from mcap.records import MessageIndex
         from mcap.writer import Writer
 
         index = type("_FastIndex", (MessageIndex,), {"write": _write_index})
-        _CLASS.append(index)
-        _CLASS.append(
-            type(
-                "_FastWriter",
-                (Writer,),
-                {"add_message": _add_message, "add_messages": _add_messages, "_append": _append},
-            )
+        leveled = type("_LevelWriter", (Writer,), {"_Writer__finalize_chunk": _finalize_chunk})
+        fast = type(
+            "_FastWriter",
+            (leveled,),
+            {"add_message": _add_message, "add_messages": _add_messages, "_append": _append},
         )
-    return _CLASS[1]
+        _CLASS.extend((index, leveled, fast))
+    return tuple(_CLASS)
+
+
+def _finalize_chunk(self) -> None:
+    """mcap 1.x's ``Writer.__finalize_chunk`` (the same records), compressing at ZSTD_LEVEL with
+    one compressor per writer (a context made per chunk costs a third more)."""
+    import zlib
+
+    from mcap.records import Chunk, ChunkIndex
+    from mcap.writer import CompressionType, IndexType
+
+    cb = self._Writer__chunk_builder
+    if cb is None or cb.num_messages == 0:
+        return
+    self._Writer__statistics.chunk_count += 1
+    data = cb.end()
+    if self._Writer__compression == CompressionType.ZSTD:
+        compressor = self.__dict__.get("_zstd")
+        if compressor is None:
+            import zstandard
+
+            compressor = self._zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
+        compression, compressed = "zstd", compressor.compress(data)
+    else:  # pragma: no cover - the log is always zstd
+        raise ValueError(f"compression {self._Writer__compression} is not the log's")
+    chunk = Chunk(
+        compression=compression,
+        data=compressed,
+        message_start_time=cb.message_start_time,
+        message_end_time=cb.message_end_time,
+        uncompressed_crc=zlib.crc32(data) if self._Writer__enable_crcs else 0,
+        uncompressed_size=len(data),
+    )
+    self._Writer__flush()
+    rb = self._Writer__record_builder
+    start = self._Writer__stream.tell()
+    chunk.write(rb)
+    index = ChunkIndex(
+        message_start_time=chunk.message_start_time,
+        message_end_time=chunk.message_end_time,
+        chunk_start_offset=start,
+        chunk_length=rb.count,
+        message_index_offsets={},
+        message_index_length=0,
+        compression=chunk.compression,
+        compressed_size=len(compressed),
+        uncompressed_size=chunk.uncompressed_size,
+    )
+    self._Writer__flush()
+    indices_start = self._Writer__stream.tell()
+    if self._Writer__index_types & IndexType.MESSAGE:
+        for channel_id, message_index in cb.message_indices.items():
+            index.message_index_offsets[channel_id] = indices_start + rb.count
+            message_index.write(rb)
+    index.message_index_length = rb.count
+    self._Writer__flush()
+    self._Writer__chunk_indices.append(index)
+    cb.reset()
 
 
 def _write_index(self, stream) -> None:
@@ -102,7 +184,7 @@ def _index_of(cb, channel_id: int):
     """The chunk's message index of a channel, made at its first message."""
     index = cb.message_indices.get(channel_id)
     if index is None:
-        index = cb.message_indices[channel_id] = _CLASS[0](channel_id=channel_id, records=[])
+        index = cb.message_indices[channel_id] = _classes()[0](channel_id=channel_id, records=[])
     return index
 
 
