@@ -24,6 +24,7 @@ from cosim.util.units import NS
 
 STEP = NS // 1000
 VEH_OUT = ["x", "y", "z", "phi", "theta", "psi", "f1", "f2", "f3", "f4", "airframe_l"] + [f"s{i}" for i in range(30)]
+VEH_OUT += ["odd%name", 'q"uote']
 CTL_OUT = ["w1", "w2", "w3", "w4", "x_d", "y_d", "z_d", "phi_d", "theta_d", "psi_d", "odd%name", 'q"uote']
 
 
@@ -33,6 +34,7 @@ def _plan(chunk_size: int, stop_ns: int) -> Plan:
     ctl_fields = (CTL_OUT + ["mode", "n", "armed"], ["Real"] * len(CTL_OUT) + ["Integer", "Integer", "Boolean"])
     ctl = SlotPlan("ctl", len(CTL_OUT), 2, (("Integer", 2), ("Boolean", 1)), (), ctl_fields, (["a", "b"], ["Real"] * 2))
     quiet = SlotPlan("quiet", 3, 0, (), (), None, None)  # sampled, but no channel
+    dup = SlotPlan("dup", 3, 0, (), (), (["a", "a", "b"], ["Real"] * 3), None)  # a name twice: a dict keeps the last
     scene = {
         "vehicle": 0,
         "pose": [0, 1, 2, 3, 4, 5],
@@ -52,7 +54,7 @@ def _plan(chunk_size: int, stop_ns: int) -> Plan:
         point_ns=NS // 10,
         chunk_size=chunk_size,
         metadata={"test": "blocks"},
-        slots=(veh, ctl, quiet),
+        slots=(veh, ctl, quiet, dup),
         scene=scene,
     )
 
@@ -68,14 +70,14 @@ class _System:
         self.nan_at = nan_at
 
     def arrays(self) -> list:
-        (vo, vi), (co, ci), (qo, qi) = self.real
-        return [(vo, vi, [], []), (co, ci, self.ints, []), (qo, qi, [], [])]
+        (vo, vi), (co, ci), (qo, qi), (do, di) = self.real
+        return [(vo, vi, [], []), (co, ci, self.ints, []), (qo, qi, [], []), (do, di, [], [])]
 
     def ticks(self):
         """(tick, instance) in the master's order: the controller and the quiet one every other tick."""
         n = (self.plan.stop_ns - self.plan.start_ns) // STEP
         for k in range(n + 1):
-            for i in (1, 2, 0) if k % 2 == 0 else (0,):
+            for i in (1, 2, 3, 0) if k % 2 == 0 else (0,):
                 yield k, i
 
     def set(self, k: int, i: int) -> None:
@@ -209,7 +211,7 @@ def test_blocks_write_the_inline_file_byte_for_byte_across_chunk_boundaries(tmp_
 
 def test_a_non_finite_value_inside_a_block_is_refused_after_the_messages_before_it(tmp_path):
     inline, process, messages, error, got_error = _run(tmp_path, 4 * 1024 * 1024, NS, nan_at=(613, 0))
-    assert error == "non-finite value of /veh/outputs field s29 at t = 0.613 s"
+    assert error == 'non-finite value of /veh/outputs field q"uote at t = 0.613 s'
     assert got_error == error
     ref, _ = _read(inline)
     new, _ = _read(process)
@@ -227,7 +229,11 @@ def test_a_field_name_that_needs_escaping_is_written_as_json(tmp_path, name):
 
     new, _ = _read(process)
     ctl = [json.loads(d) for topic, _, _, d in new if topic == "/ctl/outputs"]
+    veh = [json.loads(d) for topic, _, _, d in new if topic == "/veh/outputs"]
     assert name in ctl[0] and ctl[3]["n"] == -6 * 1000003 and ctl[5]["armed"] is True
+    assert list(veh[0])[-2:] == ["odd%name", 'q"uote']
+    dup = [json.loads(d) for topic, _, _, d in new if topic == "/dup/outputs"]
+    assert len(dup) == len(ctl) and list(dup[0]) == ["a", "b"]
     assert process.read_bytes() == inline.read_bytes()
 
 
@@ -256,3 +262,17 @@ def test_the_chunks_are_compressed_at_the_logs_zstd_level(tmp_path):
             assert zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(data) == c.data
             other += zstandard.ZstdCompressor(level=3).compress(data) != c.data
         assert other > 3
+
+
+def test_orjson_writes_numpys_float64_as_it_writes_pythons_float():
+    """The blocks encode numpy's float64 (one orjson call per block), the Encoder Python's floats:
+    the same text, or the writer process and the inline path would write different logs."""
+    import orjson
+
+    rng = np.random.default_rng(3)
+    bits = rng.integers(0, 2**64 - 1, 100_000, dtype=np.uint64, endpoint=True)
+    values = bits.view(np.float64)
+    edges = [0.0, -0.0, 1.0, 1e16, 1e15, 1e-5, 1e-7, 5e-324, 2.2250738585072014e-308, 1.7976931348623157e308, 0.1]
+    values = np.concatenate([edges, -np.array(edges), values[np.isfinite(values)]])
+    values = values[: values.size // 4 * 4].reshape(-1, 4)
+    assert orjson.dumps(values, option=orjson.OPT_SERIALIZE_NUMPY) == orjson.dumps(values.tolist())

@@ -2,13 +2,17 @@
 hand-overs) of the ring encoded at once, in the order and with the bytes the
 :class:`~cosim.log.encoder.Encoder` writes them one by one.
 
-Per instance, the records' values are gathered as one 2-D array per channel, checked for NaN and
-infinities as a block and turned into Python values with one ``tolist``; each message is then
-one dict and one ``orjson.dumps``, as in the Encoder. The messages are appended to the chunk in
-record order, a block's at once (:meth:`add_messages <cosim.log.mcapwrite.fast_writer>`: one
-write per chunk, the index entries per channel as one ``extend``); at each sample after which
-the Encoder has more to do (the scene's messages, the end of a chunk by the flush interval) the
-Encoder does it as for a single sample, its messages joining the block's in their place.
+Per instance, the records' values are gathered as one 2-D array per channel and checked for NaN
+and infinities as a block. A channel of Real fields is then one ``orjson.dumps`` of that array
+(orjson writes a float64 of numpy as it writes a Python float: tests/test_logbatch.py checks it),
+split into rows and values, each row put into a template of the message with the field names
+encoded once: orjson's cost is mostly per call, so one call per block instead of one per
+message halves the encoding. A channel with Integer or Boolean fields is a dict and a
+``dumps`` per message, as in the Encoder. The messages are appended to the chunk in record
+order, a block's at once (:meth:`add_messages <cosim.log.mcapwrite.fast_writer>`: one write per
+chunk, the index entries per channel as one ``extend``); at each sample after which the Encoder
+has more to do (the scene's messages, the end of a chunk by the flush interval) the Encoder
+does it as for a single sample, its messages joining the block's in their place.
 A block with a non-finite value, or one whose times go back, is
 left to the Encoder record by record (:meth:`Blocks.take` says so), so that its error is raised
 at the same message with everything before it written.
@@ -20,15 +24,24 @@ import numpy as np
 import orjson
 
 
+def _template(names: list[str]) -> bytes | None:
+    """``{"name":%s,...}``: a message whose ``%s`` take its encoded values, the names encoded
+    once; None when names repeat (a dict keeps the last: the Encoder's way is taken then)."""
+    if len(set(names)) != len(names):
+        return None
+    return b"{" + b",".join(orjson.dumps(n).replace(b"%", b"%%") + b":%s" for n in names) + b"}"
+
+
 class _Channel:
     """One channel of an instance, as the ring holds its values: the Real fields' words of a
     record, then the other ports' (words, whether Boolean)."""
 
-    __slots__ = ("id", "names", "real", "others")
+    __slots__ = ("id", "names", "real", "others", "template")
 
     def __init__(self, ch, real: tuple[int, int], others: list[tuple[int, int, bool]]):
         self.id, self.names = ch.id, ch.names
         self.real, self.others = real, others
+        self.template = None if others else _template(ch.names)
 
     def encode(self, f64: np.ndarray, i64: np.ndarray, rows: np.ndarray) -> list[bytes] | None:
         """The JSON of the records at word offsets ``rows``; None if a Real value is not finite."""
@@ -36,6 +49,10 @@ class _Channel:
         block = f64[rows[:, None] + np.arange(a, b)]
         if not np.isfinite(block).all():
             return None
+        template = self.template
+        if template is not None:  # the block's numbers in one call, the rows into the template
+            text = orjson.dumps(block, option=orjson.OPT_SERIALIZE_NUMPY)
+            return [template % tuple(row.split(b",")) for row in text[2:-2].split(b"],[")]
         values = block.tolist()
         for a, b, is_bool in self.others:
             part = i64[rows[:, None] + np.arange(a, b)]
