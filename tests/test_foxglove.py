@@ -636,3 +636,24 @@ def test_layout_topics_parsing():
         }
     }
     assert fx.layout_topics(layout) == {"/a", "/quoted.topic", "/arr", "/f", "/t1", "/rosout", "/raw"}
+
+
+def test_the_airframe_encoder_writes_the_scene_of_airframe_scene():
+    """The recorder's /scene messages come from AirframeEncoder, which encodes the airframe's
+    parts that depend on the arm alone once: the bytes must stay those of the message builder,
+    also when the arm length changes between messages, and a non-finite value is refused."""
+    enc = fx.AirframeEncoder()
+    cases = [
+        (0, 0.225, None, None, None),
+        (20_000_000, 0.225, [1.0, 2.0, -3.0, 4.5], None, None),
+        (40_000_000, 0.225, [1.0, 2.0, 3.0, 4.0], (0.1, -0.2, 0.3), (0.0, 0.05, 0.7)),
+        (60_000_000, 0.3, [0.0, 0.0, 0.0, 0.0], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),  # another arm
+        (80_000_000, 0.225, [1e-7, 2.0, 3.0, 4.0], (0.1, 0.2, 0.3), (0.3, 0.2, 0.1)),  # and back
+    ]
+    for t, arm, thrusts, desired, actual in cases:
+        expected = fx.dumps(fx.airframe_scene(t, arm, thrusts, desired=desired, actual=actual))
+        assert enc.encode(t, arm, thrusts, desired=desired, actual=actual) == expected
+    with pytest.raises(ValueError):
+        enc.encode(0, 0.225, [1.0, float("nan"), 3.0, 4.0])
+    with pytest.raises(ValueError):
+        enc.encode(0, float("inf"), None)

@@ -239,6 +239,7 @@ class Encoder:
             # (each point encoded once: the cost of a path message does not grow as it fills)
             self._flown = foxglove.PathEncoder(PATH_POINTS)
             self._desired = foxglove.PathEncoder(PATH_POINTS)
+            self._airframe = foxglove.AirframeEncoder()  # the airframe's fixed parts encoded once
         self._events_ch = None
 
     # -- messages -------------------------------------------------------------------------------
@@ -315,8 +316,8 @@ class Encoder:
             if self._att is not None:
                 a, idx = self._att
                 desired = tuple(float(a[j]) for j in idx)
-            scene = foxglove.airframe_scene(rel, arm, thrusts, desired=desired, actual=(phi, theta, psi))
-            self._write(self._scene_ch, t_ns, foxglove.dumps(scene))
+            scene = self._airframe.encode(rel, arm, thrusts, desired=desired, actual=(phi, theta, psi))
+            self._write(self._scene_ch, t_ns, scene)
         if t_ns >= self._next_path or t_ns >= self.stop_ns:
             self._next_path += self.path_ns
             self._write(self._flown_ch, t_ns, self._flown.encode(rel))

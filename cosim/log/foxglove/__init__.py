@@ -17,6 +17,7 @@ from cosim.log.foxglove.geometry import (
 from cosim.log.foxglove.layout import layout_topics
 from cosim.log.foxglove.messages import (
     LOG_LEVELS,
+    AirframeEncoder,
     PathEncoder,
     airframe_scene,
     dumps,
@@ -42,6 +43,7 @@ __all__ = [
     "line_scene",
     "log_message",
     "PathEncoder",
+    "AirframeEncoder",
     "dumps",
     "layout_topics",
 ]

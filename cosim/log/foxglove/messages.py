@@ -216,11 +216,23 @@ def airframe_scene(
         If ``thrusts`` does not have 4 values, or ``desired`` is given without ``actual``.
     """
     arm = float(arm_length)
+    cubes, spheres, cylinders = _airframe_body(arm)
+    return _airframe(t_ns, arm, (cubes, spheres, cylinders), thrusts, thrust_scale, desired, actual, frame_id)
+
+
+def _disc(arm: float) -> tuple[float, float]:
+    """A rotor disc's height and the height of its centre above the arms."""
+    disc_height = 0.04 * arm
+    return disc_height, 0.5 * (0.08 * arm) + 0.5 * disc_height
+
+
+def _airframe_body(arm: float) -> tuple[list, list, list]:
+    """What of the airframe depends on the arm length alone: the arms (cubes), the hub (a
+    sphere) and the rotor discs (cylinders)."""
     rotors = rotor_positions(arm)
     arm_width = 0.08 * arm
     disc_diameter = 0.8 * arm
-    disc_height = 0.04 * arm
-    disc_z = 0.5 * arm_width + 0.5 * disc_height
+    disc_height, disc_z = _disc(arm)
     grey = (0.25, 0.25, 0.28, 1.0)
     cubes = [
         {"pose": _pose_dict(), "size": _vec(2.0 * arm, arm_width, arm_width), "color": _rgba(grey)},
@@ -243,12 +255,20 @@ def airframe_scene(
         }
         for (rx, ry, rz), c in zip(rotors, rotor_colors, strict=True)
     ]
+    return cubes, spheres, cylinders
+
+
+def _airframe(t_ns, arm, body, thrusts, thrust_scale, desired, actual, frame_id) -> dict:
+    """:func:`airframe_scene` from the airframe's ``body`` (:func:`_airframe_body`, or its encoded
+    parts): the thrust arrows and the desired attitude's triad added."""
+    cubes, spheres, cylinders = body
     arrows = []
     if thrusts is not None:
         fs = [float(f) for f in thrusts]
         if len(fs) != 4:
             raise ValueError(f"thrusts must have 4 values, got {len(fs)}")
-        for i, ((rx, ry, rz), f) in enumerate(zip(rotors, fs, strict=True)):
+        disc_height, disc_z = _disc(arm)
+        for i, ((rx, ry, rz), f) in enumerate(zip(rotor_positions(arm), fs, strict=True)):
             length = float(thrust_scale) * abs(f)
             arrows.append(
                 _arrow(
@@ -277,6 +297,31 @@ def airframe_scene(
         ]
         entities.append(_entity(t_ns, "desired_attitude", frame_id, arrows=triad))
     return {"deletions": [], "entities": entities}
+
+
+class AirframeEncoder:
+    """``dumps(airframe_scene(t_ns, arm, thrusts, desired=..., actual=...))``, the same bytes, with
+    the parts that depend on the arm length alone (arms, hub, rotor discs and their colours)
+    encoded once per arm length (``orjson.Fragment``): about half of a scene message.
+
+    Raises ValueError as :func:`dumps` does for a non-finite value.
+    """
+
+    __slots__ = ("_arm", "_body")
+
+    def __init__(self):
+        self._arm: float | None = None
+        self._body: tuple | None = None
+
+    def encode(self, t_ns: int, arm_length: float, thrusts=None, *, desired=None, actual=None) -> bytes:
+        arm = float(arm_length)
+        if self._body is None or arm != self._arm:
+            self._body = tuple(orjson.Fragment(orjson.dumps(part)) for part in _airframe_body(arm))
+            self._arm = arm
+        data = orjson.dumps(_airframe(t_ns, arm, self._body, thrusts, 0.05, desired, actual, "base_link"))
+        if b"null" in data:  # a non-finite value: refused with dumps's own error
+            return dumps(airframe_scene(t_ns, arm, thrusts, desired=desired, actual=actual))
+        return data
 
 
 def path_message(t_ns: int, points: Iterable[Sequence[float]], frame_id: str = "world") -> dict:
