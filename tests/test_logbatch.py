@@ -91,6 +91,8 @@ class _System:
             self.ints[1][0] = k % 5 == 0
         if self.nan_at == (k, i):
             out[-1] = math.nan
+        if self.nan_at == (k, i, "inputs"):  # the second channel of the sample
+            inp[-1] = math.nan
 
 
 def _record(rw: WriterProcess, layout, system: _System, i: int, t_ns: int, due: bool) -> None:
@@ -219,6 +221,17 @@ def test_a_non_finite_value_inside_a_block_is_refused_after_the_messages_before_
     veh = [t for topic, t, _, _ in new if topic == "/veh/outputs"]
     assert veh[-1] == 612 * STEP and len(veh) == 613  # everything before the refused value
     assert [t for topic, t, _, _ in new if topic == "/ctl/outputs"][-1] == 612 * STEP
+    assert process.read_bytes() == inline.read_bytes()
+
+
+def test_a_non_finite_input_counts_the_outputs_message_written_before_it(tmp_path):
+    """The sample's first channel (outputs) is written before its second (inputs) is refused:
+    the count the writer reports is the number of messages in the file."""
+    inline, process, messages, error, got_error = _run(tmp_path, 4 * 1024 * 1024, NS, nan_at=(613, 0, "inputs"))
+    assert error == got_error == "non-finite value of /veh/inputs field w4 at t = 0.613 s"
+    new, _ = _read(process)
+    assert len(new) == messages and len(_read(inline)[0]) == messages
+    assert [t for topic, t, _, _ in new if topic == "/veh/outputs"][-1] == 613 * STEP
     assert process.read_bytes() == inline.read_bytes()
 
 

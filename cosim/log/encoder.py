@@ -271,7 +271,7 @@ class Encoder:
             # orjson writes the shortest representation that round-trips every double exactly,
             # six times faster than float.__repr__ on 60 fields
             add(ch.id, rel, orjson.dumps(dict(zip(ch.names, vals))), rel)
-        self.messages += len(channels)
+            self.messages += 1  # counted as written: a later channel of this sample may be refused
         self.after_sample(index, t_ns)
 
     def after_sample(self, index: int, t_ns: int) -> None:
