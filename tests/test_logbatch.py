@@ -289,3 +289,47 @@ def test_orjson_writes_numpys_float64_as_it_writes_pythons_float():
     values = np.concatenate([edges, -np.array(edges), values[np.isfinite(values)]])
     values = values[: values.size // 4 * 4].reshape(-1, 4)
     assert orjson.dumps(values, option=orjson.OPT_SERIALIZE_NUMPY) == orjson.dumps(values.tolist())
+
+
+def test_the_c_row_filler_writes_the_python_templates_bytes_and_refuses_what_is_not_its_rows():
+    """cosim.log.jsonrows against the template of batch.py, over blocks with every kind of number
+    orjson writes (signed zeros, subnormals, 1e300, integral values, 17 digits) and names that
+    need escaping; malformed text is refused rather than cut wrongly."""
+    import orjson
+
+    from cosim.log import jsonrows
+    from cosim.log.batch import _template
+
+    if jsonrows._lib() is None:
+        pytest.skip("no C compiler: the Python template is the only path")
+    rng = np.random.default_rng(27)
+    names = ["x", 'q"uote', "odd%name", "é", "a,b", "c]d"]
+    pieces = jsonrows.Pieces(names)
+    template = _template(names)
+    for _ in range(200):
+        n = int(rng.integers(1, 400))
+        block = rng.standard_normal((n, len(names))) * 10.0 ** rng.integers(-310, 308, size=len(names))
+        block[rng.random(block.shape) < 0.05] = -0.0
+        block[rng.random(block.shape) < 0.05] = 5e-324
+        block[rng.random(block.shape) < 0.05] = 3.0
+        text = orjson.dumps(block, option=orjson.OPT_SERIALIZE_NUMPY)
+        expected = [template % tuple(row.split(b",")) for row in text[2:-2].split(b"],[")]
+        assert jsonrows.rows(text, n, pieces) == expected
+    two = jsonrows.Pieces(["a", "b"])
+    assert jsonrows.rows(b"[[1.0,2.0],[3.0,4.5]]", 2, two) == [b'{"a":1.0,"b":2.0}', b'{"a":3.0,"b":4.5}']
+    for bad, n in ((b"[[1,2],[3]]", 2), (b"[[1,2],[3,4]", 2), (b"[[1,2],[3,4]]x", 2), (b"[[1,,2]]", 1)):
+        with pytest.raises(ValueError, match="not 2 rows|not 1 rows"):
+            jsonrows.rows(bad, n, two)
+    for bad, n in ((b"[[1,2,3]]", 1), (b"[[1,2]]", 2), (b"[[1,2],[3,4]]", 1)):
+        with pytest.raises(ValueError):
+            jsonrows.rows(bad, n, two)
+
+
+def test_without_a_compiler_the_writer_fills_its_rows_in_python_and_the_file_is_the_same(tmp_path, monkeypatch):
+    """The writer process with no C compiler and an empty cache (so no row filler): the file is
+    still the inline path's byte for byte."""
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
+    monkeypatch.setenv("COSIM_CACHE_DIR", str(tmp_path / "cache"))
+    inline, process, messages, _, _ = _run(tmp_path, 4 * 1024 * 1024, NS // 5)
+    assert not list((tmp_path / "cache").glob("cosim_jsonrows-*"))
+    assert process.read_bytes() == inline.read_bytes() and messages > 100

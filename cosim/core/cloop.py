@@ -25,11 +25,8 @@ the source and the command, compiled to a temporary file and renamed into place.
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import math
 import os
-import shlex
-import shutil
 import warnings
 from pathlib import Path
 
@@ -37,7 +34,7 @@ import numpy as np
 
 from cosim.core.hooks import Manipulator, RunInterrupted, _stop_flag, _stop_request
 from cosim.core.wiring import NS
-from cosim.util.cache import cache_dir, made_once
+from cosim.util.cache import compiled
 
 SOURCE = Path(__file__).resolve().with_name("tickloop.c")
 MODES = ("auto", "c", "python")
@@ -64,37 +61,9 @@ def tick_loop_mode(mode: str | None = None) -> str:
 # -- build and cache -----------------------------------------------------------------------------
 
 
-def _compiler() -> list[str] | None:
-    cc = os.environ.get("CC")
-    if cc:
-        parts = shlex.split(cc)
-        return parts if parts and shutil.which(parts[0]) else None
-    found = shutil.which("cc") or shutil.which("gcc")
-    return [found] if found else None
-
-
-def _command(out: Path) -> list[str] | None:
-    cc = _compiler()
-    if cc is None:
-        return None
-    flags = ["-O2", "-std=gnu11", "-fPIC", "-shared", "-fvisibility=hidden", "-ffp-contract=off", "-Wall"]
-    return cc + flags + [str(SOURCE), "-o", str(out)]
-
-
 def build() -> Path:
     """The compiled library, from the cache or compiled now; OSError with the reason if it cannot be."""
-    cmd = _command(Path("OUT"))
-    if cmd is None:
-        cc = os.environ.get("CC")
-        raise OSError(f"no C compiler ({'CC=' + cc + ' is not a program' if cc else 'set CC, or install cc or gcc'})")
-    h = hashlib.sha256(SOURCE.read_bytes())
-    h.update(" ".join(cmd).encode())
-    folder = cache_dir()
-    return made_once(
-        folder / f"cosim_tickloop-{h.hexdigest()[:16]}.so",
-        _command,
-        lambda proc: OSError(f"compiling {SOURCE.name} failed: {(proc.stderr or proc.stdout).strip()[:500]}"),
-    )
+    return compiled(SOURCE, "cosim_tickloop")
 
 
 _library: list = []  # [CDLL] once loaded, [None] once it failed (the warning is given once)

@@ -6,7 +6,8 @@ Per instance, the records' values are gathered as one 2-D array per channel and 
 and infinities as a block. A channel of Real fields is then one ``orjson.dumps`` of that array
 (orjson writes a float64 of numpy as it writes a Python float: tests/test_logbatch.py checks it),
 split into rows and values, each row put into a template of the message with the field names
-encoded once: orjson's cost is mostly per call, so one call per block instead of one per
+encoded once (in C, :mod:`cosim.log.jsonrows`; in Python, with the same bytes, without a
+compiler): orjson's cost is mostly per call, so one call per block instead of one per
 message halves the encoding. A channel with Integer or Boolean fields is a dict and a
 ``dumps`` per message, as in the Encoder. The messages are appended to the chunk in record
 order, a block's at once (:meth:`add_messages <cosim.log.mcapwrite.fast_writer>`: one write per
@@ -23,6 +24,8 @@ from __future__ import annotations
 import numpy as np
 import orjson
 
+from cosim.log import jsonrows
+
 
 def _template(names: list[str]) -> bytes | None:
     """``{"name":%s,...}``: a message whose ``%s`` take its encoded values, the names encoded
@@ -36,12 +39,13 @@ class _Channel:
     """One channel of an instance, as the ring holds its values: the Real fields' words of a
     record, then the other ports' (words, whether Boolean)."""
 
-    __slots__ = ("id", "names", "real", "others", "template")
+    __slots__ = ("id", "names", "real", "others", "template", "pieces")
 
     def __init__(self, ch, real: tuple[int, int], others: list[tuple[int, int, bool]]):
         self.id, self.names = ch.id, ch.names
         self.real, self.others = real, others
         self.template = None if others else _template(ch.names)
+        self.pieces = jsonrows.Pieces(ch.names) if self.template is not None else None
 
     def encode(self, f64: np.ndarray, i64: np.ndarray, rows: np.ndarray) -> list[bytes] | None:
         """The JSON of the records at word offsets ``rows``; None if a Real value is not finite."""
@@ -52,6 +56,9 @@ class _Channel:
         template = self.template
         if template is not None:  # the block's numbers in one call, the rows into the template
             text = orjson.dumps(block, option=orjson.OPT_SERIALIZE_NUMPY)
+            made = jsonrows.rows(text, len(rows), self.pieces)  # in C; None without a compiler
+            if made is not None:
+                return made
             return [template % tuple(row.split(b",")) for row in text[2:-2].split(b"],[")]
         values = block.tolist()
         for a, b, is_bool in self.others:

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.log import jsonrows
 from cosim.log.batch import Blocks
 from cosim.log.encoder import Encoder, RecorderError, fast_writer
 from cosim.log.protocol import Reply, record_layout
@@ -108,6 +109,7 @@ def serve(sock: socket.socket, ring: mmap.mmap) -> int:
     message says what happened and the file is finished (module docstring, "Failures").
     """
     fast_writer(io.BytesIO())  # its imports, before the simulation hands anything over
+    jsonrows._lib()  # and the row filler, loaded (or compiled into the cache once) now
     _try_send(sock, Reply.READY, 0)  # the simulation may be gone already: its plan is still in the socket
     cpu0 = time.process_time()
     plan, fd = _receive_plan(sock)
