@@ -51,6 +51,24 @@ class Pieces:
         self.n = len(names)
 
 
+class _Scratch:
+    """The output buffer and the rows' ends, kept between calls: a fresh buffer of a few
+    megabytes per block (zeroed, its pages faulted in) cost three times the filling itself."""
+
+    def __init__(self):
+        self.buf, self.addr, self.ends = bytearray(0), 0, np.empty(0, dtype=np.int64)
+
+    def fit(self, size: int, n_rows: int) -> None:
+        if size > len(self.buf):
+            self.buf = bytearray(max(size, 2 * len(self.buf)))
+            self.addr = ctypes.addressof(ctypes.c_char.from_buffer(self.buf))
+        if n_rows > self.ends.size:
+            self.ends = np.empty(max(n_rows, 2 * self.ends.size), dtype=np.int64)
+
+
+_scratch = _Scratch()
+
+
 def rows(text: bytes, n_rows: int, pieces: Pieces) -> list[bytes] | None:
     """The ``n_rows`` messages of ``text`` (orjson's ``[[...],...]`` of the block), or None when
     the C library is not there."""
@@ -58,13 +76,13 @@ def rows(text: bytes, n_rows: int, pieces: Pieces) -> list[bytes] | None:
     if lib is None:
         return None
     cap = len(text) + n_rows * pieces.size
-    out = ctypes.create_string_buffer(cap)
-    ends = np.empty(n_rows, dtype=np.int64)
+    sc = _scratch
+    sc.fit(cap, n_rows)
     total = lib.cosim_json_rows(
-        text, len(text), n_rows, pieces.n, pieces.data, pieces.ends.ctypes.data, out, cap, ends.ctypes.data
+        text, len(text), n_rows, pieces.n, pieces.data, pieces.ends.ctypes.data, sc.addr, cap, sc.ends.ctypes.data
     )
     if total < 0:
         raise ValueError(f"a block's JSON is not {n_rows} rows of {pieces.n} numbers")
-    data = ctypes.string_at(out, total)
-    e = ends.tolist()
+    data = bytes(memoryview(sc.buf)[:total])
+    e = sc.ends[:n_rows].tolist()
     return [data[a:b] for a, b in zip([0, *e[:-1]], e)]
