@@ -87,7 +87,8 @@ def test_sweep_example_end_points(fmu_dir):
 
 
 def test_log_rate_and_size_per_simulated_second(paper_run):
-    """README (speed): 3405 messages and 460 kB of MCAP per simulated second, full logging (measured 460.4)."""
+    """README (speed): 3405 messages and 422 kB of MCAP per simulated second, full logging, the
+    chunks at zstd level 1 (measured 421.8; 460 at zstandard's default level 3)."""
     summary, log, _ = paper_run
     assert math.isclose(summary["log_messages"] / 60.0, 3405, abs_tol=1.0)
-    assert abs(log.stat().st_size / 60.0 / 1e3 - 460) < 2.5  # zstd chunk sizes vary a little with the values
+    assert abs(log.stat().st_size / 60.0 / 1e3 - 422) < 2.5  # zstd chunk sizes vary a little with the values
