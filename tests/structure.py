@@ -34,7 +34,7 @@ LAYERS = (
     ("cosim.scenario.load",),
     ("cosim.scenario.resolve", "cosim.scenario.validate", "cosim.scenario.identity"),
     ("cosim.log",),
-    ("cosim.analysis.metrics", "cosim.analysis.figdata", "cosim.analysis.figures", "cosim.analysis.plot"),
+    ("cosim.analysis.metrics", "cosim.analysis.figdata", "cosim.analysis.figures", "cosim.analysis.plot", "cosim.analysis.drawer"),
     ("cosim.analysis.stability",),
     ("cosim.run",),
     ("cosim.live",),

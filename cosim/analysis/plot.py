@@ -77,7 +77,6 @@ from cosim.analysis.figdata import (
     log_catalog,
     paper_figures,
 )
-from cosim.analysis.figures import FIGURES, _instance_figure, _mark_events, _save_png
 from cosim.log.decimate import COLUMNS
 
 __all__ = [
@@ -95,6 +94,19 @@ __all__ = [
 ]
 #: Importable from here as before the split (the figures' data and drawing have modules of their own).
 _REEXPORTED = (FIGURE_NEEDS, TopicInfo, Trace, _events)
+
+#: The drawing's names, importable from here too, imported when first asked for: they import
+#: matplotlib (half a second), which planning the figures (:func:`plan_figures`) and a run's own
+#: process, whose figures are drawn by other processes (:mod:`cosim.analysis.drawer`), never need.
+_FROM_FIGURES = frozenset({"FIGURES", "_instance_figure", "_mark_events", "_save_png"})
+
+
+def __getattr__(name: str):
+    if name in _FROM_FIGURES:
+        from cosim.analysis import figures
+
+        return getattr(figures, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def plot_log(
@@ -216,26 +228,43 @@ def check_limits(path, catalog: Mapping[str, TopicInfo]) -> None:
 
 def plot_data(data: FigureData, out_dir: str | os.PathLike[str], *, prefix: str | None = None) -> PlotReport:
     """Draw the figures from collected data (:func:`collect_log`, :class:`FigureObserver`)."""
+    jobs, report = plan_figures(data, out_dir, prefix=prefix)
+    for job in jobs:
+        report.written.append(draw_figure(data, job))
+    return report
+
+
+@dataclass(frozen=True)
+class FigureJob:
+    """One figure to draw and its file: a paper figure (``name`` of :data:`FIGURES`) or, for
+    another system, the figure of one ``/<instance>/outputs`` channel (``topic``, ``fields``)."""
+
+    target: Path
+    name: str
+    topic: str | None = None
+    fields: tuple[str, ...] = ()
+
+
+def plan_figures(
+    data: FigureData, out_dir: str | os.PathLike[str], *, prefix: str | None = None
+) -> tuple[list[FigureJob], PlotReport]:
+    """The figures the data gives, in order (each drawn by :func:`draw_figure`), and a report
+    that notes what cannot be drawn (its ``written`` is empty)."""
     out = Path(out_dir)
     report = PlotReport(paper=data.paper)
+    jobs: list[FigureJob] = []
     if data.paper:
-        for name, draw, needs in FIGURES:
+        for name, needs in FIGURE_NEEDS.items():  # FIGURES' names and needs, in paper order
             missing = _missing(data, needs)
             if missing:
                 report.notes.append(f"{name}: not drawn, the log lacks {'; '.join(missing)}")
                 continue
-            out.mkdir(parents=True, exist_ok=True)
-            target = out / f"{prefix or ''}{name}"
-            fig = draw(data)
-            if data.events and name != "fig3_path.png":
-                _mark_events(fig, data.events)
-            _save_png(fig, target)
-            report.written.append(target)
-        return report
+            jobs.append(FigureJob(out / f"{prefix or ''}{name}", name))
+        return jobs, report
     topics = [t for t in data.topics if _OUTPUTS.match(t)]
     if not topics:
         report.notes.append("the log has no /<instance>/outputs channel: nothing to draw")
-        return report
+        return jobs, report
     for topic in topics:
         instance = _OUTPUTS.match(topic).group(1)
         types = data.types.get(topic, {})
@@ -251,11 +280,23 @@ def plot_data(data: FigureData, out_dir: str | os.PathLike[str], *, prefix: str 
         if not names:
             report.notes.append(f"{topic}: not drawn, it has no numeric field")
             continue
-        out.mkdir(parents=True, exist_ok=True)
-        target = out / f"{prefix or ''}{instance}_outputs.png"
-        _save_png(_instance_figure(instance, data, topic, names, types), target)
-        report.written.append(target)
-    return report
+        jobs.append(FigureJob(out / f"{prefix or ''}{instance}_outputs.png", instance, topic, tuple(names)))
+    return jobs, report
+
+
+def draw_figure(data: FigureData, job: FigureJob) -> Path:
+    """Draw one figure of :func:`plan_figures` and write its PNG file (its folder made first)."""
+    from cosim.analysis.figures import FIGURES, _instance_figure, _mark_events, _save_png
+
+    job.target.parent.mkdir(parents=True, exist_ok=True)
+    if job.topic is None:
+        fig = dict((name, draw) for name, draw, _ in FIGURES)[job.name](data)
+        if data.events and job.name != "fig3_path.png":
+            _mark_events(fig, data.events)
+    else:
+        fig = _instance_figure(job.name, data, job.topic, list(job.fields), data.types.get(job.topic, {}))
+    _save_png(fig, job.target)
+    return job.target
 
 
 def _missing(data: FigureData, needs: Mapping[str, Sequence[str]]) -> list[str]:

@@ -121,14 +121,20 @@ def main(args) -> int:
         except ValueError as e:  # only $COSIM_LOG_WRITER can be wrong: the option has its choices
             err(f"${WRITER_ENV}: {e}")
             return EXIT_USAGE
+    # so do the figures' drawing processes (matplotlib's import), which draw after the run
+    from cosim.analysis.drawer import FigureDrawers
+
+    drawers = None if args.no_log or args.no_plot else FigureDrawers()
     try:
-        return _checked_run(args, base, scenario, writer)
+        return _checked_run(args, base, scenario, writer, drawers)
     finally:
+        if drawers is not None:
+            drawers.close()
         if writer is not None:
             writer.close()
 
 
-def _checked_run(args, base, scenario, writer) -> int:
+def _checked_run(args, base, scenario, writer, drawers=None) -> int:
     """Find the run's log and figures folder, claim the log, resolve and check the run, fly.
 
     The log is claimed before the run is resolved (the build check, the FMUs' validation: seconds)
@@ -153,7 +159,7 @@ def _checked_run(args, base, scenario, writer) -> int:
                 return code
         figures_dir = None if log is None else log.parent / f"{log.stem}_figures"
         figures = None if args.no_plot else figures_dir
-        return _run_claimed(args, resolved, log, figures, claim, writer, figures_dir, resolved.system.names)
+        return _run_claimed(args, resolved, log, figures, claim, writer, figures_dir, resolved.system.names, drawers)
     except logfile.CannotWrite as e:  # the log cannot be claimed: a bad path or a busy log
         err(str(e))
         return EXIT_USAGE
@@ -196,8 +202,9 @@ def _claim_log(args, base, scenario, resolved):
     return log, claim, None
 
 
-def _run_claimed(args, resolved, log, figures, claim, writer=None, figures_dir=None, instances=()) -> int:
-    """Check the design, start the live view, fly, then draw the figures and print the summary.
+def _run_claimed(args, resolved, log, figures, claim, writer=None, figures_dir=None, instances=(), drawers=None) -> int:
+    """Check the design, start the live view, fly, then draw the figures (``drawers``: processes
+    started with the run) and print the summary.
 
     Once the run has replaced the log, the figures of the log it replaced go (``figures_dir``):
     they are drawn again from this run, or not at all (``--no-plot``, a failed run).
@@ -236,12 +243,12 @@ def _run_claimed(args, resolved, log, figures, claim, writer=None, figures_dir=N
     summary = result.summary
     _complete_summary(summary, live, stability)
     if figures is not None:
-        from cosim.analysis.plot import plot_data
+        from cosim.analysis.drawer import draw_figures  # a process that died: FigureDrawingFailed, an OSError
 
         if not args.json:
             err(f"drawing the figures into {figures} (a few seconds)")
         try:
-            summary["figures"] = [str(p) for p in plot_data(result.figures, figures).written]
+            summary["figures"] = [str(p) for p in draw_figures(result.figures, figures, drawers).written]
         except OSError as e:
             err(f"cannot write {e.filename or figures}: {logfile.reason(e)} (the log {log} is finished)")
             return EXIT_FAILED
@@ -419,9 +426,9 @@ def _drop_figures(folder: Path, instances) -> None:
     """
     if not folder.is_dir():
         return
-    from cosim.analysis.plot import FIGURES
+    from cosim.analysis.figdata import FIGURE_NEEDS  # the figures' names, without matplotlib
 
-    for name in [f[0] for f in FIGURES] + [f"{i}_outputs.png" for i in instances]:
+    for name in [*FIGURE_NEEDS, *(f"{i}_outputs.png" for i in instances)]:
         (folder / name).unlink(missing_ok=True)
     try:
         folder.rmdir()

@@ -146,7 +146,7 @@ def run_scenario(
         observers.append(recorder)
     figure_observer = None
     if figures:
-        from cosim.analysis.plot import FigureObserver
+        from cosim.analysis.figdata import FigureObserver  # not plot: the run never imports matplotlib
 
         figure_observer = FigureObserver()
         observers.append(figure_observer)
