@@ -155,14 +155,14 @@ def test_an_unwritable_figure_is_the_same_error_as_in_process(run_figures, tmp_p
 
 def test_the_runs_process_never_imports_matplotlib(fmu_dir, tmp_path):
     """The figures are drawn beside the run: its own process neither imports nor draws."""
-    script = (
-        "import sys; from cosim.cli import run_cli; "
-        f"code = run_cli(['run', 'paper', '--stop-time', '1', '--json', '--out', {str(tmp_path / 'r.mcap')!r}]); "
+    argv = ["run", "paper", "--stop-time", "1", "--json", "--force", "--out", str(tmp_path / "r.mcap")]
+    script = (  # twice: the second run replaces the first one's figures
+        f"import sys; from cosim.cli import run_cli; code = [run_cli({argv!r}) for _ in range(2)]; "
         "print('MPL', 'matplotlib' in sys.modules, code)"
     )
     env = dict(os.environ, COSIM_FMU_DIR=str(fmu_dir))
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=600)
-    assert r.stdout.strip().splitlines()[-1] == "MPL False 0", r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "MPL False [0, 0]", r.stderr
     assert sorted(p.name for p in (tmp_path / "r_figures").iterdir()) == [
         "fig3_path.png",
         "fig4_states.png",
