@@ -248,3 +248,45 @@ def test_cosim_run_reports_a_drawing_process_that_died_as_a_figure_failure(fmu_d
     assert f"cannot write {tmp_path / 'd_figures'}: the drawing process {pids[0]}" in err
     assert "killed by SIGKILL" in err and f"(the log {log} is finished)" in err
     assert summary_info(log)["topics"]["/plant/outputs"] > 0
+
+
+def _nice(pid: int) -> int:
+    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[16])
+
+
+def test_the_drawing_processes_wait_at_a_lower_priority():
+    from cosim.analysis.drawer import NICE, FigureDrawers
+
+    drawers = FigureDrawers()
+    try:
+        pids = _wait_for(lambda: _drawer_pids(os.getpid()), what="the drawing processes")
+        assert len(pids) == 2
+        mine = os.getpriority(os.PRIO_PROCESS, 0)
+        want = min(19, mine + NICE)
+        _wait_for(lambda: all(_nice(p) == want for p in pids), what=f"nice {want} in {pids}")
+    finally:
+        drawers.close()
+
+
+def test_a_drawing_process_draws_at_the_runs_priority_where_it_may():
+    """Given its data, the process asks for its parent's priority back (allowed for root or
+    within RLIMIT_NICE; else it stays lower, which this test then cannot see)."""
+    import pickle
+    import resource
+
+    from cosim.analysis.figdata import FigureData
+
+    script = (
+        "import os, sys; from cosim.analysis import drawer; drawer.main(['drawer', str(os.getppid())]); "
+        "print('NICE', os.getpriority(os.PRIO_PROCESS, 0), file=sys.stderr)"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", script], input=pickle.dumps((FigureData(), [])), capture_output=True, timeout=300
+    )
+    assert r.returncode == 0, r.stderr
+    assert pickle.loads(r.stdout) == []
+    nice = int(r.stderr.decode().split("NICE")[-1])
+    mine = os.getpriority(os.PRIO_PROCESS, 0)
+    if os.geteuid() != 0 and resource.getrlimit(resource.RLIMIT_NICE)[0] < 20 - mine:
+        pytest.skip("this user may not raise a priority again")
+    assert nice == mine

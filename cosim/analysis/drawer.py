@@ -6,7 +6,9 @@ for both after the loop. :class:`FigureDrawers` starts :data:`PROCESSES` process
 (``python -m cosim.analysis.drawer``) when the run starts: each imports matplotlib and draws a
 small figure once (fonts, the Agg canvas) while the FMUs load and the loop runs, at a lower
 priority (``os.nice(NICE)``) so that it takes what the simulation and its log writer leave of the
-cores. When the run ends, :meth:`FigureDrawers.draw` plans the figures in the run's process
+cores; when its data comes it asks for the run's priority back, which Linux grants to a
+process whose ``RLIMIT_NICE`` allows it or that may raise priorities (root), and otherwise
+draws at the lower one. When the run ends, :meth:`FigureDrawers.draw` plans the figures in the run's process
 (:func:`cosim.analysis.plot.plan_figures`: the same names and notes), hands each process the
 collected data (:class:`cosim.analysis.figdata.FigureData`, pickled through its standard input)
 and a share of the figures, round robin in figure order, and waits for their answers. The files
@@ -240,6 +242,7 @@ def main(argv: list[str]) -> int:
     """The drawing process: import, warm up, read ``(data, jobs)`` from stdin, draw, answer."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent(int(argv[1]))
+    priority = os.getpriority(os.PRIO_PROCESS, 0)
     try:
         os.nice(NICE)
     except OSError:  # pragma: no cover - not allowed: draw at the same priority
@@ -248,6 +251,10 @@ def main(argv: list[str]) -> int:
     raw = sys.stdin.buffer.read()
     if not raw:  # the run ended without figures
         return 0
+    try:  # the run has ended: the user waits for the figures, back to the run's priority
+        os.setpriority(os.PRIO_PROCESS, 0, priority)
+    except OSError:  # not allowed (RLIMIT_NICE, no CAP_SYS_NICE): drawn at the lower priority
+        pass
     data, jobs = pickle.loads(raw)
     answer = pickle.dumps(_draw(data, jobs))
     try:
