@@ -136,3 +136,30 @@ def test_direct_loop_counts_its_work_and_matches_the_cosimulation(fmu_dir):
     c = bench._cosim(0.3, log=None, fmu_dir=fmu_dir)
     assert c["work"] == d["work"]
     assert c["final_position_error_m"] == pytest.approx(d["final_position_error_m"], rel=1e-9)
+
+
+def test_the_figures_are_timed_as_cosim_run_draws_them(fmu_dir, tmp_path):
+    """``figures_s`` times the drawing processes started with the run, as ``cosim run`` has them:
+    the bench's process never imports matplotlib, and the four files are written."""
+    import subprocess
+    import sys
+
+    from cosim.bench import pipeline
+
+    probe = "import atexit, sys; atexit.register(lambda: print('MPL', 'matplotlib' in sys.modules))\n"
+    out = tmp_path / "figures"
+    r = subprocess.run(
+        [sys.executable, "-c", probe + pipeline._FIGURES, "0.5", str(fmu_dir), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stderr
+    result, probed = r.stdout.strip().splitlines()[-2:]
+    assert probed == "MPL False" and json.loads(result)["figures"] == 4
+    assert sorted(p.name for p in out.iterdir()) == [
+        "fig3_path.png",
+        "fig4_states.png",
+        "fig5_errors.png",
+        "fig6_inputs.png",
+    ]

@@ -51,8 +51,10 @@ Beyond the loops, measured after the rounds, each ``repeat`` times (the best cou
 ``startup_s``, the wall time of a whole ``cosim run paper --stop-time 0.01 --no-plot`` in a fresh
 process (its log in a temporary folder): what a user waits for before anything is simulated;
 ``figures_s``, the time to draw the paper's four figures after a run of ``stop_time`` (the run
-itself untimed, in a fresh process, as after ``cosim run``); ``startup_cpu_s`` and
-``figures_cpu_s`` are their CPU times (the start-up's with its log writer process), which a
+itself untimed, in a fresh process, as after ``cosim run``: by the drawing processes started
+with the run, :mod:`cosim.analysis.drawer`); ``startup_cpu_s`` and
+``figures_cpu_s`` are their CPU times (the figures' with the drawing processes' whole lives,
+their imports included) (the start-up's with its log writer process), which a
 shared machine disturbs less than their wall times. The cost of single FMI calls
 (``fmi_get_real_60_us``, ``fmi_set_real_4_us``, ``fmi_do_step_overhead_us``) comes from
 :mod:`cosim.bench.fmi_calls`, measured after the runs in the same process. Peak memory is the process's
@@ -307,16 +309,19 @@ def startup_run(fmu_dir, out: Path, args: tuple[str, ...] = ()) -> dict:
 
 
 _FIGURES = """
-import json, sys, time
+import json, resource, sys, time
+from cosim.analysis.drawer import FigureDrawers, draw_figures
 from cosim.run.runner import run_scenario
 from cosim.scenario.load import load_scenario, with_overrides
 
 stop, fmu_dir, out = float(sys.argv[1]), sys.argv[2], sys.argv[3]
+drawers = FigureDrawers()  # as cosim run: started with the run, drawing when it ends
 result = run_scenario(with_overrides(load_scenario("paper"), stop_time=stop), record=False, figures=True, fmu_dir=fmu_dir)
 t0, c0 = time.perf_counter(), time.process_time()
-from cosim.analysis.plot import plot_data
-written = plot_data(result.figures, out).written
+written = draw_figures(result.figures, out, drawers).written
 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+children = resource.getrusage(resource.RUSAGE_CHILDREN)  # the drawing processes, reaped
+cpu += children.ru_utime + children.ru_stime
 print(json.dumps({"wall_s": wall, "cpu_s": cpu, "figures": len(written)}))
 """
 
