@@ -286,16 +286,16 @@ def plan_figures(
 
 def draw_figure(data: FigureData, job: FigureJob) -> Path:
     """Draw one figure of :func:`plan_figures` and write its PNG file (its folder made first)."""
-    from cosim.analysis.figures import FIGURES, _instance_figure, _mark_events, _save_png
+    from cosim.analysis import plot as this  # the drawing's names as this module has them
 
     job.target.parent.mkdir(parents=True, exist_ok=True)
     if job.topic is None:
-        fig = dict((name, draw) for name, draw, _ in FIGURES)[job.name](data)
+        fig = {name: draw for name, draw, _ in this.FIGURES}[job.name](data)
         if data.events and job.name != "fig3_path.png":
-            _mark_events(fig, data.events)
+            this._mark_events(fig, data.events)
     else:
-        fig = _instance_figure(job.name, data, job.topic, list(job.fields), data.types.get(job.topic, {}))
-    _save_png(fig, job.target)
+        fig = this._instance_figure(job.name, data, job.topic, list(job.fields), data.types.get(job.topic, {}))
+    this._save_png(fig, job.target)
     return job.target
 
 
