@@ -89,6 +89,18 @@ def version() -> str:
         return "unknown (not installed: pip install -e .)"
 
 
+class _Version(argparse.Action):
+    """``--version``: the installed version, looked up only when asked for (the package
+    metadata takes tens of milliseconds to import, which every other command would pay)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help or "show the version and exit")
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        parser._print_message(f"cosim {version()}\n", sys.stdout)
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``cosim`` parser: every command module (:func:`cosim.commands.modules`) registers its own.
 
@@ -98,7 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .commands import modules
 
     p = Parser(prog="cosim", description="Quadcopter FMI co-simulation: build, run, record, plot.")
-    p.add_argument("--version", action="version", version=f"cosim {version()}")
+    p.add_argument("--version", action=_Version)
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
     for command in modules():
         command.register(sub)

@@ -274,3 +274,18 @@ def test_a_bad_log_writer_setting_is_bad_input(here, monkeypatch, capsys):
     assert run_cli(["run", "paper", "--stop-time", "0.01", "--no-plot"]) == 2
     err = capsys.readouterr().err
     assert "COSIM_LOG_WRITER" in err and "process, inline" in err and "Traceback" not in err
+
+
+def test_info_does_not_look_up_the_installed_version(tmp_path):
+    """The parser asks for the installed version (importlib.metadata, tens of milliseconds) only
+    for ``--version``."""
+    log = _small_log(tmp_path / "small.mcap")
+    probe = (
+        "import contextlib, io, json, sys\n"
+        "from cosim.cli import run_cli\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        f"    code = run_cli(['info', {str(log)!r}])\n"
+        "print(json.dumps([code, 'importlib.metadata' in sys.modules]))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
+    assert json.loads(r.stdout.strip().splitlines()[-1]) == [0, False], r.stderr
