@@ -276,16 +276,24 @@ def test_a_bad_log_writer_setting_is_bad_input(here, monkeypatch, capsys):
     assert "COSIM_LOG_WRITER" in err and "process, inline" in err and "Traceback" not in err
 
 
-def test_info_does_not_look_up_the_installed_version(tmp_path):
-    """The parser asks for the installed version (importlib.metadata, tens of milliseconds) only
-    for ``--version``."""
+def test_info_neither_looks_up_the_installed_version_nor_imports_the_sweeps(tmp_path):
+    """The parser asks for the installed version (importlib.metadata) only for ``--version``, and
+    the sweep command imports its package (Dask's client code) only when it runs: tens of
+    milliseconds each, which every command paid."""
     log = _small_log(tmp_path / "small.mcap")
     probe = (
         "import contextlib, io, json, sys\n"
         "from cosim.cli import run_cli\n"
         "with contextlib.redirect_stdout(io.StringIO()):\n"
         f"    code = run_cli(['info', {str(log)!r}])\n"
-        "print(json.dumps([code, 'importlib.metadata' in sys.modules]))\n"
+        "print(json.dumps([code, 'importlib.metadata' in sys.modules, 'cosim.sweep' in sys.modules]))\n"
     )
     r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
-    assert json.loads(r.stdout.strip().splitlines()[-1]) == [0, False], r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1]) == [0, False, False], r.stderr
+
+
+def test_the_sweep_commands_built_in_names_are_the_packages():
+    from cosim.commands import sweep as command
+    from cosim.sweep import builtin_sweeps
+
+    assert command.builtin_sweeps() == builtin_sweeps() != []

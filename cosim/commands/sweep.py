@@ -13,19 +13,38 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..sweep import (
-    RESULTS_FILE,
-    SweepError,
-    SweepResult,
-    SweepRunError,
-    SweepStart,
-    builtin_sweeps,
-    format_plan,
-    load_spec,
-    prepare,
-    run_sweep,
-)
+from typing import TYPE_CHECKING
+
 from .common import EXIT_FAILED, EXIT_USAGE, err, tick_loop_problem
+
+if TYPE_CHECKING:
+    from ..sweep import SweepResult, SweepStart
+
+#: What the command takes from :mod:`cosim.sweep`, imported when the command runs (:func:`_sweep_names`),
+#: not when the parser is built: the package brings Dask's client code, tens of milliseconds that
+#: every other command would pay.
+_SWEEP_NAMES = ("RESULTS_FILE", "SweepError", "SweepRunError", "format_plan", "load_spec", "prepare", "run_sweep")
+
+
+def _sweep_names() -> None:
+    """Make :data:`_SWEEP_NAMES` this module's names (one set already, e.g. by a test, stays)."""
+    import cosim.sweep as sweep
+
+    for name in _SWEEP_NAMES:
+        globals().setdefault(name, getattr(sweep, name))
+
+
+def __getattr__(name: str):
+    if name in _SWEEP_NAMES:
+        _sweep_names()
+        return globals()[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def builtin_sweeps() -> list[str]:
+    """The built-in sweeps' names, as :func:`cosim.sweep.spec.builtin_sweeps` lists them, without
+    importing the package."""
+    return sorted(p.stem for p in (Path(__file__).resolve().parents[1] / "scenario" / "sweeps").glob("*.toml"))
 
 
 def register(subparsers) -> None:
@@ -54,6 +73,7 @@ def register(subparsers) -> None:
 
 def main(args) -> int:
     """``cosim sweep``: run a sweep; exit 0 done, 1 the sweep failed, 2 bad input."""
+    _sweep_names()
     from build_fmu import BuildError
     from cosim.log.files import CannotWrite
     from cosim.util.extras import require

@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from ..sweep.results import RESULTS_FILE
 from .common import EXIT_USAGE, err
 
 
@@ -22,6 +21,7 @@ def register(subparsers) -> None:
 def main(args) -> int:
     """``cosim sweep-plot``: energy against RMS tracking error, Pareto front marked, as PNG."""
     from ..sweep.plot import pareto_rows, plot_sweep
+    from ..sweep.results import RESULTS_FILE  # here: the sweep package costs every command tens of ms
     from ..sweep.spec import SweepError
 
     folder = Path(args.dir)
