@@ -277,3 +277,39 @@ def test_a_message_record_shorter_than_its_header_is_damage_for_both_chunk_walks
                     walk(chunk)
             else:
                 assert len(walk(chunk)) == 1
+
+
+def _zstd_chunk(payload: bytes, *, declared: int | None = None, crc_of: bytes | None = None):
+    from mcap.records import Chunk
+
+    data = payload if crc_of is None else crc_of
+    return Chunk(
+        compression="zstd",
+        data=payload,
+        message_end_time=0,
+        message_start_time=0,
+        uncompressed_crc=zlib.crc32(data),
+        uncompressed_size=len(data) if declared is None else declared,
+    )
+
+
+def test_a_chunk_of_one_zstd_frame_is_checked_whole_and_anything_more_is_damage():
+    """A chunk whose one frame declares the chunk's size is decompressed in one call; a frame
+    after it (the first one's bytes and CRC as declared), a frame that declares another size and a
+    flipped byte are damage as before."""
+    import zstandard
+
+    from cosim.log.records import McapError, _chunk_data
+
+    records = bytes(range(256)) * 200
+    one = zstandard.ZstdCompressor(level=3).compress(records)
+    assert _chunk_data(_zstd_chunk(one, crc_of=records)) == records
+    more = one + zstandard.ZstdCompressor(level=3).compress(b"x" * 100)
+    with pytest.raises(McapError, match="more than"):
+        _chunk_data(_zstd_chunk(more, crc_of=records))
+    with pytest.raises(McapError):  # declares 100 bytes fewer than its frame holds
+        _chunk_data(_zstd_chunk(one, declared=len(records) - 100, crc_of=records))
+    flipped = bytearray(one)
+    flipped[len(one) // 2] ^= 0x10
+    with pytest.raises((McapError, ValueError)):
+        _chunk_data(_zstd_chunk(bytes(flipped), crc_of=records))

@@ -153,7 +153,9 @@ def _chunk_data(chunk: Chunk) -> bytes:
     cap = max_chunk_bytes()
     if cap is not None and n > cap:
         raise McapError(f"it declares {n} bytes decompressed, above the cap of {cap} (COSIM_MAX_CHUNK)")
-    if chunk.compression == "zstd":
+    if chunk.compression == "zstd" and (data := _one_zstd_frame(chunk.data, n)) is not None:
+        pass
+    elif chunk.compression == "zstd":
         import zstandard
 
         parts, got = [], 0
@@ -179,6 +181,22 @@ def _chunk_data(chunk: Chunk) -> bytes:
     if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
         raise McapError(f"CRC mismatch (declared {chunk.uncompressed_crc:#010x}, computed {zlib.crc32(data):#010x})")
     return data
+
+
+def _one_zstd_frame(raw, n: int) -> bytes | None:
+    """``raw`` decompressed in one call when it is one zstd frame whose header declares the
+    chunk's ``n`` bytes (what mcap's writer makes): a single allocation of a size already within
+    the cap, 1.5 to 2 times faster than the stream reader. None (the stream reader then decides
+    and says what is wrong) for anything else: no or another declared size, data after the
+    frame, a frame that does not decompress."""
+    import zstandard
+
+    try:
+        if zstandard.frame_content_size(raw) != n:
+            return None
+        return zstandard.ZstdDecompressor().decompress(raw, allow_extra_data=False)
+    except (zstandard.ZstdError, TypeError, ValueError):  # TypeError: a zstandard without the option
+        return None
 
 
 def _record_spans(data: bytes) -> Iterator[tuple[int, int, int]]:
