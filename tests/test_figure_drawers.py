@@ -268,25 +268,21 @@ def test_the_drawing_processes_wait_at_a_lower_priority():
         drawers.close()
 
 
-def test_a_drawing_process_draws_at_the_runs_priority_where_it_may():
-    """Given its data, the process asks for its parent's priority back (allowed for root or
-    within RLIMIT_NICE; else it stays lower, which this test then cannot see)."""
-    import pickle
+def test_the_drawing_processes_get_the_runs_priority_back_where_they_may():
+    """When the run ends, the processes draw at the run's priority (allowed for root or within
+    RLIMIT_NICE; else they stay lower, which this test then cannot see)."""
     import resource
 
-    from cosim.analysis.figdata import FigureData
+    from cosim.analysis.drawer import NICE, FigureDrawers
 
-    script = (
-        "import os, sys; from cosim.analysis import drawer; drawer.main(['drawer', str(os.getppid())]); "
-        "print('NICE', os.getpriority(os.PRIO_PROCESS, 0), file=sys.stderr)"
-    )
-    r = subprocess.run(
-        [sys.executable, "-c", script], input=pickle.dumps((FigureData(), [])), capture_output=True, timeout=300
-    )
-    assert r.returncode == 0, r.stderr
-    assert pickle.loads(r.stdout) == []
-    nice = int(r.stderr.decode().split("NICE")[-1])
     mine = os.getpriority(os.PRIO_PROCESS, 0)
     if os.geteuid() != 0 and resource.getrlimit(resource.RLIMIT_NICE)[0] < 20 - mine:
         pytest.skip("this user may not raise a priority again")
-    assert nice == mine
+    drawers = FigureDrawers()
+    try:
+        pids = _wait_for(lambda: _drawer_pids(os.getpid()), what="the drawing processes")
+        _wait_for(lambda: all(_nice(p) == min(19, mine + NICE) for p in pids), what="the lower priority")
+        drawers._restore_priority()
+        assert [_nice(p) for p in pids] == [mine] * len(pids)
+    finally:
+        drawers.close()

@@ -6,9 +6,9 @@ for both after the loop. :class:`FigureDrawers` starts :data:`PROCESSES` process
 (``python -m cosim.analysis.drawer``) when the run starts: each imports matplotlib and draws a
 small figure once (fonts, the Agg canvas) while the FMUs load and the loop runs, at a lower
 priority (``os.nice(NICE)``) so that it takes what the simulation and its log writer leave of the
-cores; when its data comes it asks for the run's priority back, which Linux grants to a
-process whose ``RLIMIT_NICE`` allows it or that may raise priorities (root), and otherwise
-draws at the lower one. When the run ends, :meth:`FigureDrawers.draw` plans the figures in the run's process
+cores; when the run ends they get the run's priority back, still importing or not (Linux
+grants that to root and within ``RLIMIT_NICE``; otherwise they draw at the lower one), since
+then the user waits for them. :meth:`FigureDrawers.draw` plans the figures in the run's process
 (:func:`cosim.analysis.plot.plan_figures`: the same names and notes), hands each process the
 collected data (:class:`cosim.analysis.figdata.FigureData`, pickled through its standard input)
 and a share of the figures, round robin in figure order, and waits for their answers. The files
@@ -103,6 +103,7 @@ class FigureDrawers:
                 report.written += [draw_figure(data, job) for job in jobs]
                 return report
             shares = [jobs[i :: len(procs)] for i in range(len(procs))]
+            self._restore_priority()
             answers = self._exchange(procs, [pickle.dumps((data, s), protocol=pickle.HIGHEST_PROTOCOL) for s in shares])
             done: dict[int, Path] = {}
             failure: tuple[int, BaseException] | None = None
@@ -121,6 +122,17 @@ class FigureDrawers:
             return report
         finally:
             self.close()
+
+    def _restore_priority(self) -> None:
+        """The run has ended and its user waits for the figures: the processes get the run's
+        priority back, whether they still import or wait for their data (granted to root and
+        within ``RLIMIT_NICE``; else they draw at the lower one)."""
+        mine = os.getpriority(os.PRIO_PROCESS, 0)
+        for proc in self.procs:
+            try:
+                os.setpriority(os.PRIO_PROCESS, proc.pid, mine)
+            except OSError:  # not allowed, or it has ended (then draw says how)
+                pass
 
     def _exchange(self, procs, payloads) -> list[tuple[bytes, bytes]]:
         """Each process its payload, and its answer (stdout, stderr) once it has ended."""
@@ -242,7 +254,6 @@ def main(argv: list[str]) -> int:
     """The drawing process: import, warm up, read ``(data, jobs)`` from stdin, draw, answer."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent(int(argv[1]))
-    priority = os.getpriority(os.PRIO_PROCESS, 0)
     try:
         os.nice(NICE)
     except OSError:  # pragma: no cover - not allowed: draw at the same priority
@@ -251,10 +262,6 @@ def main(argv: list[str]) -> int:
     raw = sys.stdin.buffer.read()
     if not raw:  # the run ended without figures
         return 0
-    try:  # the run has ended: the user waits for the figures, back to the run's priority
-        os.setpriority(os.PRIO_PROCESS, 0, priority)
-    except OSError:  # not allowed (RLIMIT_NICE, no CAP_SYS_NICE): drawn at the lower priority
-        pass
     data, jobs = pickle.loads(raw)
     answer = pickle.dumps(_draw(data, jobs))
     try:
