@@ -107,7 +107,7 @@ class FigureDrawers:
             answers = self._exchange(procs, [pickle.dumps((data, s), protocol=pickle.HIGHEST_PROTOCOL) for s in shares])
             done: dict[int, Path] = {}
             failure: tuple[int, BaseException] | None = None
-            for i, (proc, share, (out, err)) in enumerate(zip(procs, shares, answers, strict=True)):
+            for proc, share, (out, err) in zip(procs, shares, answers, strict=True):
                 results = _results(proc, out, err)
                 for k, (kind, value) in enumerate(results):
                     index = jobs.index(share[k])
