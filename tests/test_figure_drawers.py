@@ -286,3 +286,18 @@ def test_the_drawing_processes_get_the_runs_priority_back_where_they_may():
         assert [_nice(p) for p in pids] == [mine] * len(pids)
     finally:
         drawers.close()
+
+
+def test_a_run_killed_outright_leaves_no_drawing_process(fmu_dir, tmp_path):
+    """SIGKILL gives the run no chance to end them: the kernel's parent-death signal (or their
+    input closing) does."""
+    proc = _start(["run", "paper", "--stop-time", "600", "--out", tmp_path / "k.mcap"], fmu_dir)
+    try:
+        pids = _wait_for(lambda: _drawer_pids(proc.pid), what="the drawing processes")
+        proc.kill()
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    _wait_for(lambda: not any(_alive(p) for p in pids), timeout=30, what="the drawing processes to end")
