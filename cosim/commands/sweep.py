@@ -27,8 +27,12 @@ _SWEEP_NAMES = ("RESULTS_FILE", "SweepError", "SweepRunError", "format_plan", "l
 
 
 def _sweep_names() -> None:
-    """Make :data:`_SWEEP_NAMES` this module's names (one set already, e.g. by a test, stays)."""
-    import cosim.sweep as sweep
+    """Make :data:`_SWEEP_NAMES` this module's names (one set already, e.g. by a test, stays).
+    A signal during the import is acted on after it, as during the parser's imports."""
+    from cosim.run import stopping
+
+    with stopping.deferred():
+        import cosim.sweep as sweep
 
     for name in _SWEEP_NAMES:
         globals().setdefault(name, getattr(sweep, name))
