@@ -288,6 +288,7 @@ def test_the_drawing_processes_get_the_runs_priority_back_where_they_may():
         drawers.close()
 
 
+@pytest.mark.slow  # the twin of the signal tests, by another way out
 def test_a_run_killed_outright_leaves_no_drawing_process(fmu_dir, tmp_path):
     """SIGKILL gives the run no chance to end them: the kernel's parent-death signal (or their
     input closing) does."""
