@@ -437,7 +437,7 @@ def _drop_figures(folder: Path, instances) -> None:
 
 
 #: Bytes of MCAP per simulated second of the paper's system with full logging (README, Speed).
-LOG_BYTES_PER_S = 462_000
+LOG_BYTES_PER_S = 422_000
 
 
 #: Above this estimated size a run says how large its log will be.
