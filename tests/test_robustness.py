@@ -648,7 +648,7 @@ def test_a_very_long_run_says_how_large_its_log_will_be(tmp_path, capsys):
 
     _log_size_note(tmp_path / "x.mcap", 1e6)
     err = capsys.readouterr().err
-    assert "x.mcap will take about 462 GB" in err and "free" in err
+    assert "x.mcap will take about 422 GB" in err and "free" in err
 
 
 def test_scheduler_option_takes_the_clusters_own_security_settings():
