@@ -83,12 +83,16 @@ def test_the_drawn_figures_are_pixel_equal_to_those_drawn_in_process(run_figures
         there = drawers.draw(run_figures, tmp_path / "there", prefix="p_")
     finally:
         drawers.close()
-    assert [p.name for p in there.written] == [p.name for p in here.written] == [
-        "p_fig3_path.png",
-        "p_fig4_states.png",
-        "p_fig5_errors.png",
-        "p_fig6_inputs.png",
-    ]
+    assert (
+        [p.name for p in there.written]
+        == [p.name for p in here.written]
+        == [
+            "p_fig3_path.png",
+            "p_fig4_states.png",
+            "p_fig5_errors.png",
+            "p_fig6_inputs.png",
+        ]
+    )
     assert there.notes == here.notes and there.paper == here.paper
     for a, b in zip(here.written, there.written, strict=True):
         np.testing.assert_array_equal(_pixels(a), _pixels(b), err_msg=a.name)
@@ -110,11 +114,15 @@ def test_the_missing_figures_are_noted_as_in_process(run_figures, tmp_path):
         there = drawers.draw(data, tmp_path / "there")
     finally:
         drawers.close()
-    assert [p.name for p in there.written] == [p.name for p in here.written] == [
-        "fig3_path.png",
-        "fig4_states.png",
-        "fig6_inputs.png",
-    ]
+    assert (
+        [p.name for p in there.written]
+        == [p.name for p in here.written]
+        == [
+            "fig3_path.png",
+            "fig4_states.png",
+            "fig6_inputs.png",
+        ]
+    )
     assert there.notes == here.notes and len(here.notes) == 1
 
 
@@ -178,9 +186,7 @@ def _start(args, fmu_dir):
     )
 
 
-@pytest.mark.parametrize(
-    "sig, code", [(signal.SIGTERM, 143), pytest.param(signal.SIGINT, 130, marks=pytest.mark.slow)]
-)
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), pytest.param(signal.SIGINT, 130, marks=pytest.mark.slow)])
 def test_a_signal_while_the_figures_are_drawn_leaves_no_drawing_process(fmu_dir, tmp_path, sig, code):
     from cosim.log.reader import summary_info
 
@@ -204,9 +210,7 @@ def test_a_signal_while_the_figures_are_drawn_leaves_no_drawing_process(fmu_dir,
     assert summary_info(log)["topics"]["/plant/outputs"] > 0  # the log is finished
 
 
-@pytest.mark.parametrize(
-    "sig, code", [(signal.SIGINT, 130), pytest.param(signal.SIGTERM, 143, marks=pytest.mark.slow)]
-)
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), pytest.param(signal.SIGTERM, 143, marks=pytest.mark.slow)])
 def test_a_signal_during_the_run_leaves_no_drawing_process(fmu_dir, tmp_path, sig, code):
     from cosim.log.reader import summary_info
 

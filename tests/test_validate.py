@@ -186,7 +186,6 @@ def test_container_without_the_toolbox_names_the_interop_extra(monkeypatch, tmp_
 
 
 def test_resume_whose_remaining_run_fails_is_not_every_run_failed(here, capsys, monkeypatch):
-    import cosim.commands.sweep as command
     import cosim.sweep as sweep
 
     def fake_run_sweep(plan, out_dir, **kwargs):
@@ -196,7 +195,7 @@ def test_resume_whose_remaining_run_fails_is_not_every_run_failed(here, capsys, 
 
     spec = here / "two.toml"
     spec.write_text('scenario = "paper"\nstop_time = 1.0\n[grid]\n"attitude.rho" = [0.1, 0.2]\n')
-    monkeypatch.setattr(command, "run_sweep", fake_run_sweep)
+    monkeypatch.setattr(sweep, "run_sweep", fake_run_sweep)  # the command takes it from the package
     code = run_cli(["sweep", str(spec), "--resume"])
     err = capsys.readouterr().err
     assert code == 0, err

@@ -37,6 +37,8 @@ import sys
 import threading
 from pathlib import Path
 
+from cosim.util.processes import describe_exit
+
 #: Drawing processes per run: this project's machines have two cores, and the four paper figures
 #: split into two halves of about the same cost (figures 3 and 5, 4 and 6).
 PROCESSES = 2
@@ -53,17 +55,6 @@ class FigureDrawingFailed(OSError):
 
     def __init__(self, message: str):
         super().__init__(0, message)
-
-
-def _describe_exit(code: int | None) -> str:
-    if code is None:
-        return "still running"
-    if code < 0:
-        try:
-            return f"killed by {signal.Signals(-code).name}"
-        except ValueError:
-            return f"killed by signal {-code}"
-    return f"exit status {code}"
 
 
 class FigureDrawers:
@@ -186,7 +177,7 @@ def _results(proc, out: bytes, err: bytes) -> list[tuple[str, object]]:
         lines = err.decode(errors="replace").strip().splitlines()
         last = f": {lines[-1]}" if lines else ""
         raise FigureDrawingFailed(
-            f"the drawing process {proc.pid} ended without drawing its figures ({_describe_exit(proc.poll())}){last}"
+            f"the drawing process {proc.pid} ended without drawing its figures ({describe_exit(proc.poll())}){last}"
         ) from None
 
 

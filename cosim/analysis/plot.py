@@ -81,7 +81,7 @@ from cosim.log.decimate import COLUMNS
 
 __all__ = [
     "COLUMNS",
-    "FIGURES",
+    "FIGURES",  # noqa: F822 - a lazy attribute (the module's __getattr__): it imports matplotlib
     "FigureCollector",
     "FigureData",
     "FigureObserver",

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-
 from typing import TYPE_CHECKING
 
 from .common import EXIT_FAILED, EXIT_USAGE, err, tick_loop_problem
@@ -20,29 +19,16 @@ from .common import EXIT_FAILED, EXIT_USAGE, err, tick_loop_problem
 if TYPE_CHECKING:
     from ..sweep import SweepResult, SweepStart
 
-#: What the command takes from :mod:`cosim.sweep`, imported when the command runs (:func:`_sweep_names`),
-#: not when the parser is built: the package brings Dask's client code, tens of milliseconds that
-#: every other command would pay.
-_SWEEP_NAMES = ("RESULTS_FILE", "SweepError", "SweepRunError", "format_plan", "load_spec", "prepare", "run_sweep")
 
-
-def _sweep_names() -> None:
-    """Make :data:`_SWEEP_NAMES` this module's names (one set already, e.g. by a test, stays).
+def _sweep_package():
+    """:mod:`cosim.sweep`, imported when the command runs, not when the parser is built: the
+    package brings Dask's client code, tens of milliseconds that every other command would pay.
     A signal during the import is acted on after it, as during the parser's imports."""
     from cosim.run import stopping
 
     with stopping.deferred():
         import cosim.sweep as sweep
-
-    for name in _SWEEP_NAMES:
-        globals().setdefault(name, getattr(sweep, name))
-
-
-def __getattr__(name: str):
-    if name in _SWEEP_NAMES:
-        _sweep_names()
-        return globals()[name]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return sweep
 
 
 def builtin_sweeps() -> list[str]:
@@ -77,7 +63,7 @@ def register(subparsers) -> None:
 
 def main(args) -> int:
     """``cosim sweep``: run a sweep; exit 0 done, 1 the sweep failed, 2 bad input."""
-    _sweep_names()
+    sweep = _sweep_package()
     from build_fmu import BuildError
     from cosim.log.files import CannotWrite
     from cosim.util.extras import require
@@ -96,9 +82,9 @@ def main(args) -> int:
         err(problem)
         return EXIT_USAGE
     try:
-        spec = load_spec(args.spec)
-        plan = prepare(spec, fmu_dir=args.fmu_dir)
-    except SweepError as e:
+        spec = sweep.load_spec(args.spec)
+        plan = sweep.prepare(spec, fmu_dir=args.fmu_dir)
+    except sweep.SweepError as e:
         for p in e.problems:
             err(f"{e.source}: {p}")
         return EXIT_USAGE
@@ -107,12 +93,12 @@ def main(args) -> int:
         return EXIT_FAILED
     out = Path(args.out) if args.out else Path("logs") / f"{spec.name}-sweep"
     if args.dry_run:
-        print(format_plan(plan, out))
+        print(sweep.format_plan(plan, out))
         return 0
     require("distributed", "sweep")  # MissingExtra: the command line names the extra, exit 3
     progress = _Progress(spec.name)
     try:
-        result = run_sweep(
+        result = sweep.run_sweep(
             plan,
             out,
             workers=args.workers,
@@ -123,11 +109,11 @@ def main(args) -> int:
             on_start=progress.start,
             on_result=progress.result,
         )
-    except SweepError as e:
+    except sweep.SweepError as e:
         for p in e.problems:
             err(f"{e.source}: {p}")
         return EXIT_USAGE
-    except SweepRunError as e:
+    except sweep.SweepRunError as e:
         err(f"sweep failed: {e}")
         return EXIT_FAILED
     except CannotWrite as e:  # results.csv, sweep.json or a run's log: a link, a device, a folder
@@ -136,8 +122,8 @@ def main(args) -> int:
     except KeyboardInterrupt as e:
         progress.close()
         reason = getattr(e, "reason", "SIGINT")
-        if (out / RESULTS_FILE).is_file():
-            err(f"stopped by {reason}; the finished runs are in {out / RESULTS_FILE}; --resume continues")
+        if (out / sweep.RESULTS_FILE).is_file():
+            err(f"stopped by {reason}; the finished runs are in {out / sweep.RESULTS_FILE}; --resume continues")
         else:
             err(f"stopped by {reason} before any run finished; nothing was written to {out}")
         return 143 if reason == "SIGTERM" else 130

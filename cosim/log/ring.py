@@ -23,7 +23,6 @@ import mmap
 import os
 import pickle
 import select
-import signal
 import socket
 import struct
 import subprocess
@@ -36,6 +35,7 @@ import numpy as np
 
 from cosim.log.encoder import RecorderError
 from cosim.log.protocol import Reply
+from cosim.util.processes import describe_exit
 from cosim.util.units import NS
 
 DEFAULT_BUFFER = 8 * 1024 * 1024
@@ -108,17 +108,6 @@ def _ring_fd(size: int) -> int:
         os.close(fd)
         raise
     return fd
-
-
-def _describe_exit(code: int | None) -> str:
-    if code is None:
-        return "still running"
-    if code < 0:
-        try:
-            return f"killed by {signal.Signals(-code).name}"
-        except ValueError:
-            return f"killed by signal {-code}"
-    return f"exit status {code}"
 
 
 class WriterProcess:
@@ -415,7 +404,7 @@ class WriterProcess:
             code = self.proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
             code = None
-        self.error = LogWriterDied(f"the log writer (process {self.proc.pid}) ended: {_describe_exit(code)}")
+        self.error = LogWriterDied(f"the log writer (process {self.proc.pid}) ended: {describe_exit(code)}")
         self._raised = True
         raise self.error
 
