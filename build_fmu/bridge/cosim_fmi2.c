@@ -565,6 +565,21 @@ static int take_buffer(PyObject *obj, Py_buffer *view, const char *format, Py_ss
     return 0;
 }
 
+/* What the slave's optional method `name` returns (GIL held): NULL with *absent set when the
+ * slave has no such method, NULL with an exception set when the call failed. */
+static PyObject *call_optional(Instance *c, const char *name, int *absent)
+{
+    PyObject *m = PyObject_GetAttrString(c->slave, name);
+    *absent = m == NULL;
+    if (m == NULL) {
+        PyErr_Clear();
+        return NULL;
+    }
+    PyObject *t = PyObject_CallNoArgs(m);
+    Py_DECREF(m);
+    return t;
+}
+
 /* ---- the copies between the buffers and the attributes (fmi2_io_plans) ------------------------- */
 
 /* The (value reference, kind) pairs of a names/codes plan checked against the buffers; NULL with
@@ -610,14 +625,9 @@ static void drop_io(Instance *c)
 /* Take the slave's plans when it offers them (GIL held, buffers attached); -1 with an exception. */
 static int take_io_plans(Instance *c)
 {
-    PyObject *getter = PyObject_GetAttrString(c->slave, "fmi2_io_plans");
-    if (getter == NULL) {
-        PyErr_Clear();
-        return 0;
-    }
-    PyObject *t = PyObject_CallNoArgs(getter);
-    Py_DECREF(getter);
-    if (t == NULL) return -1;
+    int absent;
+    PyObject *t = call_optional(c, "fmi2_io_plans", &absent);
+    if (t == NULL) return absent ? 0 : -1;
     if (!PyTuple_Check(t) || PyTuple_GET_SIZE(t) != 8 || !PyDict_Check(PyTuple_GET_ITEM(t, 0))) {
         Py_DECREF(t);
         PyErr_SetString(PyExc_TypeError, "fmi2_io_plans() must return (attributes, 3 x (names, codes), eager)");
@@ -701,14 +711,9 @@ static int io_push(Instance *c)
 /* Ask the slave for its buffers (GIL held); 0 when it has none, -1 on error (exception set). */
 static int attach_buffers(Instance *c)
 {
-    PyObject *getter = PyObject_GetAttrString(c->slave, "fmi2_buffers");
-    if (getter == NULL) {
-        PyErr_Clear();
-        return 0;
-    }
-    PyObject *t = PyObject_CallNoArgs(getter);
-    Py_DECREF(getter);
-    if (t == NULL) return -1;
+    int absent;
+    PyObject *t = call_optional(c, "fmi2_buffers", &absent);
+    if (t == NULL) return absent ? 0 : -1;
     if (!PyTuple_Check(t) || PyTuple_GET_SIZE(t) != 4) {
         Py_DECREF(t);
         PyErr_SetString(PyExc_TypeError, "fmi2_buffers() must return (reals, ints, flags, kinds)");
