@@ -73,25 +73,31 @@ def _wait_for(predicate, timeout=120.0, what="condition"):
     raise AssertionError(f"timed out waiting for {what}")
 
 
-def test_the_drawn_figures_are_pixel_equal_to_those_drawn_in_process(run_figures, tmp_path):
+def _both_ways(data, tmp_path, **kwargs):
+    """(the figures drawn in this process, the same drawn by the drawing processes)."""
     from cosim.analysis.drawer import FigureDrawers
     from cosim.analysis.plot import plot_data
 
-    here = plot_data(run_figures, tmp_path / "here", prefix="p_")
+    here = plot_data(data, tmp_path / "here", **kwargs)
     drawers = FigureDrawers()
     try:
-        there = drawers.draw(run_figures, tmp_path / "there", prefix="p_")
+        there = drawers.draw(data, tmp_path / "there", **kwargs)
     finally:
         drawers.close()
+    return here, there
+
+
+def _names(report) -> list[str]:
+    return [p.name for p in report.written]
+
+
+def test_the_drawn_figures_are_pixel_equal_to_those_drawn_in_process(run_figures, tmp_path):
+
+    here, there = _both_ways(run_figures, tmp_path, prefix="p_")
     assert (
-        [p.name for p in there.written]
-        == [p.name for p in here.written]
-        == [
-            "p_fig3_path.png",
-            "p_fig4_states.png",
-            "p_fig5_errors.png",
-            "p_fig6_inputs.png",
-        ]
+        _names(there)
+        == _names(here)
+        == ["p_fig3_path.png", "p_fig4_states.png", "p_fig5_errors.png", "p_fig6_inputs.png"]
     )
     assert there.notes == here.notes and there.paper == here.paper
     for a, b in zip(here.written, there.written, strict=True):
@@ -104,25 +110,9 @@ def test_the_missing_figures_are_noted_as_in_process(run_figures, tmp_path):
     """A figure the data cannot give is a note, in both ways, and the others are drawn."""
     from dataclasses import replace
 
-    from cosim.analysis.drawer import FigureDrawers
-    from cosim.analysis.plot import plot_data
-
     data = replace(run_figures, present={k: v for k, v in run_figures.present.items() if k != "/attitude/inputs"})
-    here = plot_data(data, tmp_path / "here")
-    drawers = FigureDrawers()
-    try:
-        there = drawers.draw(data, tmp_path / "there")
-    finally:
-        drawers.close()
-    assert (
-        [p.name for p in there.written]
-        == [p.name for p in here.written]
-        == [
-            "fig3_path.png",
-            "fig4_states.png",
-            "fig6_inputs.png",
-        ]
-    )
+    here, there = _both_ways(data, tmp_path)
+    assert _names(there) == _names(here) == ["fig3_path.png", "fig4_states.png", "fig6_inputs.png"]
     assert there.notes == here.notes and len(here.notes) == 1
 
 
