@@ -177,7 +177,7 @@ def relay_fmu(tmp_path_factory):
 
 
 def test_the_librarys_copies_give_the_slave_typed_inputs_and_take_typed_outputs(relay_fmu):
-    """The buffer path's pull and push are the library's C functions (fmi2_fast_io): an Integer
+    """The buffer path's pull and push are the library's own, in C (fmi2_io_plans): an Integer
     input arrives as an int, a Boolean as a bool (``not b_in``, ``i_in + 1``), and the outputs
     come back through the ints buffer; a state (i_sum) is published by the step."""
     fmu = Raw(relay_fmu)

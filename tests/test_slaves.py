@@ -217,25 +217,28 @@ def test_repeated_gets_of_one_batch_build_one_getter():
     assert (Integer, (10,)) in p._getters
 
 
-def test_pull_plan_and_push_runs():
-    getter, names, cast = buffers_module.pull_plan([(3, "a"), (7, "b")], int)
-    assert getter([10, 11, 12, 13, 14, 15, 16, 17]) == (13, 17) and names == ["a", "b"] and cast is int
-    assert buffers_module.pull_plan([], float) == (None, [], float)
-    runs = buffers_module.push_runs([(2, "a"), (3, "b"), (4, "c"), (7, "d"), (9, "e"), (10, "f")], "d")
-    assert [offset for _, offset, _ in runs] == [2 * 8, 7 * 8, 9 * 8]
-    d = {"a": 1, "b": 2, "c": 3, "d": 4, "e": 5, "f": 6}
-    assert [tuple(g(d)) for _, _, g in runs] == [(1, 2, 3), (4,), (5, 6)]
+def test_the_python_copies_follow_their_plans_and_types():
+    """The copies a slave makes without the FMI library, from the plans the library would take:
+    each named value at its value reference, an input typed by its kind (float, int, bool), only
+    the planned entries written, and an int beyond a C int refused (as the library refuses it)."""
     from array import array
 
-    buf = array("d", [-1.0] * 12)
-    for pack, offset, g in runs:
-        pack(buf, offset, *g(d))
-    assert buf.tolist() == [-1, -1, 1, 2, 3, -1, -1, 4, -1, 5, 6, -1]
-    ints = array("i", [-1] * 3)
-    for pack, offset, g in buffers_module.push_runs([(1, "a"), (2, "b")], "i"):
-        pack(ints, offset, *g({"a": True, "b": 7}))
-    assert ints.tolist() == [-1, 1, 7]
-    assert buffers_module.push_runs([], "d") == []
+    plan = buffers_module.io_plan([(2, "a", 1), (7, "k", 2), (9, "on", 3), (3, "b", 1)])
+    assert plan[0] == ("a", "k", "on", "b") and array("i", plan[1]).tolist() == [2, 1, 7, 2, 9, 3, 3, 1]
+    reals, ints = array("d", [float(i) for i in range(12)]), array("i", range(12))
+    d = {}
+    buffers_module.python_pull(plan, reals, ints, d)
+    assert d == {"a": 2.0, "k": 7, "on": True, "b": 3.0}
+    assert [type(d[n]) for n in ("a", "k", "on", "b")] == [float, int, bool, float]
+    ints[9] = 0
+    buffers_module.python_pull(plan, reals, ints, d)
+    assert d["on"] is False
+    out = buffers_module.io_plan([(1, "x", 1), (4, "y", 1), (5, "n", 2), (6, "flag", 2)])
+    reals, ints = array("d", [-1.0] * 8), array("i", [-1] * 8)
+    buffers_module.python_push(out, reals, ints, {"x": 0.5, "y": 3, "n": -6, "flag": True, "z": 9.0})
+    assert reals.tolist() == [-1, 0.5, -1, -1, 3.0, -1, -1, -1] and ints.tolist() == [-1, -1, -1, -1, -1, -6, 1, -1]
+    with pytest.raises(OverflowError):
+        buffers_module.python_push(out, reals, ints, {"x": 0.5, "y": 3, "n": 2**31, "flag": True})
 
 
 def test_buffers_mirror_the_attributes_and_take_the_library_inputs():

@@ -215,15 +215,17 @@ class _Keep:
 
 
 def split_samplers(ex, samplers) -> tuple:
-    """(the sampler whose samples the C loop makes, or None; the samplers that sample in Python).
+    """(the hand-over of the recorder whose samples the C loop makes, or None; the samplers that
+    sample in Python).
 
     The C loop samples for a recorder beside samplers that only read (``reads_only``: the run's
     metrics and figures); beside any other, every sampler samples in Python in its order (an
     observer may hand the next one a changed value)."""
     recorders = [s for s in samplers if getattr(s, "c_sampler", None) is not None]
     if len(recorders) == 1 and all(getattr(s, "reads_only", False) for s in samplers if s is not recorders[0]):
-        if recorders[0].c_sampler(ex) is not None:
-            return recorders[0], [s for s in samplers if s is not recorders[0]]
+        handover = recorders[0].c_sampler(ex)
+        if handover is not None:
+            return handover, [s for s in samplers if s is not recorders[0]]
     return None, list(samplers)
 
 
@@ -307,8 +309,7 @@ class CompiledLoop:
     def __init__(self, lib, ex, samplers, progress):
         self.lib, self.ex, self.progress = lib, ex, progress
         keep = self._keep = _Keep()
-        sampler, self.python_samplers = split_samplers(ex, samplers)
-        self.ring = sampler.c_sampler(ex) if sampler is not None else None
+        self.ring, self.python_samplers = split_samplers(ex, samplers)
         period = math.lcm(*(s.decimation for s in ex.slots))  # the active instances of each tick phase
         self.active = [[s for s in ex.slots if n % s.decimation == 0] for n in range(period)]
         bus = ex.bus

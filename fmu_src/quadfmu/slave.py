@@ -45,7 +45,7 @@ from xml.etree.ElementTree import Element, SubElement
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
-from .buffers import io_plan, pull_plan, push_runs, python_pull, python_push
+from .buffers import BOOLEAN, INTEGER, REAL, io_plan, python_pull, python_push
 
 #: References to slave modules' globals that pythonfmu's binary releases (QuadSlave.__init_subclass__).
 _MODULE_GLOBALS_REFS: list[dict] = []
@@ -327,24 +327,12 @@ class QuadSlave(Fmi2Slave):
         self._reals = array("d", bytes(8 * n))
         self._ints = array("i", bytes(4 * n))
         self._flags = array("i", [0, 1])
-        self._pull_plan = [
-            (buf, pull_plan(pairs, cast))
-            for buf, pairs, cast in (
-                (self._reals, real_in, float),
-                (self._ints, int_in, int),
-                (self._ints, bool_in, bool),
-            )
-        ]
-        kinds_out = ((real_out, "d"), (int_out, "i"))
-        self._push_plans = tuple(  # (outputs only, every value)
-            tuple(push_runs([(vr, n) for vr, n, o in out if o or a], code) for out, code in kinds_out) for a in (0, 1)
-        )
-        # the same copies as (names, codes) for the library to make (fmi2_io_plans)
+        # the copies, made by the library (fmi2_io_plans) or by _pull and _push
         self._pull_io = io_plan(
-            [(vr, n, k) for pairs, k in ((real_in, 1), (int_in, 2), (bool_in, 3)) for vr, n in pairs]
+            [(vr, n, k) for pairs, k in ((real_in, REAL), (int_in, INTEGER), (bool_in, BOOLEAN)) for vr, n in pairs]
         )
-        self._push_io = tuple(
-            io_plan([(vr, n, k) for out, k in ((real_out, 1), (int_out, 2)) for vr, n, o in out if o or a])
+        self._push_io = tuple(  # (outputs only, every value)
+            io_plan([(vr, n, k) for out, k in ((real_out, REAL), (int_out, INTEGER)) for vr, n, o in out if o or a])
             for a in (0, 1)
         )
         self._library_io = False  # True once the library makes the copies (fmi2_io_plans)
@@ -374,13 +362,13 @@ class QuadSlave(Fmi2Slave):
         self._push()
 
     def _pull(self) -> None:
-        python_pull(self._pull_plan, self.__dict__)
+        python_pull(self._pull_io, self._reals, self._ints, self.__dict__)
         self._flags[0] = 0
         if not self._eager:  # no output depends on an input: new inputs change none of them
             self._dirty = True
 
     def _push(self) -> None:
-        python_push(self._push_plans[self._push_all], self._reals, self._ints, self.__dict__)
+        python_push(self._push_io[self._push_all], self._reals, self._ints, self.__dict__)
         self._push_all = False
         self._flags[1] = 0
 
