@@ -39,7 +39,7 @@ def _has(eigs, value, tol=1e-2):
         ("none", "zeta", 0.707, OUTER, True),
     ],
 )
-def test_eigenvalue_table_of_paper_notes(feedforward, rule, zeta, expected, stable):
+def test_eigenvalue_table_of_docs_paper(feedforward, rule, zeta, expected, stable):
     st = check(Design(feedforward=feedforward, gain_rule=rule, zeta=zeta))
     for value in expected:
         assert _has(st.eigenvalues, value), (value, st.eigenvalues)

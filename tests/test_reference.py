@@ -44,7 +44,7 @@ def model_reference():
     return closed_loop_solution(60.0)
 
 
-def test_independent_loop_reproduces_paper_notes(independent_loop):
+def test_independent_loop_reproduces_docs_paper_section_4(independent_loop):
     """docs/paper.md, section 4: state feedforward, paper gains: about 1e-2 m at 20 s, 2e-7 m at 60 s, tilt about 0.025 rad.
 
     python -m tests.measure, "continuous": 9.23e-3 m, 1.73e-7 m, max |phi| 0.02514, max |theta| 0.02226,
