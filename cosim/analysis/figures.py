@@ -73,12 +73,7 @@ def _fig4(data: FigureData) -> Figure:
             ax.set_ylabel(f"{_greek(name)} [{unit}]")
             ax.legend(loc="best", fontsize="small")
             ax.grid(True, alpha=0.3)
-    axes[0][0].set_title("position ξ")
-    axes[0][1].set_title("attitude η")
-    for ax in axes[-1]:
-        ax.set_xlabel("time [s]")
-    fig.suptitle("Fig. 4. Graphics of ξ and η (desired dashed)")
-    return fig
+    return _titled(fig, axes, ("position ξ", "attitude η"), "Fig. 4. Graphics of ξ and η (desired dashed)")
 
 
 def _fig5(data: FigureData) -> Figure:
@@ -92,11 +87,17 @@ def _fig5(data: FigureData) -> Figure:
             ax.axhline(0.0, color="0.5", linewidth=0.8)
             ax.set_ylabel(f"e_{_greek(name)} [{unit}]")
             ax.grid(True, alpha=0.3)
-    axes[0][0].set_title("posture errors e = ξ - ξ_d")
-    axes[0][1].set_title("orientation errors e = η - η_d")
+    columns = ("posture errors e = ξ - ξ_d", "orientation errors e = η - η_d")
+    return _titled(fig, axes, columns, "Fig. 5. Graphics of posture and orientation errors")
+
+
+def _titled(fig: Figure, axes, columns: tuple[str, str], title: str) -> Figure:
+    """A 3x2 grid's column titles, time axes along its bottom row and the figure's title."""
+    axes[0][0].set_title(columns[0])
+    axes[0][1].set_title(columns[1])
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
-    fig.suptitle("Fig. 5. Graphics of posture and orientation errors")
+    fig.suptitle(title)
     return fig
 
 
