@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from cosim.log.encoder import Encoder, Plan, RecorderError, SlotPlan, chunk_writer
+from cosim.log.encoder import Encoder, Plan, RecorderError, SlotPlan
+from cosim.log.mcapwrite import chunk_writer
 from cosim.log.protocol import record_layout
 from cosim.log.ring import WriterProcess
 from cosim.util.units import NS

@@ -70,8 +70,6 @@ from cosim.analysis.figdata import (
     FigureData,
     FigureObserver,
     TopicInfo,
-    Trace,
-    _events,
     collect_log,
     collect_series,
     log_catalog,
@@ -92,9 +90,6 @@ __all__ = [
     "plot_log",
     "plot_report",
 ]
-#: Importable from here as before the split (the figures' data and drawing have modules of their own).
-_REEXPORTED = (FIGURE_NEEDS, TopicInfo, Trace, _events)
-
 #: The drawing's names, importable from here too, imported when first asked for: they import
 #: matplotlib (half a second), which planning the figures (:func:`plan_figures`) and a run's own
 #: process, whose figures are drawn by other processes (:mod:`cosim.analysis.drawer`), never need.

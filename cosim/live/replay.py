@@ -48,7 +48,9 @@ class ReplayResult:
 
 def _open_log(path: Path):
     """(file, summary or None, channels {id: (Channel, Schema or None)}, start_ns, end_ns)."""
-    from cosim.log.reader import _check_magic, _count_streaming, _indexed_summary
+    from cosim.log.index import _indexed_summary
+    from cosim.log.records import _check_magic
+    from cosim.log.summary import _count_streaming
 
     f = open(path, "rb")
     try:
@@ -73,12 +75,12 @@ def _messages(f, summary, damage=None):
     """Messages of the file in file order (time order in cosim's logs), every intact chunk.
 
     A chunk that fails its CRC check or does not decompress is skipped, not the end of the pass
-    (``cosim.log.reader._records``: through the chunk index of a finished file, else streaming),
+    (``cosim.log.index._records``: through the chunk index of a finished file, else streaming),
     and described in ``damage`` if given.
     """
     from mcap.records import Message
 
-    from cosim.log.reader import _records
+    from cosim.log.index import _records
 
     f.seek(0)
     for record in _records(f, damage):

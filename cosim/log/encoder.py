@@ -18,11 +18,7 @@ from dataclasses import dataclass
 import orjson
 
 from cosim.log import foxglove
-from cosim.log.mcapwrite import chunk_writer, fast_writer
 from cosim.util.units import NS
-
-#: Importable from here as before (the mcap writers have a module of their own).
-_REEXPORTED = (chunk_writer, fast_writer)
 
 PATH_POINTS = 2000
 

@@ -28,7 +28,7 @@ from typing import IO, TYPE_CHECKING
 from mcap.records import Channel, Chunk, Message, Schema
 
 from cosim.log.decode import Series, _decode_or_note, _to_series, schema_field_types
-from cosim.log.index import _check_chunk, _indexed_summary, _read_chunk_at, _records, _stream
+from cosim.log.index import _indexed_summary, _read_chunk_at, _records
 from cosim.log.records import (
     _CHANNEL,
     _MESSAGE,
@@ -49,7 +49,7 @@ from cosim.log.records import (
     max_chunk_bytes,
     skipped_summary,
 )
-from cosim.log.summary import _count_streaming, summary_info
+from cosim.log.summary import summary_info
 
 if TYPE_CHECKING:  # numpy is imported where the series are built: cosim info reads none
     import numpy as np
@@ -67,8 +67,6 @@ __all__ = [
     "skipped_summary",
     "summary_info",
 ]
-#: Importable from here as before the split (cosim.live.replay reads logs through them).
-_REEXPORTED = (_check_chunk, _check_magic, _count_streaming, _indexed_summary, _records, _stream)
 
 
 #: Topics read when ``topics=None``: the per-instance numeric channels.

@@ -53,16 +53,14 @@ import numpy as np
 
 from cosim.core.master import NS, Execution, Observer, Slot
 from cosim.log import files as logfile
-from cosim.log.encoder import Encoder, Plan, RecorderError, chunk_writer, plan_of
+from cosim.log.encoder import Encoder, Plan, RecorderError, plan_of
+from cosim.log.mcapwrite import chunk_writer
 from cosim.log.protocol import record_layout
 from cosim.log.ring import PUBLISH_NS, LogWriterDied, WriterProcess, writer_mode
 from cosim.log.runlog import event_message, final_message
-from cosim.log.scene import DESIRED_ATTITUDE, REFERENCE_POSITION, VEHICLE_POSE, scene_sources
+from cosim.log.scene import scene_sources
 from cosim.log.tee import _Tee
 from cosim.log.writer import salvage
-
-#: Importable from here as before (the scene's sources have a module of their own).
-_REEXPORTED = (DESIRED_ATTITUDE, REFERENCE_POSITION, VEHICLE_POSE)
 
 #: The foxglove.LogLevel of an FMU message by its FMI status (foxglove.LOG_LEVELS names the levels).
 STATUS_LOG_LEVELS = {"OK": 2, "Warning": 3, "Discard": 3, "Error": 4, "Fatal": 5, "Pending": 2}

@@ -38,7 +38,8 @@ import numpy as np
 
 from cosim.log import jsonrows
 from cosim.log.batch import Blocks
-from cosim.log.encoder import Encoder, RecorderError, fast_writer
+from cosim.log.encoder import Encoder, RecorderError
+from cosim.log.mcapwrite import fast_writer
 from cosim.log.protocol import Reply, record_layout
 from cosim.log.ring import _Q, CALL, HEAD_BYTES, WRAP
 from cosim.util.units import NS
