@@ -33,12 +33,12 @@ def _map_mutated_model_package() -> None:
             sys.modules[package + name] = importlib.import_module("fmu_src." + package + name)
 
 
-if os.environ.get("MUTANT_UNDER_TEST") is not None or Path.cwd().name == "mutants":
-    _map_mutated_model_package()
-
-
 def _under_mutmut() -> bool:
     return os.environ.get("MUTANT_UNDER_TEST") is not None or Path.cwd().name == "mutants"
+
+
+if _under_mutmut():
+    _map_mutated_model_package()
 
 
 def tests_cache_root() -> Path:
@@ -49,9 +49,9 @@ def tests_cache_root() -> Path:
     so sessions of different checkouts and pytest-xdist workers share it safely; entries not
     used for a week are removed when a new one is made.
     """
-    from build_fmu import bridge
+    from cosim.util.cache import cache_dir
 
-    return bridge.cache_dir() / "tests"
+    return cache_dir() / "tests"
 
 
 def _prune(root: Path, prefix: str, keep: Path, days: float = 7.0) -> None:

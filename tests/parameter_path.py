@@ -115,7 +115,7 @@ def main() -> int:
             ["check", "--set", f"plant.m={TEXT}", "--json"],
         )
         for argv in commands:
-            with contextlib.redirect_stdout(open(os.devnull, "w")):
+            with open(os.devnull, "w") as quiet, contextlib.redirect_stdout(quiet):
                 code, conversions, resolutions = follow(argv)
             print(f"cosim {' '.join(argv[:4])}: exit {code}")
             print(f"  conversions of plant.m: {sum(conversions.values())}")

@@ -169,8 +169,9 @@ def draw_figures(data, out_dir, drawers: FigureDrawers | None = None, *, prefix:
 
 
 def _results(proc, out: bytes, err: bytes) -> list[tuple[str, object]]:
-    """A process's answer: ``("written", path)`` per figure, or ``("oserror"|"error", ...)``
-    last; raises :class:`FigureDrawingFailed` when it gave none."""
+    """A process's answer: ``("written", path)`` per figure, or ``("error", (kind, ...))`` last
+    (kind ``CannotWrite``, ``OSError`` or ``error``); raises :class:`FigureDrawingFailed` when it
+    gave none."""
     try:
         return pickle.loads(out)
     except Exception:
@@ -259,7 +260,7 @@ def main(argv: list[str]) -> int:
         sys.stdout.buffer.write(answer)
         sys.stdout.buffer.flush()
     except BrokenPipeError:  # the run is gone
-        return 0
+        pass
     return 0
 
 

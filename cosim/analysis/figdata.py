@@ -344,7 +344,6 @@ class FigureObserver:
     the run gives what :func:`collect_log` would read back from the log.
     """
 
-    BLOCK = 2048
     reads_only = True  # beside it the recorder may sample in C (cosim.core.hooks.Observer)
 
     def __init__(self, columns: int = COLUMNS):
@@ -485,5 +484,5 @@ def _events(path) -> list[tuple[float, str]]:
                 e = json.loads(m.data)
                 out.append((float(e["time"]), f"{e['variable'].split('.', 1)[-1]} = {e['value_text']}"))
     except Exception:  # an unfinished log: the figures are still drawn, without the marks
-        return out
+        pass
     return out

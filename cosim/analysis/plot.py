@@ -38,8 +38,8 @@ same :class:`FigureCollector`:
 Both give the same figures (tests/test_figures.py checks it; the PNG files of a simulated hour
 drawn both ways are identical).
 
-What that costs for an hour's run, drawn both ways, is measured in the README ("Speed", long
-runs).
+What that costs for an hour's run, drawn both ways, is measured in docs/speed.md ("Long runs
+stay flat").
 
 Other systems: a log whose instances are not (a part of) the paper's system (``trajectory``,
 ``posture``, ``attitude``, ``plant``) and from which no paper figure can be drawn gets one
@@ -51,7 +51,8 @@ of flat numbers) is said in :attr:`PlotReport.notes`; :func:`plot_report` return
 global backend and figure state of the process alone.
 
 Modules: :mod:`cosim.analysis.figdata` collects what the figures draw, :mod:`cosim.analysis.figures`
-draws them; this one writes the files and says what could not be drawn.
+draws and saves them; this one plans what to draw (:func:`plan_figures`), where, and says what
+could not be drawn.
 """
 
 from __future__ import annotations
@@ -188,7 +189,6 @@ class PlotLimitError(ValueError):
 
 def plot_cap(name: str) -> int | None:
     """The cap ``name`` of :data:`PLOT_CAPS` from the environment (None: lifted)."""
-    import os
 
     raw = os.environ.get(name, "").strip()
     if not raw:

@@ -14,9 +14,10 @@ order, a block's at once (:meth:`add_messages <cosim.log.mcapwrite.fast_writer>`
 chunk, the index entries per channel as one ``extend``); at each sample after which the Encoder
 has more to do (the scene's messages, the end of a chunk by the flush interval) the Encoder
 does it as for a single sample, its messages joining the block's in their place.
-A block with a non-finite value, or one whose times go back, is
-left to the Encoder record by record (:meth:`Blocks.take` says so), so that its error is raised
-at the same message with everything before it written.
+A block with a non-finite value is left to the Encoder record by record (:meth:`Blocks.take`
+says so), so that its error is raised at the same message with everything before it written;
+so is one whose times go back, since the block's flush and scene points are found by a binary
+search over its times.
 """
 
 from __future__ import annotations

@@ -15,10 +15,6 @@ if TYPE_CHECKING:  # numpy is imported where the series are built: cosim info re
     import numpy as np
 
 
-if TYPE_CHECKING:  # numpy is imported where the series are built: cosim info reads none
-    import numpy as np
-
-
 #: Messages decoded per ``json.loads`` call; bounds the memory taken by decoded dicts.
 _DECODE_BATCH = 20_000
 

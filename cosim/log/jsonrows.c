@@ -53,5 +53,3 @@ EXPORT long long cosim_json_rows(const char *text, long long len, long long n_ro
     }
     return o - out;
 }
-
-EXPORT const int cosim_json_rows_version = 1;

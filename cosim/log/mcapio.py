@@ -17,10 +17,13 @@ from dataclasses import dataclass
 from typing import IO, Any
 
 from mcap.records import Channel, Header, Message, Metadata, Schema
-from mcap.writer import CompressionType, Writer
 
+from cosim.log.mcapwrite import chunk_writer
 from cosim.log.records import Damage, _check_magic, _scan, skipped_summary
 from cosim.log.summary import summary_info
+
+#: The chunk size of a copy: mcap's own default (1 MiB), which the copies were always written with.
+MCAP_CHUNK_SIZE = 1024 * 1024
 
 #: The library written into a copy whose source has no intact header.
 LIBRARY = "quadcopter-cosim"
@@ -51,7 +54,7 @@ def copy_intact(src: IO[bytes], out: IO[bytes], *, damage=None, note=None) -> Co
         A ``foxglove.Log`` message appended on the copy's ``/log`` channel, at no earlier time
         than the last copied message (the salvage says why the log was copied).
     """
-    w = Writer(out, compression=CompressionType.ZSTD)
+    w = chunk_writer(out, chunk_size=MCAP_CHUNK_SIZE)  # the log's own zstd level
     started = False
     schemas: dict[int, int] = {}
     channels: dict[int, int] = {}

@@ -4,7 +4,7 @@ chunk decompression with bounds, and :class:`Damage`, the account of what was sk
 Every chunk is decompressed to at most its declared size, and at most :func:`max_chunk_bytes`
 (a chunk that claims or expands to more is damage, not a memory bomb), and checked against its
 CRC. A finished file's chunks are found through the summary's chunk index
-(:func:`_indexed_summary`, ``ChunkIndex.chunk_start_offset``), so damage inside one chunk cannot
+(:func:`cosim.log.index._indexed_summary`, ``ChunkIndex.chunk_start_offset``), so damage inside one chunk cannot
 hide the ones after it. An unfinished file is scanned (:func:`_scan`): after a record whose frame
 is broken (a flipped length, an overwritten opcode, garbage) the scan resumes at the next offset
 where a chunk's frame, size and CRC all check out, so one damaged record costs its own bytes and
@@ -153,8 +153,9 @@ def _chunk_data(chunk: Chunk) -> bytes:
     cap = max_chunk_bytes()
     if cap is not None and n > cap:
         raise McapError(f"it declares {n} bytes decompressed, above the cap of {cap} (COSIM_MAX_CHUNK)")
-    if chunk.compression == "zstd" and (data := _one_zstd_frame(chunk.data, n)) is not None:
-        pass
+    data = _one_zstd_frame(chunk.data, n) if chunk.compression == "zstd" else None
+    if data is not None:
+        pass  # one frame of the declared size: decompressed in one call
     elif chunk.compression == "zstd":
         import zstandard
 

@@ -27,8 +27,8 @@ def summary_info(path: str | os.PathLike[str]) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``complete`` (bool): the file ends with a summary that the indexed reader reads (the
-        run finished it). ``indexed`` (bool): that summary's chunk index points at the file's
+        ``complete`` (bool): the file ends with a footer and the closing magic (the run finished
+        it), whether or not its summary can be read. ``indexed`` (bool): that summary's chunk index points at the file's
         chunks; when it does not (bytes inserted or removed, a chunk duplicated) the counts are
         those of a scan of the chunks, as for an unfinished file.
         ``topics`` (dict of str to int): message count per topic, every channel included.
