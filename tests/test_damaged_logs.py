@@ -299,12 +299,14 @@ def test_a_chunk_of_one_zstd_frame_is_checked_whole_and_anything_more_is_damage(
     flipped byte are damage as before."""
     import zstandard
 
-    from cosim.log.records import McapError, _chunk_data
+    from cosim.log.records import McapError, _chunk_data, _one_zstd_frame
 
     records = bytes(range(256)) * 200
     one = zstandard.ZstdCompressor(level=3).compress(records)
     assert _chunk_data(_zstd_chunk(one, crc_of=records)) == records
+    assert _one_zstd_frame(one, len(records)) == records  # the one-call path is the one taken
     more = one + zstandard.ZstdCompressor(level=3).compress(b"x" * 100)
+    assert _one_zstd_frame(more, len(records)) is None and _one_zstd_frame(one, len(records) - 100) is None
     with pytest.raises(McapError, match="more than"):
         _chunk_data(_zstd_chunk(more, crc_of=records))
     with pytest.raises(McapError):  # declares 100 bytes fewer than its frame holds

@@ -638,7 +638,7 @@ def test_layout_topics_parsing():
     assert fx.layout_topics(layout) == {"/a", "/quoted.topic", "/arr", "/f", "/t1", "/rosout", "/raw"}
 
 
-def test_the_airframe_encoder_writes_the_scene_of_airframe_scene():
+def test_the_airframe_encoder_writes_the_scene_of_airframe_scene(monkeypatch):
     """The recorder's /scene messages come from AirframeEncoder, which encodes the airframe's
     parts that depend on the arm alone once: the bytes must stay those of the message builder,
     also when the arm length changes between messages, and a non-finite value is refused."""
@@ -650,9 +650,16 @@ def test_the_airframe_encoder_writes_the_scene_of_airframe_scene():
         (60_000_000, 0.3, [0.0, 0.0, 0.0, 0.0], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),  # another arm
         (80_000_000, 0.225, [1e-7, 2.0, 3.0, 4.0], (0.1, 0.2, 0.3), (0.3, 0.2, 0.1)),  # and back
     ]
-    for t, arm, thrusts, desired, actual in cases:
-        expected = fx.dumps(fx.airframe_scene(t, arm, thrusts, desired=desired, actual=actual))
-        assert enc.encode(t, arm, thrusts, desired=desired, actual=actual) == expected
+    expected = [fx.dumps(fx.airframe_scene(t, a, f, desired=d, actual=q)) for t, a, f, d, q in cases]
+    from cosim.log.foxglove import messages
+
+    def builder_called(*args, **kwargs):
+        raise AssertionError("a finite scene took the builder's way, not the encoder's")
+
+    with monkeypatch.context() as m:
+        m.setattr(messages, "airframe_scene", builder_called)
+        for (t, arm, thrusts, desired, actual), want in zip(cases, expected):
+            assert enc.encode(t, arm, thrusts, desired=desired, actual=actual) == want
     with pytest.raises(ValueError):
         enc.encode(0, 0.225, [1.0, float("nan"), 3.0, 4.0])
     with pytest.raises(ValueError):

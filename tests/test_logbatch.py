@@ -111,8 +111,13 @@ def _record(rw: WriterProcess, layout, system: _System, i: int, t_ns: int, due: 
     rw.commit(n)
 
 
+#: After each _run: (samples recorded into the ring, samples the writer took a block at a time).
+TAKEN: list[tuple[int, int]] = []
+
+
 def _run(tmp_path, chunk_size: int, stop_ns: int, nan_at=None, logs=()):
-    """The same samples through the inline path and the writer process; both files' paths."""
+    """The same samples through the inline path and the writer process; both files' paths
+    (and in TAKEN how many samples the writer took in blocks)."""
     plan = _plan(chunk_size, stop_ns)
     layout = record_layout(plan)
     inline, process = tmp_path / "inline.mcap", tmp_path / "process.mcap"
@@ -140,6 +145,7 @@ def _run(tmp_path, chunk_size: int, stop_ns: int, nan_at=None, logs=()):
     system = _System(plan, nan_at)
     rw = WriterProcess(256 * 1024, publish_bytes=48 * 1024)
     got_error = None
+    recorded = 0
     try:
         rw.wait_ready()
         with open(process, "wb") as f:
@@ -157,6 +163,7 @@ def _run(tmp_path, chunk_size: int, stop_ns: int, nan_at=None, logs=()):
                     due = True
                 try:
                     _record(rw, layout, system, i, t, due)
+                    recorded += 1
                     if (k, i) in logs:
                         rw.call("log", t, 3, "ctl", f"a message at tick {k}")
                 except RecorderError as e:
@@ -169,6 +176,7 @@ def _run(tmp_path, chunk_size: int, stop_ns: int, nan_at=None, logs=()):
             messages = rw.finish()
     finally:
         rw.close()
+    TAKEN.append((recorded, rw.block_samples))
     return inline, process, messages, error, got_error
 
 
@@ -192,6 +200,8 @@ def test_blocks_write_the_inline_file_byte_for_byte_across_chunk_boundaries(tmp_
     ref, ref_summary = _read(inline)
     new, summary = _read(process)
     assert len(ref_summary.chunk_indexes) > 20  # boundaries by size, many inside a block
+    recorded, in_blocks = TAKEN[-1]
+    assert in_blocks == recorded > 3000  # every sample went through the blocks, none one by one
     assert len(new) == len(ref) == messages
     for i, (a, b) in enumerate(zip(new, ref)):
         assert a == b, f"message {i} differs: {a[:3]} != {b[:3]}"

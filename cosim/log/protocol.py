@@ -19,6 +19,7 @@ class Reply(bytes, enum.Enum):
     READY     ``H``  the writer has its modules and waits for the plan (0)
     READ      ``R``  the writer has taken the ring up to this word (its position)
     CPU       ``C``  the writer's CPU time from ready to the finished file (microseconds)
+    BLOCKS    ``B``  how many samples it took a block at a time (the others: one by one)
     FINISHED  ``F``  the log is finished (its number of messages)
     ERROR     ``E``  an error while writing: later samples are dropped, calls still go in
     FAILED    ``X``  an error while finishing the file: the writer has ended
@@ -31,6 +32,7 @@ class Reply(bytes, enum.Enum):
     READY = b"H"
     READ = b"R"
     CPU = b"C"
+    BLOCKS = b"B"
     FINISHED = b"F"
     ERROR = b"E"
     FAILED = b"X"

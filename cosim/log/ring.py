@@ -164,6 +164,7 @@ class WriterProcess:
         self.failed_finish: BaseException | None = None
         self.ready = False
         self.writer_cpu_s: float | None = None
+        self.block_samples: int | None = None
         self.dead = False
         self._inbox = b""
 
@@ -181,6 +182,8 @@ class WriterProcess:
         }
         if self.writer_cpu_s is not None:
             out["writer_cpu_s"] = self.writer_cpu_s
+        if self.block_samples is not None:
+            out["block_samples"] = self.block_samples
         return out
 
     def wait_ready(self) -> None:
@@ -346,6 +349,9 @@ class WriterProcess:
                 k += 9
             elif kind == Reply.CPU:
                 self.writer_cpu_s = value / 1e6
+                k += 9
+            elif kind == Reply.BLOCKS:
+                self.block_samples = value
                 k += 9
             elif kind == Reply.FINISHED:
                 self.finished_messages = value

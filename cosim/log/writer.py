@@ -152,6 +152,7 @@ class _Session:
         self.enc = Encoder(self.writer, plan, arrays, ref, att)
         self.blocks = None
         self.failed = False  # after an error: later samples are dropped, calls still go in
+        self.in_blocks = 0  # samples taken a block at a time (Reply.BLOCKS)
         self.R = 0
         self.t_ns: int | None = None
         try:
@@ -211,7 +212,9 @@ class _Session:
             if locs and not self.failed:
                 self.t_ns = q[locs[-1]]
                 try:
-                    if not self.blocks.take(locs, tags):
+                    if self.blocks.take(locs, tags):
+                        self.in_blocks += len(locs)
+                    else:
                         self._one_by_one(locs, tags)
                 except Exception as e:
                     self._fail(e)
@@ -246,6 +249,7 @@ class _Session:
             _send_error(self.sock, e, Reply.FAILED)
             return 1
         _try_send(self.sock, Reply.CPU, round((time.process_time() - self.cpu0) * 1e6))
+        _try_send(self.sock, Reply.BLOCKS, self.in_blocks)
         _try_send(self.sock, Reply.FINISHED, self.enc.messages)
         return 0
 

@@ -162,15 +162,19 @@ FRONT_RED = (0.85, 0.15, 0.15, 0.9)
 THRUST_COLORS = ((1.0, 0.6, 0.0, 0.9), (1.0, 0.6, 0.0, 0.9), FRONT_RED, (1.0, 0.6, 0.0, 0.9))
 
 
+#: The scene's defaults, which :class:`AirframeEncoder` draws with too: arrow metres per newton, the body frame.
+THRUST_SCALE, BODY_FRAME = 0.05, "base_link"
+
+
 def airframe_scene(
     t_ns: int,
     arm_length: float,
     thrusts: Sequence[float] | None = None,
     *,
-    thrust_scale: float = 0.05,
+    thrust_scale: float = THRUST_SCALE,
     desired: Sequence[float] | None = None,
     actual: Sequence[float] | None = None,
-    frame_id: str = "base_link",
+    frame_id: str = BODY_FRAME,
 ) -> dict:
     """``foxglove.SceneUpdate`` drawing the quadcopter in its body frame.
 
@@ -318,7 +322,7 @@ class AirframeEncoder:
         if self._body is None or arm != self._arm:
             self._body = tuple(orjson.Fragment(orjson.dumps(part)) for part in _airframe_body(arm))
             self._arm = arm
-        data = orjson.dumps(_airframe(t_ns, arm, self._body, thrusts, 0.05, desired, actual, "base_link"))
+        data = orjson.dumps(_airframe(t_ns, arm, self._body, thrusts, THRUST_SCALE, desired, actual, BODY_FRAME))
         if b"null" in data:  # a non-finite value: refused with dumps's own error
             return dumps(airframe_scene(t_ns, arm, thrusts, desired=desired, actual=actual))
         return data
