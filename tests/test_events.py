@@ -275,7 +275,7 @@ def test_the_figures_mark_the_events(fmu_dir, tmp_path):
     from matplotlib.figure import Figure
 
     from cosim.analysis.figdata import _events
-    from cosim.analysis.plot import _mark_events
+    from cosim.analysis.figures import _mark_events
 
     log = tmp_path / "marked.mcap"
     scenario = with_overrides(load_scenario("paper"), stop_time=0.05, events=["0.02:plant.payload_mass=0.05"])

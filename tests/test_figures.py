@@ -59,17 +59,17 @@ def _log_series(path) -> dict[str, dict[str, np.ndarray]]:
 
 def _capture(draw):
     """Run draw() with the figures' one way to a PNG file recording each figure by file name."""
-    from cosim.analysis import plot
+    from cosim.analysis import figures as drawing
 
     figures = {}
-    original = plot._save_png
+    original = drawing._save_png
 
     def keep(fig, target, *args, **kwargs):
         figures[Path(target).name] = fig
         return original(fig, target, *args, **kwargs)
 
     mp = pytest.MonkeyPatch()
-    mp.setattr(plot, "_save_png", keep)
+    mp.setattr(drawing, "_save_png", keep)
     try:
         written = draw()
     finally:

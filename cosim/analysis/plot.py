@@ -91,17 +91,17 @@ __all__ = [
     "plot_log",
     "plot_report",
 ]
-#: The drawing's names, importable from here too, imported when first asked for: they import
-#: matplotlib (half a second), which planning the figures (:func:`plan_figures`) and a run's own
-#: process, whose figures are drawn by other processes (:mod:`cosim.analysis.drawer`), never need.
-_FROM_FIGURES = frozenset({"FIGURES", "_instance_figure", "_mark_events", "_save_png"})
 
 
 def __getattr__(name: str):
-    if name in _FROM_FIGURES:
-        from cosim.analysis import figures
+    """:data:`cosim.analysis.figures.FIGURES`, importable from here too, imported when first asked
+    for: it imports matplotlib (half a second), which planning the figures (:func:`plan_figures`)
+    and a run's own process, whose figures are drawn by other processes
+    (:mod:`cosim.analysis.drawer`), never need."""
+    if name == "FIGURES":
+        from cosim.analysis.figures import FIGURES
 
-        return getattr(figures, name)
+        return FIGURES
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
@@ -281,16 +281,17 @@ def plan_figures(
 
 def draw_figure(data: FigureData, job: FigureJob) -> Path:
     """Draw one figure of :func:`plan_figures` and write its PNG file (its folder made first)."""
-    from cosim.analysis import plot as this  # the drawing's names as this module has them
+    from cosim.analysis import figures
 
     job.target.parent.mkdir(parents=True, exist_ok=True)
     if job.topic is None:
-        fig = {name: draw for name, draw, _ in this.FIGURES}[job.name](data)
+        fig = {name: draw for name, draw, _ in figures.FIGURES}[job.name](data)
         if data.events and job.name != "fig3_path.png":
-            this._mark_events(fig, data.events)
+            figures._mark_events(fig, data.events)
     else:
-        fig = this._instance_figure(job.name, data, job.topic, list(job.fields), data.types.get(job.topic, {}))
-    this._save_png(fig, job.target)
+        topic, fields = job.topic, list(job.fields)
+        fig = figures._instance_figure(job.name, data, topic, fields, data.types.get(topic, {}))
+    figures._save_png(fig, job.target)
     return job.target
 
 
