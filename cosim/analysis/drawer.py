@@ -37,7 +37,7 @@ import sys
 import threading
 from pathlib import Path
 
-from cosim.util.processes import describe_exit
+from cosim.util.processes import child_env, describe_exit
 
 #: Drawing processes per run: this project's machines have two cores, and the four paper figures
 #: split into two halves of about the same cost (figures 3 and 5, 4 and 6).
@@ -63,9 +63,7 @@ class FigureDrawers:
 
     def __init__(self, processes: int = PROCESSES):
         self.procs: list[subprocess.Popen] = []
-        env = dict(os.environ)
-        root = str(Path(__file__).resolve().parents[2])  # so that the child imports this cosim
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        env = child_env()
         try:
             for _ in range(max(1, processes)):
                 self.procs.append(

@@ -284,15 +284,14 @@ def _libcosim(stop_time: float, *, fmu_dir: Path) -> dict:
 
 
 def _child(code_or_args: list[str], what: str) -> str:
-    import os
     import subprocess
 
-    env = dict(os.environ)
+    from cosim.util.processes import child_env
+
+    env = child_env()
     # a user's Python keeps the modules' bytecode (__pycache__); with PYTHONDONTWRITEBYTECODE set
     # (as on some CI machines) every start would compile the project's modules again, about 60
     env.pop("PYTHONDONTWRITEBYTECODE", None)
-    root = str(Path(__file__).resolve().parents[2])  # the child imports this cosim
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     proc = subprocess.run([sys.executable, *code_or_args], capture_output=True, text=True, timeout=600, env=env)
     if proc.returncode != 0:
         raise RuntimeError(f"{what} failed (exit {proc.returncode}): {proc.stderr.strip()[-2000:]}")

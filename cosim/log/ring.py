@@ -29,13 +29,12 @@ import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
 from cosim.log.encoder import RecorderError
 from cosim.log.protocol import Reply
-from cosim.util.processes import describe_exit
+from cosim.util.processes import child_env, describe_exit
 from cosim.util.units import NS
 
 DEFAULT_BUFFER = 8 * 1024 * 1024
@@ -128,14 +127,11 @@ class WriterProcess:
             self._map = mmap.mmap(fd, size + HEAD_BYTES)
             ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
             try:
-                env = dict(os.environ)
-                root = str(Path(__file__).resolve().parents[2])  # so that the child imports this cosim
-                env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
                 self.proc = subprocess.Popen(
                     [sys.executable, "-m", "cosim.log.writer", str(theirs.fileno()), str(fd), str(size)],
                     pass_fds=(theirs.fileno(), fd),
                     stdin=subprocess.DEVNULL,
-                    env=env,
+                    env=child_env(),
                 )
             except BaseException:
                 ours.close()

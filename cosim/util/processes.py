@@ -1,8 +1,22 @@
-"""How the project names the end of a child process (the log writer, the figures' drawers)."""
+"""The project's child processes (the log writer, the figures' drawers, the bench's runs): the
+environment they start with, and how the end of one is named."""
 
 from __future__ import annotations
 
+import os
 import signal
+from pathlib import Path
+
+#: The folder that holds this ``cosim`` package: a child started with :func:`child_env` imports it.
+SOURCE_ROOT = str(Path(__file__).resolve().parents[2])
+
+
+def child_env() -> dict[str, str]:
+    """This process's environment with :data:`SOURCE_ROOT` first on ``PYTHONPATH``, so that a
+    ``python -m cosim...`` child imports this same ``cosim`` (an uninstalled tree included)."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = SOURCE_ROOT + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
 
 
 def describe_exit(code: int | None) -> str:
