@@ -84,7 +84,7 @@ def test_a_scenario_files_problems_carry_their_line_not_a_sentence_to_parse(tmp_
     monkeypatch.setattr(mod.AtLine, "__new__", reworded)
     with pytest.raises(ScenarioError) as info:
         load_scenario(path)
-    common.scenario_problems(info.value)
+    common.print_problems(info.value)
     assert capsys.readouterr().err.splitlines() == [
         f"cosim: {path}:2: unknown key 'colour'; allowed: coupling, description, events, name, parameters, "
         "step_sizes, stop_time, system",

@@ -129,7 +129,7 @@ def test_missing_fmu_file_is_named(tmp_path, fmu_dir):
     assert "plant" in r.stderr and "Nowhere.fmu does not exist" in r.stderr
 
 
-def test_scenario_problems_are_all_reported_with_lines(tmp_path):
+def test_print_problems_are_all_reported_with_lines(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(
         'name = "bad"\nstop_time = -3\ncoupling = "parallel"\ncolour = "red"\n\n[step_sizes]\n'

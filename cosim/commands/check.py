@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 
-from .common import EXIT_FAILED, EXIT_UNSTABLE, EXIT_USAGE, err, json_safe, problems, scenario_problems
+from .common import EXIT_FAILED, EXIT_UNSTABLE, EXIT_USAGE, err, json_safe, print_problems, problems
 
 
 def register(subparsers) -> None:
@@ -45,7 +45,7 @@ def main(args) -> int:
             return resolved
         st = check_scenario(scenario, args.fmu_dir, resolved=resolved)
     except ScenarioError as e:
-        scenario_problems(e)
+        print_problems(e)
         return EXIT_USAGE
     except InvalidDesign as e:
         for p in e.problems:

@@ -46,7 +46,7 @@ __all__ = [
     "print_warnings",
     "problems",
     "readable_log",
-    "scenario_problems",
+    "print_problems",
 ]
 
 
@@ -61,8 +61,9 @@ def problems(e: BaseException) -> None:
         err(p)
 
 
-def scenario_problems(e) -> None:
-    """Print a ScenarioError's problems as ``file:line: message`` (compiler style)."""
+def print_problems(e) -> None:
+    """Print an error's problems (a ScenarioError's, a SweepError's) as ``file:line: message``
+    (compiler style), or ``file: message`` for a problem without a line."""
     for p in e.problems:
         err(located(e.source, p))
 

@@ -26,8 +26,8 @@ from .common import (
     err,
     json_safe,
     moved_aside_note,
+    print_problems,
     problems,
-    scenario_problems,
     tick_loop_problem,
 )
 from .replay import add_live_options, live_sinks_and_observers
@@ -101,7 +101,7 @@ def main(args) -> int:
                 raise ScenarioError(args.scenario_events, bad)
             scenario = replace(scenario, events=tuple(scenario.events) + tuple(extra))
     except ScenarioError as e:
-        scenario_problems(e)
+        print_problems(e)
         return EXIT_USAGE
     if args.out is not None and not args.out.strip():
         err("--out '' names no file; give a path (FILE.mcap), or leave --out out for the default log")

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .common import EXIT_FAILED, EXIT_USAGE, err, tick_loop_problem
+from .common import EXIT_FAILED, EXIT_USAGE, err, print_problems, tick_loop_problem
 
 if TYPE_CHECKING:
     from ..sweep import SweepResult, SweepStart
@@ -85,8 +85,7 @@ def main(args) -> int:
         spec = sweep.load_spec(args.spec)
         plan = sweep.prepare(spec, fmu_dir=args.fmu_dir)
     except sweep.SweepError as e:
-        for p in e.problems:
-            err(f"{e.source}: {p}")
+        print_problems(e)
         return EXIT_USAGE
     except BuildError as e:
         err(str(e))
@@ -110,8 +109,7 @@ def main(args) -> int:
             on_result=progress.result,
         )
     except sweep.SweepError as e:
-        for p in e.problems:
-            err(f"{e.source}: {p}")
+        print_problems(e)
         return EXIT_USAGE
     except sweep.SweepRunError as e:
         err(f"sweep failed: {e}")

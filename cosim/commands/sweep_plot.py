@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from .common import EXIT_USAGE, err
+from .common import EXIT_USAGE, err, print_problems
 
 
 def register(subparsers) -> None:
@@ -32,8 +32,7 @@ def main(args) -> int:
         path = plot_sweep(folder, args.out, color=args.color)
         front = pareto_rows(folder)
     except SweepError as e:  # results.csv or sweep.json that no sweep wrote
-        for p in e.problems:
-            err(f"{e.source}: {p}")
+        print_problems(e)
         return EXIT_USAGE
     except ValueError as e:
         err(str(e))

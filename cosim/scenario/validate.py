@@ -278,7 +278,7 @@ def _scenario_file_values(scenario) -> tuple[dict[str, object], str | None]:
         return {}, None
 
 
-def locate_scenario_problems(scenario, system, problems: list[Problem]) -> list[str]:
+def locate_print_problems(scenario, system, problems: list[Problem]) -> list[str]:
     """``file:line: message`` for values of the scenario file, ``--set NAME=VALUE: message`` for
     the command line's, ``SYSTEM: message`` for the system file's."""
     from cosim.scenario.load import _line_of
@@ -310,5 +310,5 @@ def validate_scenario(scenario, system) -> tuple[dict, dict]:
     located problem of ``scenario`` on ``system``."""
     problems, values, libraries = typed_values(system, scenario.parameters)
     if problems:
-        raise ValidationError(locate_scenario_problems(scenario, system, problems))
+        raise ValidationError(locate_print_problems(scenario, system, problems))
     return values, libraries

@@ -300,7 +300,7 @@ def _draws(spec: SweepSpec, random_types: list[str | None]) -> list[list[object]
 
 def _value_problems(spec: SweepSpec, base: Scenario, system, runs) -> list[str]:
     """Every value a run would be refused for (:mod:`cosim.scenario.validate`), named by its spec key."""
-    from cosim.scenario.validate import check_values, locate_scenario_problems
+    from cosim.scenario.validate import check_values, locate_print_problems
 
     origin = {n: f"parameters.{n!r}" for n in spec.parameters}
     for axis in spec.grid:
@@ -313,7 +313,7 @@ def _value_problems(spec: SweepSpec, base: Scenario, system, runs) -> list[str]:
             if p.key in origin:
                 seen[f"{origin[p.key]}: {p.text}"] = None
             else:  # a value of the scenario itself
-                for m in locate_scenario_problems(base, system, [p]):
+                for m in locate_print_problems(base, system, [p]):
                     seen[f"scenario {spec.scenario!r}: {m}"] = None
     return list(seen)
 
