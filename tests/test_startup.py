@@ -290,10 +290,3 @@ def test_info_neither_looks_up_the_installed_version_nor_imports_the_sweeps(tmp_
     )
     r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
     assert json.loads(r.stdout.strip().splitlines()[-1]) == [0, False, False], r.stderr
-
-
-def test_the_sweep_commands_built_in_names_are_the_packages():
-    from cosim.commands import sweep as command
-    from cosim.sweep import builtin_sweeps
-
-    assert command.builtin_sweeps() == builtin_sweeps() != []

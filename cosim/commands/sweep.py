@@ -14,6 +14,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from cosim.scenario.load import builtin_sweeps
+
 from .common import EXIT_FAILED, EXIT_USAGE, err, print_problems, tick_loop_problem
 
 if TYPE_CHECKING:
@@ -29,12 +31,6 @@ def _sweep_package():
     with stopping.deferred():
         import cosim.sweep as sweep
     return sweep
-
-
-def builtin_sweeps() -> list[str]:
-    """The built-in sweeps' names, as :func:`cosim.sweep.spec.builtin_sweeps` lists them, without
-    importing the package."""
-    return sorted(p.stem for p in (Path(__file__).resolve().parents[1] / "scenario" / "sweeps").glob("*.toml"))
 
 
 def register(subparsers) -> None:

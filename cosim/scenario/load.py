@@ -87,6 +87,16 @@ def builtin_names() -> list[str]:
     return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
 
 
+#: The built-in sweeps (:mod:`cosim.sweep.spec` reads them; listed here, where the command line
+#: lists them without importing the sweep package).
+SWEEPS_DIR = BUILTIN_DIR.parent / "sweeps"
+
+
+def builtin_sweeps() -> list[str]:
+    """Names of the built-in sweeps (``cosim/scenario/sweeps/*.toml``)."""
+    return sorted(p.stem for p in SWEEPS_DIR.glob("*.toml"))
+
+
 def _split_name(key: str, where: str, problems: list[str]) -> tuple[str, str] | None:
     instance, dot, var = key.partition(".")
     if not dot or not instance or not var:

@@ -7,10 +7,11 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cosim.scenario.load import SWEEPS_DIR, builtin_sweeps
 from cosim.util.limits import ConfigFileError, read_config
 from cosim.util.problems import ProblemsError
 
-BUILTIN_DIR = Path(__file__).resolve().parent.parent / "scenario" / "sweeps"
+BUILTIN_DIR = SWEEPS_DIR
 
 
 SPEC_KEYS = ("name", "description", "scenario", "stop_time", "parameters", "grid", "random")
@@ -89,11 +90,6 @@ def max_runs() -> int | None:
     except ValueError:
         raise SweepError("COSIM_MAX_RUNS", [f"{raw!r} is not a number of runs (e.g. 1000000, 0 for no cap)"]) from None
     return value if value > 0 else None
-
-
-def builtin_sweeps() -> list[str]:
-    """Names of the built-in sweeps (``cosim/scenario/sweeps/*.toml``)."""
-    return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
 
 
 def _is_scalar(v) -> bool:
