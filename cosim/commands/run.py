@@ -146,18 +146,18 @@ def _checked_run(args, base, scenario, writer, drawers=None) -> int:
 
     log = claim = resolved = None
     try:
-        if args.no_log or args.out or log_tag(base, scenario) is None:
-            log, claim, code = _claim_log(args, base, scenario, None)
+        if args.no_log or args.out or log_tag(base, scenario) is None:  # no tag needed
+            log, claim, code = _claim_log(args, scenario, None)
             if code is not None:
                 return code
         resolved = resolve(scenario, args.fmu_dir)
         if isinstance(resolved, int):
             return resolved
-        if log is None:
-            log, claim, code = _claim_log(args, base, scenario, resolved)
+        if log is None and not args.no_log:  # a run of another configuration: a log of its own
+            log, claim, code = _claim_log(args, scenario, log_tag(base, scenario, resolved=resolved))
             if code is not None:
                 return code
-        figures_dir = None if log is None else log.parent / f"{log.stem}_figures"
+        figures_dir = None if log is None else _figures_dir(log)
         figures = None if args.no_plot else figures_dir
         return _run_claimed(args, resolved, log, figures, claim, writer, figures_dir, resolved.system.names, drawers)
     except logfile.CannotWrite as e:  # the log cannot be claimed: a bad path or a busy log
@@ -167,16 +167,16 @@ def _checked_run(args, base, scenario, writer, drawers=None) -> int:
         logfile.release_all()
 
 
-def _claim_log(args, base, scenario, resolved):
-    """``(log, claim, None)`` with the log claimed (None, None without a log), or ``(None, None,
-    exit code)`` after saying why the run cannot write it. Raises CannotWrite (busy, bad path)."""
+def _figures_dir(log: Path) -> Path:  # beside the log, named after it
+    return log.parent / f"{log.stem}_figures"
+
+
+def _claim_log(args, scenario, tag):
+    """``(log, claim, None)`` with the log (named by ``tag``, :func:`~cosim.scenario.identity.log_tag`)
+    claimed, or ``(None, None, exit code)`` after saying why not. Raises CannotWrite (busy, bad path)."""
     from cosim.log import files as logfile
     from cosim.run.runner import default_log_path
-    from cosim.scenario.identity import log_tag
 
-    # a run of another configuration (overrides, events) gets a log of its own: it never replaces
-    # the scenario's own log
-    tag = None if args.out or args.no_log else log_tag(base, scenario, resolved=resolved)
     log = None if args.no_log else Path(args.out) if args.out else default_log_path(scenario, tag=tag)
     if log is None:
         return None, None, None
@@ -192,7 +192,7 @@ def _claim_log(args, base, scenario, resolved):
             "use --force to overwrite it, or another --out"
         )
         return None, None, EXIT_USAGE
-    problem = None if args.no_plot else check_figures_dir(log.parent / f"{log.stem}_figures")
+    problem = None if args.no_plot else check_figures_dir(_figures_dir(log))
     if problem:
         err(problem)
         return None, None, EXIT_USAGE
