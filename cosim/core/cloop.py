@@ -404,10 +404,8 @@ class CompiledLoop:
     def _publish_inside_tick(self) -> None:
         """The ring handed over between a tick's samples and its steps, as the recorder does when
         it samples in Python (its positions taken from the C loop and given back)."""
-        ring = self.ring
-        ring.from_c()
-        ring.publish()
-        ring.to_c()
+        with self.ring.python_side():
+            self.ring.publish()
 
     def _advanced(self, n: int, t_ns: int) -> None:
         if self.progress and n % self.ctx.progress_every == 0:

@@ -12,6 +12,8 @@ to the writer (after the tick that makes it due), and every rarer call (``/log``
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from cosim.core import cloop
@@ -75,6 +77,23 @@ class RingHandover:
         if hasattr(rec, "_next_point"):
             rec._next_point, rec._next_scene = int(st[NEXT_POINT]), int(st[NEXT_SCENE])
         rec._stepping = int(st[STEPPING])
+
+    @contextlib.contextmanager
+    def python_side(self):
+        """The positions in Python for what is inside (an FMU's message, a hand-over, from inside a
+        tick of the C loop), and back in the C loop's after it, when the C loop had them."""
+        running = self.running
+        if running:
+            self.from_c()
+        try:
+            yield
+        finally:
+            if running:
+                self.to_c()
+
+    def stepping(self) -> int:
+        """The index of the instance the C loop sampled last (whose step the run is in)."""
+        return int(self.state[STEPPING])
 
     def publish(self) -> None:
         self.rw.publish()

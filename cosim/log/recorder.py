@@ -369,7 +369,8 @@ class McapRecorder(Observer):
         """The instance whose step the run is in (the last one sampled), if known."""
         h = self._handover
         if h is not None and h.running:  # the compiled tick loop samples
-            return ex.slots[int(h.state[6])].name if 0 <= h.state[6] < len(ex.slots) else None
+            i = h.stepping()
+            return ex.slots[i].name if 0 <= i < len(ex.slots) else None
         return ex.slots[self._stepping].name if 0 <= self._stepping < len(ex.slots) else None
 
     # -- messages -------------------------------------------------------------------------------
@@ -455,9 +456,8 @@ class McapRecorder(Observer):
             self._enc.log(t_ns, level, name, message)
             return
         h = self._handover
-        if h is not None and h.running:  # an FMU's message from inside a tick of the C loop
-            h.from_c()
+        if h is None:
             self._rw.call("log", t_ns, level, name, message)
-            h.to_c()
-        else:
+            return
+        with h.python_side():  # an FMU's message may come from inside a tick of the C loop
             self._rw.call("log", t_ns, level, name, message)
