@@ -262,9 +262,10 @@ def test_the_drawing_processes_wait_at_a_lower_priority():
         drawers.close()
 
 
-def test_the_drawing_processes_get_the_runs_priority_back_where_they_may():
+def test_the_drawing_processes_get_the_runs_priority_back_where_they_may(run_figures, tmp_path):
     """When the run ends, the processes draw at the run's priority (allowed for root or within
-    RLIMIT_NICE; else they stay lower, which this test then cannot see)."""
+    RLIMIT_NICE; else they stay lower, which this test then cannot see): seen at the moment draw
+    hands them their data."""
     import resource
 
     from cosim.analysis.drawer import NICE, FigureDrawers
@@ -276,8 +277,16 @@ def test_the_drawing_processes_get_the_runs_priority_back_where_they_may():
     try:
         pids = _wait_for(lambda: _drawer_pids(os.getpid()), what="the drawing processes")
         _wait_for(lambda: all(_nice(p) == min(19, mine + NICE) for p in pids), what="the lower priority")
-        drawers._restore_priority()
-        assert [_nice(p) for p in pids] == [mine] * len(pids)
+        seen = []
+        exchange = drawers._exchange
+
+        def spied(procs, inputs):
+            seen.extend(_nice(p.pid) for p in procs)
+            return exchange(procs, inputs)
+
+        drawers._exchange = spied
+        report = drawers.draw(run_figures, tmp_path)
+        assert len(report.written) == 4 and seen == [mine] * len(pids)
     finally:
         drawers.close()
 
