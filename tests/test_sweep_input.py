@@ -187,6 +187,18 @@ def no_cluster(monkeypatch):
     monkeypatch.setattr(driver, "_connect", refuse)
 
 
+def _refused_resume(tmp_path, fmu_dir, capsys, out) -> str:
+    """``cosim sweep --resume`` into ``out``, in process: exit 2 with one line (returned), and the
+    folder's lock released (taken again here, and given back)."""
+    from cosim.sweep.folder import hold
+
+    code = _in_process("sweep", _spec(tmp_path), "--out", out, "--resume", "--fmu-dir", fmu_dir)
+    line = _one_error(capsys)
+    assert code == 2, line
+    hold(out).release()  # a lock the refused sweep kept would refuse this
+    return line
+
+
 @pytest.mark.parametrize(
     "case, expected",
     [
@@ -206,9 +218,7 @@ def test_resume_refuses_a_results_file_it_cannot_read(case, expected, tmp_path, 
     else:
         results.write_text(HEADER + "run-1,1.0,failed," + "x" * 200_000 + "\n")
     before = results.read_bytes() if results.is_file() else None
-    code = _in_process("sweep", _spec(tmp_path), "--out", out, "--resume", "--fmu-dir", fmu_dir)
-    line = _one_error(capsys)
-    assert code == 2, line
+    line = _refused_resume(tmp_path, fmu_dir, capsys, out)
     assert str(results) in line and expected in line, line
     assert (results.read_bytes() if results.is_file() else None) == before  # nothing lost
 
@@ -227,9 +237,7 @@ def test_resume_refuses_a_manifest_that_no_sweep_wrote(manifest, expected, tmp_p
     out.mkdir()
     (out / "results.csv").write_text(HEADER + "run-1,1.0,ok,\n")
     (out / "sweep.json").write_text(manifest)
-    code = _in_process("sweep", _spec(tmp_path), "--out", out, "--resume", "--fmu-dir", fmu_dir)
-    line = _one_error(capsys)
-    assert code == 2, line
+    line = _refused_resume(tmp_path, fmu_dir, capsys, out)
     assert str(out / "sweep.json") in line and expected in line, line
     assert "p, o, s, t" not in line  # a string is not listed letter by letter
     assert (out / "results.csv").read_text() == HEADER + "run-1,1.0,ok,\n"
