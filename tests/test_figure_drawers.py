@@ -73,6 +73,13 @@ def _wait_for(predicate, timeout=120.0, what="condition"):
     raise AssertionError(f"timed out waiting for {what}")
 
 
+def _end(proc) -> None:
+    """A command a test started, killed and reaped if it still runs (the test failed midway)."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
 def _both_ways(data, tmp_path, **kwargs):
     """(the figures drawn in this process, the same drawn by the drawing processes)."""
     from cosim.analysis.drawer import FigureDrawers
@@ -191,9 +198,7 @@ def test_a_signal_while_the_figures_are_drawn_leaves_no_drawing_process(fmu_dir,
         proc.send_signal(sig)
         _, rest = proc.communicate(timeout=120)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        _end(proc)
     assert proc.returncode == code, rest
     assert "Traceback" not in rest and f"stopped by {sig.name}" in rest
     assert not any(_alive(p) for p in pids)  # ended and reaped before the command left
@@ -214,9 +219,7 @@ def test_a_signal_during_the_run_leaves_no_drawing_process(fmu_dir, tmp_path, si
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=120)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        _end(proc)
     assert proc.returncode == code, err
     assert "Traceback" not in err
     assert not any(_alive(p) for p in pids)  # ended and reaped before the command left
@@ -234,9 +237,7 @@ def test_cosim_run_reports_a_drawing_process_that_died_as_a_figure_failure(fmu_d
         os.kill(pids[0], signal.SIGKILL)
         out, err = proc.communicate(timeout=300)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        _end(proc)
     assert proc.returncode == 1, err
     assert "Traceback" not in err and out == ""
     assert f"cannot write {tmp_path / 'd_figures'}: the drawing process {pids[0]}" in err
@@ -301,7 +302,5 @@ def test_a_run_killed_outright_leaves_no_drawing_process(fmu_dir, tmp_path):
         proc.kill()
         proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        _end(proc)
     _wait_for(lambda: not any(_alive(p) for p in pids), timeout=30, what="the drawing processes to end")
