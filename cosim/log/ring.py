@@ -276,15 +276,21 @@ class WriterProcess:
         self.waits += 1
         t0 = time.perf_counter()
         try:
-            while end - self.R > self.words:
-                if self.published < self.W:  # the last position did not fit in the socket
-                    self.publish()  # which takes the acknowledgements that came meanwhile
-                    if end - self.R <= self.words:
-                        break
-                self._receive(block=True)
-                self._check()
+            self._until(lambda: end - self.R <= self.words)
         finally:
             self.wait_s += time.perf_counter() - t0
+
+    def _until(self, done) -> None:
+        """Take the writer's replies until ``done()``: the position is told again while it has not
+        fitted in the socket (which also takes the replies that came meanwhile); the writer's
+        error is raised."""
+        while not done():
+            if self.published < self.W:
+                self.publish()
+                if done():
+                    break
+            self._receive(block=True)
+            self._check()
 
     def settle(self) -> BaseException | None:
         """Wait until the writer has taken every record handed over; return its error that was
@@ -292,13 +298,7 @@ class WriterProcess:
         pending = None
         while True:
             try:
-                while self.R < self.W:
-                    if self.published < self.W:  # told again until it fits in the socket
-                        self.publish()  # which takes the acknowledgements that came meanwhile
-                        if self.R >= self.W:
-                            break
-                    self._receive(block=True)
-                    self._check()
+                self._until(lambda: self.R >= self.W)
                 return pending
             except LogWriterDied:
                 raise
