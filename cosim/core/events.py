@@ -86,28 +86,35 @@ MAX_TIME = 9.0e9
 
 def parse_table(items: object, where: Callable[[int], str]) -> tuple[list[Event], list[str]]:
     """``[[events]]`` of a scenario file: (events, problems); ``where(i)`` names event i's place."""
-    events, problems = [], []
     if not isinstance(items, list):
         return [], [f"{where(0)}: events must be an array of tables ([[events]])"]
+    events, problems = [], []
     for i, item in enumerate(items):
-        at = where(i)
-        if not isinstance(item, dict):
-            problems.append(f"{at}: an event must be a table with time and set")
-            continue
-        unknown = sorted(set(item) - {"time", "set", "ramp"})
-        if unknown:
-            problems.append(f"{at}: unknown key(s) {', '.join(unknown)}; an event has time, set and ramp")
-        t = item.get("time")
-        ramp = item.get("ramp", 0.0)
-        for key, v in (("time", t), ("ramp", ramp)):
-            if not _number(v) or v < 0:
-                problems.append(f"{at}: {key} = {v!r} must be a number of seconds >= 0")
-            elif v > MAX_TIME:
-                problems.append(f"{at}: {key} = {v!r} must be at most {MAX_TIME:g} s (int64 nanoseconds)")
-        values = _flatten(item.get("set"), at, problems)
-        if _number(t) and 0 <= t <= MAX_TIME and _number(ramp) and 0 <= ramp <= MAX_TIME and values:
-            events.append(Event(float(t), values, float(ramp), at))
+        event, bad = parse_event(item, where(i))
+        events += [event] if event is not None else []
+        problems += bad
     return events, problems
+
+
+def parse_event(item: object, at: str) -> tuple[Event | None, list[str]]:
+    """One table of ``[[events]]`` at place ``at``: (its event, or None; its problems)."""
+    if not isinstance(item, dict):
+        return None, [f"{at}: an event must be a table with time and set"]
+    problems = []
+    unknown = sorted(set(item) - {"time", "set", "ramp"})
+    if unknown:
+        problems.append(f"{at}: unknown key(s) {', '.join(unknown)}; an event has time, set and ramp")
+    t = item.get("time")
+    ramp = item.get("ramp", 0.0)
+    for key, v in (("time", t), ("ramp", ramp)):
+        if not _number(v) or v < 0:
+            problems.append(f"{at}: {key} = {v!r} must be a number of seconds >= 0")
+        elif v > MAX_TIME:
+            problems.append(f"{at}: {key} = {v!r} must be at most {MAX_TIME:g} s (int64 nanoseconds)")
+    values = _flatten(item.get("set"), at, problems)
+    if _number(t) and 0 <= t <= MAX_TIME and _number(ramp) and 0 <= ramp <= MAX_TIME and values:
+        return Event(float(t), values, float(ramp), at), problems
+    return None, problems
 
 
 def _flatten(table: object, at: str, problems: list[str]) -> dict[str, object]:

@@ -230,15 +230,16 @@ def _parameters(params, bad) -> dict[str, dict[str, object]]:
 
 def _events(table, source: str, text: str | None) -> tuple[list, list[str]]:
     """``[[events]]``, each located by its table's line in ``text``; and their problems."""
-    from cosim.core.events import parse_table
+    from cosim.core.events import parse_event, parse_table
 
     headers = [m.start() for m in re.finditer(r"^[ \t]*\[\[[ \t]*events[ \t]*\]\]", text or "", re.M)]
     if not isinstance(table, list):
         return parse_table(table, lambda i: f"events[{i}]")
     events, problems = [], []
-    for i, item in enumerate(table):  # one at a time, so that each problem carries its event's line
+    for i, item in enumerate(table):  # each problem carries its event's line
         line = text.count(chr(10), 0, headers[i]) + 1 if i < len(headers) else None
-        found, bad = parse_table([item], lambda _, i=i: f"events[{i}]")
+        event, bad = parse_event(item, f"events[{i}]")
+        found = [event] if event is not None else []
         problems += [AtLine(line, p) if line else p for p in bad]
         # the events keep their place with the file's name: their later problems (checked
         # against the FMUs) and warnings are printed as they are, without this file's context
