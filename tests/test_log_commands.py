@@ -35,16 +35,19 @@ def _args(command: str, tmp) -> list[str]:
     return [a.format(tmp=tmp) for a in READERS[command]]
 
 
-def _write_log(path, times_ns) -> None:
+def _write_log(path, times_ns, topics=("/plant/outputs",), field="x") -> None:
+    """A finished JSON log: at each time, message ``{field: i}`` (the time's index) on every topic."""
     from mcap.writer import Writer
 
     with open(path, "wb") as f:
         w = Writer(f)
         w.start(profile="", library="test")
-        schema = json.dumps({"type": "object", "properties": {"x": {"type": "number"}}}).encode()
-        ch = w.register_channel("/plant/outputs", "json", w.register_schema("s", "jsonschema", schema))
+        schema = json.dumps({"type": "object", "properties": {field: {"type": "number"}}}).encode()
+        sid = w.register_schema("s", "jsonschema", schema)
+        channels = [w.register_channel(t, "json", sid) for t in topics]
         for i, t in enumerate(times_ns):
-            w.add_message(ch, t, json.dumps({"x": float(i)}).encode(), t)
+            for ch in channels:
+                w.add_message(ch, t, json.dumps({field: float(i)}).encode(), t)
         w.finish()
 
 
@@ -107,18 +110,7 @@ def test_replay_of_a_log_with_ordinary_times_goes_on(tmp_path):
 
 
 def _write_channels(path, topics, n=3) -> None:
-    from mcap.writer import Writer
-
-    with open(path, "wb") as f:
-        w = Writer(f)
-        w.start(profile="", library="test")
-        schema = json.dumps({"type": "object", "properties": {"x": {"type": "number"}}}).encode()
-        sid = w.register_schema("s", "jsonschema", schema)
-        channels = [w.register_channel(t, "json", sid) for t in topics]
-        for i in range(n):
-            for ch in channels:
-                w.add_message(ch, i * 10_000_000, b'{"x": 1.0}', i * 10_000_000)
-        w.finish()
+    _write_log(path, [i * 10_000_000 for i in range(n)], topics)
 
 
 def test_plot_refuses_more_channels_than_its_cap_before_reading_them(tmp_path):
@@ -149,19 +141,11 @@ def test_plot_channel_cap_is_taken_from_the_environment(tmp_path):
 @pytest.mark.parametrize("where", ["topic", "field"])
 def test_plot_refuses_a_name_longer_than_its_cap(tmp_path, where):
     """A 1 MiB topic name drew for over a minute; now refused, the message short (the name cut)."""
-    from mcap.writer import Writer
-
     huge = "a" * (1 << 20)
     topic = f"/{huge}/outputs" if where == "topic" else "/plant0/outputs"
     field = huge if where == "field" else "x"
     log = tmp_path / "long.mcap"
-    with open(log, "wb") as f:
-        w = Writer(f)
-        w.start(profile="", library="test")
-        schema = json.dumps({"type": "object", "properties": {field: {"type": "number"}}}).encode()
-        ch = w.register_channel(topic, "json", w.register_schema("s", "jsonschema", schema))
-        w.add_message(ch, 0, json.dumps({field: 1.0}).encode(), 0)
-        w.finish()
+    _write_log(log, [0], (topic,), field)
     r = _cosim("plot", log, "--out", tmp_path / "figs")
     n = len(topic if where == "topic" else field)
     assert r.returncode == 2 and "COSIM_PLOT_MAX_NAME" in r.stderr and f"{n} characters" in r.stderr, r.stderr[:3000]

@@ -246,15 +246,14 @@ def test_a_non_finite_input_counts_the_outputs_message_written_before_it(tmp_pat
     assert process.read_bytes() == inline.read_bytes()
 
 
-@pytest.mark.parametrize("name", ["odd%name", 'q"uote'])
-def test_a_field_name_that_needs_escaping_is_written_as_json(tmp_path, name):
+def test_a_field_name_that_needs_escaping_is_written_as_json(tmp_path):
     inline, process, messages, _, _ = _run(tmp_path, 4 * 1024 * 1024, NS // 10)
     import json
 
     new, _ = _read(process)
     ctl = [json.loads(d) for topic, _, _, d in new if topic == "/ctl/outputs"]
     veh = [json.loads(d) for topic, _, _, d in new if topic == "/veh/outputs"]
-    assert name in ctl[0] and ctl[3]["n"] == -6 * 1000003 and ctl[5]["armed"] is True
+    assert "odd%name" in ctl[0] and 'q"uote' in ctl[0] and ctl[3]["n"] == -6 * 1000003 and ctl[5]["armed"] is True
     assert list(veh[0])[-2:] == ["odd%name", 'q"uote']
     dup = [json.loads(d) for topic, _, _, d in new if topic == "/dup/outputs"]
     assert len(dup) == len(ctl) and list(dup[0]) == ["a", "b"]
